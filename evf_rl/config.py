@@ -1,0 +1,254 @@
+"""Dataclass configs and the named training presets (``debug`` / ``cpu`` / ``paper``).
+
+Configs are plain dataclasses: the CLI, ``examples/`` and tests build them, library functions take
+their fields as keyword arguments. Nothing writes derived values back into a config.
+
+Presets (``preset(name, model=...)``):
+
+- ``debug``: tiny widths and 32x32 frames so the whole pipeline runs on a CPU in seconds.
+- ``cpu``: the strongest model that trains on 2 CPU cores within an hour (64x64 frames); its measured
+  speed is in the README.
+- ``paper``: the paper's Omnipush settings (64x64, 2 context + 10 predicted frames, support of 5,
+  batch of 8 from one object, Adam 1e-3, SAVP widths ngf=32, z 8, context 5, β = γ = 1e-3 with the
+  KL warm-up of the reference code).
+
+Reference: paper §Omnipush Dataset and §Model Architectures; notes/reference-code.md §1.5.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+__all__ = [
+    "DataConfig",
+    "LogConfig",
+    "LossConfig",
+    "MetaConfig",
+    "ModelConfig",
+    "OptimConfig",
+    "TrainConfig",
+    "PRESETS",
+    "preset",
+    "config_from_dict",
+]
+
+
+@dataclass
+class ModelConfig:
+    """World-model architecture (arguments of :func:`evf_rl.modules.make_world_model`)."""
+
+    kind: Literal["evf", "savp"] = "evf"
+    """``"evf"`` (experience encoder + context) or ``"savp"`` (the same generator, no context)."""
+    image_size: int = 64
+    """Frame side in pixels; must match the dataset."""
+    ngf: int = 32
+    """Generator width: ConvLSTM channels are (ngf, 2ngf, 4ngf | 2ngf, ngf)."""
+    z_dim: int = 8
+    """Per-step stochastic latent size (SAVP nz)."""
+    context_dim: int = 5
+    """Size of the context embedding c (ignored for ``savp``, which has none)."""
+    context_frames: int = 2
+    """Ground-truth frames the predictor is conditioned on."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Further keyword arguments forwarded to ``make_world_model`` unchanged."""
+
+    def world_model_kwargs(self, *, action_dim: int) -> dict[str, Any]:
+        """Keyword arguments for :func:`evf_rl.modules.make_world_model`."""
+        kwargs: dict[str, Any] = dict(
+            kind=self.kind,
+            action_dim=action_dim,
+            image_size=self.image_size,
+            ngf=self.ngf,
+            z_dim=self.z_dim,
+            context_frames=self.context_frames,
+        )
+        if self.kind == "evf":
+            kwargs["context_dim"] = self.context_dim
+        kwargs.update(self.extra)
+        return kwargs
+
+
+@dataclass
+class DataConfig:
+    """Episodic sampling (arguments of :class:`evf_rl.data.EpisodicDataset`)."""
+
+    clip_length: int = 12
+    """Frames per query clip: ``context_frames`` given, the rest predicted."""
+    support_size: int = 5
+    """M, support videos per query (drawn without replacement, disjoint from the query)."""
+    support_length: int = 12
+    """Frames per support video."""
+    batch_size: int = 8
+    """Query clips per optimisation step."""
+    objects_per_batch: int = 1
+    """Objects a batch is drawn from (1 = the paper's batch of 8 from one object)."""
+    support_actions: bool = False
+    """Feed support actions to the experience encoder (the paper learns from observations: off)."""
+    train_split: Literal["seen", "unseen", "all"] = "seen"
+    """Split the model is trained on."""
+    eval_split: Literal["seen", "unseen", "all"] = "unseen"
+    """Split the periodic prediction GIFs are drawn from."""
+
+
+@dataclass
+class LossConfig:
+    """Set-level ELBO weights (arguments of :class:`evf_rl.objectives.SetELBOLoss`)."""
+
+    beta: float = 1e-3
+    """Weight of KL(q(z)||p(z)) per step (SAVP ``kl_weight``)."""
+    gamma: float = 1e-3
+    """Weight of KL(E(c|S)||p(c)), divided by |D| (the paper's stochastic bound)."""
+    beta_warmup_steps: int = 0
+    """Linear warm-up of β from 0 over this many steps (0 = full weight from the start)."""
+
+
+@dataclass
+class MetaConfig:
+    """Meta-training (the SAVP-MAML baseline); ``algorithm="none"`` is plain ELBO training."""
+
+    algorithm: Literal["none", "maml", "fomaml"] = "none"
+    """``"maml"`` (second order), ``"fomaml"`` (first order) or ``"none"``."""
+    inner_steps: int = 1
+    """Adaptation steps on each task's support clips inside a meta-step."""
+    inner_lr: float = 5e-4
+    """Learning rate of the inner (adaptation) SGD steps."""
+
+
+@dataclass
+class OptimConfig:
+    """Optimiser and schedule."""
+
+    lr: float = 1e-3
+    """Adam learning rate."""
+    steps: int = 1000
+    """Total optimisation steps."""
+    grad_clip: float | None = 10.0
+    """Global gradient-norm clip (None disables)."""
+
+
+@dataclass
+class LogConfig:
+    """Logging, checkpoints and preview GIFs."""
+
+    log_every: int = 10
+    """Steps between scalar logs."""
+    checkpoint_every: int = 100
+    """Steps between atomic checkpoints (one is always written at the end)."""
+    gif_every: int = 200
+    """Steps between prediction-vs-ground-truth GIFs on ``eval_split`` objects (0 disables)."""
+    gif_clips: int = 4
+    """Clips shown in each GIF."""
+    logger: Literal["csv", "tensorboard"] = "csv"
+    """TorchRL logger backend (tensorboard needs the ``tensorboard`` extra)."""
+
+
+@dataclass
+class TrainConfig:
+    """Everything one training run needs."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    meta: MetaConfig = field(default_factory=MetaConfig)
+    seed: int = 0
+    """Seeds model initialisation, batch sampling and latent sampling."""
+    device: str | None = None
+    """``"cpu"``, ``"cuda"``, ... (None: CUDA when available, else CPU)."""
+    threads: int | None = None
+    """``torch.set_num_threads`` for CPU training (None leaves torch's default)."""
+    preset: str = "custom"
+    """Name of the preset this config came from (informational)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-serialisable dict (see :func:`config_from_dict`)."""
+        return dataclasses.asdict(self)
+
+
+def config_from_dict(d: dict[str, Any]) -> TrainConfig:
+    """Rebuild a :class:`TrainConfig` from :meth:`TrainConfig.to_dict` output.
+
+    Raises:
+        ValueError: naming any unknown field.
+    """
+    sections = {"model": ModelConfig, "data": DataConfig, "loss": LossConfig,
+                "optim": OptimConfig, "log": LogConfig, "meta": MetaConfig}
+    kwargs: dict[str, Any] = {}
+    top_fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    for key, value in d.items():
+        if key not in top_fields:
+            raise ValueError(f"unknown TrainConfig field {key!r}")
+        if key in sections:
+            cls = sections[key]
+            names = {f.name for f in dataclasses.fields(cls)}
+            unknown = set(value) - names
+            if unknown:
+                raise ValueError(f"unknown {cls.__name__} field(s) {sorted(unknown)}")
+            kwargs[key] = cls(**value)
+        else:
+            kwargs[key] = value
+    return TrainConfig(**kwargs)
+
+
+def _debug() -> TrainConfig:
+    return TrainConfig(
+        model=ModelConfig(image_size=32, ngf=4, z_dim=2, context_dim=2),
+        data=DataConfig(clip_length=5, support_size=2, support_length=5, batch_size=2),
+        loss=LossConfig(beta=1e-3, gamma=1e-3),
+        optim=OptimConfig(lr=1e-3, steps=20),
+        log=LogConfig(log_every=5, checkpoint_every=10, gif_every=10, gif_clips=2),
+        preset="debug",
+    )
+
+
+def _cpu() -> TrainConfig:
+    # Sized so that EVF trains in under an hour on 2 CPU cores (speed measured by
+    # benchmarks/bench_train_step.py and reported in the README).
+    return TrainConfig(
+        model=ModelConfig(image_size=64, ngf=8, z_dim=8, context_dim=5),
+        data=DataConfig(clip_length=8, support_size=3, support_length=8, batch_size=8),
+        loss=LossConfig(beta=1e-3, gamma=1e-3, beta_warmup_steps=500),
+        optim=OptimConfig(lr=1e-3, steps=3000),
+        log=LogConfig(log_every=20, checkpoint_every=250, gif_every=1000, gif_clips=4),
+        preset="cpu",
+    )
+
+
+def _paper() -> TrainConfig:
+    # notes/reference-code.md §1.5: 64x64, 2 context + 10 predicted, batch 8 from one object,
+    # Adam 1e-3, L1 + 1e-3 KL with the 50k -> 100k linear anneal, nz 8, context 5, ngf 32.
+    return TrainConfig(
+        model=ModelConfig(image_size=64, ngf=32, z_dim=8, context_dim=5),
+        data=DataConfig(clip_length=12, support_size=5, support_length=12, batch_size=8),
+        loss=LossConfig(beta=1e-3, gamma=1e-3, beta_warmup_steps=100_000),
+        optim=OptimConfig(lr=1e-3, steps=100_000, grad_clip=None),
+        log=LogConfig(log_every=50, checkpoint_every=1000, gif_every=5000, gif_clips=4),
+        preset="paper",
+    )
+
+
+PRESETS = {"debug": _debug, "cpu": _cpu, "paper": _paper}
+
+
+def preset(name: str, *, model: Literal["evf", "savp"] = "evf") -> TrainConfig:
+    """Return a fresh :class:`TrainConfig` for a named preset.
+
+    Args:
+        name: ``"debug"``, ``"cpu"`` or ``"paper"``.
+        model: ``"evf"`` or ``"savp"``.
+
+    Examples:
+        >>> cfg = preset("debug", model="savp")
+        >>> cfg.model.kind, cfg.model.image_size
+        ('savp', 32)
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    if model not in ("evf", "savp"):
+        raise ValueError(f"unknown model kind {model!r}; choose 'evf' or 'savp'")
+    cfg = PRESETS[name]()
+    cfg.model.kind = model
+    return cfg

@@ -1,0 +1,486 @@
+"""The one training loop: EVF and SAVP, used by ``evf-rl train``, ``evf-rl demo`` and ``examples/``.
+
+One step = sample an episodic batch (support + query of one object) → ``SetELBOLoss`` → Adam.
+The loop owns the run directory::
+
+    RUN/
+      checkpoint.pt     atomic (temp file + os.replace): model, optimiser, step, RNG state, config
+      config.json       the resolved TrainConfig
+      logs/             TorchRL CSVLogger (or TensorboardLogger) scalars
+      previews/         GIFs of imagined (prior) predictions vs ground truth on unseen objects
+      summary.json      final metrics, wall time, throughput
+
+Reliability (DESIGN.md §7):
+
+- Resuming (``resume=True``) restores weights, Adam moments, the step and the torch RNG; batches are
+  drawn with a generator seeded by ``(seed, step)``, so a resumed run ends with exactly the weights of an
+  uninterrupted one.
+- A non-finite loss stops training with :class:`NonFiniteLossError` *before* the optimiser step; the
+  last checkpoint on disk is the last good state.
+- Checkpoints load with ``torch.load(weights_only=True)``.
+
+Reference: paper §Stochastic Lower Bound (the objective), notes/reference-code.md §1.5 (settings).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tqdm.auto import tqdm
+
+from evf_rl.config import TrainConfig, config_from_dict
+
+__all__ = [
+    "CHECKPOINT_NAME",
+    "ELBOUpdate",
+    "NonFiniteLossError",
+    "TrainResult",
+    "load_checkpoint",
+    "load_world_model",
+    "resolve_device",
+    "save_checkpoint",
+    "train",
+]
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_NAME = "checkpoint.pt"
+_CHECKPOINT_FORMAT = "evf-rl-checkpoint"
+_CHECKPOINT_VERSION = 1
+
+
+class NonFiniteLossError(RuntimeError):
+    """Raised when a loss term becomes NaN/inf; the last checkpoint on disk is left intact."""
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns."""
+
+    run_dir: Path
+    steps: int
+    """Optimisation steps completed in total (including those before a resume)."""
+    wall_time_s: float
+    """Wall time of this call (excluding previews and checkpoints is not attempted)."""
+    sequences_per_s: float
+    """Query clips processed per second in this call."""
+    final_metrics: dict[str, float]
+    """Mean of the logged scalars over the last logging window."""
+    checkpoint: Path
+
+
+def resolve_device(device: str | torch.device | None) -> torch.device:
+    """``None`` → CUDA when available, else CPU."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def _atomic_torch_save(obj: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _atomic_write_text(text: str, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_checkpoint(
+    path: str | Path,
+    *,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None,
+    step: int,
+    config: TrainConfig,
+    elapsed_s: float = 0.0,
+) -> Path:
+    """Write a checkpoint atomically (temporary file, fsync, ``os.replace``).
+
+    The file holds only tensors and plain Python containers, so it loads with
+    ``torch.load(weights_only=True)``.
+    """
+    path = Path(path)
+    state = {
+        "format": _CHECKPOINT_FORMAT,
+        "version": _CHECKPOINT_VERSION,
+        "step": int(step),
+        "model": model.state_dict(),
+        "model_hparams": dict(model.hparams),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "config": config.to_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "elapsed_s": float(elapsed_s),
+    }
+    _atomic_torch_save(state, path)
+    return path
+
+
+def load_checkpoint(path: str | Path, *, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load and validate a checkpoint written by :func:`save_checkpoint` (``weights_only=True``).
+
+    Args:
+        path: a checkpoint file, or a run directory holding ``checkpoint.pt``.
+
+    Raises:
+        FileNotFoundError: no checkpoint at ``path``.
+        ValueError: the file is not an evf-rl checkpoint or is unreadable (names the file).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint (train a model first with `evf-rl train`)")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # truncated / corrupt files surface as various pickle/zip errors
+        raise ValueError(f"{path}: unreadable checkpoint ({type(err).__name__}: {err})") from err
+    if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an evf-rl checkpoint")
+    if state.get("version") != _CHECKPOINT_VERSION:
+        raise ValueError(
+            f"{path}: checkpoint version {state.get('version')} is not supported "
+            f"(expected {_CHECKPOINT_VERSION})"
+        )
+    return state
+
+
+def load_world_model(path: str | Path, *, device: str | torch.device | None = None) -> torch.nn.Module:
+    """Rebuild a trained world model (EVF or SAVP) from a run directory or checkpoint, in eval mode."""
+    from evf_rl.modules import make_world_model
+
+    device = resolve_device(device)
+    state = load_checkpoint(path, map_location=device)
+    model = make_world_model(**state["model_hparams"])
+    model.load_state_dict(state["model"])
+    return model.to(device).eval()
+
+
+# --------------------------------------------------------------------------------------------
+# Logging helpers
+
+
+def _make_logger(kind: str, log_dir: Path):
+    if kind == "tensorboard":
+        try:
+            from torchrl.record.loggers import TensorboardLogger
+
+            return TensorboardLogger(exp_name="logs", log_dir=str(log_dir))
+        except ImportError as err:
+            raise ImportError(
+                "logger='tensorboard' needs tensorboard: pip install 'evf-rl[tensorboard]'"
+            ) from err
+    if kind != "csv":
+        raise ValueError(f"unknown logger {kind!r}; choose 'csv' or 'tensorboard'")
+    from torchrl.record.loggers import CSVLogger
+
+    return CSVLogger(exp_name="logs", log_dir=str(log_dir))
+
+
+def _truncate_csv_logs(scalars_dir: Path, after_step: int) -> None:
+    """On resume, drop rows logged after the checkpoint (they will be logged again)."""
+    if not scalars_dir.is_dir():
+        return
+    for csv in scalars_dir.rglob("*.csv"):
+        lines = csv.read_text().splitlines()
+        kept = [ln for ln in lines if ln and int(ln.split(",", 1)[0]) <= after_step]
+        if len(kept) != len(lines):
+            _atomic_write_text("".join(ln + "\n" for ln in kept), csv)
+
+
+def _scalar_metrics(loss_td: TensorDictBase) -> dict[str, float]:
+    return {k: float(v) for k, v in loss_td.items() if v.numel() == 1}
+
+
+# --------------------------------------------------------------------------------------------
+# The loop
+
+
+def _batch_rng(seed: int, step: int) -> np.random.Generator:
+    # One generator per step: the batch of step k does not depend on how the run got to step k.
+    return np.random.default_rng([seed, step])
+
+
+class ELBOUpdate:
+    """One optimisation step of the set-level ELBO: loss → finite check → backward → clip → Adam.
+
+    The training loop calls ``update(batch, step)``; other update rules (e.g.
+    :class:`evf_rl.adaptation.MAMLUpdate`) implement the same call so they share the loop, its
+    checkpoints, logs and resume logic.
+
+    Args:
+        loss_fn: a :class:`~evf_rl.objectives.SetELBOLoss` (anything with ``set_step`` and returning
+            ``loss_*`` terms).
+        optimizer: the optimiser over the model's parameters.
+        grad_clip: global gradient-norm clip (None disables).
+
+    Returns (of ``__call__``):
+        The detached loss TensorDict plus ``"loss"``, the summed objective.
+
+    Raises:
+        NonFiniteLossError: before any parameter is touched.
+    """
+
+    def __init__(self, loss_fn: torch.nn.Module, optimizer: torch.optim.Optimizer, *,
+                 grad_clip: float | None = None) -> None:
+        self.loss_fn = loss_fn
+        self.optimizer = optimizer
+        self.grad_clip = grad_clip
+        self.params = [p for g in optimizer.param_groups for p in g["params"]]
+
+    def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
+        self.loss_fn.set_step(step)
+        loss_td = self.loss_fn(batch)
+        total = sum(v for k, v in loss_td.items() if k.startswith("loss_"))
+        if not torch.isfinite(total):
+            bad = {k: float(v) for k, v in loss_td.items() if k.startswith("loss_")}
+            raise NonFiniteLossError(f"non-finite loss at step {step}: {bad}")
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if self.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.params, self.grad_clip)
+        self.optimizer.step()
+        out = loss_td.detach()
+        out["loss"] = total.detach()
+        return out
+
+
+def train(
+    config: TrainConfig,
+    *,
+    data: str | Path,
+    out: str | Path,
+    resume: bool = False,
+    steps: int | None = None,
+    progress: bool | None = None,
+    make_model: Callable[..., torch.nn.Module] | None = None,
+    make_update: Callable[..., Callable[[TensorDictBase, int], TensorDictBase]] | None = None,
+) -> TrainResult:
+    """Train an EVF or SAVP world model with the set-level ELBO.
+
+    Args:
+        config: the resolved configuration (see :func:`evf_rl.config.preset`).
+        data: dataset directory written by ``evf-rl generate``.
+        out: run directory (created); holds the checkpoint, logs and preview GIFs.
+        resume: continue from ``out/checkpoint.pt`` (exactly: same batches, same RNG).
+        steps: total number of steps, overriding ``config.optim.steps``.
+        progress: show a tqdm bar (None: only on a TTY).
+        make_model: factory replacing :func:`evf_rl.modules.make_world_model` (tests inject fakes).
+        make_update: ``make_update(loss_fn, optimizer, grad_clip=...)`` building the per-step update
+            (default :class:`ELBOUpdate`; :class:`evf_rl.adaptation.MAMLUpdate` meta-trains).
+
+    Returns:
+        A :class:`TrainResult`.
+
+    Raises:
+        NonFiniteLossError: a loss became NaN/inf (the last checkpoint stays intact).
+        FileExistsError: ``out`` already holds a checkpoint and ``resume`` is False.
+
+    Examples:
+        >>> from evf_rl.config import preset
+        >>> result = train(preset("debug"), data="data/demo", out="runs/evf-debug")  # doctest: +SKIP
+    """
+    from evf_rl.data import EpisodicDataset
+    from evf_rl.modules import make_world_model
+    from evf_rl.objectives import SetELBOLoss
+
+    out = Path(out)
+    ckpt_path = out / CHECKPOINT_NAME
+    total_steps = int(steps if steps is not None else config.optim.steps)
+    if total_steps < 0:
+        raise ValueError(f"steps must be >= 0, got {total_steps}")
+    if ckpt_path.exists() and not resume:
+        raise FileExistsError(f"{ckpt_path} exists: pass resume=True (--resume) or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+
+    device = resolve_device(config.device)
+    if config.threads is not None:
+        torch.set_num_threads(config.threads)
+    dc = config.data
+    dataset = EpisodicDataset(
+        data,
+        split=dc.train_split,
+        clip_length=dc.clip_length,
+        support_size=dc.support_size,
+        support_length=dc.support_length,
+        with_actions=dc.support_actions,
+        objects_per_batch=dc.objects_per_batch,
+        seed=config.seed,
+    )
+    if dataset.image_size != config.model.image_size:
+        raise ValueError(
+            f"dataset {data} has {dataset.image_size}px frames but the model expects "
+            f"{config.model.image_size}px (ModelConfig.image_size)"
+        )
+
+    torch.manual_seed(config.seed)
+    factory = make_model or make_world_model
+    model = factory(**config.model.world_model_kwargs(action_dim=dataset.action_dim)).to(device)
+    loss_fn = SetELBOLoss(
+        model, beta=config.loss.beta, gamma=config.loss.gamma,
+        beta_warmup_steps=config.loss.beta_warmup_steps,
+    )
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.optim.lr)
+
+    start_step, elapsed_before = 0, 0.0
+    if resume and ckpt_path.exists():
+        state = load_checkpoint(ckpt_path, map_location=device)
+        if state["model_hparams"] != dict(model.hparams):
+            raise ValueError(
+                f"{ckpt_path}: checkpoint model {state['model_hparams']} differs from the config's "
+                f"{dict(model.hparams)}"
+            )
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        if torch.cuda.is_available() and state["cuda_rng"]:
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
+        start_step, elapsed_before = state["step"], state["elapsed_s"]
+        _truncate_csv_logs(out / "logs", start_step)
+        log.info("resumed %s at step %d", ckpt_path, start_step)
+    _atomic_write_text(json.dumps(config.to_dict(), indent=2), out / "config.json")
+
+    logger = _make_logger(config.log.logger, out)
+    preview = _Preview(config, data, out, device) if config.log.gif_every > 0 else None
+
+    update = (make_update or ELBOUpdate)(loss_fn, optimizer, grad_clip=config.optim.grad_clip)
+
+    model.train()
+    window: dict[str, list[float]] = {}
+    final: dict[str, float] = {}
+    seen_sequences = 0
+    t0 = time.perf_counter()
+    bar = tqdm(range(start_step, total_steps), initial=start_step, total=total_steps,
+               disable=(None if progress is None else not progress), desc=f"train {config.model.kind}",
+               dynamic_ncols=True)
+    step = start_step
+    for step in bar:
+        batch = dataset.sample(dc.batch_size, rng=_batch_rng(config.seed, step)).to(device)
+        try:
+            loss_td = update(batch, step)
+        except NonFiniteLossError as err:
+            raise NonFiniteLossError(f"{err}; the last good checkpoint is {ckpt_path} "
+                                     "(lower the learning rate or enable grad clipping, then resume)") from None
+        seen_sequences += dc.batch_size
+
+        scalars = _scalar_metrics(loss_td)
+        for k, v in scalars.items():
+            window.setdefault(k, []).append(v)
+        done = step + 1
+        if done % config.log.log_every == 0 or done == total_steps:
+            final = {k: float(np.mean(v)) for k, v in window.items()}
+            for k, v in final.items():
+                logger.log_scalar(f"train/{k}", v, step=done)
+            window = {}
+            bar.set_postfix(loss=f"{final['loss']:.4f}", psnr=f"{final.get('psnr', math.nan):.2f}")
+        if done % config.log.checkpoint_every == 0 or done == total_steps:
+            save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=done, config=config,
+                            elapsed_s=elapsed_before + time.perf_counter() - t0)
+        if preview is not None and (done % config.log.gif_every == 0 or done == total_steps):
+            preview.write(model, done)
+    bar.close()
+    wall = time.perf_counter() - t0
+    if not final and window:
+        final = {k: float(np.mean(v)) for k, v in window.items()}
+    if total_steps == start_step and not ckpt_path.exists():
+        save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=start_step, config=config)
+    result = TrainResult(
+        run_dir=out,
+        steps=max(total_steps, start_step),
+        wall_time_s=wall,
+        sequences_per_s=seen_sequences / wall if wall > 0 else 0.0,
+        final_metrics=final,
+        checkpoint=ckpt_path,
+    )
+    summary = {
+        "steps": result.steps,
+        "wall_time_s": elapsed_before + wall,
+        "sequences_per_s": result.sequences_per_s,
+        "final_metrics": final,
+        "model": config.model.kind,
+        "preset": config.preset,
+        "parameters": sum(p.numel() for p in model.parameters()),
+    }
+    _atomic_write_text(json.dumps(summary, indent=2), out / "summary.json")
+    return result
+
+
+class _Preview:
+    """Periodic GIF of prior (imagined) predictions vs ground truth on held-out objects.
+
+    Uses its own torch generator and a fixed batch so that writing previews never perturbs training.
+    """
+
+    def __init__(self, config: TrainConfig, data: str | Path, out: Path, device: torch.device):
+        from evf_rl.data import EpisodicDataset
+
+        dc = config.data
+        try:
+            ds = EpisodicDataset(
+                data, split=dc.eval_split, clip_length=dc.clip_length, support_size=dc.support_size,
+                support_length=dc.support_length, with_actions=dc.support_actions, seed=config.seed,
+            )
+        except ValueError:
+            log.warning("no %r objects in %s: previews use the training split", dc.eval_split, data)
+            ds = EpisodicDataset(
+                data, split=dc.train_split, clip_length=dc.clip_length, support_size=dc.support_size,
+                support_length=dc.support_length, with_actions=dc.support_actions, seed=config.seed,
+            )
+        self.batch = ds.sample(config.log.gif_clips, rng=np.random.default_rng([config.seed, 10**6])).to(device)
+        self.seed = config.seed
+        self.dir = out / "previews"
+
+    @torch.no_grad()
+    def write(self, model: torch.nn.Module, step: int) -> Path:
+        from evf_rl.evaluation.plots import video_grid_gif
+
+        was_training = model.training
+        model.eval()
+        gen = torch.Generator(device=self.batch.device).manual_seed(self.seed)
+        td = model.imagine(self.batch.clone(), generator=gen)
+        model.train(was_training)
+        truth = self.batch["query", "pixels"][:, 1:]  # predictions are of frames 1..T-1
+        pred = td["query", "pred_pixels"].clamp(0, 1)
+        path = self.dir / f"step_{step:07d}.gif"
+        video_grid_gif({"ground truth": truth.cpu(), "prediction (prior)": pred.cpu()}, path, fps=4)
+        return path
+
+
+def train_from_checkpoint_config(run_dir: str | Path) -> TrainConfig:
+    """The :class:`TrainConfig` a run directory was trained with."""
+    return config_from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
