@@ -1,0 +1,70 @@
+"""Dataset of the pushing benchmark: shard format on disk and the episodic (support/query) dataset.
+
+:mod:`evf_rl.data.shards` is imported eagerly (it needs only numpy, so generator worker processes
+stay light); :class:`EpisodicDataset` (torch, tensordict) is imported on first access.
+
+Reference: paper §4 (Omnipush data; support sets of the same object); DESIGN.md §3, §7.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+from evf_rl.data.shards import (
+    ARRAY_DTYPES,
+    ARRAY_NAMES,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    SHARD_FILES,
+    Shard,
+    ShardError,
+    ShardInfo,
+    clean_stale_tmp,
+    list_shards,
+    open_shard,
+    read_manifest,
+    shard_dir,
+    validate_dataset,
+    write_manifest,
+    write_shard,
+)
+
+if TYPE_CHECKING:
+    from evf_rl.data.episodic import SPLITS, EpisodicDataset
+
+_LAZY = {
+    "EpisodicDataset": "evf_rl.data.episodic",
+    "SPLITS": "evf_rl.data.episodic",
+    "write_synthetic_dataset": "evf_rl.data.synthetic",
+    "generate_dataset": "evf_rl.data.generate",
+}
+
+__all__ = [
+    "ARRAY_DTYPES",
+    "ARRAY_NAMES",
+    "EpisodicDataset",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "SHARD_FILES",
+    "SPLITS",
+    "Shard",
+    "ShardError",
+    "ShardInfo",
+    "clean_stale_tmp",
+    "list_shards",
+    "open_shard",
+    "read_manifest",
+    "shard_dir",
+    "validate_dataset",
+    "write_manifest",
+    "write_shard",
+    "write_synthetic_dataset",
+    "generate_dataset",
+]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,653 @@
+"""Episodic (support / query) sampling of the pushing dataset into TensorDict batches.
+
+One batch item is a *query* clip to predict and a *support set* of M other clips of the same
+object (the "experiences" of the paper, from which the context c is inferred). Dimensions:
+B batch, M support clips, T query length, T_s support length, H = W image size, A = 4 action dim.
+
+Batch layout (DESIGN.md §3), a TensorDict of batch size ``[B]``:
+
+=================================  ==============================  =========================================
+key                                shape / dtype                   meaning
+=================================  ==============================  =========================================
+``"object_id"``                    ``[B]`` int64                   catalogue index of the object
+``"dataset_size"``                 ``[B]`` float32                 \\|D\\| of that object (see below)
+``("query", "pixels")``            ``[B, T, 3, H, W]`` uint8       the clip to predict
+``("query", "action")``            ``[B, T, 4]`` float32           ``action[t]`` moves frame t to t+1
+``("query", "object_pose")``       ``[B, T, 3]`` float32           ground-truth (x, y, yaw)
+``("query", "pusher_mask")``       ``[B, T, 1, H, W]`` bool        pixels covered by the pusher
+``("query", "start")``             ``[B]`` int64                   first frame of the clip in the shard
+``("support", "pixels")``          ``[B, M, T_s, 3, H, W]`` uint8  M other clips of the same object
+``("support", "action")``          ``[B, M, T_s, 4]`` float32      only with ``with_actions=True``
+``("support", "object_pose")``     ``[B, M, T_s, 3]`` float32      only with ``with_support_pose=True``
+``("support", "start")``           ``[B, M]`` int64                first frames of the support clips
+=================================  ==============================  =========================================
+
+The sub-TensorDicts have batch size ``[B]`` (they also hold the per-item ``"start"``).
+
+Sampling rules:
+
+- A clip is a run of consecutive frames of one object that never crosses a segment start (a frame
+  where the object was teleported / re-centred), except at the clip's own first frame.
+- Query clips are uniform over all valid start frames of the object (random time crops, as the
+  Omnipush loader does). The B queries are drawn independently (they may overlap each other).
+- Each item's support set is drawn uniformly among all sets of M pairwise non-overlapping clips
+  that share no frame with that item's query window ("without replacement", paper §3, and
+  disjoint from the query, unlike the released code, reference-code.md §1.3 / pitfall 18).
+- ``objects_per_batch=1`` (default; the paper's batches of 8 from one object) draws all B items from
+  one object; ``K > 1`` draws K distinct objects and splits B among them as evenly as possible
+  (items grouped by object).
+- ``|D|`` (``"dataset_size"``) is the number of non-overlapping clips of length T the object's data
+  holds: ``sum over segments of floor(segment_length / T)``. With T = 12 frames per push and
+  segments made of whole pushes this is the number of pushes, the "trajectories" of the set-level
+  ELBO's ``γ/|D|`` term.
+
+TorchRL's replay buffers are not used here: no sampler groups slices by object, and support sets
+must exclude the query window (notes/torchrl.md §5.5). Arrays stay memory-mapped; a batch copies
+only the sampled crops. Memory maps are opened lazily in
+each process (DataLoader workers reopen them, and they are never pickled).
+
+Reference: paper §3 (set-level objective, support sets of M ≤ 5 trajectories), §4 (Omnipush,
+batches of one object); reference-code.md §1.3, §5, pitfall 18; DESIGN.md §3.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import operator
+import os
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any, Iterator, Literal, Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.utils import NestedKey
+from torch.utils.data import IterableDataset, get_worker_info
+
+from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
+
+__all__ = ["EpisodicDataset", "SPLITS"]
+
+logger = logging.getLogger(__name__)
+
+SPLITS = ("seen", "unseen", "all")
+_REJECTION_ROUNDS = 4
+_REJECTION_TRIES = 8
+_MAX_OPEN_SHARDS = 64  # memory maps kept open per process (each holds 7 file descriptors)
+
+
+def _as_int(value: Any, name: str, *, minimum: int) -> int:
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        value = operator.index(value)
+    except TypeError:
+        raise TypeError(f"{name} must be an int, got {value!r}") from None
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return value
+
+
+def _segments(segment_start: np.ndarray) -> np.ndarray:
+    """[S, 2] (begin, end) of every segment, end exclusive."""
+    n = len(segment_start)
+    begins = np.flatnonzero(segment_start)
+    ends = np.append(begins[1:], n)
+    return np.stack([begins, ends], axis=1).astype(np.int64)
+
+
+def _capacity(lengths: np.ndarray, length: int) -> np.ndarray:
+    return np.maximum(lengths, 0) // length
+
+
+class EpisodicDataset(IterableDataset):
+    """Support/query batches of one object (or a few) from a shard directory.
+
+    Args:
+        path: the dataset directory (holding ``manifest.json`` and ``shards/``).
+        split: ``"seen"``, ``"unseen"`` or ``"all"``; each shard's ``meta.json`` ``"split"`` decides
+            (falling back to the manifest's top-level ``"split"`` when that is "seen"/"unseen" and
+            the shard records none; otherwise only ``"all"`` can read it).
+        clip_length: T, frames per query clip (>= 2).
+        support_size: M, support clips per item (0 gives empty support tensors).
+        support_length: T_s, frames per support clip (default: ``clip_length``).
+        with_actions: include ``("support", "action")``.
+        with_support_pose: include ``("support", "object_pose")``.
+        objects_per_batch: K distinct objects per batch (1: the whole batch from one object).
+        batch_size: B of the batches yielded by iteration (``sample`` takes its own).
+        seed: seed of the sampling generator (None: fresh entropy). Same seed, same batches.
+        device: device of the returned batches (default CPU).
+        verify: recompute every shard's checksums when the dataset is opened (reads all data once).
+        object_id_key, dataset_size_key, query_key, support_key: output keys.
+
+    Raises:
+        ValueError: an unknown split, a split without objects, a clip longer than some object's
+            segments allow, or a support set larger than an object can provide disjointly from
+            every possible query.
+        ShardError: a shard or the manifest is missing, truncated or corrupt (the message starts
+            with the offending file's path).
+
+    Examples:
+        >>> import tempfile, numpy as np
+        >>> from evf_rl.data import write_manifest, write_shard
+        >>> root, n, s = tempfile.mkdtemp(), 48, 16
+        >>> for oid in (0, 1):
+        ...     info = write_shard(root, oid, {
+        ...         "pixels": np.zeros((n, 3, s, s), np.uint8), "action": np.zeros((n, 4), np.float32),
+        ...         "object_pose": np.zeros((n, 3), np.float32), "pusher_pos": np.zeros((n, 2), np.float32),
+        ...         "pusher_mask": np.zeros((n, 1, s, s), bool),
+        ...         "push_index": np.repeat(np.arange(4, dtype=np.int32), 12),
+        ...         "segment_start": np.arange(n) == 0}, {"spec": {"name": f"obj{oid}"}, "split": "seen"})
+        >>> _ = write_manifest(root, {"shards": {f"{o:04d}": {"object_id": o} for o in (0, 1)}})
+        >>> ds = EpisodicDataset(root, split="seen", clip_length=4, support_size=2, seed=0)
+        >>> td = ds.sample(8)
+        >>> td["query", "pixels"].shape, td["support", "pixels"].shape
+        (torch.Size([8, 4, 3, 16, 16]), torch.Size([8, 2, 4, 3, 16, 16]))
+        >>> int(td["dataset_size"][0])  # one 48-frame segment holds 12 clips of 4 frames
+        12
+        >>> batch = next(iter(ds.dataloader(num_workers=0)))
+        >>> batch.batch_size
+        torch.Size([8])
+
+    Reference: paper §3 (support sets, 1/|D|), §4 (batches of one object).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        split: Literal["seen", "unseen", "all"] = "seen",
+        clip_length: int = 12,
+        support_size: int = 5,
+        support_length: int | None = None,
+        with_actions: bool = True,
+        with_support_pose: bool = False,
+        objects_per_batch: int = 1,
+        batch_size: int = 8,
+        seed: int | None = None,
+        device: torch.device | str | None = None,
+        verify: bool = False,
+        object_id_key: NestedKey = "object_id",
+        dataset_size_key: NestedKey = "dataset_size",
+        query_key: NestedKey = "query",
+        support_key: NestedKey = "support",
+    ) -> None:
+        super().__init__()
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        self.path = Path(path)
+        self.split = split
+        self.clip_length = _as_int(clip_length, "clip_length", minimum=2)
+        self.support_size = _as_int(support_size, "support_size", minimum=0)
+        self.support_length = (
+            self.clip_length if support_length is None else _as_int(support_length, "support_length", minimum=1)
+        )
+        self.objects_per_batch = _as_int(objects_per_batch, "objects_per_batch", minimum=1)
+        self.batch_size = _as_int(batch_size, "batch_size", minimum=1)
+        self.with_actions = bool(with_actions)
+        self.with_support_pose = bool(with_support_pose)
+        self.device = None if device is None else torch.device(device)
+        self.seed = seed
+        self.object_id_key = object_id_key
+        self.dataset_size_key = dataset_size_key
+        self.query_key = query_key
+        self.support_key = support_key
+        self._rng = np.random.default_rng(seed)
+
+        manifest = read_manifest(self.path)
+        default_split = manifest.get("split") if manifest.get("split") in ("seen", "unseen") else None
+        listed = sorted(int(k) for k in manifest.get("shards", {}))
+        self._shards: OrderedDict[int, Shard] = OrderedDict()
+        self._qstarts: dict[int, np.ndarray] = {}
+        self._pid = os.getpid()
+        self._meta: dict[int, dict] = {}
+        self._segments: dict[int, np.ndarray] = {}
+        image_sizes: dict[int, int] = {}
+        action_dims: dict[int, int] = {}
+        unsplit = []
+        for oid in listed:
+            shard = open_shard(self.path, oid)
+            obj_split = shard.meta.get("split", default_split)
+            if obj_split is None and split != "all":
+                unsplit.append(oid)
+                continue
+            if split != "all" and obj_split != split:
+                continue
+            if verify:
+                shard = open_shard(self.path, oid, verify=True)
+            self._meta[oid] = shard.meta
+            # Small per-frame index arrays are copied into RAM; pixels stay on disk.
+            self._segments[oid] = _segments(np.asarray(shard.arrays["segment_start"], dtype=bool))
+            image_sizes[oid] = shard.image_size
+            action_dims[oid] = int(shard.arrays["action"].shape[-1])
+        if unsplit:
+            raise ValueError(
+                f"{shard_dir(self.path, unsplit[0]) / 'meta.json'}: objects {unsplit} record no 'split' "
+                f"(neither meta.json nor manifest.json); use split='all' or regenerate the dataset"
+            )
+        self.object_ids: list[int] = sorted(self._segments)
+        if not self.object_ids:
+            raise ValueError(f"{self.path}: no objects in split {split!r} (manifest lists {len(listed)} shards)")
+        if len(set(image_sizes.values())) != 1:
+            raise ValueError(f"{self.path}: objects have different image sizes {image_sizes}")
+        self.image_size = next(iter(image_sizes.values()))
+        if len(set(action_dims.values())) != 1:
+            raise ValueError(f"{self.path}: objects have different action sizes {action_dims}")
+        self.action_dim: int = next(iter(action_dims.values()))
+        if self.objects_per_batch > self.num_objects:
+            raise ValueError(
+                f"objects_per_batch={self.objects_per_batch} exceeds the {self.num_objects} objects of split {split!r}"
+            )
+        self._check_lengths()
+        logger.debug("opened %r", self)
+
+    # ----------------------------------------------------------------------------------- properties
+
+    @property
+    def num_objects(self) -> int:
+        """Number of objects in the split."""
+        return len(self.object_ids)
+
+    def spec(self, object_id: int) -> dict:
+        """The object's spec, the plain dict of its ``meta.json`` (``ObjectSpec.from_dict`` builds one)."""
+        return copy.deepcopy(self._meta[self._check_object(object_id)].get("spec", {}))
+
+    def num_frames(self, object_id: int) -> int:
+        """N, the number of frames of the object's shard."""
+        return int(self._segments[self._check_object(object_id)][-1, 1])
+
+    def dataset_size(self, object_id: int, clip_length: int | None = None) -> int:
+        """|D|: the number of non-overlapping clips of ``clip_length`` (default T) the object's data holds.
+
+        ``sum over segments of floor(segment_length / clip_length)``; the number of pushes when
+        ``clip_length`` is the push length and segments hold whole pushes.
+        """
+        length = self.clip_length if clip_length is None else _as_int(clip_length, "clip_length", minimum=1)
+        seg = self._segments[self._check_object(object_id)]
+        return int(_capacity(seg[:, 1] - seg[:, 0], length).sum())
+
+    def _check_object(self, object_id: int) -> int:
+        oid = operator.index(object_id)
+        if oid not in self._segments:
+            raise KeyError(f"object {object_id} is not in split {self.split!r} of {self.path} (has {self.object_ids})")
+        return oid
+
+    # ----------------------------------------------------------------------------------- validation
+
+    def _check_lengths(self) -> None:
+        t, ts, m = self.clip_length, self.support_length, self.support_size
+        for oid in self.object_ids:
+            seg = self._segments[oid]
+            lengths = seg[:, 1] - seg[:, 0]
+            if lengths.max() < t:
+                raise ValueError(
+                    f"clip_length={t} is longer than every segment of object {oid} "
+                    f"(longest {int(lengths.max())} frames; segments {lengths.tolist()})"
+                )
+            if m == 0:
+                continue
+            if lengths.max() < ts:
+                raise ValueError(
+                    f"support_length={ts} is longer than every segment of object {oid} (longest {int(lengths.max())} frames)"
+                )
+            worst = self._min_support_capacity(seg, t, ts)
+            if worst < m:
+                raise ValueError(
+                    f"support_size={m} is more than object {oid} can provide: with a query of {t} frames placed "
+                    f"anywhere, as few as {worst} non-overlapping support clips of {ts} frames remain "
+                    f"(segments {lengths.tolist()}); lower support_size, support_length or clip_length"
+                )
+
+    @staticmethod
+    def _min_support_capacity(seg: np.ndarray, t: int, ts: int) -> int:
+        """Fewest disjoint support clips left over any valid query placement."""
+        lengths = seg[:, 1] - seg[:, 0]
+        caps = _capacity(lengths, ts)
+        total = int(caps.sum())
+        worst = None
+        for (b, e), cap in zip(seg, caps):
+            if e - b < t:
+                continue
+            q = np.arange(b, e - t + 1)
+            left = _capacity(q - b, ts) + _capacity(e - q - t, ts)
+            w = total - int(cap) + int(left.min())
+            worst = w if worst is None else min(worst, w)
+        assert worst is not None
+        return worst
+
+    # ----------------------------------------------------------------------------------- clips
+
+    def clips(self, object_id: int, clip_length: int | None = None, stride: int | None = None) -> np.ndarray:
+        """Deterministic start frames of the object's clips, segment by segment.
+
+        Args:
+            object_id: catalogue index (must be in the split).
+            clip_length: clip length (default T).
+            stride: step between starts within a segment (default ``clip_length``: non-overlapping
+                clips, the same for every method evaluated on this dataset).
+
+        Returns:
+            int64 array of start frames; each clip ``[s, s + clip_length)`` lies inside one segment.
+        """
+        length = self.clip_length if clip_length is None else _as_int(clip_length, "clip_length", minimum=1)
+        step = length if stride is None else _as_int(stride, "stride", minimum=1)
+        seg = self._segments[self._check_object(object_id)]
+        starts = [np.arange(b, e - length + 1, step) for b, e in seg if e - b >= length]
+        return np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, np.int64)
+
+    def _query_starts(self, oid: int) -> np.ndarray:
+        starts = self._qstarts.get(oid)
+        if starts is None:
+            starts = self._qstarts[oid] = self.clips(oid, self.clip_length, stride=1)
+        return starts
+
+    def support_for(
+        self,
+        object_id: int,
+        *,
+        exclude: tuple[int, int] | None = None,
+        size: int | None = None,
+        length: int | None = None,
+        generator: np.random.Generator | int | None = None,
+    ) -> np.ndarray:
+        """Draws a support set of the object disjoint from a frame window.
+
+        The draw is uniform over all sets of ``size`` pairwise non-overlapping clips of ``length``
+        frames that lie inside segments and share no frame with ``exclude``.
+
+        Args:
+            object_id: catalogue index (must be in the split).
+            exclude: ``(start, stop)`` frames (stop exclusive) no support clip may touch, typically
+                the query window; None excludes nothing.
+            size: number of clips (default M).
+            length: frames per clip (default T_s).
+            generator: a numpy Generator, an int seed, or None for the dataset's own generator.
+
+        Returns:
+            int64 array ``[size]`` of start frames, sorted.
+
+        Raises:
+            ValueError: fewer than ``size`` disjoint clips fit.
+        """
+        oid = self._check_object(object_id)
+        size = self.support_size if size is None else _as_int(size, "size", minimum=0)
+        length = self.support_length if length is None else _as_int(length, "length", minimum=1)
+        rng = self._resolve_rng(generator)
+        intervals = []
+        for b, e in self._segments[oid]:
+            if exclude is None:
+                intervals.append((int(b), int(e)))
+                continue
+            a, z = int(exclude[0]), int(exclude[1])
+            if z <= b or a >= e:
+                intervals.append((int(b), int(e)))
+                continue
+            if a > b:
+                intervals.append((int(b), a))
+            if z < e:
+                intervals.append((z, int(e)))
+        return _draw_disjoint(intervals, size, length, rng, oid)
+
+    # ----------------------------------------------------------------------------------- loading
+
+    def _shard(self, oid: int) -> Shard:
+        if self._pid != os.getpid():  # a forked worker: reopen the memory maps in this process
+            self._shards = OrderedDict()
+            self._pid = os.getpid()
+        shard = self._shards.get(oid)
+        if shard is None:
+            shard = self._shards[oid] = open_shard(self.path, oid)
+            while len(self._shards) > _MAX_OPEN_SHARDS:
+                self._shards.popitem(last=False)
+        else:
+            self._shards.move_to_end(oid)
+        return shard
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_shards"] = OrderedDict()  # never pickle memory maps (that would copy their contents)
+        return state
+
+    def load(
+        self,
+        object_ids: Sequence[int] | np.ndarray,
+        query_starts: Sequence[int] | np.ndarray,
+        support_starts: Sequence[Sequence[int]] | np.ndarray | None = None,
+        *,
+        clip_length: int | None = None,
+        support_length: int | None = None,
+    ) -> TensorDict:
+        """Builds a batch from explicit clips (e.g. ``clips()`` + ``support_for()`` for evaluation).
+
+        Args:
+            object_ids: ``[B]`` catalogue indices.
+            query_starts: ``[B]`` first frames of the query clips.
+            support_starts: ``[B, M]`` first frames of the support clips (None: M = 0).
+            clip_length: query length (default T; may exceed the training length).
+            support_length: support clip length (default T_s).
+
+        Returns:
+            The batch TensorDict of the module docstring, on ``device``.
+
+        Raises:
+            ValueError: a clip runs past the shard's end or crosses a segment start.
+        """
+        t = self.clip_length if clip_length is None else _as_int(clip_length, "clip_length", minimum=1)
+        ts = self.support_length if support_length is None else _as_int(support_length, "support_length", minimum=1)
+        oids = np.asarray(object_ids, dtype=np.int64).reshape(-1)
+        qs = np.asarray(query_starts, dtype=np.int64).reshape(-1)
+        b = len(oids)
+        if len(qs) != b:
+            raise ValueError(f"query_starts must have shape [{b}] like object_ids, got {list(np.shape(query_starts))}")
+        ss = np.zeros((b, 0), np.int64) if support_starts is None else np.asarray(support_starts, dtype=np.int64)
+        if ss.ndim != 2 or ss.shape[0] != b:
+            raise ValueError(f"support_starts must have shape [{b}, M], got {list(ss.shape)}")
+        m = ss.shape[1]
+        s = self.image_size
+
+        q_pix = np.empty((b, t, 3, s, s), np.uint8)
+        q_act = np.empty((b, t, 4), np.float32)
+        q_pose = np.empty((b, t, 3), np.float32)
+        q_mask = np.empty((b, t, 1, s, s), np.bool_)
+        s_pix = np.empty((b, m, ts, 3, s, s), np.uint8)
+        s_act = np.empty((b, m, ts, 4), np.float32) if self.with_actions else None
+        s_pose = np.empty((b, m, ts, 3), np.float32) if self.with_support_pose else None
+        sizes = np.empty(b, np.float32)
+        for i in range(b):
+            oid = self._check_object(int(oids[i]))
+            arrays = self._shard(oid).arrays
+            sl = self._clip_slice(oid, int(qs[i]), t)
+            q_pix[i] = arrays["pixels"][sl]
+            q_act[i] = arrays["action"][sl]
+            q_pose[i] = arrays["object_pose"][sl]
+            q_mask[i] = arrays["pusher_mask"][sl]
+            sizes[i] = self.dataset_size(oid)
+            for j in range(m):
+                sl = self._clip_slice(oid, int(ss[i, j]), ts)
+                s_pix[i, j] = arrays["pixels"][sl]
+                if s_act is not None:
+                    s_act[i, j] = arrays["action"][sl]
+                if s_pose is not None:
+                    s_pose[i, j] = arrays["object_pose"][sl]
+
+        query = TensorDict(
+            {
+                "pixels": torch.from_numpy(q_pix),
+                "action": torch.from_numpy(q_act),
+                "object_pose": torch.from_numpy(q_pose),
+                "pusher_mask": torch.from_numpy(q_mask),
+                "start": torch.from_numpy(qs.copy()),
+            },
+            batch_size=[b],
+        )
+        support = TensorDict(
+            {"pixels": torch.from_numpy(s_pix), "start": torch.from_numpy(ss.copy())}, batch_size=[b]
+        )
+        if s_act is not None:
+            support["action"] = torch.from_numpy(s_act)
+        if s_pose is not None:
+            support["object_pose"] = torch.from_numpy(s_pose)
+        td = TensorDict(batch_size=[b])
+        td.set(self.object_id_key, torch.from_numpy(oids.copy()))
+        td.set(self.dataset_size_key, torch.from_numpy(sizes))
+        td.set(self.query_key, query)
+        td.set(self.support_key, support)
+        if self.device is not None:
+            td = td.to(self.device)
+        return td
+
+    def _clip_slice(self, oid: int, start: int, length: int) -> slice:
+        seg = self._segments[oid]
+        k = int(np.searchsorted(seg[:, 0], start, side="right")) - 1
+        if start < 0 or k < 0 or start + length > seg[k, 1]:
+            raise ValueError(
+                f"clip [{start}, {start + length}) of object {oid} runs past its shard (N={int(seg[-1, 1])}) "
+                f"or crosses a segment start (segment [{int(seg[max(k, 0), 0])}, {int(seg[max(k, 0), 1])}))"
+            )
+        return slice(start, start + length)
+
+    # ----------------------------------------------------------------------------------- sampling
+
+    def _resolve_rng(self, generator: np.random.Generator | int | None) -> np.random.Generator:
+        if generator is None:
+            return self._rng
+        if isinstance(generator, np.random.Generator):
+            return generator
+        return np.random.default_rng(_as_int(generator, "generator", minimum=0))
+
+    def sample(self, batch_size: int | None = None, *, generator: np.random.Generator | int | None = None) -> TensorDict:
+        """Draws one batch: K objects, random query crops, disjoint support sets.
+
+        Args:
+            batch_size: B (default: the constructor's ``batch_size``); at least ``objects_per_batch``.
+            generator: a numpy Generator, an int seed, or None for the dataset's own (seeded) generator.
+
+        Returns:
+            The batch TensorDict of the module docstring, batch size ``[B]``.
+        """
+        b = self.batch_size if batch_size is None else _as_int(batch_size, "batch_size", minimum=1)
+        k = self.objects_per_batch
+        if b < k:
+            raise ValueError(f"batch_size={b} is smaller than objects_per_batch={k}")
+        rng = self._resolve_rng(generator)
+        chosen = rng.choice(np.asarray(self.object_ids), size=k, replace=False)
+        counts = [len(c) for c in np.array_split(np.arange(b), k)]
+        oids = np.repeat(chosen, counts)
+        qs = np.empty(b, np.int64)
+        ss = np.empty((b, self.support_size), np.int64)
+        for i, oid in enumerate(oids):
+            starts = self._query_starts(int(oid))
+            qs[i] = starts[rng.integers(len(starts))]
+            ss[i] = self.support_for(
+                int(oid), exclude=(int(qs[i]), int(qs[i]) + self.clip_length), generator=rng
+            )
+        return self.load(oids, qs, ss)
+
+    def __iter__(self) -> Iterator[TensorDict]:
+        """Yields ``sample(batch_size)`` forever.
+
+        In a DataLoader worker the generator is re-seeded per worker (from ``seed`` and the worker
+        id, or from torch's per-worker seed when ``seed`` is None), so workers draw different batches
+        and a seeded loader is reproducible. Use :meth:`dataloader` (or ``DataLoader(ds, batch_size=None,
+        collate_fn=lambda b: b, num_workers=n)``).
+        """
+        info = get_worker_info()
+        if info is not None:
+            if self.seed is None:
+                self._rng = np.random.default_rng(info.seed)
+            else:
+                self._rng = np.random.default_rng([int(self.seed), int(info.id)])
+        while True:
+            yield self.sample(self.batch_size)
+
+    def dataloader(self, *, num_workers: int = 0, **kwargs: Any) -> torch.utils.data.DataLoader:
+        """A torch DataLoader that yields this dataset's batches (``batch_size`` each), from workers.
+
+        TensorDict batches need ``batch_size=None`` (the dataset batches itself) and a pass-through
+        ``collate_fn`` (torch's default would take a TensorDict for a dict); both are set here.
+
+        Args:
+            num_workers: worker processes (0: sample in the calling process).
+            **kwargs: other ``DataLoader`` arguments (``prefetch_factor``, ``persistent_workers``, ...).
+
+        Returns:
+            ``DataLoader(self, batch_size=None, collate_fn=identity, num_workers=num_workers, **kwargs)``.
+        """
+        return torch.utils.data.DataLoader(
+            self, batch_size=None, collate_fn=_identity, num_workers=num_workers, **kwargs
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(path={str(self.path)!r}, split={self.split!r}, num_objects={self.num_objects}, "
+            f"clip_length={self.clip_length}, support_size={self.support_size}, support_length={self.support_length}, "
+            f"image_size={self.image_size}, objects_per_batch={self.objects_per_batch})"
+        )
+
+
+def _identity(batch: TensorDict) -> TensorDict:
+    return batch
+
+
+def _draw_disjoint(
+    intervals: list[tuple[int, int]], size: int, length: int, rng: np.random.Generator, oid: int
+) -> np.ndarray:
+    """Uniform draw of ``size`` pairwise non-overlapping clips of ``length`` inside free intervals.
+
+    Rejection first; if that keeps failing, ways(l, k) = C(l - k*length + k, k) placements of k clips in an interval of l frames; a DP over
+    intervals counts placements of m clips in the remaining intervals, which gives each interval's
+    share exactly, then k clips inside an interval are a uniform k-subset in "stars and bars" form.
+    """
+    if size == 0:
+        return np.zeros(0, np.int64)
+    # Fast path: i.i.d. uniform starts conditioned on pairwise disjointness are uniform over sets
+    # (every set of `size` disjoint clips has the same probability size!/V^size), so rejection is
+    # exact; it almost always succeeds when the object has room to spare.
+    begins = np.array([b for b, _ in intervals], np.int64)
+    counts = np.array([max(e - b - length + 1, 0) for b, e in intervals], np.int64)
+    num_valid = int(counts.sum())
+    if num_valid >= size:
+        offsets = np.cumsum(counts) - counts
+        for _ in range(_REJECTION_ROUNDS):
+            u = rng.integers(num_valid, size=(_REJECTION_TRIES, size))
+            k = np.searchsorted(offsets, u, side="right") - 1
+            cand = np.sort(begins[k] + (u - offsets[k]), axis=1)
+            ok = (np.diff(cand, axis=1) >= length).all(axis=1)
+            if ok.any():
+                return cand[int(np.argmax(ok))]
+    # Exact path (tight capacity): count placements per interval and sample the allocation.
+    lens = [max(e - b, 0) for b, e in intervals]
+    n = len(intervals)
+
+    def ways(l: int, k: int) -> int:
+        slack = l - k * length
+        return math.comb(slack + k, k) if slack >= 0 else 0
+
+    # total[i][m]: placements of m clips in intervals i..n-1
+    total = [[0] * (size + 1) for _ in range(n + 1)]
+    total[n][0] = 1
+    for i in range(n - 1, -1, -1):
+        for m in range(size + 1):
+            total[i][m] = sum(ways(lens[i], k) * total[i + 1][m - k] for k in range(m + 1))
+    if total[0][size] == 0:
+        cap = sum(l // length for l in lens)
+        raise ValueError(
+            f"object {oid}: only {cap} non-overlapping clips of {length} frames fit outside the excluded window, "
+            f"{size} requested"
+        )
+    starts: list[int] = []
+    m = size
+    for i, (b, _) in enumerate(intervals):
+        if m == 0:
+            break
+        weights = np.array([float(ways(lens[i], k) * total[i + 1][m - k]) for k in range(m + 1)])
+        k = int(rng.choice(m + 1, p=weights / weights.sum()))
+        if k:
+            slack = lens[i] - k * length
+            y = np.sort(rng.choice(slack + k, size=k, replace=False))
+            starts.extend((b + y + np.arange(k) * (length - 1)).tolist())
+        m -= k
+    return np.sort(np.asarray(starts, np.int64))

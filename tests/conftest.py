@@ -1,0 +1,20 @@
+"""Shared fixtures: a small MuJoCo-free dataset (sliding squares with a hidden gain)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("RL_WARNINGS", "0")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """6 objects (4 seen, 2 unseen) x 4 pushes of 32x32 frames."""
+    from evf_rl.data.synthetic import write_synthetic_dataset
+
+    return write_synthetic_dataset(tmp_path_factory.mktemp("tiny-data"), objects=6, unseen=2,
+                                   pushes_per_object=4, image_size=32, seed=0)

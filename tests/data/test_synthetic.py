@@ -1,0 +1,43 @@
+"""The synthetic sliding-squares dataset: valid shards, look-alike pairs, hidden gain drives motion."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evf_rl.data import EpisodicDataset, open_shard, validate_dataset
+from evf_rl.data.synthetic import write_synthetic_dataset
+
+
+def test_synthetic_dataset_is_valid_and_splits(tmp_path):
+    root = write_synthetic_dataset(tmp_path, objects=4, unseen=1, pushes_per_object=3, image_size=16)
+    assert validate_dataset(root, verify=True) == []
+    seen = EpisodicDataset(root, split="seen", clip_length=4, support_size=2, support_length=4)
+    unseen = EpisodicDataset(root, split="unseen", clip_length=4, support_size=2, support_length=4)
+    assert seen.object_ids == [0, 1, 2] and unseen.object_ids == [3]
+    batch = seen.sample(2, generator=0)
+    assert batch["query", "pixels"].shape == (2, 4, 3, 16, 16)
+    assert seen.action_dim == 4
+
+
+def test_look_alike_pairs_differ_only_in_hidden_gain(tmp_path):
+    root = write_synthetic_dataset(tmp_path, objects=2, unseen=0, pushes_per_object=2, image_size=32)
+    a, b = open_shard(root, 0), open_shard(root, 1)
+    assert a.spec["rgba"] == b.spec["rgba"] and a.spec["params"] == b.spec["params"]
+    assert a.spec["gain"] != b.spec["gain"]
+    # object displacement during the first push is proportional to the gain
+    for shard in (a, b):
+        pose = np.asarray(shard.arrays["object_pose"])
+        pusher = np.asarray(shard.arrays["pusher_pos"])
+        moved = np.linalg.norm(pose[11, :2] - pose[0, :2])
+        pushed = np.linalg.norm(pusher[11] - pusher[0])
+        assert np.isclose(moved / pushed, shard.spec["gain"], rtol=1e-3)
+
+
+def test_actions_follow_the_contract(tmp_path):
+    root = write_synthetic_dataset(tmp_path, objects=2, unseen=0, pushes_per_object=2, image_size=32)
+    s = open_shard(root, 0)
+    act, pusher = np.asarray(s.arrays["action"]), np.asarray(s.arrays["pusher_pos"])
+    np.testing.assert_allclose(act[:-1, :2], pusher[1:] / 0.15, atol=1e-6)
+    assert np.allclose(np.linalg.norm(act[:10, 2:], axis=1), 1.0)  # pushing: unit velocity
+    assert np.allclose(act[11, 2:], 0.0)  # teleport to the next push start
+    assert s.arrays["pusher_mask"][0].any()
