@@ -1,0 +1,66 @@
+"""Evaluation: frame metrics (PSNR, SSIM, LPIPS), best-of-N, retrieval, plots and videos.
+
+Names are imported lazily (PEP 562) so that ``import evf_rl.evaluation`` stays cheap: matplotlib,
+scikit-learn and the LPIPS weights are only touched when the corresponding function is used.
+
+- :mod:`~evf_rl.evaluation.metrics`: :func:`psnr`, :func:`ssim` (SAVP/SVG conventions).
+- :mod:`~evf_rl.evaluation.lpips`: :class:`LPIPS` (AlexNet, v0.1, plain torch), :func:`lpips_distance`.
+- :mod:`~evf_rl.evaluation.video`: :func:`best_of_n` (SAVP best-of-N protocol), :func:`summarize`.
+- :mod:`~evf_rl.evaluation.retrieval`: :func:`retrieval_scores`.
+- :mod:`~evf_rl.evaluation.plots`: per-step curves, GIF grids, contact sheets, t-SNE, learning curves.
+
+Reference: paper §4 (evaluation protocol).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS: dict[str, str] = {
+    # metrics
+    "DEFAULT_PSNR_MAX_DB": "metrics",
+    "psnr": "metrics",
+    "ssim": "metrics",
+    "to_float_image": "metrics",
+    # lpips
+    "LPIPS": "lpips",
+    "LPIPS_ENV_VAR": "lpips",
+    "LPIPS_INSTALL_HINT": "lpips",
+    "RestrictedUnpickler": "lpips",
+    "load_lpips": "lpips",
+    "lpips_distance": "lpips",
+    "read_numpy_pickle": "lpips",
+    "resolve_lpips_weights": "lpips",
+    # video (best-of-N)
+    "METRIC_MODES": "video",
+    "BestOfNResult": "video",
+    "Summary": "video",
+    "best_of_n": "video",
+    "summarize": "video",
+    # retrieval
+    "retrieval_scores": "retrieval",
+    # prediction (the `evf-rl evaluate` protocol)
+    "evaluate_prediction": "prediction",
+    "select_clips": "prediction",
+    # plots
+    "contact_sheet_png": "plots",
+    "learning_curves": "plots",
+    "per_step_curves": "plots",
+    "tsne_plot": "plots",
+    "video_grid_gif": "plots",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
