@@ -26,7 +26,12 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
 def _cmd_generate(args: argparse.Namespace) -> int:
     from evf_rl.data.generate import main as generate_main
 
-    return generate_main(args) or 0
+    manifest = generate_main(args)
+    shards = manifest["shards"].values()
+    frames = sum(e["num_frames"] for e in shards)
+    size = sum(e["bytes"] for e in shards)
+    print(f"{args.out}: {len(manifest['shards'])} objects, {frames} frames, {size / 1e6:.1f} MB")
+    return 0
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -41,6 +46,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--logger", choices=("csv", "tensorboard"), default=None, help="TorchRL logger backend")
+    p.add_argument("--meta", choices=("none", "maml", "fomaml"), default="none",
+                   help="meta-train with MAML (second order) or first-order MAML: the SAVP-MAML baseline")
+    p.add_argument("--inner-steps", type=int, default=None, help="MAML inner adaptation steps")
+    p.add_argument("--inner-lr", type=float, default=None, help="MAML inner learning rate")
+    p.add_argument("--init-from", type=Path, default=None,
+                   help="start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP)")
     p.set_defaults(func=_cmd_train)
 
 
@@ -57,8 +68,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
         cfg.threads = args.threads
     if args.logger is not None:
         cfg.log.logger = args.logger
+    cfg.meta.algorithm = args.meta
+    if args.inner_steps is not None:
+        cfg.meta.inner_steps = args.inner_steps
+    if args.inner_lr is not None:
+        cfg.meta.inner_lr = args.inner_lr
     try:
-        result = train(cfg, data=args.data, out=args.out, resume=args.resume, steps=args.steps)
+        result = train(cfg, data=args.data, out=args.out, resume=args.resume, steps=args.steps,
+                       init_from=args.init_from)
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 3
@@ -74,16 +91,19 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="video-prediction evaluation of trained runs and baselines")
-    from evf_rl.evaluation.runner import add_arguments
+    from evf_rl.evaluation.prediction import add_arguments
 
     add_arguments(p)
     p.set_defaults(func=_cmd_evaluate)
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from evf_rl.evaluation.runner import main as evaluate_main
+    from evf_rl.evaluation.prediction import main as evaluate_main
 
-    return evaluate_main(args) or 0
+    results = evaluate_main(args)
+    print((Path(args.out) / "results.md").read_text())
+    print(f"wrote {args.out} in {results['wall_time_s']:.1f}s")
+    return 0
 
 
 def _add_plan(sub: argparse._SubParsersAction) -> None:

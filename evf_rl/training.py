@@ -24,6 +24,7 @@ Reference: paper §Stochastic Lower Bound (the objective), notes/reference-code.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -290,6 +291,7 @@ def train(
     progress: bool | None = None,
     make_model: Callable[..., torch.nn.Module] | None = None,
     make_update: Callable[..., Callable[[TensorDictBase, int], TensorDictBase]] | None = None,
+    init_from: str | Path | None = None,
 ) -> TrainResult:
     """Train an EVF or SAVP world model with the set-level ELBO.
 
@@ -303,6 +305,9 @@ def train(
         make_model: factory replacing :func:`evf_rl.modules.make_world_model` (tests inject fakes).
         make_update: ``make_update(loss_fn, optimizer, grad_clip=...)`` building the per-step update
             (default :class:`ELBOUpdate`; :class:`evf_rl.adaptation.MAMLUpdate` meta-trains).
+            When None and ``config.meta.algorithm`` is ``"maml"``/``"fomaml"``, MAML is used.
+        init_from: a run directory or checkpoint whose model weights initialise this run (same
+            architecture); ignored when resuming.
 
     Returns:
         A :class:`TrainResult`.
@@ -332,13 +337,24 @@ def train(
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     dc = config.data
+    meta = config.meta.algorithm
+    if meta not in ("none", "maml", "fomaml"):
+        raise ValueError(f"unknown meta algorithm {meta!r}; choose 'none', 'maml' or 'fomaml'")
+    if meta != "none" and make_update is None:
+        from evf_rl.adaptation import MAMLUpdate
+
+        make_update = functools.partial(
+            MAMLUpdate, inner_steps=config.meta.inner_steps, inner_lr=config.meta.inner_lr,
+            first_order=(meta == "fomaml"),
+        )
     dataset = EpisodicDataset(
         data,
         split=dc.train_split,
         clip_length=dc.clip_length,
         support_size=dc.support_size,
         support_length=dc.support_length,
-        with_actions=dc.support_actions,
+        # MAML adapts on the support clips as training clips, so it needs their actions
+        with_actions=dc.support_actions or meta != "none",
         objects_per_batch=dc.objects_per_batch,
         seed=config.seed,
     )
@@ -373,6 +389,14 @@ def train(
         start_step, elapsed_before = state["step"], state["elapsed_s"]
         _truncate_csv_logs(out / "logs", start_step)
         log.info("resumed %s at step %d", ckpt_path, start_step)
+    elif init_from is not None:
+        source = load_checkpoint(init_from, map_location=device)
+        if source["model_hparams"] != dict(model.hparams):
+            raise ValueError(
+                f"{init_from}: its model {source['model_hparams']} differs from the config's {dict(model.hparams)}"
+            )
+        model.load_state_dict(source["model"])
+        log.info("initialised from %s (step %d)", init_from, source["step"])
     _atomic_write_text(json.dumps(config.to_dict(), indent=2), out / "config.json")
 
     logger = _make_logger(config.log.logger, out)
@@ -390,7 +414,7 @@ def train(
                dynamic_ncols=True)
     step = start_step
     for step in bar:
-        batch = dataset.sample(dc.batch_size, rng=_batch_rng(config.seed, step)).to(device)
+        batch = dataset.sample(dc.batch_size, generator=_batch_rng(config.seed, step)).to(device)
         try:
             loss_td = update(batch, step)
         except NonFiniteLossError as err:
@@ -435,6 +459,8 @@ def train(
         "model": config.model.kind,
         "preset": config.preset,
         "parameters": sum(p.numel() for p in model.parameters()),
+        "meta": config.meta.algorithm,
+        "init_from": str(init_from) if init_from is not None else None,
     }
     _atomic_write_text(json.dumps(summary, indent=2), out / "summary.json")
     return result
@@ -461,7 +487,7 @@ class _Preview:
                 data, split=dc.train_split, clip_length=dc.clip_length, support_size=dc.support_size,
                 support_length=dc.support_length, with_actions=dc.support_actions, seed=config.seed,
             )
-        self.batch = ds.sample(config.log.gif_clips, rng=np.random.default_rng([config.seed, 10**6])).to(device)
+        self.batch = ds.sample(config.log.gif_clips, generator=np.random.default_rng([config.seed, 10**6])).to(device)
         self.seed = config.seed
         self.dir = out / "previews"
 

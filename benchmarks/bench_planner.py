@@ -1,0 +1,188 @@
+"""Time per replan and peak memory: VisualCEMPlanner against TorchRL's stock CEMPlanner.
+
+Both planners drive the same :class:`~evf_rl.envs.video_model_env.VideoModelEnv` (same world
+model, start state, candidates, horizon and iterations; the stock planner wrapped in
+``torch.no_grad()`` so that it does not build graphs). Peak memory: each planner in a fresh
+subprocess (``--rounds`` times), two replans, peak RSS (``ru_maxrss``) minus the RSS just before the
+first replan (on CUDA: ``torch.cuda.max_memory_allocated`` minus the memory allocated before).
+Time: one subprocess alternates the two planners (one warm-up replan each, then ``--repeats``
+timed ones), so both see the same interference, and compares the median process CPU time per
+replan (one thread; on CUDA, synchronised wall time). The last line printed is
+``time_ratio=<visual/stock> memory_ratio=<visual/stock>``.
+
+Examples (a shared 2-core CPU: use one thread and a small model)::
+
+    python benchmarks/bench_planner.py                       # EVF model, 32 px, ngf 4, 200 candidates
+    python benchmarks/bench_planner.py --model toy --image-size 64
+    python benchmarks/bench_planner.py --device cuda --image-size 64 --ngf 8 --action-mode push
+
+Reference: EVF §Real World Pushing (200 candidates, 10 elites); STYLE.md §Conventions 11.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+os.environ.setdefault("RL_WARNINGS", "0")
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _build(args):
+    import torch
+    from tensordict import TensorDict
+
+    from evf_rl.envs.toy import ToyVideoWorldModel
+    from evf_rl.envs.video_model_env import VideoModelEnv
+
+    torch.manual_seed(0)
+    S = args.image_size
+    if args.model == "toy":
+        wm = ToyVideoWorldModel(image_size=S, context_dim=5, z_dim=8, hidden=16)
+    else:
+        from evf_rl.modules.world_model import make_world_model
+
+        wm = make_world_model(args.model, action_dim=4, image_size=S, ngf=args.ngf)
+    wm = wm.to(args.device).eval()
+    env = VideoModelEnv(wm, action_mode=args.action_mode, device=args.device)
+    g = torch.Generator().manual_seed(0)
+    raw = TensorDict(
+        {
+            "context_pixels": torch.rand(2, 3, S, S, generator=g),
+            "context_action": torch.rand(2, 4, generator=g) * 2 - 1,
+            "goal_pixels": torch.rand(3, S, S, generator=g),
+        }
+    )
+    if wm.context_dim > 0:
+        raw["context"] = torch.randn(wm.context_dim, generator=g)
+    td = env.reset(raw.to(args.device))
+    return env, td
+
+
+def _planners(args, env) -> dict:
+    from torchrl.modules.planners import CEMPlanner
+
+    from evf_rl.modules.planners import VisualCEMPlanner
+
+    common = dict(
+        planning_horizon=args.horizon, optim_steps=args.iters, num_candidates=args.candidates, top_k=args.top_k
+    )
+    return {
+        "visual": VisualCEMPlanner(env, **common, seed=0, candidate_batch=args.candidate_batch),
+        "stock": CEMPlanner(env, **common),
+    }
+
+
+def _replan(planner, td, cuda: bool) -> tuple[float, float]:
+    """One replan; returns (wall seconds, process CPU seconds)."""
+    import torch
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    with torch.no_grad():  # VisualCEMPlanner has it built in; the stock planner would build graphs
+        planner(td.clone())
+    if cuda:
+        torch.cuda.synchronize()
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def worker(args) -> dict:
+    """``--worker visual|stock``: peak memory of one planner; ``--worker time``: both, interleaved."""
+    import torch
+
+    torch.set_num_threads(args.threads)
+    cuda = args.device.startswith("cuda")
+    env, td = _build(args)
+    planners = _planners(args, env)
+    if args.worker == "time":
+        # interleaved in one process: both planners see the same interference; CPU time (one thread)
+        # is far less sensitive to other processes than wall time
+        out = {name: {"wall_ms": [], "cpu_ms": []} for name in planners}
+        for i in range(args.repeats + 1):
+            for name, planner in planners.items():
+                wall, cpu = _replan(planner, td, cuda)
+                if i > 0:  # round 0 is the warm-up
+                    out[name]["wall_ms"].append(1000 * wall)
+                    out[name]["cpu_ms"].append(1000 * cpu)
+        return out
+    planner = planners[args.worker]
+    del planners
+    if cuda:
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+        base = torch.cuda.memory_allocated()
+    else:
+        base = _rss_bytes()
+    for _ in range(2):  # the second call warm-starts (VisualCEMPlanner)
+        _replan(planner, td, cuda)
+    if cuda:
+        peak = torch.cuda.max_memory_allocated() - base
+    else:
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base
+    return {"peak_mb": max(peak, 0) / 2**20}
+
+
+def _run(args_list: list[str]) -> dict:
+    out = subprocess.run([sys.executable, os.path.abspath(__file__), *args_list], check=True, capture_output=True,
+                         text=True)  # fmt: skip
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", choices=["evf", "savp", "toy"], default="evf", help="world model (toy: ToyVideoWorldModel)")
+    p.add_argument("--image-size", type=int, default=32, help="frame size S")
+    p.add_argument("--ngf", type=int, default=4, help="base width of the EVF/SAVP predictor")
+    p.add_argument("--action-mode", choices=["frame", "push"], default="frame", help="VideoModelEnv action mode")
+    p.add_argument("--candidates", type=int, default=200, help="CEM candidates per iteration (paper: 200)")
+    p.add_argument("--top-k", type=int, default=10, help="CEM elites (paper: 10)")
+    p.add_argument("--candidate-batch", type=int, default=None, help="VisualCEMPlanner chunk size (default: all)")
+    p.add_argument("--horizon", type=int, default=5, help="planning horizon in env steps")
+    p.add_argument("--iters", type=int, default=2, help="CEM iterations per replan")
+    p.add_argument("--repeats", type=int, default=3, help="timed replans per planner (after one warm-up each)")
+    p.add_argument("--rounds", type=int, default=1, help="fresh-subprocess memory measurements per planner")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads in each subprocess")
+    p.add_argument("--device", default="cpu", help="torch device")
+    p.add_argument("--worker", choices=["visual", "stock", "time"], default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.worker is not None:
+        print(json.dumps(worker(args)))
+        return
+    forwarded = list(argv if argv is not None else sys.argv[1:])
+    peaks: dict[str, list[float]] = {"visual": [], "stock": []}
+    for _ in range(args.rounds):
+        for which in ("visual", "stock"):
+            peaks[which].append(_run([*forwarded, "--worker", which])["peak_mb"])
+            print(f"{which:>6}: peak {peaks[which][-1]:8.1f} MB (fresh process)", flush=True)
+    times = _run([*forwarded, "--worker", "time"])
+    cuda = args.device.startswith("cuda")
+    metric = "wall_ms" if cuda else "cpu_ms"  # one-thread CPU time on CPU; synchronised wall time on CUDA
+    for which in ("visual", "stock"):
+        wall = ", ".join(f"{t:.0f}" for t in times[which]["wall_ms"])
+        cpu = ", ".join(f"{t:.0f}" for t in times[which]["cpu_ms"])
+        print(f"{which:>6}: wall ms/replan [{wall}]  cpu ms/replan [{cpu}]", flush=True)
+    ms = {k: statistics.median(times[k][metric]) for k in times}
+    mb = {k: statistics.median(v) for k, v in peaks.items()}
+    print(
+        f"config: model={args.model} S={args.image_size} ngf={args.ngf} mode={args.action_mode} "
+        f"N={args.candidates} K={args.top_k} T={args.horizon} iters={args.iters} device={args.device} "
+        f"threads={args.threads} candidate_batch={args.candidate_batch}"
+    )
+    print(
+        f"visual: {ms['visual']:.1f} ms/replan ({metric}, median), {mb['visual']:.1f} MB peak; "
+        f"stock: {ms['stock']:.1f} ms/replan, {mb['stock']:.1f} MB peak"
+    )
+    print(f"time_ratio={ms['visual'] / ms['stock']:.3f} memory_ratio={mb['visual'] / mb['stock']:.3f}")
+
+
+if __name__ == "__main__":
+    main()

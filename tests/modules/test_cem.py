@@ -1,0 +1,166 @@
+"""Behaviour of the CEM/iCEM planner on a toy env with a known quadratic optimum."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.modules.planners import CEMPlanner
+
+from evf_rl.envs.toy import QuadraticToyEnv
+from evf_rl.modules.planners import VisualCEMPlanner, cem_optimize, colored_noise
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # the test machines are shared: intra-op threads only add contention for these tiny sizes
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+TARGET = [0.5, -0.25]
+
+
+def _planner(env, **kw):
+    args = {"planning_horizon": 3, "optim_steps": 8, "num_candidates": 200, "top_k": 10, "min_std": 0.01, "seed": 0}
+    args.update(kw)
+    return VisualCEMPlanner(env, **args)
+
+
+def test_finds_quadratic_optimum():
+    env = QuadraticToyEnv(target=TARGET)
+    planner = _planner(env)
+    td = planner(env.reset())
+    # optimum: reach the target with the first action, then stay (zero actions)
+    torch.testing.assert_close(td["action"], torch.tensor(TARGET), atol=0.03, rtol=0)
+    assert planner.last_plan.shape == (3, 2)
+    assert planner.last_plan[1:].abs().max() < 0.1
+    assert planner.last_return.item() > -0.01
+    assert planner.last_best_return.item() >= planner.last_return.item() - 1e-6
+
+
+def test_icem_finds_quadratic_optimum():
+    env = QuadraticToyEnv(target=TARGET)
+    planner = _planner(env, noise_beta=2.0, keep_elites_frac=0.3, momentum=0.1)
+    td = planner(env.reset())
+    torch.testing.assert_close(td["action"], torch.tensor(TARGET), atol=0.05, rtol=0)
+
+
+def test_batched_start_states():
+    env = QuadraticToyEnv(target=TARGET)
+    planner = _planner(env)
+    start = TensorDict({"state": torch.tensor([[0.0, 0.0], [0.3, 0.25]])}, batch_size=[2])
+    td = planner(start)
+    expected = torch.tensor(TARGET) - start["state"]
+    torch.testing.assert_close(td["action"], expected, atol=0.03, rtol=0)
+
+
+def test_actions_stay_in_bounds(monkeypatch):
+    env = QuadraticToyEnv(target=[3.0, -0.2])  # out of reach along x
+    seen = []
+    step = env._step
+
+    def recording_step(td):
+        seen.append(td["action"].clone())
+        return step(td)
+
+    monkeypatch.setattr(env, "_step", recording_step)
+    planner = _planner(env, init_std=3.0, max_std=3.0)  # wide sampling: clamping must do the work
+    td = planner(env.reset())
+    actions = torch.stack(seen)
+    assert actions.shape[1:] == (200, 2) and len(seen) == 3 * 8
+    assert actions.min() >= -1.0 and actions.max() <= 1.0
+    assert (actions.abs() == 1.0).any()  # clamping happened
+    torch.testing.assert_close(td["action"], torch.tensor([1.0, -0.2]), atol=0.03, rtol=0)
+
+
+def test_warm_start_shifts_plan():
+    env = QuadraticToyEnv(target=TARGET)
+    planner = _planner(env, planning_horizon=4, init_std=1.0)
+    td = env.reset()
+    planner(td)
+    first = planner.last_plan.clone()
+    # with (almost) no exploration the next plan is the initial mean: the shifted previous plan
+    planner.init_std = planner.min_std = planner.max_std = 1e-6
+    planner(td)
+    torch.testing.assert_close(planner.last_plan[:-1], first[1:], atol=1e-4, rtol=0)
+    torch.testing.assert_close(planner.last_plan[-1], torch.zeros(2), atol=1e-4, rtol=0)
+    # reset_plan() forgets it; so does a change of batch shape
+    planner.reset_plan()
+    planner(td)
+    torch.testing.assert_close(planner.last_plan, torch.zeros(4, 2), atol=1e-4, rtol=0)
+    planner.init_std, planner.min_std, planner.max_std = 1.0, 0.01, 1.0
+    planner(td)
+    planner.init_std = planner.min_std = planner.max_std = 1e-6
+    planner(td.expand(3).clone())
+    torch.testing.assert_close(planner.last_plan, torch.zeros(3, 4, 2), atol=1e-4, rtol=0)
+
+
+def test_same_seed_same_plan():
+    env = QuadraticToyEnv(target=TARGET)
+    kw = {"optim_steps": 2, "noise_beta": 1.0}
+    a = _planner(env, seed=7, **kw)(env.reset())["action"]
+    b = _planner(env, seed=7, **kw)(env.reset())["action"]
+    c = _planner(env, seed=8, **kw)(env.reset())["action"]
+    torch.testing.assert_close(a, b, atol=0, rtol=0)
+    assert not torch.equal(a, c)
+    planner = _planner(env, seed=7, **kw)
+    planner(env.reset())
+    planner.set_seed(7)
+    planner.reset_plan()
+    torch.testing.assert_close(planner(env.reset())["action"], a, atol=0, rtol=0)
+
+
+def test_candidate_batch_gives_the_same_plan():
+    env = QuadraticToyEnv(target=TARGET)
+    whole = _planner(env, optim_steps=3)(env.reset())["action"]
+    chunked = _planner(env, optim_steps=3, candidate_batch=64)(env.reset())["action"]  # 200 = 3 * 64 + 8
+    torch.testing.assert_close(chunked, whole)
+
+
+def test_top_k_below_two_raises():
+    env = QuadraticToyEnv(target=TARGET)
+    with pytest.raises(ValueError, match="top_k >= 2"):
+        VisualCEMPlanner(env, 3, 2, 20, 1)
+    with pytest.raises(ValueError, match="top_k >= 2"):
+        cem_optimize(lambda a: a.sum((-2, -1)), torch.zeros(2, 1), torch.ones(2, 1), num_candidates=5, top_k=1,
+                     iterations=1)  # fmt: skip
+
+
+def test_action_key_remap():
+    env = QuadraticToyEnv(target=TARGET, action_key="push")
+    planner = _planner(env, action_key="push")
+    td = planner(env.reset())
+    assert "action" not in td.keys()
+    torch.testing.assert_close(td["push"], torch.tensor(TARGET), atol=0.03, rtol=0)
+    with pytest.raises(KeyError, match="action"):
+        VisualCEMPlanner(env, 3, 2, 20, 2)  # default "action" is not this env's key
+
+
+def test_drop_in_for_torchrl_cem_and_no_grad():
+    env = QuadraticToyEnv(target=TARGET)
+    planner = VisualCEMPlanner(env, 3, 4, 50, 5)  # TorchRL CEMPlanner's positional arguments
+    assert isinstance(planner, CEMPlanner)
+    assert (planner.num_candidates, planner.top_k) == (50, 5)
+    assert VisualCEMPlanner(env, 3, 4).num_candidates == 200 and VisualCEMPlanner(env, 3, 4).top_k == 10
+    # the reward depends on a tensor that requires grad: planning must not build a graph through it
+    env.world_model.module.target.requires_grad_(True)
+    td = planner(env.reset())
+    assert not td["action"].requires_grad
+    assert planner.last_return.grad_fn is None and planner.last_plan.grad_fn is None
+
+
+def test_colored_noise_statistics():
+    gen = torch.Generator().manual_seed(0)
+    white = colored_noise((2000, 16), beta=0.0, generator=gen)
+    red = colored_noise((2000, 16), beta=2.0, generator=gen)
+    for x in (white, red):
+        assert abs(x.var().item() - 1.0) < 0.1
+
+    def lag1(x):
+        x = x - x.mean(-1, keepdim=True)
+        return ((x[:, 1:] * x[:, :-1]).mean() / x.var()).item()
+
+    assert abs(lag1(white)) < 0.1 and lag1(red) > 0.5
