@@ -121,6 +121,9 @@ class EpisodicDataset(IterableDataset):
         seed: seed of the sampling generator (None: fresh entropy). Same seed, same batches.
         device: device of the returned batches (default CPU).
         verify: recompute every shard's checksums when the dataset is opened (reads all data once).
+        image_size: serve frames at this size (a divisor of the stored size): pixels are
+            area-averaged and pusher masks max-pooled at load time, so smaller presets train on the
+            default 64 px dataset. None keeps the stored size.
         object_id_key, dataset_size_key, query_key, support_key: output keys.
 
     Raises:
@@ -170,6 +173,7 @@ class EpisodicDataset(IterableDataset):
         seed: int | None = None,
         device: torch.device | str | None = None,
         verify: bool = False,
+        image_size: int | None = None,
         object_id_key: NestedKey = "object_id",
         dataset_size_key: NestedKey = "dataset_size",
         query_key: NestedKey = "query",
@@ -233,7 +237,16 @@ class EpisodicDataset(IterableDataset):
             raise ValueError(f"{self.path}: no objects in split {split!r} (manifest lists {len(listed)} shards)")
         if len(set(image_sizes.values())) != 1:
             raise ValueError(f"{self.path}: objects have different image sizes {image_sizes}")
-        self.image_size = next(iter(image_sizes.values()))
+        self.stored_image_size: int = next(iter(image_sizes.values()))
+        self.image_size: int = self.stored_image_size
+        if image_size is not None:
+            size = _as_int(image_size, "image_size", minimum=1)
+            if size > self.stored_image_size or self.stored_image_size % size:
+                raise ValueError(
+                    f"image_size={size} must divide the stored frame size {self.stored_image_size} "
+                    f"(frames are area-downsampled at load time; regenerate the dataset to go larger)"
+                )
+            self.image_size = size
         if len(set(action_dims.values())) != 1:
             raise ValueError(f"{self.path}: objects have different action sizes {action_dims}")
         self.action_dim: int = next(iter(action_dims.values()))
@@ -446,7 +459,7 @@ class EpisodicDataset(IterableDataset):
         if ss.ndim != 2 or ss.shape[0] != b:
             raise ValueError(f"support_starts must have shape [{b}, M], got {list(ss.shape)}")
         m = ss.shape[1]
-        s = self.image_size
+        s = self.stored_image_size
 
         q_pix = np.empty((b, t, 3, s, s), np.uint8)
         q_act = np.empty((b, t, 4), np.float32)
@@ -475,16 +488,17 @@ class EpisodicDataset(IterableDataset):
 
         query = TensorDict(
             {
-                "pixels": torch.from_numpy(q_pix),
+                "pixels": self._resize_pixels(torch.from_numpy(q_pix)),
                 "action": torch.from_numpy(q_act),
                 "object_pose": torch.from_numpy(q_pose),
-                "pusher_mask": torch.from_numpy(q_mask),
+                "pusher_mask": self._resize_mask(torch.from_numpy(q_mask)),
                 "start": torch.from_numpy(qs.copy()),
             },
             batch_size=[b],
         )
         support = TensorDict(
-            {"pixels": torch.from_numpy(s_pix), "start": torch.from_numpy(ss.copy())}, batch_size=[b]
+            {"pixels": self._resize_pixels(torch.from_numpy(s_pix)), "start": torch.from_numpy(ss.copy())},
+            batch_size=[b],
         )
         if s_act is not None:
             support["action"] = torch.from_numpy(s_act)
@@ -498,6 +512,23 @@ class EpisodicDataset(IterableDataset):
         if self.device is not None:
             td = td.to(self.device)
         return td
+
+    def _resize_pixels(self, pix: torch.Tensor) -> torch.Tensor:
+        """Area-downsample uint8 frames ``[..., 3, S, S]`` to ``image_size`` (no-op at the stored size)."""
+        if self.image_size == self.stored_image_size or pix.numel() == 0:
+            return pix
+        lead, k = pix.shape[:-3], self.stored_image_size // self.image_size
+        x = pix.reshape(-1, *pix.shape[-3:]).float()
+        x = torch.nn.functional.avg_pool2d(x, k)
+        return x.round_().clamp_(0, 255).to(torch.uint8).reshape(*lead, *x.shape[-3:])
+
+    def _resize_mask(self, mask: torch.Tensor) -> torch.Tensor:
+        """A downsampled pixel is covered by the pusher when any of its source pixels is."""
+        if self.image_size == self.stored_image_size or mask.numel() == 0:
+            return mask
+        lead, k = mask.shape[:-3], self.stored_image_size // self.image_size
+        x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), k)
+        return x.bool().reshape(*lead, *x.shape[-3:])
 
     def _clip_slice(self, oid: int, start: int, length: int) -> slice:
         seg = self._segments[oid]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from evf_rl.data import EpisodicDataset, open_shard, validate_dataset
 from evf_rl.data.synthetic import write_synthetic_dataset
@@ -41,3 +42,24 @@ def test_actions_follow_the_contract(tmp_path):
     assert np.allclose(np.linalg.norm(act[:10, 2:], axis=1), 1.0)  # pushing: unit velocity
     assert np.allclose(act[11, 2:], 0.0)  # teleport to the next push start
     assert s.arrays["pusher_mask"][0].any()
+
+
+def test_dataset_serves_downsampled_frames(tmp_path):
+    root = write_synthetic_dataset(tmp_path, objects=2, unseen=0, pushes_per_object=2, image_size=32)
+    full = EpisodicDataset(root, split="seen", clip_length=4, support_size=1, support_length=4)
+    half = EpisodicDataset(root, split="seen", clip_length=4, support_size=1, support_length=4, image_size=16)
+    a, b = full.sample(2, generator=3), half.sample(2, generator=3)
+    assert half.image_size == 16 and half.stored_image_size == 32
+    assert b["query", "pixels"].shape[-2:] == (16, 16) and b["support", "pixels"].shape[-2:] == (16, 16)
+    assert b["query", "pixels"].dtype == a["query", "pixels"].dtype
+    # area average of each 2x2 block, mask = any
+    expect = a["query", "pixels"].float().reshape(2, 4, 3, 16, 2, 16, 2).mean((-1, -3))
+    assert (b["query", "pixels"].float() - expect).abs().max() <= 0.5
+    mask = a["query", "pusher_mask"].reshape(2, 4, 1, 16, 2, 16, 2).any(-1).any(-2)
+    assert torch.equal(b["query", "pusher_mask"], mask)
+    try:
+        EpisodicDataset(root, split="seen", clip_length=4, support_size=1, image_size=12)
+    except ValueError as err:
+        assert "image_size=12" in str(err)
+    else:
+        raise AssertionError("a non-divisor image_size must be rejected")

@@ -1,0 +1,110 @@
+"""Dataset generation throughput: evf-rl's generator against the naive TorchRL pixel path.
+
+Naive: the same task as a dm_control ``control.Environment`` (one episode = one push), wrapped by
+TorchRL's ``DMControlWrapper(from_pixels=True)`` and stepped frame by frame (``rollout``), which
+renders every frame with ``physics.render``. Fast: :func:`evf_rl.data.generate.generate_dataset`
+(tiled GL renders of 16 objects per frame, spawn workers), shards written to disk included.
+
+Both run in this process (the fast path's workers are spawned children), each timed as the minimum
+over ``--repeats`` blocks, since these machines are shared and noisy. The last line printed is
+``speedup=<naive ms per push / fast ms per push>``.
+
+Usage: ``MUJOCO_GL=egl python benchmarks/bench_generate.py [--objects 32 --pushes 20 --workers 2]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import tempfile
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torchrl.envs.libs.dm_control import DMControlWrapper  # noqa: E402
+
+from evf_rl.data.generate import generate_dataset  # noqa: E402
+from evf_rl.envs.objects import catalogue  # noqa: E402
+from evf_rl.envs.pushing import FRAMES_PER_PUSH, make_environment  # noqa: E402
+
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and its finished children (the spawned workers)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def naive_ms_per_push(object_ids, pushes: int, image_size: int) -> tuple[float, float]:
+    """(wall, CPU) ms per 12-frame push with ``DMControlWrapper(from_pixels=True)``."""
+    cat = catalogue()
+    envs = [DMControlWrapper(make_environment(cat.objects[i], seed=i, image_size=image_size), from_pixels=True,
+                             pixels_only=False, camera_id="top",
+                             render_kwargs=dict(height=image_size, width=image_size)) for i in object_ids]
+
+    def policy(td):  # replay the nominal velocity of the current push
+        return td.set("action", td["push_velocity"].to(torch.float64))
+
+    for env in envs:  # GL context and first renders outside the timing (the fast path's timing includes
+        # its worker start-up and shard writing: the comparison is conservative)
+        env.rollout(2, policy, auto_reset=True)
+    start, cpu = time.perf_counter(), _cpu_seconds()
+    frames = 0
+    for env in envs:
+        for _ in range(pushes):
+            td = env.reset()
+            roll = env.rollout(FRAMES_PER_PUSH - 1, policy, auto_reset=False, tensordict=td)
+            frames += 1 + roll.shape[0]
+    elapsed, cpu = time.perf_counter() - start, _cpu_seconds() - cpu
+    assert frames == len(object_ids) * pushes * FRAMES_PER_PUSH, frames
+    n = len(object_ids) * pushes
+    return 1000 * elapsed / n, 1000 * cpu / n
+
+
+def fast_ms_per_push(n_objects: int, pushes: int, image_size: int, workers: int) -> tuple[float, float]:
+    """(wall, CPU of all processes) ms per push of ``generate_dataset``, shards written included."""
+    out = tempfile.mkdtemp(prefix="bench-generate-")
+    try:
+        start, cpu = time.perf_counter(), _cpu_seconds()
+        generate_dataset(out, objects=n_objects, pushes_per_object=pushes, workers=workers, image_size=image_size,
+                         progress=False)
+        n = n_objects * pushes
+        return 1000 * (time.perf_counter() - start) / n, 1000 * (_cpu_seconds() - cpu) / n
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--objects", type=int, default=32, help="objects for the fast path")
+    parser.add_argument("--pushes", type=int, default=25, help="pushes per object (fast path)")
+    parser.add_argument("--naive-objects", type=int, default=2)
+    parser.add_argument("--naive-pushes", type=int, default=8)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    naive, fast, naive_cpu, fast_cpu = [], [], [], []
+    for _ in range(args.repeats):
+        wall, cpu = naive_ms_per_push(range(args.naive_objects), args.naive_pushes, args.image_size)
+        naive.append(wall)
+        naive_cpu.append(cpu)
+        wall, cpu = fast_ms_per_push(args.objects, args.pushes, args.image_size, args.workers)
+        fast.append(wall)
+        fast_cpu.append(cpu)
+        print(f"naive {naive[-1]:.1f} ms/push (cpu {naive_cpu[-1]:.1f})   fast {fast[-1]:.1f} ms/push "
+              f"(cpu {fast_cpu[-1]:.1f}, all processes)   load {os.getloadavg()[0]:.1f}", flush=True)
+    mb_per_1000 = args.image_size**2 * FRAMES_PER_PUSH * (3 + 1) * 1000 / 1e6  # uint8 pixels + bool mask
+    print(f"naive (DMControlWrapper from_pixels) min {min(naive):.1f} ms/push; "
+          f"fast (generate_dataset, {args.workers} workers) min {min(fast):.1f} ms/push; "
+          f"~{mb_per_1000:.0f} MB on disk per 1000 pushes; CPU ms/push naive {min(naive_cpu):.1f} "
+          f"fast {min(fast_cpu):.1f} (cpu ratio {min(naive_cpu) / min(fast_cpu):.2f})")
+    print(f"speedup={min(naive) / min(fast):.2f}")
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()

@@ -1,0 +1,360 @@
+"""Parallel, resumable generation of the simulated Omnipush-style pushing dataset.
+
+One shard per object (:mod:`evf_rl.data.shards`) holds ``pushes_per_object`` stitched random
+pushes of ``FRAMES_PER_PUSH`` frames each. Objects are simulated in groups: every object has its own
+physics model (so its trajectory never depends on which objects share its group), and a group's
+frames are rendered together by one :class:`~evf_rl.envs.rendering.TiledRenderer` frame per time
+step, object ``i`` always in arena ``i % 16``; crops depend only on their own arena. With a seed
+per object (``np.random.SeedSequence([seed, object_id])``) the data are therefore identical for
+any ``workers`` and after any resume.
+
+Reliability: shards are written atomically and recorded in ``manifest.json`` (rewritten atomically
+after every group). Rerunning the same command completes the missing shards, re-validates the
+existing ones (checksums, metadata, object spec) and regenerates those that fail; temporary
+directories of killed runs are removed.
+
+Speed (``benchmarks/bench_generate.py``): one tiled GL frame per time step for up to 16 objects,
+cheap render flags, spawn workers with ``LP_NUM_THREADS=1``; against TorchRL's
+``DMControlWrapper(from_pixels=True)`` stepping the same task frame by frame.
+
+Reference: paper §4.1 (Omnipush: random 5 cm pushes, stitched per object); DESIGN.md §4, §7.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import dataclasses
+import logging
+import math
+import multiprocessing
+import os
+import platform
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from evf_rl.data.shards import (
+    ShardError,
+    clean_stale_tmp,
+    open_shard,
+    read_manifest,
+    shard_dir,
+    write_manifest,
+    write_shard,
+)
+from evf_rl.envs.objects import ObjectSpec, catalogue as get_catalogue
+
+__all__ = ["add_arguments", "generate_dataset", "main", "simulate_objects"]
+
+logger = logging.getLogger(__name__)
+
+GRID = 4  # arenas per side of the tiled render: 16 objects per GL frame
+_COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "pushes_per_object")
+
+
+def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int, seed: int,
+                     image_size: int, renderer=None) -> dict[int, dict[str, np.ndarray]]:
+    """Simulates and renders ``num_pushes`` stitched random pushes of each object.
+
+    Args:
+        items: ``(object_id, spec)`` pairs; ``object_id % 16`` must differ between items (the arena).
+        num_pushes: P pushes per object.
+        seed: dataset seed; object ``i`` draws from ``np.random.SeedSequence([seed, i])``.
+        image_size: S.
+        renderer: a :class:`~evf_rl.envs.rendering.TiledRenderer` (grid 4) to reuse; one is created
+            (and closed) if None.
+
+    Returns:
+        ``{object_id: arrays}`` with the shard arrays of :data:`evf_rl.data.shards.ARRAY_DTYPES`,
+        N = P * 12 frames.
+    """
+    from evf_rl.envs.pushing import (
+        FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics, push_actions, pusher_mask_np, recentre_if_drifted,
+        sample_push)
+    from evf_rl.envs.rendering import TiledRenderer
+
+    own = renderer is None
+    if own:
+        renderer = TiledRenderer(image_size=image_size, grid=GRID)
+    if renderer.image_size != image_size or renderer.grid != GRID:
+        raise ValueError(f"simulate_objects: renderer must have image_size={image_size}, grid={GRID}; "
+                         f"got {renderer.image_size}, {renderer.grid}")
+    slots = [oid % renderer.capacity for oid, _ in items]
+    if len(set(slots)) != len(slots):
+        raise ValueError(f"simulate_objects: object ids {[o for o, _ in items]} collide in arenas {slots}")
+    k, f, s = len(items), FRAMES_PER_PUSH, image_size
+    n = num_pushes * f
+    arena_specs: list[ObjectSpec | None] = [None] * (max(slots) + 1)
+    for slot, (_, spec) in zip(slots, items):
+        arena_specs[slot] = spec
+    renderer.set_objects(arena_specs)
+    physics = [PushingPhysics.from_spec(spec, image_size=image_size) for _, spec in items]
+    rngs = [np.random.default_rng(np.random.SeedSequence([seed, oid])) for oid, _ in items]
+    out = [{
+        "pixels": np.empty((n, 3, s, s), np.uint8), "action": np.zeros((n, 4), np.float32),
+        "object_pose": np.empty((n, 3), np.float32), "pusher_pos": np.empty((n, 2), np.float32),
+        "push_index": np.repeat(np.arange(num_pushes, dtype=np.int32), f),
+        "segment_start": np.zeros(n, bool)} for _ in items]
+    poses = np.zeros((len(arena_specs), 3))
+    pusher = np.full((len(arena_specs), 2), np.nan)
+
+    def record(frame: int) -> None:
+        for j, ph in enumerate(physics):
+            poses[slots[j]], pusher[slots[j]] = ph.object_pose(), ph.pusher_pos()
+            out[j]["object_pose"][frame], out[j]["pusher_pos"][frame] = poses[slots[j]], pusher[slots[j]]
+        frames = renderer.render(poses, pusher)
+        for j in range(k):
+            out[j]["pixels"][frame] = frames[slots[j]]
+
+    for j, ph in enumerate(physics):
+        ph.set_object_pose((0.0, 0.0, rngs[j].uniform(-math.pi, math.pi)))
+    velocity = np.zeros((k, 2))
+    for push in range(num_pushes):
+        first = push * f
+        for j, ph in enumerate(physics):
+            ph.advance((0.0, 0.0))  # the object settles while the pusher moves to the next start
+            recentred = recentre_if_drifted(ph)
+            direction, start = sample_push(ph, rngs[j])
+            ph.set_pusher(start)
+            out[j]["segment_start"][first] = push == 0 or recentred
+            out[j]["action"][first:first + f - 1] = push_actions(start, direction, steps=f - 1)
+            if push > 0:  # the interval before this push teleports the pusher to its start
+                out[j]["action"][first - 1] = np.r_[np.clip(start / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
+            velocity[j] = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
+        record(first)
+        for t in range(1, f):
+            for j, ph in enumerate(physics):
+                ph.advance(velocity[j])
+            record(first + t)
+    if own:
+        renderer.close()
+    result = {}
+    for j, (oid, _) in enumerate(items):
+        arrays = out[j]
+        arrays["action"][-1] = np.r_[np.clip(arrays["pusher_pos"][-1] / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
+        arrays["pusher_mask"] = pusher_mask_np(arrays["pusher_pos"], s)
+        result[oid] = arrays
+    return result
+
+
+# ----------------------------------------------------------------------------- workers
+@dataclasses.dataclass(frozen=True)
+class _Job:
+    out: str
+    items: tuple[tuple[int, dict, str], ...]  # (object_id, spec dict, split)
+    num_pushes: int
+    seed: int
+    image_size: int
+
+
+_RENDERER = None  # one renderer (GL context) per process
+
+
+def _init_worker() -> None:
+    os.environ["LP_NUM_THREADS"] = "1"  # one llvmpipe thread per worker: workers do not compete
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _run_job(job: _Job) -> list[tuple[int, dict]]:
+    global _RENDERER
+    from evf_rl.envs.pushing import FRAMES_PER_PUSH
+    from evf_rl.envs.rendering import TiledRenderer
+
+    if _RENDERER is None or _RENDERER.image_size != job.image_size:
+        if _RENDERER is not None:
+            _RENDERER.close()
+        _RENDERER = TiledRenderer(image_size=job.image_size, grid=GRID)
+    specs = [(oid, ObjectSpec.from_dict(spec)) for oid, spec, _ in job.items]
+    arrays = simulate_objects(specs, num_pushes=job.num_pushes, seed=job.seed, image_size=job.image_size,
+                              renderer=_RENDERER)
+    entries = []
+    for oid, spec, split in job.items:
+        a = arrays.pop(oid)
+        meta = {"spec": spec, "split": split, "num_pushes": job.num_pushes, "frames_per_push": FRAMES_PER_PUSH,
+                "image_size": job.image_size, "seed": job.seed,
+                "num_recentres": int(a["segment_start"].sum()) - 1}
+        entries.append((oid, write_shard(job.out, oid, a, meta).manifest_entry()))
+    return entries
+
+
+def _make_groups(object_ids: Sequence[int], workers: int) -> list[list[int]]:
+    """Groups of at most 16 objects with distinct arenas (``id % 16``), at least one per worker."""
+    n_groups = max(min(workers, len(object_ids)), math.ceil(len(object_ids) / GRID**2))
+    groups: list[list[int]] = [[] for _ in range(n_groups)]
+    used: list[set[int]] = [set() for _ in range(n_groups)]
+    for i, oid in enumerate(object_ids):
+        for g in [(i + d) % len(groups) for d in range(len(groups))]:
+            if oid % GRID**2 not in used[g] and len(groups[g]) < GRID**2:
+                break
+        else:
+            groups.append([])
+            used.append(set())
+            g = len(groups) - 1
+        groups[g].append(oid)
+        used[g].add(oid % GRID**2)
+    return [g for g in groups if g]
+
+
+def _versions() -> dict[str, str]:
+    import dm_control
+    import mujoco
+
+    import evf_rl
+
+    return {"evf_rl": evf_rl.__version__, "mujoco": mujoco.__version__,
+            "dm_control": getattr(dm_control, "__version__", "unknown"), "numpy": np.__version__,
+            "python": platform.python_version()}
+
+
+def _valid_existing(out: Path, oid: int, spec: ObjectSpec, expect: dict[str, Any]) -> dict | None:
+    """The manifest entry of a valid existing shard of ``oid``, or None (missing / invalid)."""
+    if not shard_dir(out, oid).exists():
+        return None
+    try:
+        shard = open_shard(out, oid, verify=True)
+    except ShardError as err:
+        logger.warning("regenerating invalid shard: %s", err)
+        return None
+    bad = [key for key, value in expect.items() if shard.meta.get(key) != value]
+    if shard.spec != spec.to_dict():
+        bad.append("spec")
+    if bad:
+        logger.warning("regenerating shard %s: its %s differ from this run's", shard.path, bad)
+        return None
+    size = sum(p.stat().st_size for p in shard.path.iterdir())
+    return {"object_id": oid, "num_frames": len(shard), "bytes": size, "sha256": dict(shard.meta["sha256"])}
+
+
+def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
+                     split: str = "all", objects: int | Sequence[int] | None = None,
+                     pushes_per_object: int = 100, workers: int = 1, seed: int = 0,
+                     image_size: int = 64, progress: bool = True) -> dict:
+    """Generates (or completes) a pushing dataset in ``out``.
+
+    Args:
+        out: dataset directory (created if missing).
+        catalogue: catalogue name (:func:`evf_rl.envs.objects.catalogue`).
+        split: ``"seen"``, ``"unseen"`` or ``"all"``.
+        objects: the first N objects of the split (an int), explicit object ids, or None for all.
+        pushes_per_object: P stitched pushes per object (12 frames each).
+        workers: processes (spawned; 1 runs in this process). Results do not depend on it.
+        seed: dataset seed.
+        image_size: S (frames are ``[3, S, S]`` uint8).
+        progress: show a tqdm bar (objects done).
+
+    Returns:
+        the manifest (also written to ``out/manifest.json``).
+
+    Raises:
+        ValueError: bad arguments, or ``out`` holds a dataset made with other settings.
+
+    Examples:
+        >>> import tempfile
+        >>> m = generate_dataset(tempfile.mkdtemp(), objects=1, pushes_per_object=2, image_size=16,
+        ...                      progress=False)
+        >>> m["shards"]["0000"]["num_frames"]
+        24
+    """
+    from evf_rl.envs.pushing import FRAMES_PER_PUSH
+
+    cat = get_catalogue(catalogue)
+    ids = cat.split(split)
+    if isinstance(objects, int):
+        if objects < 1:
+            raise ValueError(f"generate_dataset: objects must be >= 1, got {objects}")
+        ids = ids[:objects]
+    elif objects is not None:
+        unknown = sorted(set(objects) - set(ids))
+        if unknown:
+            raise ValueError(f"generate_dataset: object ids {unknown} are not in split {split!r} of {catalogue!r}")
+        ids = sorted(set(int(o) for o in objects))
+    if pushes_per_object < 1 or workers < 1 or image_size < 8:
+        raise ValueError(f"generate_dataset: need pushes_per_object >= 1, workers >= 1, image_size >= 8; got "
+                         f"{pushes_per_object}, {workers}, {image_size}")
+    out = Path(out)
+    settings = {"catalogue": catalogue, "split": split, "seed": seed, "image_size": image_size,
+                "frames_per_push": FRAMES_PER_PUSH, "pushes_per_object": pushes_per_object}
+    if (out / "manifest.json").exists():
+        manifest = read_manifest(out)
+        clash = {k: (manifest.get(k), settings[k]) for k in _COMPAT_KEYS if manifest.get(k) != settings[k]}
+        if clash:
+            raise ValueError(f"generate_dataset: {out} holds a dataset made with other settings "
+                             f"(key: (existing, requested)) {clash}; use another --out")
+    else:
+        manifest = {"format": "evf-rl-shards", "format_version": 1, **settings, "shards": {}}
+    manifest["versions"] = _versions()
+    clean_stale_tmp(out)
+    split_of = {i: name for name in ("seen", "unseen") if name in cat.splits for i in cat.split(name)}
+    expect = {"seed": seed, "num_pushes": pushes_per_object, "image_size": image_size,
+              "frames_per_push": FRAMES_PER_PUSH}
+    todo = []
+    for oid in ids:
+        entry = _valid_existing(out, oid, cat.objects[oid], expect)
+        if entry is None:
+            todo.append(oid)
+            manifest["shards"].pop(f"{oid:04d}", None)
+        else:
+            manifest["shards"][f"{oid:04d}"] = entry
+    manifest["object_ids"] = sorted(set(manifest.get("object_ids", [])) | set(ids))
+    write_manifest(out, manifest)
+    logger.info("generate_dataset: %d of %d shards valid, generating %d", len(ids) - len(todo), len(ids), len(todo))
+    jobs = [_Job(str(out), tuple((o, cat.objects[o].to_dict(), split_of.get(o, split)) for o in group),
+                 pushes_per_object, seed, image_size) for group in _make_groups(todo, workers)]
+    bar = tqdm(total=len(ids), initial=len(ids) - len(todo), unit="object", desc="generate",
+               disable=None if progress else True)
+    try:
+        if workers == 1 or len(jobs) <= 1:
+            for entries in map(_run_job, jobs):
+                _record(out, manifest, entries, bar)
+        else:
+            # ProcessPoolExecutor, not Pool: a worker that dies raises BrokenProcessPool instead of hanging
+            with concurrent.futures.ProcessPoolExecutor(min(workers, len(jobs)), initializer=_init_worker,
+                                                        mp_context=multiprocessing.get_context("spawn")) as pool:
+                for future in concurrent.futures.as_completed([pool.submit(_run_job, job) for job in jobs]):
+                    _record(out, manifest, future.result(), bar)
+    finally:
+        bar.close()
+    return manifest
+
+
+def _record(out: Path, manifest: dict, entries: list[tuple[int, dict]], bar) -> None:
+    for oid, entry in entries:
+        manifest["shards"][f"{oid:04d}"] = entry
+    write_manifest(out, manifest)
+    bar.update(len(entries))
+
+
+# ----------------------------------------------------------------------------- command line
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Adds the ``generate`` options to ``parser`` (used by ``evf-rl generate``)."""
+    parser.add_argument("--out", required=True, help="dataset directory (created; rerun to resume)")
+    parser.add_argument("--catalogue", default="omnipush-sim", help="object catalogue name")
+    parser.add_argument("--split", default="all", choices=["seen", "unseen", "all"], help="objects to generate")
+    parser.add_argument("--objects", type=int, default=None, help="only the first N objects of the split")
+    parser.add_argument("--pushes-per-object", type=int, default=100, help="stitched pushes per object")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (results do not depend on it)")
+    parser.add_argument("--seed", type=int, default=0, help="dataset seed")
+    parser.add_argument("--image-size", type=int, default=64, help="frame size in pixels")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return parser
+
+
+def main(args: argparse.Namespace) -> dict:
+    """Runs :func:`generate_dataset` from parsed :func:`add_arguments` options."""
+    manifest = generate_dataset(args.out, catalogue=args.catalogue, split=args.split, objects=args.objects,
+                                pushes_per_object=args.pushes_per_object, workers=args.workers, seed=args.seed,
+                                image_size=args.image_size, progress=not args.no_progress)
+    total = sum(e["bytes"] for e in manifest["shards"].values())
+    logger.info("wrote %d shards (%.1f MB) to %s", len(manifest["shards"]), total / 1e6, args.out)
+    return manifest
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    main(add_arguments(argparse.ArgumentParser(prog="python -m evf_rl.data.generate",
+                                               description=__doc__.splitlines()[0])).parse_args(sys.argv[1:]))

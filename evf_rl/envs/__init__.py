@@ -1,0 +1,43 @@
+"""The simulated Omnipush-style pushing benchmark and the learned model as a TorchRL env.
+
+Names are imported lazily (MuJoCo, GL and TorchRL start only when a name that needs them is used):
+
+- :mod:`~evf_rl.envs.objects`: :class:`ObjectSpec`, shape families, :func:`catalogue`.
+- :mod:`~evf_rl.envs.pushing`: MJCF, dm_control ``PushingPhysics`` / ``PushTask``, the push primitive,
+  constants and the per-frame action helpers.
+- :mod:`~evf_rl.envs.rendering`: the tiled renderer shared by the generator and the env.
+- :mod:`~evf_rl.envs.pushing_env`: :class:`PushingEnv` (TorchRL ``EnvBase``, one push per step).
+- :mod:`~evf_rl.envs.video_model_env`: ``VideoModelEnv`` (the world model as a TorchRL env).
+- :mod:`~evf_rl.envs.toy`: small mock envs and a toy world model for tests and docs.
+
+Reference: DESIGN.md §2, §4.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "objects": ("FAMILIES", "Catalogue", "ObjectSpec", "catalogue", "catalogue_names", "footprint_parts"),
+    "pushing": ("ACTION_DIM", "FRAMES_PER_PUSH", "FRAME_DT", "PUSHER_RADIUS", "PUSH_SPEED", "VIEW_SIZE",
+                "PushTask", "PushingPhysics", "make_environment", "push_actions", "pusher_mask_from_xy", "pusher_mask_np",
+                "sample_push"),
+    "rendering": ("TiledRenderer",),
+    "pushing_env": ("PushingEnv",),
+    "video_model_env": ("VideoModelEnv", "circle_push_start", "masked_l2_reward", "physics_push_start_fn",
+                        "push_frame_actions"),
+    "toy": ("QuadraticToyEnv", "ToyVideoPredictor", "ToyVideoWorldModel"),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,0 +1,409 @@
+"""Pushable objects: shape families, hidden physical properties and named catalogues.
+
+An :class:`ObjectSpec` fully describes one object of the pushing benchmark: its visible footprint
+(a shape family and its parameters, a colour, a height) and the properties no single frame shows
+(extra weights that move the centre of mass, the mass of the body, the table friction). Specs are
+plain data that round-trip through JSON, so every dataset shard carries the exact object it holds.
+
+A footprint is a union of convex polygons ("parts", metres, object frame, centred on the area
+centroid); the simulator extrudes every part into a mesh prism, so round shapes are polygons too
+(flat-lying primitive cylinders make MuJoCo's contacts jitter, see ``notes/simulation.md``).
+
+Families: ``box``, ``cylinder``, ``ellipse``, ``triangle``, ``polygon`` (random convex), ``L``, ``T``
+and ``omni`` (an Omnipush-like central square whose four sides are each flat, a box tab or a round
+bump).
+
+Reference: paper §4.1 (Omnipush: 250 objects with systematic variation of shape and mass
+distribution; first split = 70 objects, 50 seen for training and 20 novel for testing).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+from typing import Any, Callable, Literal
+
+import numpy as np
+
+__all__ = [
+    "FAMILIES",
+    "Catalogue",
+    "ObjectSpec",
+    "catalogue",
+    "catalogue_names",
+    "footprint_parts",
+]
+
+FAMILIES = ("box", "cylinder", "ellipse", "triangle", "polygon", "L", "T", "omni")
+_ROUND_SEGMENTS = 24  # polygon resolution of circles, ellipses and bumps
+
+
+def _jsonable(value: Any) -> Any:
+    """Normalises tuples/numpy scalars to the types JSON gives back (lists, floats, ints)."""
+    return json.loads(json.dumps(value, default=lambda v: v.tolist()))
+
+
+@dataclasses.dataclass
+class ObjectSpec:
+    """One pushable object: visible shape and colour plus hidden physical properties.
+
+    Args:
+        name: unique name within its catalogue.
+        family: one of :data:`FAMILIES`.
+        params: shape parameters of the family (metres), e.g. ``{"width": .., "length": ..}``
+            for ``box``; see :func:`footprint_parts`.
+        rgba: visible colour.
+        half_height: half of the object's height (metres).
+        mass: mass of the uniform body without the extra weights (kg).
+        friction: object-table sliding friction coefficient.
+        weights: hidden extra point masses ``(x, y, mass)`` in the object frame (metres, kg).
+
+    Examples:
+        >>> spec = ObjectSpec(name="b", family="box", params={"width": 0.08, "length": 0.05},
+        ...                   rgba=(0.8, 0.2, 0.2, 1.0), weights=[(0.02, 0.0, 0.1)])
+        >>> ObjectSpec.from_json(spec.to_json()) == spec
+        True
+        >>> round(spec.total_mass, 3), [round(v, 4) for v in spec.com_offset]
+        (0.4, [0.005, 0.0])
+    """
+
+    name: str
+    family: str
+    params: dict[str, Any]
+    rgba: tuple[float, float, float, float] = (0.8, 0.3, 0.2, 1.0)
+    half_height: float = 0.015
+    mass: float = 0.3
+    friction: float = 0.4
+    weights: tuple[tuple[float, float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.family not in FAMILIES:
+            raise ValueError(f"ObjectSpec.family must be one of {FAMILIES}, got {self.family!r}")
+        self.params = _jsonable(dict(self.params))
+        self.rgba = tuple(float(c) for c in self.rgba)
+        if len(self.rgba) != 4:
+            raise ValueError(f"ObjectSpec.rgba must have 4 entries, got {len(self.rgba)}")
+        self.weights = tuple(tuple(float(v) for v in w) for w in self.weights)
+        if any(len(w) != 3 for w in self.weights):
+            raise ValueError(f"ObjectSpec.weights must be (x, y, mass) triples, got {self.weights}")
+        self.half_height, self.mass, self.friction = map(
+            float, (self.half_height, self.mass, self.friction)
+        )
+
+    # ---------------------------------------------------------------- serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """Returns a JSON-compatible dict (lists instead of tuples)."""
+        return _jsonable(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ObjectSpec:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``TypeError``."""
+        return cls(**data)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> ObjectSpec:
+        return cls.from_dict(json.loads(text))
+
+    # ---------------------------------------------------------------- derived properties
+    @functools.cached_property
+    def parts(self) -> list[np.ndarray]:
+        """Convex footprint polygons ``[K_i, 2]`` (counter-clockwise, centred on the area centroid)."""
+        return footprint_parts(self.family, self.params)
+
+    @functools.cached_property
+    def footprint_radius(self) -> float:
+        """Radius of the smallest origin-centred circle containing the footprint (metres)."""
+        return float(max(np.linalg.norm(p, axis=1).max() for p in self.parts))
+
+    @property
+    def area(self) -> float:
+        return float(sum(_polygon_area(p) for p in self.parts))
+
+    @property
+    def total_mass(self) -> float:
+        """Body mass plus the extra weights (kg)."""
+        return self.mass + sum(w[2] for w in self.weights)
+
+    @property
+    def com_offset(self) -> tuple[float, float]:
+        """Centre of mass in the object frame (metres); the body's own centroid is the origin."""
+        if not self.weights:
+            return (0.0, 0.0)
+        w = np.asarray(self.weights)
+        com = (w[:, :2] * w[:, 2:]).sum(0) / self.total_mass
+        return (float(com[0]), float(com[1]))
+
+    def appearance(self) -> str:
+        """A key equal for two specs exactly when they look the same in every frame."""
+        return json.dumps([self.family, self.params, self.rgba, self.half_height], sort_keys=True)
+
+
+# -------------------------------------------------------------------- geometry
+def _polygon_area(p: np.ndarray) -> float:
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _polygon_centroid(p: np.ndarray) -> np.ndarray:
+    x, y = p[:, 0], p[:, 1]
+    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
+    a = cross.sum() / 2.0
+    return np.array([((x + np.roll(x, -1)) * cross).sum(), ((y + np.roll(y, -1)) * cross).sum()]) / (6 * a)
+
+
+def _convex_hull(points: np.ndarray) -> np.ndarray:
+    """Andrew's monotone chain; returns counter-clockwise vertices."""
+    pts = sorted(map(tuple, np.asarray(points, dtype=float)))
+
+    def half(seq):
+        out: list[tuple[float, float]] = []
+        for q in seq:
+            while len(out) >= 2:
+                (ax, ay), (bx, by) = out[-2], out[-1]
+                if (bx - ax) * (q[1] - ay) - (by - ay) * (q[0] - ax) > 1e-12:
+                    break
+                out.pop()
+            out.append(q)
+        return out[:-1]
+
+    return np.array(half(pts) + half(pts[::-1]))
+
+
+def _rect(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
+
+
+def _ellipse(a: float, b: float, n: int = _ROUND_SEGMENTS) -> np.ndarray:
+    t = np.arange(n) * (2 * math.pi / n)
+    return np.stack([a * np.cos(t), b * np.sin(t)], axis=1)
+
+
+def _raw_parts(family: str, p: dict[str, Any]) -> list[np.ndarray]:
+    if family == "box":
+        return [_rect(-p["width"] / 2, -p["length"] / 2, p["width"] / 2, p["length"] / 2)]
+    if family == "cylinder":
+        return [_ellipse(p["radius"], p["radius"])]
+    if family == "ellipse":
+        return [_ellipse(p["a"], p["b"])]
+    if family == "triangle":
+        b, h, t = p["base"], p["height"], p["apex"]
+        return [np.array([[-b / 2, 0.0], [b / 2, 0.0], [t * b / 2, h]])]
+    if family == "polygon":
+        return [_convex_hull(np.asarray(p["vertices"], dtype=float))]
+    if family == "L":
+        a, b, t = p["long"], p["short"], p["thickness"]
+        return [_rect(0, 0, a, t), _rect(0, t, t, b)]
+    if family == "T":
+        a, t, s, w = p["bar"], p["bar_thickness"], p["stem"], p["stem_width"]
+        return [_rect(-a / 2, 0, a / 2, t), _rect(-w / 2, -s, w / 2, 0)]
+    if family == "omni":
+        half = p["side"] / 2
+        parts = [_rect(-half, -half, half, half)]
+        for k, kind in enumerate(p["sides"]):  # sides at +x, +y, -x, -y
+            rot = np.array([[math.cos(k * math.pi / 2), -math.sin(k * math.pi / 2)],
+                            [math.sin(k * math.pi / 2), math.cos(k * math.pi / 2)]])
+            if kind == "tab":
+                w, d = p["tab_width"] / 2, p["tab_depth"]
+                local = _rect(half, -w, half + d, w)
+            elif kind == "bump":
+                r = p["bump_radius"]
+                t = np.linspace(-math.pi / 2, math.pi / 2, _ROUND_SEGMENTS // 2 + 1)
+                local = np.stack([half + r * np.cos(t), r * np.sin(t)], axis=1)
+            elif kind == "flat":
+                continue
+            else:
+                raise ValueError(f"omni side must be 'flat', 'tab' or 'bump', got {kind!r}")
+            parts.append(local @ rot.T)
+        return parts
+    raise ValueError(f"unknown shape family {family!r}; expected one of {FAMILIES}")
+
+
+def footprint_parts(family: str, params: dict[str, Any]) -> list[np.ndarray]:
+    """Convex parts of a family's footprint, centred on the area centroid of their union.
+
+    Args:
+        family: one of :data:`FAMILIES`.
+        params: ``box``: width, length; ``cylinder``: radius; ``ellipse``: a, b (semi-axes);
+            ``triangle``: base, height, apex (apex x as a fraction of the half base);
+            ``polygon``: vertices (convex hull taken); ``L``: long, short, thickness;
+            ``T``: bar, bar_thickness, stem, stem_width; ``omni``: side, sides (4 of flat/tab/bump,
+            order +x, +y, -x, -y), tab_width, tab_depth, bump_radius.
+
+    Returns:
+        list of ``[K, 2]`` float arrays (metres), counter-clockwise.
+
+    Examples:
+        >>> [p.shape for p in footprint_parts("L", {"long": 0.1, "short": 0.06, "thickness": 0.03})]
+        [(4, 2), (4, 2)]
+    """
+    parts = [_convex_hull(q) for q in _raw_parts(family, params)]
+    areas = np.array([_polygon_area(q) for q in parts])
+    centre = sum(a * _polygon_centroid(q) for a, q in zip(areas, parts)) / areas.sum()
+    return [q - centre for q in parts]
+
+
+def _point_in_convex(q: np.ndarray, pt: np.ndarray) -> bool:
+    edges = np.roll(q, -1, axis=0) - q
+    rel = pt - q
+    return bool(np.all(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0))
+
+
+# -------------------------------------------------------------------- catalogues
+@dataclasses.dataclass(frozen=True)
+class Catalogue:
+    """A named, ordered list of objects (index == object id) with named splits.
+
+    Examples:
+        >>> cat = catalogue("omnipush-sim")
+        >>> len(cat.objects), len(cat.split("seen")), len(cat.split("unseen"))
+        (70, 50, 20)
+    """
+
+    name: str
+    objects: tuple[ObjectSpec, ...]
+    splits: dict[str, tuple[int, ...]]
+
+    def __len__(self) -> int:
+        return len(self.objects)
+
+    def __getitem__(self, object_id: int) -> ObjectSpec:
+        return self.objects[object_id]
+
+    def split(self, name: Literal["seen", "unseen", "all"] = "all") -> list[int]:
+        """Object ids of a split (``"all"``: every object)."""
+        if name == "all":
+            return list(range(len(self.objects)))
+        if name not in self.splits:
+            raise ValueError(f"catalogue {self.name!r} has splits {sorted(self.splits)} and 'all', got {name!r}")
+        return list(self.splits[name])
+
+    def look_alike_pairs(self) -> list[tuple[int, int]]:
+        """Pairs of ids that look identical but differ in hidden properties."""
+        by_look: dict[str, list[int]] = {}
+        for i, spec in enumerate(self.objects):
+            by_look.setdefault(spec.appearance(), []).append(i)
+        return [(ids[0], j) for ids in by_look.values() for j in ids[1:]]
+
+
+_PALETTE = [
+    (0.85, 0.25, 0.20), (0.20, 0.45, 0.85), (0.95, 0.75, 0.15), (0.20, 0.70, 0.35),
+    (0.65, 0.30, 0.75), (0.95, 0.50, 0.10), (0.10, 0.70, 0.75), (0.90, 0.40, 0.60),
+    (0.55, 0.80, 0.20), (0.30, 0.25, 0.60), (0.80, 0.80, 0.75), (0.45, 0.25, 0.15),
+]
+
+
+def _shape_params(family: str, rng: np.random.RandomState) -> dict[str, Any]:
+    u = lambda lo, hi: round(float(rng.uniform(lo, hi)), 4)  # noqa: E731
+    if family == "box":
+        return {"width": u(0.04, 0.11), "length": u(0.04, 0.11)}
+    if family == "cylinder":
+        return {"radius": u(0.026, 0.05)}
+    if family == "ellipse":
+        return {"a": u(0.04, 0.065), "b": u(0.022, 0.04)}
+    if family == "triangle":
+        return {"base": u(0.07, 0.12), "height": u(0.06, 0.10), "apex": u(-0.6, 0.6)}
+    if family == "polygon":
+        n = int(rng.randint(5, 8))
+        ang = np.sort(rng.uniform(0, 2 * math.pi, n))
+        rad = rng.uniform(0.035, 0.06, n)
+        return {"vertices": np.round(np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1), 4).tolist()}
+    if family == "L":
+        return {"long": u(0.08, 0.12), "short": u(0.05, 0.09), "thickness": u(0.024, 0.035)}
+    if family == "T":
+        return {"bar": u(0.08, 0.12), "bar_thickness": u(0.024, 0.035), "stem": u(0.04, 0.07),
+                "stem_width": u(0.024, 0.035)}
+    sides = [str(s) for s in rng.choice(["flat", "tab", "bump"], 4)]
+    return {"side": u(0.05, 0.065), "sides": sides, "tab_width": u(0.024, 0.03),
+            "tab_depth": u(0.012, 0.02), "bump_radius": u(0.012, 0.016)}
+
+
+def _shape_key(family: str, params: dict[str, Any]) -> str:
+    """Omni shapes are identified by their side pattern; the others by their parameters."""
+    if family == "omni":
+        return json.dumps([family, params["sides"]])
+    return json.dumps([family, params], sort_keys=True)
+
+
+def _hidden(parts: list[np.ndarray], rng: np.random.RandomState, *, min_weights: int = 0) -> dict[str, Any]:
+    area = sum(_polygon_area(q) for q in parts)
+    lo, hi = np.min([q.min(0) for q in parts], 0), np.max([q.max(0) for q in parts], 0)
+    weights = []
+    for _ in range(int(rng.randint(min_weights, 4))):
+        while True:  # rejection sampling of a point inside the footprint, 5 mm from the extremes
+            pt = rng.uniform(lo + 0.005, hi - 0.005)
+            if any(_point_in_convex(q, pt) for q in parts):
+                break
+        weights.append((round(float(pt[0]), 4), round(float(pt[1]), 4), round(float(rng.uniform(0.05, 0.2)), 3)))
+    # visible body mass grows with area (a thin plastic shell of the Omnipush kind)
+    mass = round(float(np.clip(area * rng.uniform(40.0, 70.0), 0.15, 0.5)), 3)
+    return {"mass": mass, "friction": round(float(rng.uniform(0.2, 0.6)), 3), "weights": weights}
+
+
+def _omnipush_sim() -> Catalogue:
+    """50 seen objects (35 shapes, 15 with a hidden-property twin) and 20 unseen (14 shapes, 6 twins).
+
+    Unseen shapes never share a shape key with a seen one; twins share everything visible and
+    differ in mass, friction and extra weights (at least one weight, friction differs by >= 0.15).
+    """
+    rng = np.random.RandomState(20191030)
+    used: set[str] = set()
+    objects: list[ObjectSpec] = []
+    splits: dict[str, list[int]] = {"seen": [], "unseen": []}
+    for split, n_shapes, n_twins in (("seen", 35, 15), ("unseen", 14, 6)):
+        for k in range(n_shapes):
+            family = FAMILIES[k % len(FAMILIES)]
+            while True:
+                params = _shape_params(family, rng)
+                if _shape_key(family, params) not in used:
+                    break
+            used.add(_shape_key(family, params))
+            parts = footprint_parts(family, params)
+            look = dict(family=family, params=params, rgba=(*_PALETTE[len(objects) % len(_PALETTE)], 1.0),
+                        half_height=round(float(rng.uniform(0.012, 0.02)), 4))
+            variants = [_hidden(parts, rng)]
+            if k < n_twins:
+                while True:
+                    twin = _hidden(parts, rng, min_weights=1)
+                    if abs(twin["friction"] - variants[0]["friction"]) >= 0.15:
+                        break
+                variants.append(twin)
+            for v, hidden in enumerate(variants):
+                splits[split].append(len(objects))
+                objects.append(ObjectSpec(name=f"{split}-{family}-{k:02d}{'ab'[v] if n_twins > k else ''}",
+                                          **look, **hidden))
+    return Catalogue("omnipush-sim", tuple(objects), {s: tuple(ids) for s, ids in splits.items()})
+
+
+_CATALOGUES: dict[str, Callable[[], Catalogue]] = {"omnipush-sim": _omnipush_sim}
+_CACHE: dict[str, Catalogue] = {}
+
+
+def catalogue_names() -> list[str]:
+    """Names accepted by :func:`catalogue`."""
+    return sorted(_CATALOGUES)
+
+
+def catalogue(name: str = "omnipush-sim") -> Catalogue:
+    """Returns a named, deterministic catalogue of objects.
+
+    Args:
+        name: catalogue name; ``"omnipush-sim"`` (70 objects: ``seen`` 50, ``unseen`` 20).
+
+    Returns:
+        the :class:`Catalogue` (built once per process, then cached).
+
+    Examples:
+        >>> cat = catalogue("omnipush-sim")
+        >>> cat.objects[0].family, len(cat.look_alike_pairs()) > 0
+        ('box', True)
+    """
+    if name not in _CATALOGUES:
+        raise ValueError(f"unknown catalogue {name!r}; available: {catalogue_names()}")
+    if name not in _CACHE:
+        _CACHE[name] = _CATALOGUES[name]()
+    return _CACHE[name]

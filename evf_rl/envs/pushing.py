@@ -1,0 +1,506 @@
+"""The planar pushing task: MJCF model, dm_control ``Physics``/``Task`` and the push primitive.
+
+Scene: a flat table, one object (convex mesh prisms, hidden extra weights) and a cylindrical pusher
+on two slide joints driven by ``intvelocity`` servos (the action is the pusher velocity, m/s), seen by
+a fixed top-down orthographic camera ``"top"`` covering ``VIEW_SIZE`` metres. Physics follows the
+measured settings of ``notes/simulation.md``: elliptic friction cones, Newton, ``implicitfast``,
+dt = 5 ms, condim 3, contact bitmasks so that the pusher touches only the object.
+
+The Omnipush push primitive (:func:`sample_push`, :meth:`PushingPhysics.push_start`): a random
+direction, a contact point found by ray casting across the pusher width (the centre ray must hit:
+no grazing), the pusher placed ``CONTACT_GAP`` before contact, then a straight push of
+``PUSH_DISTANCE + CONTACT_GAP`` in ``PUSH_DURATION``: ``FRAMES_PER_PUSH`` frames, ``FRAME_SUBSTEPS``
+physics steps apart. Pushes are stitched: the next one starts where the last left the object (after
+one settling interval). Directions are biased so that the object stays in view: a direction is
+accepted only if the nominal end position stays within the object's re-centre radius, which
+excludes only outward directions once the object has drifted. Should the object still leave that
+radius it is re-centred (teleported to the view centre, yaw kept) and a new segment starts.
+
+Coordinates: world x right, y up, the view centre is (0, 0); image row 0 is +y, column 0 is -x.
+
+Reference: paper §4.1 (Omnipush: random direction, 5 cm straight push in 1 s); DESIGN.md §4.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+from typing import TYPE_CHECKING, Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control picks a GL backend (headless machines)
+
+import numpy as np  # noqa: E402
+from dm_control import mujoco as dm_mujoco  # noqa: E402
+from dm_control.rl import control  # noqa: E402
+from dm_control.suite import base  # noqa: E402
+
+from evf_rl.envs.objects import ObjectSpec  # noqa: E402
+
+if TYPE_CHECKING:
+    import torch
+
+__all__ = [
+    "ACTION_DIM",
+    "CONTACT_GAP",
+    "FRAMES_PER_PUSH",
+    "FRAME_DT",
+    "FRAME_SUBSTEPS",
+    "PHYSICS_DT",
+    "PUSHER_RADIUS",
+    "PUSH_DISTANCE",
+    "PUSH_DURATION",
+    "PUSH_SPEED",
+    "VIEW_SIZE",
+    "PushTask",
+    "PushingPhysics",
+    "make_environment",
+    "make_model_xml",
+    "object_mjcf",
+    "push_actions",
+    "pusher_mask_from_xy",
+    "pusher_mask_np",
+    "recentre_radius",
+    "sample_push",
+]
+
+FRAMES_PER_PUSH = 12
+PHYSICS_DT = 0.005
+FRAME_SUBSTEPS = 18
+FRAME_DT = PHYSICS_DT * FRAME_SUBSTEPS  # 0.09 s between frames
+PUSH_DURATION = FRAME_DT * (FRAMES_PER_PUSH - 1)  # 0.99 s
+PUSH_DISTANCE = 0.05
+CONTACT_GAP = 0.005
+PUSH_SPEED = (PUSH_DISTANCE + CONTACT_GAP) / PUSH_DURATION  # nominal pusher speed, m/s
+VIEW_SIZE = 0.30
+PUSHER_RADIUS = 0.01
+PUSHER_HALF_HEIGHT = 0.02
+ACTION_DIM = 4
+_RAYS = 9  # rays across the pusher width
+_VIEW_MARGIN = 0.01  # keep the footprint this far inside the view when re-centring
+_MAX_RECENTRE = 0.07
+
+FLOOR_RGBA = (0.55, 0.55, 0.58, 1.0)
+PUSHER_RGBA = (0.12, 0.12, 0.14, 1.0)
+
+
+def _fmt(values) -> str:
+    return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
+
+
+def recentre_radius(spec: ObjectSpec) -> float:
+    """Distance from the view centre beyond which the object is re-centred (metres)."""
+    return float(min(_MAX_RECENTRE, VIEW_SIZE / 2 - spec.footprint_radius - _VIEW_MARGIN))
+
+
+def object_mjcf(spec: ObjectSpec, *, prefix: str = "", physics: bool = True) -> tuple[str, str]:
+    """MJCF snippets (assets, geoms) of an object's footprint prisms (and hidden weights).
+
+    Args:
+        spec: the object.
+        prefix: name prefix (arenas of a tiled render model).
+        physics: include masses, friction, contact bits and the hidden weights; ``False`` gives
+            visual-only geoms for render models.
+
+    Returns:
+        ``(asset_xml, geom_xml)``.
+    """
+    assets, geoms = [], []
+    h = spec.half_height
+    area = spec.area
+    assets.append(f'<material name="{prefix}object" rgba="{_fmt(spec.rgba)}" emission="0.3" '
+                  f'specular="0" shininess="0"/>')
+    for k, part in enumerate(spec.parts):
+        verts = np.concatenate([np.c_[part, np.full(len(part), -h)], np.c_[part, np.full(len(part), h)]])
+        assets.append(f'<mesh name="{prefix}part{k}" vertex="{_fmt(verts)}"/>')
+        extra = (f'mass="{spec.mass * abs(_area(part)) / area:.6g}" contype="2" conaffinity="1" condim="3" '
+                 f'friction="{spec.friction:.6g} 0.005 0.0001"' if physics else 'contype="0" conaffinity="0"')
+        geoms.append(f'<geom name="{prefix}object_part{k}" type="mesh" mesh="{prefix}part{k}" '
+                     f'material="{prefix}object" {extra}/>')
+    if physics:
+        for k, (x, y, m) in enumerate(spec.weights):
+            geoms.append(f'<geom name="weight{k}" type="sphere" size="0.005" pos="{x:.6g} {y:.6g} 0" '
+                         f'mass="{m:.6g}" contype="0" conaffinity="0" group="3" rgba="0 0 0 0"/>')
+    return "\n".join(assets), "\n".join(geoms)
+
+
+def _area(part: np.ndarray) -> float:
+    x, y = part[:, 0], part[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+VISUAL_XML = f"""
+  <visual>
+    <global offwidth="{{offsize}}" offheight="{{offsize}}"/>
+    <quality offsamples="0" shadowsize="0"/>
+    <headlight active="0"/>
+  </visual>"""
+# Only a directional light (no headlight, no specular): shading does not depend on where an object
+# is in the frame, so a tile of a tiled render equals a single-view render.
+LIGHT_XML = ('<light name="sun" directional="true" castshadow="false" pos="0 0 2" dir="0 0 -1" '
+             'ambient="0.3 0.3 0.3" diffuse="0.5 0.5 0.5" specular="0 0 0"/>')
+FLOOR_MATERIAL_XML = f'<material name="floor" rgba="{_fmt(FLOOR_RGBA)}" specular="0" shininess="0"/>'
+PUSHER_MATERIAL_XML = f'<material name="pusher" rgba="{_fmt(PUSHER_RGBA)}" specular="0" emission="0.3"/>'
+
+
+def make_model_xml(spec: ObjectSpec, *, image_size: int = 64) -> str:
+    """The MJCF of the pushing scene for one object.
+
+    Args:
+        spec: the object.
+        image_size: largest render size needed (sets the offscreen buffer).
+
+    Returns:
+        the MJCF string (no external assets).
+    """
+    obj_assets, obj_geoms = object_mjcf(spec)
+    return f"""<mujoco model="pushing-{spec.name}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{PHYSICS_DT}" cone="elliptic" integrator="implicitfast" solver="Newton"/>
+  {VISUAL_XML.format(offsize=max(64, image_size))}
+  <asset>
+    {FLOOR_MATERIAL_XML}
+    {PUSHER_MATERIAL_XML}
+    {obj_assets}
+  </asset>
+  <worldbody>
+    {LIGHT_XML}
+    <geom name="floor" type="plane" size="1 1 0.1" material="floor" contype="1" conaffinity="0"
+          friction="0.1 0.005 0.0001"/>
+    <camera name="top" pos="0 0 1" projection="orthographic" fovy="{VIEW_SIZE}"/>
+    <body name="object" pos="0 0 {spec.half_height:.6g}">
+      <freejoint name="object"/>
+      {obj_geoms}
+    </body>
+    <body name="pusher" pos="0 0 {PUSHER_HALF_HEIGHT + 0.001}">
+      <joint name="pusher_x" type="slide" axis="1 0 0" range="-0.2 0.2" armature="0.1"/>
+      <joint name="pusher_y" type="slide" axis="0 1 0" range="-0.2 0.2" armature="0.1"/>
+      <geom name="pusher" type="cylinder" size="{PUSHER_RADIUS} {PUSHER_HALF_HEIGHT}" mass="1" material="pusher"
+            contype="4" conaffinity="2" condim="3" priority="1" friction="0.3 0.005 0.0001"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <intvelocity name="pusher_x" joint="pusher_x" kp="3000" kv="100" ctrlrange="-0.3 0.3" actrange="-0.2 0.2"
+                 forcerange="-40 40"/>
+    <intvelocity name="pusher_y" joint="pusher_y" kp="3000" kv="100" ctrlrange="-0.3 0.3" actrange="-0.2 0.2"
+                 forcerange="-40 40"/>
+  </actuator>
+</mujoco>"""
+
+
+def _yaw(quat: np.ndarray) -> float:
+    w, x, y, z = quat
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+class PushingPhysics(dm_mujoco.Physics):
+    """Physics of one object on the table, with readable accessors (dm_control suite style).
+
+    Examples:
+        >>> from evf_rl.envs.objects import catalogue
+        >>> physics = PushingPhysics.from_spec(catalogue().objects[0])
+        >>> physics.set_object_pose((0.01, 0.0, 0.5))
+        >>> [round(float(v), 3) for v in physics.object_pose()]
+        [0.01, 0.0, 0.5]
+    """
+
+    spec: ObjectSpec
+
+    @classmethod
+    def from_spec(cls, spec: ObjectSpec, *, image_size: int = 64) -> PushingPhysics:
+        physics = cls.from_xml_string(make_model_xml(spec, image_size=image_size))
+        physics.spec = spec
+        return physics
+
+    # ----------------------------------------------------------------- state accessors
+    def _addr(self) -> dict[str, int]:
+        """Cached qpos/qvel/act addresses (named indexing costs ~20 us per call)."""
+        addr = self.__dict__.get("_addr_cache")
+        if addr is None:
+            m = self.model
+            obj, px = m.name2id("object", "joint"), m.name2id("pusher_x", "joint")
+            addr = {"obj_q": int(m.jnt_qposadr[obj]), "obj_v": int(m.jnt_dofadr[obj]),
+                    "pus_q": int(m.jnt_qposadr[px]), "pus_v": int(m.jnt_dofadr[px]),
+                    "act": int(m.actuator_actadr[m.name2id("pusher_x", "actuator")]),
+                    "obj_body": m.name2id("object", "body"), "pusher_body": m.name2id("pusher", "body"),
+                    "floor_geom": m.name2id("floor", "geom"), "pusher_geom": m.name2id("pusher", "geom")}
+            self.__dict__["_addr_cache"] = addr
+        return addr
+
+    def object_pose(self) -> np.ndarray:
+        """``(x, y, yaw)`` of the object frame (the footprint centroid), float64 [3]."""
+        a = self._addr()["obj_q"]
+        q = self.data.qpos[a:a + 7]
+        return np.array([q[0], q[1], _yaw(q[3:7])])
+
+    def object_velocity(self) -> np.ndarray:
+        """Linear (3) and angular (3) velocity of the object."""
+        a = self._addr()["obj_v"]
+        return self.data.qvel[a:a + 6].copy()
+
+    def pusher_pos(self) -> np.ndarray:
+        """``(x, y)`` of the pusher axis, float64 [2]."""
+        a = self._addr()["pus_q"]
+        return self.data.qpos[a:a + 2].copy()
+
+    def set_object_pose(self, pose, *, height: float | None = None) -> None:
+        """Places the object at rest at ``(x, y, yaw)`` flat on the table."""
+        x, y, yaw = (float(v) for v in pose)
+        z = self.spec.half_height if height is None else height
+        a, v = self._addr()["obj_q"], self._addr()["obj_v"]
+        self.data.qpos[a:a + 7] = [x, y, z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        self.data.qvel[v:v + 6] = 0.0
+        self.forward()
+
+    def set_pusher(self, xy) -> None:
+        """Teleports the pusher to ``xy`` at rest; the servo set-points (``act``) follow."""
+        xy = np.asarray(xy, dtype=float)
+        addr = self._addr()
+        self.data.qpos[addr["pus_q"]:addr["pus_q"] + 2] = xy
+        self.data.qvel[addr["pus_v"]:addr["pus_v"] + 2] = 0.0
+        self.data.act[addr["act"]:addr["act"] + 2] = xy
+        self.data.ctrl[:] = 0.0
+        self.forward()
+
+    def set_pusher_velocity(self, velocity) -> None:
+        """Commands the pusher velocity (m/s) until changed (the only two actuators)."""
+        self.data.ctrl[:] = velocity
+
+    def advance(self, velocity=(0.0, 0.0)) -> None:
+        """Runs one frame interval (``FRAME_SUBSTEPS`` physics steps) at a commanded velocity."""
+        self.set_pusher_velocity(velocity)
+        self.step(FRAME_SUBSTEPS)
+
+    # ----------------------------------------------------------------- diagnostics
+    def penetration(self) -> dict[str, float]:
+        """Deepest current penetration (metres, >= 0) of object-floor and pusher-object contacts."""
+        floor, pusher = self._addr()["floor_geom"], self._addr()["pusher_geom"]
+        out = {"floor": 0.0, "pusher": 0.0}
+        for c in self.data.contact[: self.data.ncon]:
+            depth = max(0.0, -float(c.dist))
+            if floor in (c.geom1, c.geom2):
+                out["floor"] = max(out["floor"], depth)
+            elif pusher in (c.geom1, c.geom2):
+                out["pusher"] = max(out["pusher"], depth)
+        return out
+
+    def tilt(self) -> float:
+        """Angle between the object's up axis and the world's (radians)."""
+        return float(math.acos(min(1.0, self.data.xmat[self._addr()["obj_body"]][8])))
+
+    # ----------------------------------------------------------------- the push primitive
+    def push_start(self, direction: float, offset: float = 0.0) -> np.ndarray | None:
+        """Pusher start for a straight push along ``direction`` with lateral ``offset`` (ray-cast).
+
+        Nine rays parallel to the push, spread over the pusher's width and shifted ``offset``
+        metres to the left of the line through the object's centre, find the first contact of the
+        pusher disc; the pusher starts ``CONTACT_GAP`` before it.
+
+        Args:
+            direction: push direction (radians, world frame).
+            offset: lateral offset of the push line from the object's centre (metres, + is left).
+
+        Returns:
+            the start ``(x, y)`` (metres), or None when the centre ray misses the object (grazing).
+        """
+        d = np.array([math.cos(direction), math.sin(direction), 0.0])
+        n = np.array([-d[1], d[0], 0.0])
+        pose = self.object_pose()
+        reach = self.spec.footprint_radius + PUSHER_RADIUS + 0.02
+        object_body, pusher_body = self._addr()["obj_body"], self._addr()["pusher_body"]
+        base_pt = np.array([pose[0], pose[1], self.data.xpos[object_body][2]]) - reach * d + offset * n
+        groups = np.array([1, 1, 1, 0, 1, 1], dtype=np.uint8)  # group 3 holds the hidden weights
+        geomid = np.zeros(1, dtype=np.int32)
+        best = math.inf
+        for u in np.linspace(-PUSHER_RADIUS, PUSHER_RADIUS, _RAYS):
+            dist = dm_mujoco.wrapper.mjbindings.mjlib.mj_ray(
+                self.model.ptr, self.data.ptr, base_pt + u * n, d, groups, 0, pusher_body, geomid)
+            hit = dist >= 0 and int(self.model.geom_bodyid[geomid[0]]) == object_body
+            if not hit:
+                if abs(u) < 1e-9:
+                    return None
+                continue
+            best = min(best, dist - math.sqrt(max(0.0, PUSHER_RADIUS**2 - u * u)))
+        start = base_pt + (best - CONTACT_GAP) * d
+        return start[:2].copy()
+
+
+def push_actions(start_xy, direction: float, *, steps: int = FRAMES_PER_PUSH - 1) -> np.ndarray:
+    """Per-frame actions of a straight push (the library's 4-d action format).
+
+    ``action[t] = [px_{t+1}, py_{t+1}] / (VIEW_SIZE / 2)`` (nominal pusher position after the
+    interval) ``+ [vx, vy] / PUSH_SPEED`` (the commanded velocity, a unit vector), clipped to [-1, 1].
+
+    Args:
+        start_xy: pusher position at frame 0 (metres).
+        direction: push direction (radians).
+        steps: number of intervals.
+
+    Returns:
+        float32 array ``[steps, 4]``.
+
+    Examples:
+        >>> a = push_actions((0.0, -0.06), math.pi / 2)
+        >>> a.shape, [round(float(v), 3) for v in a[-1]]
+        ((11, 4), [0.0, -0.033, 0.0, 1.0])
+    """
+    d = np.array([math.cos(direction), math.sin(direction)])
+    k = np.arange(1, steps + 1)[:, None]
+    pos = np.asarray(start_xy, dtype=float)[None] + k * (PUSH_SPEED * FRAME_DT) * d
+    out = np.concatenate([pos / (VIEW_SIZE / 2), np.broadcast_to(d, pos.shape)], axis=1)
+    return np.clip(out, -1.0, 1.0).astype(np.float32)
+
+
+def pusher_mask_from_xy(xy: torch.Tensor, image_size: int) -> torch.Tensor:
+    """Boolean image of the pusher disc (dilated by half a pixel diagonal) at positions ``xy``.
+
+    Args:
+        xy: ``[..., 2]`` pusher positions (metres, world frame).
+        image_size: S.
+
+    Returns:
+        bool tensor ``[..., 1, S, S]`` (on ``xy``'s device).
+
+    Examples:
+        >>> import torch
+        >>> m = pusher_mask_from_xy(torch.zeros(2, 2), 64)
+        >>> m.shape, bool(m[0, 0, 32, 32]), bool(m[0, 0, 0, 0])
+        (torch.Size([2, 1, 64, 64]), True, False)
+    """
+    import torch  # lazily: the generator's workers use the numpy twin and never import torch
+
+    xy = torch.as_tensor(xy)
+    if xy.shape[-1:] != (2,):
+        raise ValueError(f"pusher_mask_from_xy: xy must have shape [..., 2], got {list(xy.shape)}")
+    px = VIEW_SIZE / image_size
+    centres = (torch.arange(image_size, device=xy.device, dtype=torch.float32) + 0.5) * px - VIEW_SIZE / 2
+    x = xy[..., 0, None, None].float()
+    y = xy[..., 1, None, None].float()
+    r2 = (centres[None, :] - x) ** 2 + (-centres[:, None] - y) ** 2  # row r is at y = -centres[r]
+    radius = PUSHER_RADIUS + px * math.sqrt(0.5)
+    return (r2 <= radius**2).unsqueeze(-3)
+
+
+def pusher_mask_np(xy: np.ndarray, image_size: int) -> np.ndarray:
+    """NumPy twin of :func:`pusher_mask_from_xy` (same float32 arithmetic, same result)."""
+    xy = np.asarray(xy)
+    if xy.shape[-1:] != (2,):
+        raise ValueError(f"pusher_mask_np: xy must have shape [..., 2], got {list(xy.shape)}")
+    px = VIEW_SIZE / image_size
+    centres = (np.arange(image_size, dtype=np.float32) + np.float32(0.5)) * np.float32(px) - np.float32(VIEW_SIZE / 2)
+    x = xy[..., 0, None, None].astype(np.float32)
+    y = xy[..., 1, None, None].astype(np.float32)
+    r2 = (centres[None, :] - x) ** 2 + (-centres[:, None] - y) ** 2
+    radius = np.float32(PUSHER_RADIUS + px * math.sqrt(0.5))
+    return (r2 <= radius**2)[..., None, :, :]
+
+
+def sample_push(physics: PushingPhysics, rng: np.random.Generator, *, max_tries: int = 64) -> tuple[float, np.ndarray]:
+    """Draws a random non-grazing push that keeps the object in view (see the module docstring).
+
+    Args:
+        physics: the scene, object at rest.
+        rng: the random generator (every draw goes through it).
+        max_tries: direction/offset draws before falling back to a centre-line push toward the
+            view centre.
+
+    Returns:
+        ``(direction, start_xy)``.
+    """
+    pose = physics.object_pose()
+    limit = recentre_radius(physics.spec)
+    radius = physics.spec.footprint_radius
+    for _ in range(max_tries):
+        direction = float(rng.uniform(-math.pi, math.pi))
+        offset = float(rng.uniform(-0.7, 0.7)) * radius
+        end = pose[:2] + PUSH_DISTANCE * np.array([math.cos(direction), math.sin(direction)])
+        if np.hypot(*end) > limit:
+            continue
+        start = physics.push_start(direction, offset)
+        if start is not None:
+            return direction, start
+    direction = math.atan2(-pose[1], -pose[0])
+    return direction, physics.push_start(direction, 0.0)  # the centroid line always hits
+
+
+class PushTask(base.Task):
+    """One push per episode; episodes are stitched (the object keeps its pose between resets).
+
+    ``initialize_episode`` restores the state left by the previous push, lets the scene settle for
+    one frame interval, re-centres the object if it drifted too far and places the pusher at a
+    freshly sampled push start. The agent's action is the pusher velocity (m/s); the observation
+    ``push_velocity`` is the nominal velocity of the current push, so a scripted policy replays it.
+
+    Args:
+        random: seed or ``np.random.RandomState`` (dm_control convention).
+        goal: goal position ``(x, y)`` for the reward ``-distance``.
+    """
+
+    def __init__(self, random=None, goal=(0.0, 0.0)) -> None:
+        super().__init__(random=random)
+        self._goal = np.asarray(goal, dtype=float)
+        self._state: np.ndarray | None = None
+        self._velocity = np.zeros(2)
+        self.recentred = False
+
+    def initialize_episode(self, physics: PushingPhysics) -> None:
+        if self._state is None:
+            physics.set_object_pose((0.0, 0.0, self.random.uniform(-math.pi, math.pi)))
+        else:
+            physics.set_state(self._state)
+            physics.forward()
+            physics.advance((0.0, 0.0))
+        self.recentred = recentre_if_drifted(physics)
+        direction, start = sample_push(physics, np.random.default_rng(self.random.randint(2**31)))
+        physics.set_pusher(start)
+        self._velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
+
+    def before_step(self, action, physics: PushingPhysics) -> None:
+        physics.set_pusher_velocity(action)
+
+    def after_step(self, physics: PushingPhysics) -> None:
+        self._state = physics.get_state().copy()
+
+    def get_observation(self, physics: PushingPhysics) -> collections.OrderedDict:
+        return collections.OrderedDict(
+            object_pose=physics.object_pose(),
+            pusher_pos=physics.pusher_pos(),
+            push_velocity=self._velocity.copy(),
+        )
+
+    def get_reward(self, physics: PushingPhysics) -> float:
+        return -float(np.linalg.norm(physics.object_pose()[:2] - self._goal))
+
+
+def recentre_if_drifted(physics: PushingPhysics) -> bool:
+    """Teleports the object back to the view centre (keeping yaw) when it left its radius."""
+    pose = physics.object_pose()
+    if np.hypot(pose[0], pose[1]) <= recentre_radius(physics.spec):
+        return False
+    physics.set_object_pose((0.0, 0.0, pose[2]))
+    return True
+
+
+def make_environment(spec: ObjectSpec, *, seed: int | None = None, image_size: int = 64,
+                     **task_kwargs: Any) -> control.Environment:
+    """A dm_control ``control.Environment`` of the task: one episode = one 12-frame push.
+
+    Args:
+        spec: the object.
+        seed: seed of the task's ``RandomState``.
+        image_size: largest render size needed.
+        **task_kwargs: forwarded to :class:`PushTask`.
+
+    Returns:
+        the environment (control timestep ``FRAME_DT``, ``FRAMES_PER_PUSH - 1`` steps per episode).
+
+    Examples:
+        >>> from evf_rl.envs.objects import catalogue
+        >>> env = make_environment(catalogue().objects[0], seed=0)
+        >>> ts = env.reset()
+        >>> sorted(ts.observation)
+        ['object_pose', 'push_velocity', 'pusher_pos']
+    """
+    physics = PushingPhysics.from_spec(spec, image_size=image_size)
+    return control.Environment(physics, PushTask(random=seed, **task_kwargs),
+                               time_limit=PUSH_DURATION, control_timestep=FRAME_DT)

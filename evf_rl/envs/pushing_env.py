@@ -1,0 +1,246 @@
+"""``PushingEnv``: the simulated pushing task as a TorchRL env, one push per step.
+
+Action (2-d, float32): ``[direction, offset]``: the push direction in radians (world frame, in
+``[-pi, pi]``) and the lateral contact offset as a fraction of the object's footprint radius (in
+``[-1, 1]``, + is to the left of the push direction). A step settles the scene for one frame interval
+(the pusher travelling to its new start, as between the pushes of the dataset), places the pusher
+``CONTACT_GAP`` before the ray-cast contact (:meth:`PushingEnv.push_start`; an offset whose centre
+ray misses the object is shrunk toward 0 until it hits, so every action is a real push) and runs one
+straight ~5 cm push of ``FRAMES_PER_PUSH`` frames.
+
+Observations: ``"pixels"`` uint8 ``[3, S, S]`` (the last frame of the push), ``"object_pose"``
+``[3]`` (x, y, yaw), ``"pusher_pos"`` ``[2]``, ``"pusher_mask"`` bool ``[1, S, S]``, ``"object_id"``,
+and the whole push under ``"push"``: ``("push", "pixels")`` ``[12, 3, S, S]``, ``("push", "action")``
+``[12, 4]`` (the library's per-frame actions, :func:`~evf_rl.envs.pushing.push_actions`, last row
+unused), ``("push", "object_pose")`` ``[12, 3]``, ``("push", "pusher_mask")`` ``[12, 1, S, S]``: what a
+visual-MPC loop feeds to a video model. After a reset the push entries repeat the current frame
+(a still clip with zero velocity). Reward: minus the distance (m) from the object to the goal
+position (:meth:`set_goal`, default the view centre); the env never terminates on its own.
+
+Frames come from the generator's renderer (:class:`~evf_rl.envs.rendering.TiledRenderer`, one
+view), so env frames look like dataset frames.
+
+Reference: paper §4.3 (visual MPC re-positioning: push an object to a goal image); DESIGN.md §4.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from tensordict import TensorDict, TensorDictBase  # noqa: E402
+from torchrl.data import Binary, Bounded, Composite, Unbounded  # noqa: E402
+from torchrl.envs import EnvBase  # noqa: E402
+
+from evf_rl.envs.objects import ObjectSpec, catalogue as get_catalogue  # noqa: E402
+from evf_rl.envs.pushing import (  # noqa: E402
+    FRAMES_PER_PUSH,
+    PUSH_SPEED,
+    VIEW_SIZE,
+    PushingPhysics,
+    push_actions,
+    pusher_mask_from_xy,
+)
+from evf_rl.envs.rendering import TiledRenderer  # noqa: E402
+
+__all__ = ["PushingEnv"]
+
+
+class PushingEnv(EnvBase):
+    """One object on the table, a pusher, and a top-down camera; one push per step.
+
+    Args:
+        catalogue: catalogue name for ``object_id``.
+        object_id: catalogue index of the object; default the first ``seen`` object.
+        spec: an explicit :class:`ObjectSpec` instead of ``object_id`` (``object_id`` then -1).
+        image_size: S.
+        seed: seed of the reset pose draws.
+        device: device of the returned tensors.
+
+    Examples:
+        >>> env = PushingEnv(image_size=32)
+        >>> td = env.reset()
+        >>> td = env.rand_step(td)
+        >>> td["next", "push", "pixels"].shape
+        torch.Size([12, 3, 32, 32])
+        >>> env.close()
+    """
+
+    def __init__(self, *, catalogue: str = "omnipush-sim", object_id: int | None = None,
+                 spec: ObjectSpec | None = None, image_size: int = 64, seed: int | None = None,
+                 device: str | torch.device = "cpu") -> None:
+        super().__init__(device=device, batch_size=torch.Size([]))
+        self._catalogue = get_catalogue(catalogue)
+        self.image_size = image_size
+        self._renderer = TiledRenderer(image_size=image_size, grid=1)
+        self._goal = np.zeros(2)
+        self._rng = np.random.default_rng(seed)
+        self._pushed = False
+        self.set_object(object_id if spec is None else spec)
+        s, f = image_size, FRAMES_PER_PUSH
+        pixels = Bounded(0, 255, (3, s, s), dtype=torch.uint8)
+        self.observation_spec = Composite(
+            pixels=pixels,
+            object_pose=Unbounded((3,), dtype=torch.float32),
+            pusher_pos=Unbounded((2,), dtype=torch.float32),
+            pusher_mask=Binary(shape=(1, s, s), dtype=torch.bool),
+            object_id=Unbounded((), dtype=torch.int64),
+            push=Composite(
+                pixels=Bounded(0, 255, (f, 3, s, s), dtype=torch.uint8),
+                action=Bounded(-1.0, 1.0, (f, 4), dtype=torch.float32),
+                object_pose=Unbounded((f, 3), dtype=torch.float32),
+                pusher_mask=Binary(shape=(f, 1, s, s), dtype=torch.bool),
+            ),
+        )
+        self.action_spec = Bounded(torch.tensor([-math.pi, -1.0]), torch.tensor([math.pi, 1.0]), (2,),
+                                   dtype=torch.float32)
+        self.reward_spec = Unbounded((1,), dtype=torch.float32)
+
+    # ----------------------------------------------------------------- object, pose, goal
+    @property
+    def object_spec(self) -> ObjectSpec:
+        """The current object's spec."""
+        return self._physics.spec
+
+    @property
+    def object_id(self) -> int:
+        return self._object_id
+
+    def set_object(self, object_id: int | ObjectSpec | None) -> None:
+        """Swaps the object (rebuilds the physics and the render model); pose at the centre."""
+        if isinstance(object_id, ObjectSpec):
+            spec, self._object_id = object_id, -1
+        else:
+            oid = self._catalogue.split("seen")[0] if object_id is None else int(object_id)
+            if not 0 <= oid < len(self._catalogue):
+                raise ValueError(f"PushingEnv: object_id must be in [0, {len(self._catalogue)}), got {oid}")
+            spec, self._object_id = self._catalogue.objects[oid], oid
+        self._physics = PushingPhysics.from_spec(spec, image_size=self.image_size)
+        self._renderer.set_objects([spec])
+        self._physics.set_object_pose((0.0, 0.0, 0.0))
+        self._park_pusher()
+
+    def object_pose(self) -> np.ndarray:
+        """Current ``(x, y, yaw)`` of the object (float64 [3])."""
+        return self._physics.object_pose()
+
+    def pusher_pos(self) -> np.ndarray:
+        return self._physics.pusher_pos()
+
+    def set_object_pose(self, pose) -> None:
+        """Places the object at rest at ``pose = (x, y, yaw)``; the pusher is moved out of its way."""
+        self._physics.set_object_pose(np.asarray(pose, dtype=float))
+        self._park_pusher()
+        self._pushed = False
+
+    def set_goal(self, pose) -> None:
+        """Sets the goal pose ``(x, y[, yaw])`` of the reward (only the position counts)."""
+        self._goal = np.asarray(pose, dtype=float)[:2].copy()
+
+    def render_goal(self, pose) -> torch.Tensor:
+        """The image of the object at ``pose = (x, y, yaw)`` with the pusher hidden: uint8 ``[3, S, S]``."""
+        frame = self._renderer.render(np.asarray(pose, dtype=float)[None], None)[0]
+        return torch.from_numpy(frame).to(self.device)
+
+    def push_start(self, direction: float, offset: float = 0.0) -> np.ndarray:
+        """Ray-cast pusher start of a push from the current state (no state change).
+
+        Args:
+            direction: push direction (radians).
+            offset: lateral offset as a fraction of the footprint radius, shrunk toward 0 until the
+                centre ray hits the object.
+
+        Returns:
+            the start ``(x, y)`` in metres.
+        """
+        radius = self._physics.spec.footprint_radius
+        for scale in np.linspace(1.0, 0.0, 11):
+            start = self._physics.push_start(float(direction), float(offset) * radius * scale)
+            if start is not None:
+                return start
+        raise RuntimeError("PushingEnv.push_start: no ray hits the object (is it inside the view?)")
+
+    def _park_pusher(self) -> None:
+        """Puts the pusher 2 cm behind the contact of a push toward +x+y: visible, not touching."""
+        start = self._physics.push_start(math.pi / 4, 0.0)
+        self._physics.set_pusher(start - 0.02 * np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)]))
+
+    # ----------------------------------------------------------------- TorchRL API
+    def _observation(self, frames: list[np.ndarray], poses: list[np.ndarray], pusher: list[np.ndarray],
+                     actions: np.ndarray) -> TensorDict:
+        pusher_t = torch.as_tensor(np.stack(pusher), dtype=torch.float32)
+        masks = pusher_mask_from_xy(pusher_t, self.image_size)
+        pixels = torch.from_numpy(np.stack(frames))
+        poses_t = torch.as_tensor(np.stack(poses), dtype=torch.float32)
+        return TensorDict({
+            "pixels": pixels[-1], "object_pose": poses_t[-1], "pusher_pos": pusher_t[-1], "pusher_mask": masks[-1],
+            "object_id": torch.tensor(self._object_id, dtype=torch.int64),
+            "push": TensorDict({"pixels": pixels, "action": torch.from_numpy(actions), "object_pose": poses_t,
+                                "pusher_mask": masks}, batch_size=[]),
+            "reward": torch.tensor([self._reward()], dtype=torch.float32),
+            "done": torch.zeros(1, dtype=torch.bool), "terminated": torch.zeros(1, dtype=torch.bool),
+        }, batch_size=[], device=self.device)
+
+    def _reward(self) -> float:
+        return -float(np.linalg.norm(self._physics.object_pose()[:2] - self._goal))
+
+    def _snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pose, pusher = self._physics.object_pose(), self._physics.pusher_pos()
+        frame = self._renderer.render(pose[None], pusher[None])[0]
+        return frame, pose, pusher
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        """Resets to ``tensordict["object_id"]`` (optional) at ``tensordict["init_object_pose"]``.
+
+        Without ``init_object_pose`` the object sits at the view centre with a random yaw.
+        """
+        if tensordict is not None and "object_id" in tensordict.keys():
+            oid = int(tensordict["object_id"])
+            if oid != self._object_id:
+                self.set_object(oid)
+        if tensordict is not None and "init_object_pose" in tensordict.keys():
+            pose = tensordict["init_object_pose"].detach().cpu().double().numpy().reshape(3)
+        else:
+            pose = np.array([0.0, 0.0, self._rng.uniform(-math.pi, math.pi)])
+        self.set_object_pose(pose)
+        frame, pose, pusher = self._snapshot()
+        still = np.zeros((FRAMES_PER_PUSH, 4), np.float32)
+        still[:, :2] = np.clip(pusher / (VIEW_SIZE / 2), -1, 1)
+        out = self._observation([frame] * FRAMES_PER_PUSH, [pose] * FRAMES_PER_PUSH, [pusher] * FRAMES_PER_PUSH,
+                                still)
+        return out.exclude("reward")
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key).detach().cpu().double().numpy().reshape(2)
+        direction = float(action[0])
+        if self._pushed:
+            self._physics.advance((0.0, 0.0))
+        start = self.push_start(direction, float(np.clip(action[1], -1.0, 1.0)))
+        self._physics.set_pusher(start)
+        actions = np.zeros((FRAMES_PER_PUSH, 4), np.float32)
+        actions[:-1] = push_actions(start, direction)
+        velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
+        frames, poses, pusher = [], [], []
+        for t in range(FRAMES_PER_PUSH):
+            if t:
+                self._physics.advance(velocity)
+            frame, pose, xy = self._snapshot()
+            frames.append(frame)
+            poses.append(pose)
+            pusher.append(xy)
+        actions[-1, :2] = np.clip(pusher[-1] / (VIEW_SIZE / 2), -1, 1)
+        self._pushed = True
+        return self._observation(frames, poses, pusher, actions)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        renderer = self.__dict__.get("_renderer")
+        if renderer is not None:
+            renderer.close()
+        super().close(raise_if_closed=raise_if_closed)

@@ -1,0 +1,21 @@
+"""Neural modules: the ConvLSTM video predictor g_θ, the encoders q_ψ and E_φ, and the world model.
+
+The planners live in :mod:`evf_rl.modules.planners` (imported on their own).
+"""
+
+from __future__ import annotations
+
+from evf_rl.modules.convlstm import ConvLSTMCell
+from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
+from evf_rl.modules.video_predictor import VideoPredictor, scheduled_sampling_probability
+from evf_rl.modules.world_model import EVFWorldModel, make_world_model
+
+__all__ = [
+    "ConvLSTMCell",
+    "VideoPredictor",
+    "scheduled_sampling_probability",
+    "FrameEncoder",
+    "ExperienceEncoder",
+    "EVFWorldModel",
+    "make_world_model",
+]

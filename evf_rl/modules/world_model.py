@@ -1,0 +1,426 @@
+"""The EVF world model: experience encoder E_φ, frame encoder q_ψ and generator g_θ over TensorDicts.
+
+Dimension legend: ``B`` batch, ``N`` samples per batch item, ``M`` support videos, ``T`` query time,
+``T_s`` support time, ``C`` channels, ``H = W = S`` image size, ``A`` action dim, ``Dz``, ``Dc``.
+
+``context_dim = 0`` is the SAVP baseline: the same generator without a context input and without
+an experience encoder.
+
+Reference: EVF paper §Method (Overview; Variational Auto-encoders Over Sets; Stochastic Lower Bound)
+and §Model Architectures; SAVP for the prior/posterior use of z at test time.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
+from evf_rl.modules.video_predictor import VideoPredictor
+
+__all__ = ["EVFWorldModel", "make_world_model"]
+
+_KEY_DEFAULTS: dict[str, NestedKey] = {
+    "pixels_key": ("query", "pixels"),
+    "action_key": ("query", "action"),
+    "support_pixels_key": ("support", "pixels"),
+    "support_action_key": ("support", "action"),
+    "context_loc_key": ("context", "loc"),
+    "context_scale_key": ("context", "scale"),
+    "context_sample_key": ("context", "sample"),
+    "pred_pixels_key": ("query", "pred_pixels"),
+    "z_loc_key": ("query", "z_loc"),
+    "z_scale_key": ("query", "z_scale"),
+}
+
+
+def _as_key(key: Any) -> NestedKey:
+    return tuple(key) if isinstance(key, list) else key  # JSON round trips turn tuples into lists
+
+
+def _to_float_pixels(x: torch.Tensor) -> torch.Tensor:
+    return x.float().div(255.0) if x.dtype == torch.uint8 else x
+
+
+class EVFWorldModel(TensorDictModuleBase):
+    """Experience-embedded action-conditioned stochastic video predictor (EVF, or SAVP with ``context_dim=0``).
+
+    ``forward`` is :meth:`observe` (training pass: c from the support set, z from the posterior).
+    :meth:`imagine` predicts with prior z's (evaluation, planning). Outputs are written beside the
+    inputs under the configured keys (DESIGN.md §3). Pixels may be ``uint8`` (converted to float in
+    [0, 1] here, once) or float in [0, 1].
+
+    Args:
+        action_dim: ``A``.
+        image_size: ``S`` (multiple of 16 with a context encoder, else of 8; ≥ 16).
+        channels: image channels.
+        ngf: generator width (SAVP: 32).
+        z_dim: ``Dz`` (SAVP: 8).
+        context_dim: ``Dc`` (EVF code: 5); 0 gives SAVP.
+        context_frames: ground-truth frames fed before the model runs on its own predictions (2).
+        nef: frame-encoder width (SAVP: 64).
+        posterior_action: whether q_ψ also sees ``a_t`` (SAVP: yes; the paper's q_ψ(z_t | I_{1:t}, c): no).
+        support_action: whether E_φ reads ``support_action_key`` (default no: learning from observations).
+        encoder_conv_channels, encoder_feature_dim, encoder_hidden_dim: E_φ sizes
+            (see :class:`~evf_rl.modules.encoders.ExperienceEncoder`).
+        lstm_kernel_size, num_cdna_kernels, cdna_kernel_size, schedule_sampling_k: generator options
+            (see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
+        context_mode: how :meth:`imagine` picks c from E_φ(c | S): ``"sample"`` (default, one
+            reparameterised draw per sample) or ``"mean"``. :meth:`observe` always samples.
+        pixels_key, action_key, support_pixels_key, support_action_key: input keys.
+        context_loc_key, context_scale_key, context_sample_key, pred_pixels_key, z_loc_key, z_scale_key:
+            output keys.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> wm = make_world_model("evf", action_dim=4, image_size=16, ngf=4, z_dim=2, context_dim=3, nef=4,
+        ...                       encoder_conv_channels=(4, 4, 4, 4), encoder_feature_dim=8, encoder_hidden_dim=8)
+        >>> td = TensorDict({"query": {"pixels": torch.randint(0, 256, (2, 4, 3, 16, 16), dtype=torch.uint8),
+        ...                            "action": torch.rand(2, 4, 4)},
+        ...                  "support": {"pixels": torch.randint(0, 256, (2, 2, 5, 3, 16, 16), dtype=torch.uint8)}},
+        ...                 batch_size=[2])
+        >>> wm(td)["query", "pred_pixels"].shape
+        torch.Size([2, 3, 3, 16, 16])
+        >>> wm.imagine(td, num_samples=3)["query", "pred_pixels"].shape
+        torch.Size([2, 3, 3, 3, 16, 16])
+
+    Reference: EVF §Method and §Model Architectures.
+    """
+
+    def __init__(
+        self,
+        *,
+        action_dim: int,
+        image_size: int = 64,
+        channels: int = 3,
+        ngf: int = 32,
+        z_dim: int = 8,
+        context_dim: int = 5,
+        context_frames: int = 2,
+        nef: int = 64,
+        posterior_action: bool = False,
+        support_action: bool = False,
+        encoder_conv_channels: tuple[int, int, int, int] = (32, 64, 64, 64),
+        encoder_feature_dim: int = 128,
+        encoder_hidden_dim: int = 128,
+        lstm_kernel_size: int = 5,
+        num_cdna_kernels: int = 4,
+        cdna_kernel_size: int = 5,
+        schedule_sampling_k: float | None = None,
+        context_mode: Literal["sample", "mean"] = "sample",
+        pixels_key: NestedKey = ("query", "pixels"),
+        action_key: NestedKey = ("query", "action"),
+        support_pixels_key: NestedKey = ("support", "pixels"),
+        support_action_key: NestedKey = ("support", "action"),
+        context_loc_key: NestedKey = ("context", "loc"),
+        context_scale_key: NestedKey = ("context", "scale"),
+        context_sample_key: NestedKey = ("context", "sample"),
+        pred_pixels_key: NestedKey = ("query", "pred_pixels"),
+        z_loc_key: NestedKey = ("query", "z_loc"),
+        z_scale_key: NestedKey = ("query", "z_scale"),
+    ) -> None:
+        super().__init__()
+        if context_mode not in ("sample", "mean"):
+            raise ValueError(f"context_mode: expected 'sample' or 'mean', got {context_mode!r}")
+        if context_frames < 1:
+            raise ValueError(f"context_frames must be >= 1, got {context_frames}")
+        if context_dim < 0:
+            raise ValueError(f"context_dim must be >= 0, got {context_dim}")
+        keys = {
+            "pixels_key": pixels_key, "action_key": action_key, "support_pixels_key": support_pixels_key,
+            "support_action_key": support_action_key, "context_loc_key": context_loc_key,
+            "context_scale_key": context_scale_key, "context_sample_key": context_sample_key,
+            "pred_pixels_key": pred_pixels_key, "z_loc_key": z_loc_key, "z_scale_key": z_scale_key,
+        }  # fmt: skip
+        keys = {k: _as_key(v) for k, v in keys.items()}
+        for name, key in keys.items():
+            setattr(self, name, key)
+        encoder_conv_channels = tuple(encoder_conv_channels)
+        self._hparams = {
+            "action_dim": action_dim, "image_size": image_size, "channels": channels, "ngf": ngf, "z_dim": z_dim,
+            "context_dim": context_dim, "context_frames": context_frames, "nef": nef,
+            "posterior_action": posterior_action, "support_action": support_action,
+            "encoder_conv_channels": encoder_conv_channels, "encoder_feature_dim": encoder_feature_dim,
+            "encoder_hidden_dim": encoder_hidden_dim, "lstm_kernel_size": lstm_kernel_size,
+            "num_cdna_kernels": num_cdna_kernels, "cdna_kernel_size": cdna_kernel_size,
+            "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode, **keys,
+        }  # fmt: skip
+        self.action_dim, self.image_size, self.channels = action_dim, image_size, channels
+        self.z_dim, self.context_dim, self.context_frames = z_dim, context_dim, context_frames
+        self.context_mode, self.posterior_action, self.support_action = context_mode, posterior_action, support_action
+        self.predictor = VideoPredictor(
+            action_dim=action_dim, z_dim=z_dim, context_dim=context_dim, image_size=image_size, channels=channels,
+            ngf=ngf, lstm_kernel_size=lstm_kernel_size, num_cdna_kernels=num_cdna_kernels,
+            cdna_kernel_size=cdna_kernel_size, schedule_sampling_k=schedule_sampling_k,
+        )  # fmt: skip
+        self.frame_encoder = FrameEncoder(
+            z_dim=z_dim, context_dim=context_dim, action_dim=action_dim if posterior_action else 0,
+            channels=channels, nef=nef,
+        )  # fmt: skip
+        self.experience_encoder = (
+            ExperienceEncoder(
+                context_dim=context_dim, image_size=image_size, channels=channels,
+                action_dim=action_dim if support_action else 0, conv_channels=encoder_conv_channels,
+                feature_dim=encoder_feature_dim, hidden_dim=encoder_hidden_dim,
+            )  # fmt: skip
+            if context_dim > 0
+            else None
+        )
+        k = self
+        self.in_keys = [k.pixels_key, k.action_key] + (
+            [k.support_pixels_key] + ([k.support_action_key] if support_action else []) if context_dim > 0 else []
+        )
+        self.out_keys = [k.pred_pixels_key, k.z_loc_key, k.z_scale_key] + (
+            [k.context_loc_key, k.context_scale_key, k.context_sample_key] if context_dim > 0 else []
+        )
+
+    # ------------------------------------------------------------------------------------- config
+    @property
+    def kind(self) -> str:
+        """``"evf"`` or ``"savp"`` (``context_dim == 0``)."""
+        return "evf" if self.context_dim > 0 else "savp"
+
+    @property
+    def hparams(self) -> dict[str, Any]:
+        """Constructor arguments plus ``kind``: ``make_world_model(**wm.hparams)`` rebuilds the model."""
+        return {"kind": self.kind, **self._hparams}
+
+    # --------------------------------------------------------------------------------- validation
+    def _get(self, td: TensorDictBase, key: NestedKey, shape: tuple, what: str, *, pixels: bool) -> torch.Tensor:
+        """Read ``key`` and check it against ``shape`` (``None`` = any size, ``-1`` = at least one)."""
+        legend = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+        expected = f"shape {legend} ({what}) and dtype {'uint8 or float' if pixels else 'float'}"
+        if key not in td.keys(include_nested=True):
+            raise ValueError(f"{key!r}: missing from the input tensordict; expected {expected}")
+        x = td.get(key)
+        ok_dtype = x.dtype == torch.uint8 if pixels else False
+        ok_dtype = ok_dtype or x.dtype.is_floating_point
+        ok_shape = x.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, x.shape))
+        if not (ok_dtype and ok_shape):
+            raise ValueError(f"{key!r}: expected {expected}, got shape {list(x.shape)} dtype {x.dtype}")
+        return _to_float_pixels(x) if pixels else x
+
+    def _query(self, td: TensorDictBase, *, same_length: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        C, S, A = self.channels, self.image_size, self.action_dim
+        action = self._get(td, self.action_key, (None, None, A), "B, T, A", pixels=False)
+        B, T, _ = action.shape
+        pixels = self._get(td, self.pixels_key, (B, T if same_length else None, C, S, S), "B, T, C, H, W", pixels=True)
+        if T < 2:
+            raise ValueError(f"{self.action_key!r}: expected at least 2 time steps, got shape {list(action.shape)}")
+        need = T if same_length else min(self.context_frames, T)
+        if pixels.shape[1] < need:
+            raise ValueError(
+                f"{self.pixels_key!r}: expected at least {need} frames (context_frames={self.context_frames}), "
+                f"got shape {list(pixels.shape)}"
+            )
+        return pixels, action
+
+    def _support(self, td: TensorDictBase, B: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        C, S = self.channels, self.image_size
+        pixels = self._get(td, self.support_pixels_key, (B, None, None, C, S, S), "B, M, T_s, C, H, W", pixels=True)
+        action = None
+        if self.support_action:
+            M, T_s = pixels.shape[1:3]
+            shape = (B, M, T_s, self.action_dim)
+            action = self._get(td, self.support_action_key, shape, "B, M, T_s, A", pixels=False)
+        return pixels, action
+
+    # ---------------------------------------------------------------------------------- encoders
+    def encode_context(
+        self, support_pixels: torch.Tensor, support_action: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """E_φ(c | S) for a support set.
+
+        Args:
+            support_pixels: ``[B, M, T_s, C, H, W]`` uint8, or float in [0, 1].
+            support_action: ``[B, M, T_s, A]``; required iff the model was built with ``support_action=True``.
+
+        Returns:
+            ``(loc, scale)``, each ``[B, Dc]``.
+        """
+        if self.experience_encoder is None:
+            raise ValueError("encode_context: this is a SAVP model (context_dim=0), it has no experience encoder")
+        x = support_pixels
+        C, S = self.channels, self.image_size
+        if x.ndim != 6 or tuple(x.shape[-3:]) != (C, S, S) or not (x.dtype == torch.uint8 or x.is_floating_point()):
+            raise ValueError(
+                f"support_pixels: expected shape [B, M, T_s, {C}, {S}, {S}] and dtype uint8 or float, "
+                f"got shape {list(x.shape)} dtype {x.dtype}"
+            )
+        return self.experience_encoder(_to_float_pixels(x), support_action)
+
+    def posterior_z(
+        self,
+        prev_frame: torch.Tensor,
+        frame: torch.Tensor,
+        context: torch.Tensor | None = None,
+        *,
+        action: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """q_ψ(z | prev_frame, frame, c) for one transition (e.g. the first context transition when planning).
+
+        Args:
+            prev_frame: ``[..., C, H, W]`` uint8 or float in [0, 1].
+            frame: ``[..., C, H, W]``.
+            context: ``[..., Dc]`` (``None`` for SAVP).
+            action: ``[..., A]``, only with ``posterior_action=True``.
+
+        Returns:
+            ``(loc, scale)``, each ``[..., Dz]``.
+        """
+        act = action if self.posterior_action else None
+        if self.posterior_action and action is None:
+            raise ValueError("posterior_z: action is required when the model is built with posterior_action=True")
+        return self.frame_encoder(_to_float_pixels(prev_frame), _to_float_pixels(frame), act, context)
+
+    def _posterior(self, pixels, action, context) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior over the transitions of ``pixels`` ``[B, T', C, H, W]`` -> loc, scale ``[B, T'-1, Dz]``."""
+        B, T, C, H, W = pixels.shape
+        ctx = None if context is None else context[:, None].expand(B, T - 1, context.shape[-1])
+        act = action[:, : T - 1] if self.posterior_action else None
+        return self.frame_encoder(pixels[:, :-1], pixels[:, 1:], act, ctx)
+
+    # -------------------------------------------------------------------------------------- passes
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Same as :meth:`observe`."""
+        return self.observe(tensordict)
+
+    def observe(self, tensordict: TensorDictBase, *, step: int | None = None) -> TensorDictBase:
+        """Training pass: one reparameterised c per batch item from E_φ(c | S), z from the posterior.
+
+        The generator is teacher-forced on the first ``context_frames`` frames (and scheduled-sampled
+        after them when the model has ``schedule_sampling_k`` and ``step`` is given, in training mode).
+        Samples are always drawn (``rsample``), whatever the exploration type.
+
+        Args:
+            tensordict: batch ``[B]`` with ``pixels_key`` ``[B, T, C, H, W]``, ``action_key`` ``[B, T, A]``
+                and, for EVF, ``support_pixels_key`` ``[B, M, T_s, C, H, W]``.
+            step: training step, for scheduled sampling.
+
+        Returns:
+            the input tensordict with ``pred_pixels_key`` ``[B, T-1, C, H, W]``, ``z_loc_key`` /
+            ``z_scale_key`` ``[B, T-1, Dz]`` and, for EVF, the context loc/scale/sample ``[B, Dc]``.
+        """
+        pixels, action = self._query(tensordict, same_length=True)
+        B, T, C, H, W = pixels.shape
+        context = None
+        if self.context_dim > 0:
+            c_loc, c_scale = self.encode_context(*self._support(tensordict, B))
+            context = c_loc + c_scale * torch.randn_like(c_loc)  # [B, Dc]
+            tensordict.set(self.context_loc_key, c_loc)
+            tensordict.set(self.context_scale_key, c_scale)
+            tensordict.set(self.context_sample_key, context)
+        z_loc, z_scale = self._posterior(pixels, action, context)  # [B, T-1, Dz]
+        z = z_loc + z_scale * torch.randn_like(z_loc)
+        pred = self.predictor.rollout(
+            pixels, action, z, context, context_frames=self.context_frames, sampling_step=step
+        )
+        tensordict.set(self.pred_pixels_key, pred)
+        tensordict.set(self.z_loc_key, z_loc)
+        tensordict.set(self.z_scale_key, z_scale)
+        return tensordict
+
+    def imagine(
+        self,
+        tensordict: TensorDictBase,
+        *,
+        num_samples: int | None = None,
+        context: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> TensorDictBase:
+        """Prediction with prior z's (as SAVP: the first ``context_frames - 1`` z's from the posterior).
+
+        The number of predicted frames is ``T - 1`` with ``T = tensordict[action_key].shape[1]``, which
+        may exceed the training length; ``pixels_key`` needs only the first ``context_frames`` frames.
+
+        Args:
+            tensordict: batch ``[B]``; for EVF without ``context`` it needs the support set.
+            num_samples: ``N`` independent samples per batch item (own z's and, with
+                ``context_mode="sample"``, own c); ``None`` for a single one without the sample dim.
+            context: a given c ``[B, Dc]`` instead of E_φ(c | S) (EVF only).
+            generator: random generator for every draw (reproducible rollouts).
+
+        Returns:
+            the input tensordict with ``pred_pixels_key`` ``[B, T-1, C, H, W]`` (``[B, N, T-1, C, H, W]``
+            with ``num_samples``); for EVF also ``context_sample_key`` ``[B, Dc]`` (``[B, N, Dc]``) and,
+            when c came from the support set, its loc/scale ``[B, Dc]``.
+        """
+        pixels, action = self._query(tensordict, same_length=False)
+        B, T, A = action.shape
+        N = 1 if num_samples is None else int(num_samples)
+        if N < 1:
+            raise ValueError(f"num_samples must be >= 1 or None, got {num_samples}")
+        pixels = pixels[:, : self.context_frames]
+        ref = pixels
+
+        def randn(*shape: int) -> torch.Tensor:
+            return torch.randn(*shape, generator=generator, device=ref.device, dtype=ref.dtype)
+
+        ctx = None
+        if self.context_dim > 0:
+            if context is None:
+                c_loc, c_scale = self.encode_context(*self._support(tensordict, B))
+                tensordict.set(self.context_loc_key, c_loc)
+                tensordict.set(self.context_scale_key, c_scale)
+                c_loc, c_scale = c_loc[:, None].expand(B, N, -1), c_scale[:, None].expand(B, N, -1)
+                ctx = c_loc if self.context_mode == "mean" else c_loc + c_scale * randn(B, N, self.context_dim)
+            else:
+                if tuple(context.shape) != (B, self.context_dim):
+                    raise ValueError(f"context: expected shape [{B}, {self.context_dim}], got {list(context.shape)}")
+                ctx = context[:, None].expand(B, N, -1)
+            tensordict.set(self.context_sample_key, ctx if num_samples is not None else ctx[:, 0])
+            ctx = ctx.reshape(B * N, -1)  # [BN, Dc]
+        elif context is not None:
+            raise ValueError("context: this is a SAVP model (context_dim=0), expected None")
+
+        def flat(x: torch.Tensor) -> torch.Tensor:  # [B, ...] -> [B*N, ...], sample-major within b
+            return x[:, None].expand(B, N, *x.shape[1:]).reshape(B * N, *x.shape[1:])
+
+        pixels, action = flat(pixels), flat(action)
+        z = randn(B * N, T - 1, self.z_dim)  # prior N(0, I)
+        n_post = min(self.context_frames, T) - 1
+        if n_post > 0:
+            q_loc, q_scale = self._posterior(pixels[:, : n_post + 1], action, ctx)
+            z = torch.cat([q_loc + q_scale * randn(*q_loc.shape), z[:, n_post:]], dim=1)
+        pred = self.predictor.rollout(pixels, action, z, ctx, context_frames=self.context_frames)
+        pred = pred.view(B, N, *pred.shape[1:]) if num_samples is not None else pred
+        tensordict.set(self.pred_pixels_key, pred)
+        return tensordict
+
+
+def make_world_model(kind: Literal["evf", "savp"] = "evf", *, action_dim: int, image_size: int = 64, **kwargs: Any):
+    """Build an EVF or SAVP world model with working defaults.
+
+    Args:
+        kind: ``"evf"`` (context_dim 5 by default) or ``"savp"`` (context_dim 0: no experience encoder).
+        action_dim: ``A``.
+        image_size: ``S``.
+        **kwargs: any other :class:`EVFWorldModel` argument (e.g. ``ngf``, ``z_dim``, keys).
+
+    Returns:
+        an :class:`EVFWorldModel`.
+
+    Examples:
+        >>> savp = make_world_model("savp", action_dim=4, image_size=16, ngf=4, nef=4)
+        >>> savp.context_dim, savp.experience_encoder is None
+        (0, True)
+        >>> make_world_model(**savp.hparams).hparams == savp.hparams
+        True
+
+    Reference: EVF §Experiments (SAVP baseline: the same generator without c).
+    """
+    if kind == "savp":
+        if kwargs.get("context_dim", 0) != 0:
+            raise ValueError(f"context_dim: expected 0 for kind='savp', got {kwargs['context_dim']}")
+        kwargs["context_dim"] = 0
+    elif kind == "evf":
+        kwargs.setdefault("context_dim", 5)
+        if kwargs["context_dim"] <= 0:
+            raise ValueError(f"context_dim: expected > 0 for kind='evf', got {kwargs['context_dim']}")
+    else:
+        raise ValueError(f"kind: expected 'evf' or 'savp', got {kind!r}")
+    return EVFWorldModel(action_dim=action_dim, image_size=image_size, **kwargs)

@@ -1,0 +1,212 @@
+"""The set-level ELBO of EVF as a TorchRL ``LossModule``.
+
+Dimension legend: ``B`` batch, ``T`` query time, ``C, H, W`` image, ``Dz`` latent dim, ``Dc`` context dim.
+
+Per batch item (one query video τ of an object's dataset D, support set S ⊂ D):
+
+``loss = rec(τ) + β(step) · Σ_t KL(q_ψ(z_t) ‖ N(0, I)) / (T-1) + γ / |D| · KL(E_φ(c | S) ‖ N(0, I))``
+
+with the SAVP normalisation: the reconstruction is a per-pixel mean (L1 by default) over the T-1
+predicted frames, the z-KL is summed over latent dims and averaged over (t, b), and the context KL
+is summed over dims, divided by ``|D|`` (``"dataset_size"``) and averaged over b (the paper's
+stochastic lower bound rescales it by 1/|D| because only S is encoded).
+
+Reference: EVF paper §Variational Auto-encoders Over Sets (Eq. objective) and §Stochastic Lower
+Bound; SAVP ``generator_loss_fn`` for the normalisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.envs.utils import ExplorationType
+from torchrl.objectives import LossModule
+
+__all__ = ["SetELBOLoss", "gaussian_kl_standard"]
+
+
+def gaussian_kl_standard(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``KL(N(loc, scale²) ‖ N(0, I))`` summed over the last dim.
+
+    Examples:
+        >>> gaussian_kl_standard(torch.zeros(2, 3), torch.ones(2, 3))
+        tensor([0., 0.])
+    """
+    var = scale.pow(2)
+    return 0.5 * (var + loc.pow(2) - 1.0 - torch.log(var)).sum(-1)
+
+
+class SetELBOLoss(LossModule):
+    """Negative set-level ELBO: reconstruction + β·KL_z + γ/|D|·KL_c.
+
+    ``forward`` runs ``world_model.observe`` on a shallow copy of the batch (so one reparameterised
+    c per batch item and one posterior z per step are drawn *inside* forward, whatever TorchRL's
+    exploration type: ``deterministic_sampling_mode`` is set to ``ExplorationType.RANDOM`` and the
+    world model ``rsample``s itself), then reads the outputs under ``tensor_keys``. The default keys
+    are copied from the world model's key arguments, so remapping them there is enough;
+    :meth:`set_keys` overrides them.
+
+    Step counter: the loss holds a persistent int64 buffer ``step_count`` (saved in ``state_dict``)
+    that the training loop sets with :meth:`set_step` (it is not incremented automatically). It
+    drives the linear β warm-up, ``β(step) = β · clip((step - beta_warmup_start) / beta_warmup_steps,
+    0, 1)`` (no warm-up with ``beta_warmup_steps=0``; SAVP: 50k → 100k), and is passed to
+    ``observe(..., step=...)`` for the generator's scheduled sampling, if the model has it.
+
+    Args:
+        world_model: an :class:`~evf_rl.modules.EVFWorldModel` (anything with ``observe(td, step=)``
+            or a TensorDict module writing the same keys).
+        beta: weight of the z-KL (SAVP/EVF Omnipush: 1e-3).
+        gamma: weight of the context KL before the 1/|D| rescaling (not given in the paper; γ = β).
+        beta_warmup_steps: length of the linear β ramp (0: none).
+        beta_warmup_start: step at which the ramp starts.
+        reconstruction: ``"l1"`` (SAVP) or ``"l2"``, both per-pixel means.
+
+    Returns (forward):
+        TensorDict with ``loss_reconstruction``, ``loss_kl_z``, ``loss_kl_context`` (exactly 0 for
+        SAVP) and detached diagnostics ``psnr`` (posterior reconstruction, max 1), ``kl_z_raw``,
+        ``kl_context_raw``, ``beta`` (the current β).
+
+    Keys (``_AcceptedKeys``): ``pixels``, ``pred_pixels``, ``z_loc``, ``z_scale``, ``context_loc``,
+    ``context_scale``, ``dataset_size`` (``[B]``, read only when the model has a context and γ > 0).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from evf_rl.modules import make_world_model
+        >>> wm = make_world_model("savp", action_dim=4, image_size=16, ngf=4, nef=4, z_dim=2)
+        >>> loss = SetELBOLoss(wm, beta=1e-3)
+        >>> td = TensorDict({"query": {"pixels": torch.rand(2, 4, 3, 16, 16), "action": torch.rand(2, 4, 4)}},
+        ...                 batch_size=[2])
+        >>> out = loss(td)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_kl_context', 'loss_kl_z', 'loss_reconstruction']
+        >>> float(out["loss_kl_context"])
+        0.0
+
+    Reference: EVF §Variational Auto-encoders Over Sets, §Stochastic Lower Bound.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Keys read by the loss.
+
+        Attributes:
+            pixels: ground-truth query frames ``[B, T, C, H, W]`` (uint8 or float in [0, 1]).
+            pred_pixels: predictions of frames 1..T-1 ``[B, T-1, C, H, W]``.
+            z_loc, z_scale: posterior over z ``[B, T-1, Dz]``.
+            context_loc, context_scale: E_φ(c | S) ``[B, Dc]`` (absent for SAVP).
+            dataset_size: ``|D|`` per batch item ``[B]``.
+        """
+
+        pixels: NestedKey = ("query", "pixels")
+        pred_pixels: NestedKey = ("query", "pred_pixels")
+        z_loc: NestedKey = ("query", "z_loc")
+        z_scale: NestedKey = ("query", "z_scale")
+        context_loc: NestedKey = ("context", "loc")
+        context_scale: NestedKey = ("context", "scale")
+        dataset_size: NestedKey = "dataset_size"
+
+    default_keys = _AcceptedKeys
+    _WM_KEY_ATTRS = {
+        "pixels": "pixels_key", "pred_pixels": "pred_pixels_key", "z_loc": "z_loc_key", "z_scale": "z_scale_key",
+        "context_loc": "context_loc_key", "context_scale": "context_scale_key",
+    }  # fmt: skip
+
+    def __init__(
+        self,
+        world_model,
+        *,
+        beta: float = 1e-3,
+        gamma: float = 1e-3,
+        beta_warmup_steps: int = 0,
+        beta_warmup_start: int = 0,
+        reconstruction: Literal["l1", "l2"] = "l1",
+    ) -> None:
+        super().__init__()
+        if reconstruction not in ("l1", "l2"):
+            raise ValueError(f"reconstruction: expected 'l1' or 'l2', got {reconstruction!r}")
+        if beta < 0 or gamma < 0 or beta_warmup_steps < 0:
+            raise ValueError(f"beta, gamma, beta_warmup_steps must be >= 0, got {beta}, {gamma}, {beta_warmup_steps}")
+        self.world_model = world_model
+        self.reconstruction = reconstruction
+        self.beta_warmup_steps, self.beta_warmup_start = int(beta_warmup_steps), int(beta_warmup_start)
+        self.register_coeff_buffer("beta", beta)
+        self.register_coeff_buffer("gamma", gamma)
+        self.register_buffer("step_count", torch.zeros((), dtype=torch.int64))
+        # TorchRL runs LossModule.forward under this exploration type; the ELBO must sample.
+        self.deterministic_sampling_mode = ExplorationType.RANDOM
+        wm_keys = {k: getattr(world_model, a) for k, a in self._WM_KEY_ATTRS.items() if hasattr(world_model, a)}
+        if wm_keys:
+            self.set_keys(**wm_keys)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def set_step(self, step: int) -> None:
+        """Set the training step that drives the β warm-up and scheduled sampling."""
+        self.step_count.fill_(int(step))
+
+    def current_beta(self) -> torch.Tensor:
+        """β at the current ``step_count`` (after the warm-up)."""
+        if self.beta_warmup_steps == 0:
+            return self.beta
+        frac = (self.step_count.float() - self.beta_warmup_start) / self.beta_warmup_steps
+        return self.beta * frac.clamp(0.0, 1.0)
+
+    def _read(self, td: TensorDictBase, name: str) -> torch.Tensor:
+        key = getattr(self.tensor_keys, name)
+        if key not in td.keys(include_nested=True):
+            raise ValueError(f"SetELBOLoss: key {key!r} ({name}) missing after the world model ran")
+        return td.get(key)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Compute the loss terms for a batch ``[B]`` (see the class docstring)."""
+        td = tensordict.copy()  # shallow: the model's outputs do not leak into the caller's batch
+        observe = getattr(self.world_model, "observe", None)
+        td = observe(td, step=int(self.step_count)) if observe is not None else self.world_model(td)
+
+        pixels = self._read(td, "pixels")
+        target = pixels.float().div(255.0) if pixels.dtype == torch.uint8 else pixels
+        pred = self._read(td, "pred_pixels")
+        B, T1, C, H, W = pred.shape
+        target = target[:, 1 : T1 + 1]  # frames 1..T-1
+        err = pred - target
+        rec = err.abs().mean() if self.reconstruction == "l1" else err.pow(2).mean()
+
+        kl_z = gaussian_kl_standard(self._read(td, "z_loc"), self._read(td, "z_scale")).mean()  # over (b, t)
+        beta = self.current_beta()
+
+        context_dim = getattr(self.world_model, "context_dim", None)
+        has_context = context_dim > 0 if context_dim is not None else self.tensor_keys.context_loc in td.keys(True)
+        if has_context:  # a model with a context must write it: a missing key raises, never a silent 0
+            kl_c = gaussian_kl_standard(self._read(td, "context_loc"), self._read(td, "context_scale"))  # [B]
+            if float(self.gamma) > 0:
+                size = self._read(td, "dataset_size").to(kl_c.dtype).reshape(B)
+                if (size <= 0).any():
+                    raise ValueError(f"{self.tensor_keys.dataset_size!r}: expected positive |D|, got {size.tolist()}")
+                loss_kl_c = (self.gamma * kl_c / size).mean()
+            else:
+                loss_kl_c = (self.gamma * kl_c).mean()
+            kl_c_raw = kl_c.mean()
+        else:  # SAVP: no context, the term is exactly zero
+            loss_kl_c = torch.zeros((), device=pred.device, dtype=pred.dtype)
+            kl_c_raw = loss_kl_c
+
+        with torch.no_grad():
+            mse = err.pow(2).mean(dim=(-3, -2, -1)).clamp_min(1e-10)  # [B, T-1]
+            psnr = (-10.0 * torch.log10(mse)).mean()
+        return TensorDict(
+            {
+                "loss_reconstruction": rec,
+                "loss_kl_z": beta * kl_z,
+                "loss_kl_context": loss_kl_c,
+                "psnr": psnr,
+                "kl_z_raw": kl_z.detach(),
+                "kl_context_raw": kl_c_raw.detach(),
+                "beta": beta.detach().clone(),
+            },
+            batch_size=[],
+        )

@@ -1,0 +1,117 @@
+"""Dataset generation: contents, determinism, resume, workers, CLI."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from evf_rl.data.generate import generate_dataset
+from evf_rl.data.shards import ARRAY_NAMES, open_shard, read_manifest, shard_dir
+from evf_rl.envs.objects import ObjectSpec, catalogue
+from evf_rl.envs.pushing import FRAMES_PER_PUSH, VIEW_SIZE, pusher_mask_from_xy
+
+KW = dict(objects=2, pushes_per_object=3, image_size=16, seed=5, progress=False)
+
+
+def load(root) -> dict[int, dict[str, np.ndarray]]:
+    return {oid: {k: np.array(v) for k, v in open_shard(root, oid, verify=True).arrays.items()}
+            for oid in sorted(int(k) for k in read_manifest(root)["shards"])}
+
+
+def assert_same(a, b) -> None:
+    assert a.keys() == b.keys()
+    for oid in a:
+        for name in ARRAY_NAMES:
+            np.testing.assert_array_equal(a[oid][name], b[oid][name], err_msg=f"object {oid} {name}")
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory):
+    root = tmp_path_factory.mktemp("base")
+    generate_dataset(root, workers=1, **KW)
+    return root, load(root)
+
+
+def test_end_to_end_contents(baseline):
+    root, data = baseline
+    manifest = read_manifest(root)
+    assert manifest["seed"] == 5 and manifest["pushes_per_object"] == 3 and manifest["frames_per_push"] == 12
+    assert sorted(manifest["shards"]) == ["0000", "0001"] and "mujoco" in manifest["versions"]
+    for oid, a in data.items():
+        shard = open_shard(root, oid)
+        assert ObjectSpec.from_dict(shard.spec) == catalogue().objects[oid]
+        assert shard.meta["split"] == "seen"
+        n = 3 * FRAMES_PER_PUSH
+        assert a["pixels"].shape == (n, 3, 16, 16) and a["pixels"].dtype == np.uint8
+        assert a["segment_start"][0] and a["segment_start"].sum() == 1 + shard.meta["num_recentres"]
+        np.testing.assert_array_equal(a["push_index"], np.repeat(np.arange(3), FRAMES_PER_PUSH))
+        assert np.all(np.abs(a["action"]) <= 1.0)
+        np.testing.assert_array_equal(a["pusher_mask"], pusher_mask_from_xy(torch.from_numpy(a["pusher_pos"]), 16))
+        # action[t][:2] is the pusher position at t+1 (nominal; the servo lags a few mm)
+        inside = np.arange(n - 1) % FRAMES_PER_PUSH != FRAMES_PER_PUSH - 1
+        err = a["action"][:-1, :2] * VIEW_SIZE / 2 - a["pusher_pos"][1:]
+        assert np.abs(err[inside]).max() < 5e-3
+        # the pusher teleports between pushes: action[11] points to the next push's start
+        np.testing.assert_allclose(a["action"][11, :2] * VIEW_SIZE / 2, a["pusher_pos"][12], atol=1e-5)
+        assert np.all(a["action"][11, 2:] == 0)
+        for p in range(3):  # every push moves the object and changes the picture
+            f = slice(p * FRAMES_PER_PUSH, (p + 1) * FRAMES_PER_PUSH)
+            pose = a["object_pose"][f]
+            assert np.hypot(*(pose[-1, :2] - pose[0, :2])) > 0.003
+            assert (a["pixels"][f][0] != a["pixels"][f][-1]).any()
+
+
+def test_same_seed_same_shards_other_seed_differs(baseline, tmp_path):
+    _, data = baseline
+    generate_dataset(tmp_path / "again", workers=1, **KW)
+    assert_same(data, load(tmp_path / "again"))
+    generate_dataset(tmp_path / "other", workers=1, **{**KW, "seed": 6})
+    assert not np.array_equal(load(tmp_path / "other")[0]["object_pose"], data[0]["object_pose"])
+
+
+def test_resume_completes_missing_and_replaces_corrupt_shards(baseline, tmp_path):
+    root0, data = baseline
+    root = tmp_path / "resumed"
+    shutil.copytree(root0, root)
+    shutil.rmtree(shard_dir(root, 1))  # killed before object 1 was written ...
+    stale = root / "shards" / ".tmp-0001-999999"  # ... while writing it (pid 999999 is not alive)
+    stale.mkdir()
+    (stale / "pixels.npy").write_bytes(b"partial")
+    with open(shard_dir(root, 0) / "pusher_pos.npy", "r+b") as f:  # and a bit flip in object 0
+        f.seek(-3, os.SEEK_END)
+        f.write(b"\x00\x01\x02")
+    generate_dataset(root, workers=1, **KW)
+    assert not stale.exists()
+    assert_same(data, load(root))
+    assert read_manifest(root)["shards"] == read_manifest(root0)["shards"]
+
+
+def test_rerun_with_other_settings_is_refused(baseline):
+    root, _ = baseline
+    with pytest.raises(ValueError, match="image_size"):
+        generate_dataset(root, workers=1, **{**KW, "image_size": 32})
+
+
+def test_workers_do_not_change_the_data(baseline, tmp_path):
+    _, data = baseline
+    generate_dataset(tmp_path / "w2", workers=2, **KW)
+    assert_same(data, load(tmp_path / "w2"))
+
+
+def test_cli_module(tmp_path):
+    out = tmp_path / "cli"
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    cmd = [sys.executable, "-m", "evf_rl.data.generate", "--out", str(out), "--split", "unseen", "--objects", "1",
+           "--pushes-per-object", "2", "--image-size", "16", "--workers", "1", "--seed", "1", "--no-progress"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=Path(__file__).parents[2])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    first_unseen = catalogue().split("unseen")[0]
+    shard = open_shard(out, first_unseen, verify=True)
+    assert len(shard) == 2 * FRAMES_PER_PUSH and shard.meta["split"] == "unseen"

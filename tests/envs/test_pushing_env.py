@@ -1,0 +1,80 @@
+"""PushingEnv: TorchRL specs, resets to an object and pose, one push per step, goal images."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from evf_rl.envs.objects import catalogue
+from evf_rl.envs.pushing import FRAMES_PER_PUSH, VIEW_SIZE, push_actions
+from evf_rl.envs.pushing_env import PushingEnv
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = PushingEnv(image_size=32, seed=0)
+    yield e
+    e.close()
+
+
+def test_default_env_passes_check_env_specs():
+    e = PushingEnv()
+    assert e.object_id == catalogue().split("seen")[0]
+    check_env_specs(e)
+    td = e.reset()
+    assert td["pixels"].shape == (3, 64, 64) and td["pixels"].dtype == torch.uint8
+    e.close()
+
+
+def test_reset_to_object_and_pose_then_push(env):
+    pose = torch.tensor([0.02, -0.01, 0.5])
+    td = env.reset(TensorDict({"object_id": torch.tensor(7), "init_object_pose": pose}, []))
+    assert td["object_id"].item() == 7 and env.object_spec == catalogue().objects[7]
+    torch.testing.assert_close(td["object_pose"], pose, atol=1e-5, rtol=0)
+    direction = math.pi  # push toward -x, through the centre
+    start = env.push_start(direction, 0.0)
+    assert start[0] > pose[0]  # starts on the +x side
+    out = env.step(td.set("action", torch.tensor([direction, 0.0])))["next"]
+    push = out["push"]
+    assert push["pixels"].shape == (FRAMES_PER_PUSH, 3, 32, 32)
+    assert torch.equal(push["pixels"][-1], out["pixels"])
+    np.testing.assert_allclose(push["action"][:-1].numpy(), push_actions(start, direction), atol=1e-6)
+    moved = out["object_pose"][:2] - pose[:2]
+    assert moved[0] < -0.01 and abs(moved[1]) < abs(moved[0])  # moved along the push
+    assert torch.equal(push["object_pose"][-1], out["object_pose"])
+    # the pusher mask covers the pusher position (row 0 is +y, column 0 is -x)
+    x, y = out["pusher_pos"].tolist()
+    r, c = int((0.5 - y / VIEW_SIZE) * 32), int((x / VIEW_SIZE + 0.5) * 32)
+    assert out["pusher_mask"][0, r, c]
+    assert out["reward"].item() == pytest.approx(-float(out["object_pose"][:2].norm()), abs=1e-6)
+
+
+def test_render_goal_is_the_frame_without_pusher(env):
+    env.reset(TensorDict({"object_id": torch.tensor(3)}, []))
+    pose = (0.03, 0.01, -0.7)
+    env.set_object_pose(pose)
+    goal = env.render_goal(pose)
+    frame = env.reset(TensorDict({"init_object_pose": torch.tensor(pose)}, []))["pixels"]
+    diff = (goal != frame).any(0)
+    assert diff.any()  # the pusher is visible in the frame, not in the goal
+    assert not (diff & ~env.reset(TensorDict({"init_object_pose": torch.tensor(pose)}, []))["pusher_mask"][0]).any()
+
+
+def test_rollouts_are_reproducible():
+    actions = torch.tensor([[0.3, 0.2], [2.5, -0.5], [-1.5, 0.0]])
+    runs = []
+    for _ in range(2):
+        e = PushingEnv(object_id=12, image_size=16, seed=3)
+        td = e.reset()
+        frames = []
+        for a in actions:
+            td = e.step(td.set("action", a))["next"]
+            frames.append(td["pixels"])
+        runs.append(torch.stack(frames))
+        e.close()
+    assert torch.equal(runs[0], runs[1])

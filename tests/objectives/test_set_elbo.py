@@ -1,0 +1,221 @@
+"""Tests for evf_rl.objectives.set_elbo (SetELBOLoss)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from evf_rl.modules import make_world_model
+from evf_rl.objectives import SetELBOLoss
+from evf_rl.objectives.set_elbo import gaussian_kl_standard
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny convs are far slower with 2 threads on a shared 2-core machine (thread contention)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _model(kind="evf", **kw):
+    torch.manual_seed(0)
+    args = dict(image_size=16, ngf=4, nef=4, z_dim=2)
+    if kind == "evf":
+        args.update(context_dim=3, encoder_conv_channels=(4, 4, 4, 4), encoder_feature_dim=8, encoder_hidden_dim=8)
+    args.update(kw)
+    return make_world_model(kind, action_dim=4, **args)
+
+
+def _batch(B=2, T=4, M=2, T_s=3, S=16) -> TensorDict:
+    g = torch.Generator().manual_seed(0)
+    return TensorDict(
+        {
+            "query": {
+                "pixels": torch.randint(0, 256, (B, T, 3, S, S), generator=g, dtype=torch.uint8),
+                "action": torch.rand(B, T, 4, generator=g) * 2 - 1,
+            },
+            "support": {"pixels": torch.randint(0, 256, (B, M, T_s, 3, S, S), generator=g, dtype=torch.uint8)},
+            "dataset_size": torch.tensor([10.0, 40.0])[:B],
+        },
+        batch_size=[B],
+    )
+
+
+def _total(out: TensorDict) -> torch.Tensor:
+    return sum(v for k, v in out.items() if k.startswith("loss_"))
+
+
+def test_terms_match_their_definitions():
+    wm = _model()
+    loss = SetELBOLoss(wm, beta=0.5, gamma=2.0)
+    td = _batch()
+    torch.manual_seed(3)
+    out = loss(td)
+    assert ("query", "pred_pixels") not in td.keys(True)  # the caller's batch is not written to
+    for k in ("loss_reconstruction", "loss_kl_z", "loss_kl_context", "psnr", "kl_z_raw", "kl_context_raw", "beta"):
+        assert out[k].shape == () and torch.isfinite(out[k]), k
+    for k in ("psnr", "kl_z_raw", "kl_context_raw", "beta"):
+        assert not out[k].requires_grad, k
+    torch.manual_seed(3)
+    ref = wm.observe(td.copy(), step=0)
+    target = td["query", "pixels"][:, 1:].float() / 255
+    torch.testing.assert_close(out["loss_reconstruction"], (ref["query", "pred_pixels"] - target).abs().mean())
+    kl_z = gaussian_kl_standard(ref["query", "z_loc"], ref["query", "z_scale"])
+    assert kl_z.shape == (2, 3)
+    torch.testing.assert_close(out["loss_kl_z"], 0.5 * kl_z.mean())
+    kl_c = gaussian_kl_standard(ref["context", "loc"], ref["context", "scale"])
+    torch.testing.assert_close(out["loss_kl_context"], (2.0 * kl_c / torch.tensor([10.0, 40.0])).mean())
+    torch.testing.assert_close(out["kl_context_raw"], kl_c.mean())
+    # closed-form KL against torch.distributions
+    loc, scale = torch.randn(4, 3), torch.rand(4, 3) + 0.1
+    n = torch.distributions.Normal
+    ref_kl = torch.distributions.kl_divergence(n(loc, scale), n(0.0, 1.0)).sum(-1)
+    torch.testing.assert_close(gaussian_kl_standard(loc, scale), ref_kl)
+
+
+def test_gradients_reach_every_parameter():
+    wm = _model()
+    loss = SetELBOLoss(wm, beta=1e-2, gamma=1e-2)
+    _total(loss(_batch())).backward()
+    for group in (wm.experience_encoder, wm.frame_encoder, wm.predictor):
+        grads = {n: p.grad for n, p in group.named_parameters()}
+        missing = [n for n, g in grads.items() if g is None]
+        assert not missing, missing
+        zero = [n for n, g in grads.items() if not g.abs().sum() > 0]
+        assert not zero, zero
+
+
+def test_savp_has_exactly_zero_context_term():
+    wm = _model("savp")
+    out = SetELBOLoss(wm).forward(_batch().exclude("support", "dataset_size"))
+    assert out["loss_kl_context"].item() == 0.0 and out["kl_context_raw"].item() == 0.0
+    _total(out).backward()
+    assert all(p.grad is not None for p in wm.parameters())
+
+
+def test_zero_weights_zero_their_terms():
+    out = SetELBOLoss(_model(), beta=0.0, gamma=0.0)(_batch().exclude("dataset_size"))  # |D| unused when γ = 0
+    assert out["loss_kl_z"].item() == 0.0 and out["kl_z_raw"] > 0
+    assert out["loss_kl_context"].item() == 0.0 and out["kl_context_raw"] > 0
+    with pytest.raises(ValueError, match="dataset_size"):
+        SetELBOLoss(_model(), gamma=1.0)(_batch().exclude("dataset_size"))
+
+
+def test_beta_warmup_follows_the_step_counter():
+    loss = SetELBOLoss(_model(), beta=1e-2, beta_warmup_steps=100, beta_warmup_start=50)
+    for step, frac in [(0, 0.0), (50, 0.0), (100, 0.5), (150, 1.0), (10_000, 1.0)]:
+        loss.set_step(step)
+        assert loss.current_beta().item() == pytest.approx(1e-2 * frac)
+    loss.set_step(100)
+    out = loss(_batch())
+    assert out["beta"].item() == pytest.approx(5e-3)
+    torch.testing.assert_close(out["loss_kl_z"], 5e-3 * out["kl_z_raw"])
+    assert "step_count" in loss.state_dict()
+    assert SetELBOLoss(_model(), beta=1e-2).current_beta().item() == pytest.approx(1e-2)
+
+
+def test_loss_samples_z_and_c_inside_forward():
+    wm = _model()
+    loss = SetELBOLoss(wm)
+    assert loss.deterministic_sampling_mode == ExplorationType.RANDOM
+    td = _batch()
+    outs = []
+    for _ in range(2):
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            outs.append(loss(td))
+    assert outs[0]["loss_reconstruction"] != outs[1]["loss_reconstruction"]
+    # the distributions themselves are deterministic functions of the batch (z's depends on the c sample)
+    a, b = wm.observe(td.copy()), wm.observe(td.copy())
+    torch.testing.assert_close(a["context", "loc"], b["context", "loc"])
+    assert not torch.allclose(a["context", "sample"], b["context", "sample"])
+    assert not torch.allclose(a["query", "z_loc"], b["query", "z_loc"])
+    savp = _model("savp")
+    savp_loss, plain = SetELBOLoss(savp), _batch().exclude("support")
+    assert savp_loss(plain)["loss_reconstruction"] != savp_loss(plain)["loss_reconstruction"]
+    torch.testing.assert_close(savp.observe(plain.copy())["query", "z_loc"], savp.observe(plain.copy())["query", "z_loc"])
+
+
+def test_l2_reconstruction_and_bad_options():
+    loss = SetELBOLoss(_model("savp"), reconstruction="l2")
+    td = _batch().exclude("support")
+    torch.manual_seed(0)
+    out = loss(td)
+    torch.manual_seed(0)
+    ref = loss.world_model.observe(td.copy())
+    err = ref["query", "pred_pixels"] - td["query", "pixels"][:, 1:].float() / 255
+    torch.testing.assert_close(out["loss_reconstruction"], err.pow(2).mean())
+    with pytest.raises(ValueError, match="reconstruction"):
+        SetELBOLoss(_model("savp"), reconstruction="l0")
+
+
+def test_nested_key_remapping():
+    wm = _model(
+        pixels_key=("obs", "frames"), action_key=("obs", "act"), support_pixels_key=("exp", "frames"),
+        pred_pixels_key=("out", "pred"), z_loc_key=("out", "zl"), z_scale_key=("out", "zs"),
+        context_loc_key=("out", "cl"), context_scale_key=("out", "cs"), context_sample_key=("out", "c"),
+    )  # fmt: skip
+    loss = SetELBOLoss(wm)
+    assert loss.tensor_keys.pixels == ("obs", "frames") and loss.tensor_keys.pred_pixels == ("out", "pred")
+    loss.set_keys(dataset_size=("meta", "n"))
+    b = _batch()
+    td = TensorDict(
+        {
+            "obs": {"frames": b["query", "pixels"], "act": b["query", "action"]},
+            "exp": {"frames": b["support", "pixels"]},
+            "meta": {"n": b["dataset_size"]},
+        },
+        batch_size=[2],
+    )
+    out = loss(td)
+    assert out["loss_kl_context"] > 0
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(bogus="x")
+    loss.set_keys(context_loc=("nowhere", "cl"))  # a key the model does not write: an error, not a skipped KL
+    with pytest.raises(ValueError, match="'nowhere', 'cl'"):
+        loss(td)
+    loss.set_keys(context_loc=("out", "cl"), dataset_size="missing")
+    with pytest.raises(ValueError, match="dataset_size"):
+        loss(td)
+
+
+def _moving_square(B: int, T: int, S: int = 16, size: int = 4, gen=None):
+    """A white square on a black canvas that moves by the action's velocity, one of {-1, 0, 1}² pixels.
+
+    The action is the one-hot code of the velocity (9 classes) times 5: the CDNA kernels are a linear
+    function of the action, so a one-hot code lets even a tiny model represent every move, and the
+    scale lets Adam grow the kernel logits in few steps.
+    """
+    pos0 = torch.randint(0, S - size + 1, (B, 1, 2), generator=gen)
+    code = torch.randint(0, 9, (B, T), generator=gen)
+    vel = torch.stack([code // 3 - 1, code % 3 - 1], dim=-1)  # [B, T, 2] (row, col)
+    offsets = torch.cat([torch.zeros(B, 1, 2, dtype=torch.long), vel[:, :-1].cumsum(1)], 1)
+    pos = (pos0 + offsets).clamp(0, S - size)  # [B, T, 2]
+    ar = torch.arange(S)
+    rows = (ar >= pos[..., :1]) & (ar < pos[..., :1] + size)  # [B, T, S]
+    cols = (ar >= pos[..., 1:]) & (ar < pos[..., 1:] + size)
+    img = (rows[..., :, None] & cols[..., None, :]).float()  # [B, T, S, S]
+    return img[:, :, None].expand(B, T, 3, S, S).contiguous(), 5.0 * torch.nn.functional.one_hot(code, 9).float()
+
+
+def test_tiny_model_beats_copy_last_frame_on_a_moving_square():
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+    wm = make_world_model("savp", action_dim=9, image_size=16, ngf=4, nef=4, z_dim=2, context_frames=1)
+    loss = SetELBOLoss(wm, beta=1e-2)
+    opt = torch.optim.Adam(wm.parameters(), lr=3e-3)
+    for _ in range(100):
+        frames, action = _moving_square(8, 3, gen=gen)
+        out = loss(TensorDict({"query": {"pixels": frames, "action": action}}, batch_size=[8]))
+        opt.zero_grad()
+        _total(out).backward()
+        opt.step()
+    frames, action = _moving_square(64, 3, gen=gen)
+    with torch.no_grad():  # prior z, from the single context frame only
+        pred = wm.imagine(TensorDict({"query": {"pixels": frames[:, :1], "action": action}}, batch_size=[64]))
+    err_model = (pred["query", "pred_pixels"] - frames[:, 1:]).abs().mean()
+    err_copy = (frames[:, :1] - frames[:, 1:]).abs().mean()
+    assert err_model < 0.85 * err_copy, (err_model.item(), err_copy.item())
