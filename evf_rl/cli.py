@@ -117,7 +117,10 @@ def _add_plan(sub: argparse._SubParsersAction) -> None:
 def _cmd_plan(args: argparse.Namespace) -> int:
     from evf_rl.evaluation.control import main as plan_main
 
-    return plan_main(args) or 0
+    results = plan_main(args)
+    print((Path(args.out) / "results.md").read_text())
+    print(f"wrote {args.out}: {', '.join(sorted(results.get('summary', {})))}")
+    return 0
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:

@@ -195,7 +195,11 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
 
 def _debug() -> TrainConfig:
     return TrainConfig(
-        model=ModelConfig(image_size=32, ngf=4, z_dim=2, context_dim=2),
+        model=ModelConfig(
+            image_size=32, ngf=4, z_dim=2, context_dim=2,
+            extra=dict(lstm_kernel_size=3, nef=8, encoder_conv_channels=[4, 8, 8, 8],
+                       encoder_feature_dim=8, encoder_hidden_dim=8),
+        ),
         data=DataConfig(clip_length=5, support_size=2, support_length=5, batch_size=2),
         loss=LossConfig(beta=1e-3, gamma=1e-3),
         optim=OptimConfig(lr=1e-3, steps=20),
@@ -205,14 +209,21 @@ def _debug() -> TrainConfig:
 
 
 def _cpu() -> TrainConfig:
-    # Sized so that EVF trains in under an hour on 2 CPU cores (speed measured by
-    # benchmarks/bench_train_step.py and reported in the README).
+    # Sized for 2 CPU cores: both models train side by side, one thread each, well within an hour
+    # (1250 steps): 32x32 frames (area-downsampled from the default 64 px dataset at load time),
+    # ngf 8 with 3x3 ConvLSTM kernels, a slim experience encoder, 2 context + 8 predicted frames.
+    # Measured speed: README "Results" (benchmarks/bench_train_step.py).
     return TrainConfig(
-        model=ModelConfig(image_size=64, ngf=8, z_dim=8, context_dim=5),
-        data=DataConfig(clip_length=8, support_size=3, support_length=8, batch_size=8),
+        model=ModelConfig(
+            image_size=32, ngf=8, z_dim=8, context_dim=5,
+            extra=dict(lstm_kernel_size=3, nef=16, encoder_conv_channels=[8, 16, 16, 16],
+                       encoder_feature_dim=32, encoder_hidden_dim=32),
+        ),
+        data=DataConfig(clip_length=10, support_size=3, support_length=10, batch_size=8),
         loss=LossConfig(beta=1e-3, gamma=1e-3, beta_warmup_steps=500),
-        optim=OptimConfig(lr=1e-3, steps=3000),
-        log=LogConfig(log_every=20, checkpoint_every=250, gif_every=1000, gif_clips=4),
+        optim=OptimConfig(lr=1e-3, steps=1250),
+        log=LogConfig(log_every=20, checkpoint_every=250, gif_every=500, gif_clips=4),
+        threads=1,
         preset="cpu",
     )
 

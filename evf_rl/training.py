@@ -129,6 +129,7 @@ def save_checkpoint(
     step: int,
     config: TrainConfig,
     elapsed_s: float = 0.0,
+    metrics: dict[str, float] | None = None,
 ) -> Path:
     """Write a checkpoint atomically (temporary file, fsync, ``os.replace``).
 
@@ -147,6 +148,7 @@ def save_checkpoint(
         "torch_rng": torch.get_rng_state(),
         "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
         "elapsed_s": float(elapsed_s),
+        "metrics": {k: float(v) for k, v in (metrics or {}).items()},
     }
     _atomic_torch_save(state, path)
     return path
@@ -269,7 +271,7 @@ class ELBOUpdate:
         loss_td = self.loss_fn(batch)
         total = sum(v for k, v in loss_td.items() if k.startswith("loss_"))
         if not torch.isfinite(total):
-            bad = {k: float(v) for k, v in loss_td.items() if k.startswith("loss_")}
+            bad = {k: float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
             raise NonFiniteLossError(f"non-finite loss at step {step}: {bad}")
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -357,12 +359,8 @@ def train(
         with_actions=dc.support_actions or meta != "none",
         objects_per_batch=dc.objects_per_batch,
         seed=config.seed,
+        image_size=config.model.image_size,  # frames are area-downsampled when the model is smaller
     )
-    if dataset.image_size != config.model.image_size:
-        raise ValueError(
-            f"dataset {data} has {dataset.image_size}px frames but the model expects "
-            f"{config.model.image_size}px (ModelConfig.image_size)"
-        )
 
     torch.manual_seed(config.seed)
     factory = make_model or make_world_model
@@ -374,6 +372,7 @@ def train(
     optimizer = torch.optim.Adam(model.parameters(), lr=config.optim.lr)
 
     start_step, elapsed_before = 0, 0.0
+    restored_metrics: dict[str, float] = {}
     if resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, map_location=device)
         if state["model_hparams"] != dict(model.hparams):
@@ -387,6 +386,7 @@ def train(
         if torch.cuda.is_available() and state["cuda_rng"]:
             torch.cuda.set_rng_state_all(state["cuda_rng"])
         start_step, elapsed_before = state["step"], state["elapsed_s"]
+        restored_metrics = dict(state.get("metrics", {}))
         _truncate_csv_logs(out / "logs", start_step)
         log.info("resumed %s at step %d", ckpt_path, start_step)
     elif init_from is not None:
@@ -406,7 +406,7 @@ def train(
 
     model.train()
     window: dict[str, list[float]] = {}
-    final: dict[str, float] = {}
+    final: dict[str, float] = restored_metrics
     seen_sequences = 0
     t0 = time.perf_counter()
     bar = tqdm(range(start_step, total_steps), initial=start_step, total=total_steps,
@@ -434,7 +434,7 @@ def train(
             bar.set_postfix(loss=f"{final['loss']:.4f}", psnr=f"{final.get('psnr', math.nan):.2f}")
         if done % config.log.checkpoint_every == 0 or done == total_steps:
             save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=done, config=config,
-                            elapsed_s=elapsed_before + time.perf_counter() - t0)
+                            elapsed_s=elapsed_before + time.perf_counter() - t0, metrics=final)
         if preview is not None and (done % config.log.gif_every == 0 or done == total_steps):
             preview.write(model, done)
     bar.close()
@@ -451,10 +451,12 @@ def train(
         final_metrics=final,
         checkpoint=ckpt_path,
     )
+    elapsed_total = elapsed_before + wall
     summary = {
         "steps": result.steps,
-        "wall_time_s": elapsed_before + wall,
-        "sequences_per_s": result.sequences_per_s,
+        "wall_time_s": elapsed_total,
+        # over the whole run (all calls), so a run finished by a resume reports its real speed
+        "sequences_per_s": result.steps * dc.batch_size / elapsed_total if elapsed_total > 0 else 0.0,
         "final_metrics": final,
         "model": config.model.kind,
         "preset": config.preset,
@@ -480,12 +482,14 @@ class _Preview:
             ds = EpisodicDataset(
                 data, split=dc.eval_split, clip_length=dc.clip_length, support_size=dc.support_size,
                 support_length=dc.support_length, with_actions=dc.support_actions, seed=config.seed,
+                image_size=config.model.image_size,
             )
         except ValueError:
             log.warning("no %r objects in %s: previews use the training split", dc.eval_split, data)
             ds = EpisodicDataset(
                 data, split=dc.train_split, clip_length=dc.clip_length, support_size=dc.support_size,
                 support_length=dc.support_length, with_actions=dc.support_actions, seed=config.seed,
+                image_size=config.model.image_size,
             )
         self.batch = ds.sample(config.log.gif_clips, generator=np.random.default_rng([config.seed, 10**6])).to(device)
         self.seed = config.seed

@@ -18,3 +18,14 @@ def tiny_dataset(tmp_path_factory):
 
     return write_synthetic_dataset(tmp_path_factory.mktemp("tiny-data"), objects=6, unseen=2,
                                    pushes_per_object=4, image_size=32, seed=0)
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Tiny convolutions run far slower with several threads on a busy 2-core machine."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

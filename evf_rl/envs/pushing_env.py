@@ -108,7 +108,13 @@ class PushingEnv(EnvBase):
 
     @property
     def object_id(self) -> int:
+        """Catalogue index of the current object (-1 for a spec given directly)."""
         return self._object_id
+
+    @property
+    def physics(self) -> PushingPhysics:
+        """The live :class:`~evf_rl.envs.pushing.PushingPhysics` (e.g. to copy its state for planning)."""
+        return self._physics
 
     def set_object(self, object_id: int | ObjectSpec | None) -> None:
         """Swaps the object (rebuilds the physics and the render model); pose at the centre."""

@@ -42,6 +42,12 @@ _EXPORTS: dict[str, str] = {
     # prediction (the `evf-rl evaluate` protocol)
     "evaluate_prediction": "prediction",
     "select_clips": "prediction",
+    # control (the `evf-rl plan` tasks, Table 1)
+    "CONTROL_METHODS": "control",
+    "CONTROL_TASKS": "control",
+    "ControlSettings": "control",
+    "SimulatorModelEnv": "control",
+    "run_control": "control",
     # plots
     "contact_sheet_png": "plots",
     "learning_curves": "plots",

@@ -1,0 +1,1112 @@
+"""Visual-MPC control tasks (paper Table 1): re-positioning and trajectory tracking.
+
+An episode puts one object of the split in :class:`~evf_rl.envs.pushing_env.PushingEnv` at a start
+pose and gives the planner goal images rendered with :meth:`PushingEnv.render_goal` (pusher hidden).
+At every replan :class:`~evf_rl.modules.planners.VisualCEMPlanner` optimises push-level actions
+``[direction / pi, lateral offset / max_offset]`` against the masked pixel L2 between the model's
+last predicted frame of each push and the goal; the first push of the plan is executed in the
+simulator (``direction = a[0] * pi``, offset ``a[1] * 0.03`` m as a fraction of the object's
+footprint radius, as ``PushingEnv`` takes it), and the planner replans from the new frames (MPC).
+Two protocol details the paper leaves open: the executed plan is the better (by the model's own
+imagined reward) of CEM's elite mean and its best sample, because the mean of elites on both sides
+of the direction's wrap at ±pi points the wrong way; and a re-positioning episode ends early when
+the model predicts that its best push is worse than not pushing (every action is a ~5 cm push, so
+a method that reached the goal would otherwise have to push the object away again).
+
+* **Re-positioning**: the goal pose is ``goal_distance`` (5 cm) from the start in a random
+  direction, same yaw; ``max_pushes`` replans; error = final distance (mm) between the object
+  centre and the goal centre (yaw error reported too).
+* **Trajectory tracking**: a reference video of ``track_pushes`` random pushes of the object from
+  the start pose is recorded with the simulator first; the goal of replan ``k`` is the (pusher-free)
+  image of the object after reference push ``k``; errors = mean over the ``k`` of the distance to the
+  reference position, and the final offset (mm).
+
+Methods (the model is the only thing that differs):
+
+* ``"no-motion"``: no push; the error of doing nothing (the initial distance).
+* ``"SAVP"`` / ``"EVF"``: a trained world model (from a run directory, by checkpoint kind) in
+  :class:`~evf_rl.envs.video_model_env.VideoModelEnv`. Push starts come from the simulator's ray
+  cast at the current state (the same as the push executed), so the model only has to predict what
+  the push does. EVF first gets a support set of the object's earlier pushes: clips of that object
+  from the dataset (``data``) when given (the same generator and push statistics as in training),
+  otherwise ``support_size`` random pushes recorded by ``PushingEnv`` from the view centre before
+  the start pose is set (not part of the task).
+* ``"simulator"``: :class:`SimulatorModelEnv`, the physics itself as the planner's model: the same
+  CEM over the same push actions, each candidate simulated from an exact copy of the current
+  physics state and scored with the same masked pixel L2 on its rendered final frame (the ceiling).
+
+Outputs (``out/``): ``results.json`` (per task, split and method: the episodes, mean/median mm, the
+seeds, the planner settings, ms per replan, wall time; runs into the same ``out`` with another split
+or task are merged), ``results.md`` (Table 1 layout) and one GIF per method/task/split (rows
+``executed``, ``imagined``, ``goal``: one column per push, the imagined frame being the model's
+prediction of the push it chose).
+
+Dimension legend: ``N`` candidates, ``S`` image size, ``K`` pushes per episode, ``M`` support
+clips, ``T_s`` frames per support clip, ``Tc`` context frames.
+
+Reference: EVF paper §Real World Pushing and Table 1; DESIGN.md §5; notes/simulation.md §4.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import re
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs.model_based import ModelBasedEnvBase
+
+__all__ = [
+    "CONTROL_METHODS",
+    "CONTROL_TASKS",
+    "ControlSettings",
+    "SimulatorModelEnv",
+    "add_arguments",
+    "main",
+    "ray_push_start",
+    "run_control",
+]
+
+logger = logging.getLogger(__name__)
+
+CONTROL_TASKS = ("reposition", "track")
+"""Task names of :func:`run_control`."""
+
+CONTROL_METHODS = ("no-motion", "SAVP", "EVF", "simulator")
+"""Method names, in table order (SAVP/EVF come from run directories)."""
+
+MAX_OFFSET = 0.03
+"""Lateral push offset (metres) at action ``a[1] = ±1`` (``VideoModelEnv``'s ``max_offset``)."""
+
+
+# ------------------------------------------------------------------------------------ settings
+
+
+@dataclass
+class ControlSettings:
+    """The budget and protocol of a control evaluation (recorded in ``results.json``)."""
+
+    num_candidates: int = 200
+    """CEM candidates per iteration (paper: 200)."""
+    top_k: int = 10
+    """CEM elites (paper: 10)."""
+    optim_steps: int = 3
+    """CEM iterations per replan (not given in the paper; 3 is the visual-foresight default)."""
+    planning_horizon: int = 1
+    """Pushes per candidate plan (each push is ``FRAMES_PER_PUSH`` model steps)."""
+    max_pushes: int = 5
+    """Replans (executed pushes) per re-positioning episode."""
+    objects_per_seed: int = 4
+    """Objects of the split drawn per seed."""
+    goal_distance: float = 0.05
+    """Re-positioning: metres between the start and the goal position."""
+    goal_pushes: int = 0
+    """Re-positioning: 0 puts the goal ``goal_distance`` away in a random direction; ``n > 0`` puts
+    it where ``n`` random pushes from the start take the object (reachable goals, the pose's yaw
+    included)."""
+    start_radius: float = 0.02
+    """Start positions are drawn uniformly within this radius (m) of the view centre."""
+    track_pushes: int = 10
+    """Tracking: pushes of the reference video (the paper's 10 s video at 1 push per second)."""
+    stop_early: bool = True
+    """Re-positioning: end the episode when the model predicts that its best push scores worse
+    than not pushing (the same model imagining a still pusher for one push; the simulator: the
+    observed frame). Every action is a ~5 cm push, so without this a method that reached the goal
+    is forced to push it away again."""
+    support_size: int | None = None
+    """EVF support clips (default: the run's training value)."""
+    support_length: int | None = None
+    """Frames per support clip (default: the run's training value)."""
+    z_mode: Literal["zero", "sample"] = "zero"
+    """Latent z during planning: the prior mean (deterministic) or a sample per frame."""
+    render_size: int | None = None
+    """Simulator rendering size, a multiple of the models' size; frames are area-downsampled to it as
+    ``EpisodicDataset`` does (default: the dataset's stored size with ``data``, else 64 px when
+    the models are smaller and divide it, i.e. as the default 64 px dataset is served to them)."""
+    quick: bool = False
+    """Whether the tiny ``quick`` budget was used."""
+
+
+_QUICK = {"num_candidates": 16, "top_k": 4, "optim_steps": 1, "max_pushes": 2, "objects_per_seed": 1,
+          "track_pushes": 2}
+_DEFAULTS = ControlSettings()
+_PROTOCOL = ("CEM over push actions [direction/pi, offset/0.03 m]; cost = masked pixel L2 of the last predicted frame "
+             "of each push to the pusher-free goal image; executed plan = the better of the elite mean and the best "
+             "sample (by the model's imagined reward); first push executed, then replan")
+
+
+# ------------------------------------------------------------------------------------ helpers
+
+
+def _physics_of(env: Any) -> Any:
+    physics = getattr(env, "physics", None)
+    if physics is None:
+        raise AttributeError(f"{type(env).__name__} exposes no `physics` (a PushingEnv does)")
+    return physics
+
+
+def _offset_fraction(offset_m: float, radius: float) -> float:
+    """Metres of lateral offset -> PushingEnv's fraction of the footprint radius, clipped."""
+    return float(np.clip(offset_m / max(radius, 1e-6), -1.0, 1.0))
+
+
+def ray_push_start(physics: Any, direction: float, fraction: float) -> np.ndarray | None:
+    """PushingEnv's push start: ray cast at ``fraction`` of the footprint radius, shrunk to hit.
+
+    Mirrors :meth:`PushingEnv.push_start` on a bare :class:`PushingPhysics` (same shrink schedule).
+    """
+    radius = physics.spec.footprint_radius
+    for scale in np.linspace(1.0, 0.0, 11):
+        start = physics.push_start(float(direction), float(fraction) * radius * scale)
+        if start is not None:
+            return start
+    return None
+
+
+def _env_action(action: torch.Tensor, radius: float) -> torch.Tensor:
+    """Planner action ``[dir/pi, offset/MAX_OFFSET]`` -> PushingEnv action ``[dir, fraction]``."""
+    a = action.detach().cpu().double().reshape(2)
+    return torch.tensor([float(a[0]) * math.pi, _offset_fraction(float(a[1]) * MAX_OFFSET, radius)],
+                        dtype=torch.float32)
+
+
+def _area(pixels: torch.Tensor, k: int) -> torch.Tensor:
+    """Area-downsamples uint8 frames ``[..., 3, R, R]`` by ``k`` (as ``EpisodicDataset`` does)."""
+    if k == 1:
+        return pixels
+    lead = pixels.shape[:-3]
+    x = torch.nn.functional.avg_pool2d(pixels.reshape(-1, *pixels.shape[-3:]).float(), k)
+    return x.round_().clamp_(0, 255).to(torch.uint8).reshape(*lead, *x.shape[-3:])
+
+
+def _max_pool(mask: torch.Tensor, k: int) -> torch.Tensor:
+    if k == 1:
+        return mask
+    lead = mask.shape[:-3]
+    x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), k)
+    return x.bool().reshape(*lead, *x.shape[-3:])
+
+
+def _view(td: TensorDictBase, k: int) -> TensorDict:
+    """The model-size view of a PushingEnv observation (frames area-downsampled by ``k``)."""
+    return TensorDict({
+        "pixels": _area(td["pixels"], k), "pusher_mask": _max_pool(td["pusher_mask"], k),
+        "push": TensorDict({"pixels": _area(td["push", "pixels"], k), "action": td["push", "action"]}, []),
+    }, [])
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _seed(*ints: int) -> int:
+    return int(np.random.SeedSequence([int(i) & 0xFFFFFFFF for i in ints]).generate_state(1, np.uint32)[0])
+
+
+def _slug(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "-", label).strip("-").lower() or "method"
+
+
+# ------------------------------------------------------------------------------- simulator model
+
+
+class _SimulateStep(TensorDictModuleBase):
+    """``td [N] -> td`` with the final frame, the new physics state and the reward of one push."""
+
+    def __init__(self, owner: SimulatorModelEnv):
+        super().__init__()
+        self._owner = [owner]  # a list: not a registered submodule (no recursion through the env)
+        k = owner.keys
+        self.in_keys = [k["state"], k["pushed"], k["goal"], k["action"]]
+        self.out_keys = [k["pixels"], k["state"], k["pushed"], k["reward"]]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        return self._owner[0]._simulate(td)
+
+
+class SimulatorModelEnv(ModelBasedEnvBase):
+    """The pushing simulator used as the planner's model (the ceiling of Table 1).
+
+    Same action space as :class:`~evf_rl.envs.video_model_env.VideoModelEnv` in ``"push"`` mode
+    (``[direction / pi, offset / max_offset]`` in ``[-1, 1]``), same reward
+    (:func:`~evf_rl.envs.video_model_env.masked_l2_reward` of the last frame of the push, pusher
+    masked out); each candidate is simulated from its own copy of the physics state (``sim_state``:
+    ``qpos, qvel, act``) exactly as :class:`PushingEnv` executes a push (settling interval when the
+    object was pushed before, ray-cast start, ``FRAMES_PER_PUSH - 1`` frames of straight push) and
+    its final frame is rendered by a tiled renderer (``grid**2`` candidates per GL call).
+
+    Reset: ``env.reset(td)`` with ``sim_state`` (float64 ``[D]``, e.g.
+    ``physics.get_state()``), ``sim_pushed`` (bool ``[1]``: whether :class:`PushingEnv` will settle
+    first), ``goal_pixels`` and optionally ``goal_mask``. Call :meth:`set_object` first.
+
+    Args:
+        spec: the object's :class:`~evf_rl.envs.objects.ObjectSpec`.
+        image_size: S, the size of the frames scored against the goal.
+        render_size: rendering size, a multiple of S (frames are area-downsampled to S as the
+            dataset's are); default S.
+        max_offset: lateral offset in metres at action ±1.
+        grid: renderer grid (``grid**2`` frames per GL call).
+        pixels_key, state_key, pushed_key, goal_key, goal_mask_key, action_key, reward_key: keys.
+
+    Examples:
+        >>> from evf_rl.envs.pushing_env import PushingEnv
+        >>> real = PushingEnv(image_size=16, object_id=0)
+        >>> sim = SimulatorModelEnv(real.object_spec, image_size=16, grid=2)
+        >>> td = sim.reset(TensorDict({"sim_state": torch.as_tensor(real._physics.get_state()),
+        ...     "sim_pushed": torch.tensor([False]), "goal_pixels": real.render_goal((0.05, 0, 0))}))
+        >>> td["action"] = torch.tensor([0.0, 0.0])
+        >>> sim.step(td)["next", "reward"].shape
+        torch.Size([1])
+        >>> sim.close(); real.close()
+
+    Reference: notes/simulation.md §4 (the simulator-as-model ceiling); EVF §Real World Pushing.
+    """
+
+    def __init__(self, spec: Any, *, image_size: int = 64, render_size: int | None = None,
+                 max_offset: float = MAX_OFFSET, grid: int = 4,
+                 pixels_key: NestedKey = "pixels", state_key: NestedKey = "sim_state",
+                 pushed_key: NestedKey = "sim_pushed", goal_key: NestedKey = "goal_pixels",
+                 goal_mask_key: NestedKey = "goal_mask", action_key: NestedKey = "action",
+                 reward_key: NestedKey = "reward") -> None:
+        from evf_rl.envs.rendering import TiledRenderer
+
+        self.keys = {"pixels": pixels_key, "state": state_key, "pushed": pushed_key, "goal": goal_key,
+                     "goal_mask": goal_mask_key, "action": action_key, "reward": reward_key}
+        self.image_size = image_size
+        self.render_size = image_size if render_size is None else render_size
+        if self.render_size % image_size:
+            raise ValueError(f"render_size={self.render_size} must be a multiple of image_size={image_size}")
+        self._k = self.render_size // image_size
+        self.max_offset = max_offset
+        self._renderer = TiledRenderer(image_size=self.render_size, grid=grid)
+        self._physics = None
+        self._set_spec(spec)
+        super().__init__(_SimulateStep(self), device="cpu")
+        S = image_size
+        D = int(self._physics.get_state().shape[0])
+        self.observation_spec = Composite({
+            pixels_key: Unbounded((3, S, S)),
+            state_key: Unbounded((D,), dtype=torch.float64),
+            pushed_key: Categorical(2, (1,), dtype=torch.bool),
+            goal_key: Unbounded((3, S, S)),
+            goal_mask_key: Categorical(2, (1, S, S), dtype=torch.bool),
+        })
+        self.full_action_spec = Composite({action_key: Bounded(-1.0, 1.0, (2,))})
+        self.full_reward_spec = Composite({reward_key: Unbounded((1,))})
+
+    def _set_spec(self, spec: Any) -> None:
+        from evf_rl.envs.pushing import PushingPhysics
+
+        self._physics = PushingPhysics.from_spec(spec, image_size=self.render_size)
+        self._renderer.set_objects([spec] * self._renderer.capacity)
+
+    def set_object(self, spec: Any) -> None:
+        """Swaps the simulated object (same state layout for every object of a catalogue)."""
+        self._set_spec(spec)
+
+    def simulate_push(self, state: np.ndarray, pushed: bool, direction: float, offset: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One push from ``state``: returns ``(new_state, object_pose [3], pusher_xy [2])``.
+
+        Args:
+            state: physics state ``[D]`` (``qpos, qvel, act``).
+            pushed: whether the object was pushed since it was placed (then it settles one interval).
+            direction: push direction (radians).
+            offset: lateral offset (metres, + left), converted as :class:`PushingEnv` does.
+        """
+        from evf_rl.envs.pushing import FRAMES_PER_PUSH, PUSH_SPEED
+
+        p = self._physics
+        with p.reset_context():
+            p.set_state(np.asarray(state, dtype=np.float64))
+        if pushed:
+            p.advance((0.0, 0.0))
+        start = ray_push_start(p, direction, _offset_fraction(offset, p.spec.footprint_radius))
+        if start is not None:  # an object out of reach stays put (the pusher is parked)
+            p.set_pusher(start)
+            velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
+            for _ in range(FRAMES_PER_PUSH - 1):
+                p.advance(velocity)
+        return p.get_state().copy(), p.object_pose(), p.pusher_pos()
+
+    def _simulate(self, td: TensorDictBase) -> TensorDictBase:
+        from evf_rl.envs.pushing import pusher_mask_from_xy
+        from evf_rl.envs.video_model_env import masked_l2_reward
+
+        k = self.keys
+        bs = td.batch_size
+        n = math.prod(bs)
+        S = self.image_size
+        states = td.get(k["state"]).reshape(n, -1).detach().cpu().double().numpy()
+        pushed = td.get(k["pushed"]).reshape(n).detach().cpu().numpy()
+        action = td.get(k["action"]).reshape(n, 2).detach().cpu().double().numpy()
+        new_states, poses, pusher = [], [], []
+        for i in range(n):
+            s, pose, xy = self.simulate_push(states[i], bool(pushed[i]), float(action[i, 0]) * math.pi,
+                                             float(action[i, 1]) * self.max_offset)
+            new_states.append(s), poses.append(pose), pusher.append(xy)
+        poses_np, pusher_np = np.stack(poses), np.stack(pusher)
+        cap = self._renderer.capacity
+        frames = []
+        for i in range(0, n, cap):
+            chunk = slice(i, min(i + cap, n))
+            m = chunk.stop - chunk.start
+            pp = np.zeros((cap, 3))
+            px = np.full((cap, 2), np.nan)
+            pp[:m], px[:m] = poses_np[chunk], pusher_np[chunk]
+            frames.append(self._renderer.render(pp, px)[:m])
+        frame = _area(torch.from_numpy(np.concatenate(frames)), self._k).float() / 255.0  # [n, 3, S, S]
+        mask = pusher_mask_from_xy(torch.as_tensor(pusher_np, dtype=torch.float32), S).reshape(n, 1, S, S)
+        goal = td.get(k["goal"]).reshape(n, 3, S, S).float()
+        goal_mask = td.get(k["goal_mask"], None)
+        goal_mask = goal_mask.reshape(n, 1, S, S) if goal_mask is not None else None
+        reward = masked_l2_reward(frame, goal, mask, goal_mask)
+        td.set(k["pixels"], frame.reshape(*bs, 3, S, S))
+        td.set(k["state"], torch.from_numpy(np.stack(new_states)).reshape(*bs, -1))
+        td.set(k["pushed"], torch.ones(*bs, 1, dtype=torch.bool))
+        td.set(k["reward"], reward.reshape(*bs, 1))
+        return td
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        k = self.keys
+        if tensordict is None or k["state"] not in tensordict.keys(True, True):
+            bs = tensordict.batch_size if tensordict is not None else self.batch_size
+            out = self.full_observation_spec.zero(bs)
+            out.set(k["state"], torch.as_tensor(self._physics.get_state()).expand(*bs, -1).clone())
+            out.set(k["goal_mask"], torch.ones_like(out.get(k["goal_mask"])))
+            return out
+        bs = tensordict.batch_size
+        S = self.image_size
+        if k["goal"] not in tensordict.keys(True, True):
+            raise KeyError(f"SimulatorModelEnv.reset: missing {k['goal']!r} (goal image [3, {S}, {S}]).")
+        goal = tensordict.get(k["goal"])
+        goal = goal.float() / 255.0 if goal.dtype == torch.uint8 else goal.float()
+        state = tensordict.get(k["state"]).double()
+        with self._physics.reset_context():
+            self._physics.set_state(state.reshape(-1, state.shape[-1])[0].cpu().numpy())
+        frame = self._renderer.render(np.tile(self._physics.object_pose(), (self._renderer.capacity, 1)),
+                                      np.tile(self._physics.pusher_pos(), (self._renderer.capacity, 1)))[0]
+        frame = _area(torch.from_numpy(frame), self._k).numpy()
+        pushed = tensordict.get(k["pushed"], None)
+        if pushed is None:
+            pushed = torch.zeros(*bs, 1, dtype=torch.bool)
+        goal_mask = tensordict.get(k["goal_mask"], None)
+        if goal_mask is None:
+            goal_mask = torch.ones(*bs, 1, S, S, dtype=torch.bool)
+        return TensorDict({
+            k["pixels"]: (torch.from_numpy(frame).float() / 255.0).expand(*bs, 3, S, S).clone(),
+            k["state"]: state, k["pushed"]: pushed.reshape(*bs, 1).bool(),
+            k["goal"]: goal.reshape(*bs, 3, S, S), k["goal_mask"]: goal_mask.reshape(*bs, 1, S, S).bool(),
+        }, batch_size=bs)
+
+    def _set_seed(self, seed: int | None) -> None:
+        pass  # deterministic
+
+    def any_done(self, tensordict: TensorDictBase) -> bool:
+        return False
+
+    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        renderer = self.__dict__.get("_renderer")
+        if renderer is not None:
+            renderer.close()
+        super().close(raise_if_closed=raise_if_closed)
+
+
+# ------------------------------------------------------------------------------------ methods
+
+
+@dataclass
+class _Method:
+    label: str
+    base: str  # one of CONTROL_METHODS
+    run: Path | None = None
+    model: torch.nn.Module | None = None
+    config: dict = field(default_factory=dict)
+
+
+def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.device) -> list[_Method]:
+    from evf_rl.training import load_checkpoint, load_world_model
+
+    out = []
+    for run in runs:
+        run = Path(run)
+        state = load_checkpoint(run, map_location="cpu")
+        kind = state["model_hparams"].get("kind")
+        if kind not in ("evf", "savp"):
+            raise ValueError(f"{run}: cannot plan with model kind {kind!r} (expected 'evf' or 'savp')")
+        base = "EVF" if kind == "evf" else "SAVP"
+        out.append(_Method(label=base, base=base, run=run, model=load_world_model(run, device=device),
+                           config=state.get("config") or {}))
+    counts: dict[str, int] = {}
+    for m in out:
+        counts[m.label] = counts.get(m.label, 0) + 1
+    for m in out:
+        if counts[m.label] > 1:
+            m.label = f"{m.base} ({m.run.name})"
+    return out
+
+
+# ------------------------------------------------------------------------------------ episodes
+
+
+@dataclass
+class _Episode:
+    seed: int
+    object_id: int
+    start_pose: np.ndarray
+    goal_poses: np.ndarray  # [K, 3] (re-positioning: the same goal K = max_pushes times)
+    goal_images: torch.Tensor  # uint8 [K, 3, S, S]
+    support: tuple[torch.Tensor, torch.Tensor] | None = None  # uint8 [M, T_s, 3, S, S], float [M, T_s, 4]
+
+
+def _record_support(env: Any, *, size: int, length: int, rng: np.random.Generator, k: int = 1
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``size`` clips of ``length`` frames from random pushes of the env's object from the centre."""
+    from evf_rl.envs.pushing import FRAMES_PER_PUSH
+
+    num_pushes = max(1, math.ceil(size * length / FRAMES_PER_PUSH))
+    td = env.reset(TensorDict({"object_id": torch.tensor(env.object_id),
+                               "init_object_pose": torch.tensor([0.0, 0.0, rng.uniform(-math.pi, math.pi)])}, []))
+    pixels, actions = [], []
+    for _ in range(num_pushes):
+        pose = env.object_pose()
+        direction = _inward_direction(pose, rng)
+        td["action"] = torch.tensor([direction, 0.0])
+        td = env.step(td)
+        pixels.append(_area(td["next", "push", "pixels"], k)), actions.append(td["next", "push", "action"])
+        td = td["next"]
+    pixels_t, actions_t = torch.cat(pixels), torch.cat(actions)
+    n = size * length
+    return pixels_t[:n].reshape(size, length, *pixels_t.shape[1:]), actions_t[:n].reshape(size, length, -1)
+
+
+def _inward_direction(pose: np.ndarray, rng: np.random.Generator, *, radius: float = 0.07,
+                      distance: float = 0.05) -> float:
+    """A random push direction whose nominal end stays within ``radius`` of the view centre."""
+    for _ in range(64):
+        d = rng.uniform(-math.pi, math.pi)
+        end = pose[:2] + distance * np.array([math.cos(d), math.sin(d)])
+        if np.linalg.norm(end) <= radius:
+            return float(d)
+    return float(math.atan2(-pose[1], -pose[0]))  # toward the centre
+
+
+def _dataset_support(dataset: Any, oid: int, *, size: int, length: int, rng: np.random.Generator
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    starts = dataset.support_for(oid, size=size, length=length, generator=rng)
+    batch = dataset.load([oid], [int(starts[0])], [starts], clip_length=length, support_length=length)
+    return batch["support", "pixels"][0].cpu(), batch["support", "action"][0].float().cpu()
+
+
+def _make_episode(env: Any, *, task: str, seed: int, oid: int, settings: ControlSettings, k: int = 1) -> _Episode:
+    rng = np.random.default_rng(_seed(seed, oid, 1))
+    r = settings.start_radius * math.sqrt(rng.uniform())
+    phi = rng.uniform(-math.pi, math.pi)
+    start = np.array([r * math.cos(phi), r * math.sin(phi), rng.uniform(-math.pi, math.pi)])
+    if task == "reposition":
+        goal = start.copy()
+        if settings.goal_pushes > 0:  # a reachable goal: where random pushes take the object
+            td = env.reset(TensorDict({"object_id": torch.tensor(oid), "init_object_pose": torch.as_tensor(start)}, []))
+            for _ in range(settings.goal_pushes):
+                td["action"] = torch.tensor([_inward_direction(env.object_pose(), rng), 0.0])
+                td = env.step(td)["next"]
+            goal = env.object_pose().copy()
+        else:
+            d = rng.uniform(-math.pi, math.pi)
+            goal[:2] += settings.goal_distance * np.array([math.cos(d), math.sin(d)])
+        goals = np.repeat(goal[None], settings.max_pushes, axis=0)
+        img = _area(env.render_goal(goal).cpu(), k)
+        images = img[None].expand(settings.max_pushes, *img.shape).clone()
+    else:  # record the reference video with the simulator
+        td = env.reset(TensorDict({"object_id": torch.tensor(oid), "init_object_pose": torch.as_tensor(start)}, []))
+        poses = []
+        for _ in range(settings.track_pushes):
+            td["action"] = torch.tensor([_inward_direction(env.object_pose(), rng), 0.0])
+            td = env.step(td)["next"]
+            poses.append(env.object_pose())
+        goals = np.stack(poses)
+        images = _area(torch.stack([env.render_goal(p).cpu() for p in goals]), k)
+    return _Episode(seed=seed, object_id=oid, start_pose=start, goal_poses=goals, goal_images=images)
+
+
+def _choose_objects(ids: Sequence[int], *, seed: int, split: str, count: int) -> list[int]:
+    rng = np.random.default_rng(_seed(seed, 0 if split == "seen" else 1, 2))
+    ids = list(ids)
+    return [int(i) for i in rng.choice(ids, size=min(count, len(ids)), replace=False)]
+
+
+# ------------------------------------------------------------------------------------ MPC loop
+
+
+class _Controller:
+    """Builds the planner of one method and plans one push from the real env's state."""
+
+    def __init__(self, method: _Method, *, env: Any, settings: ControlSettings, image_size: int,
+                 device: torch.device, seed: int) -> None:
+        from evf_rl.modules.planners.cem import VisualCEMPlanner
+
+        self.method, self.env, self.settings, self.device = method, env, settings, device
+        self.planner = None
+        self.sim = None
+        self.context: torch.Tensor | None = None
+        self.choices = [0, 0]  # replans that executed the elite mean / the best sample
+        if method.base == "no-motion":
+            return
+        if method.base == "simulator":
+            self.model_env = self.sim = SimulatorModelEnv(env.object_spec, image_size=image_size,
+                                                          render_size=settings.render_size)
+        else:
+            from evf_rl.envs.video_model_env import VideoModelEnv
+
+            self.model_env = VideoModelEnv(method.model, start_fn=self._start_fn, max_offset=MAX_OFFSET,
+                                           z_mode=settings.z_mode, device=device,
+                                           generator=torch.Generator(device=device).manual_seed(seed))
+            # the same model imagining a still pusher: the model's own cost of not pushing
+            self.still_env = VideoModelEnv(method.model, action_mode="frame", z_mode="zero", device=device)
+        self.planner = VisualCEMPlanner(self.model_env, planning_horizon=settings.planning_horizon,
+                                        optim_steps=settings.optim_steps, num_candidates=settings.num_candidates,
+                                        top_k=settings.top_k, seed=seed)
+
+    def _start_fn(self, direction: torch.Tensor, offset: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+        # the executed push's start: PushingEnv's ray cast at the current state
+        from evf_rl.envs.video_model_env import circle_push_start
+
+        out = circle_push_start(direction, offset, centre)
+        physics = _physics_of(self.env)
+        radius = physics.spec.footprint_radius
+        for i, (d, o) in enumerate(zip(direction.tolist(), offset.tolist())):
+            start = ray_push_start(physics, d, _offset_fraction(o, radius))
+            if start is not None:
+                out[i] = torch.as_tensor(start, dtype=out.dtype, device=out.device)
+        return out
+
+    def start_episode(self, episode: _Episode, seed: int) -> None:
+        self.choices = [0, 0]
+        if self.planner is None:
+            return
+        self.planner.reset_plan()
+        self.planner.set_seed(seed)
+        if self.sim is not None:
+            self.sim.set_object(self.env.object_spec)
+        self.context = None
+        wm = self.method.model
+        if wm is not None and wm.context_dim > 0:
+            if episode.support is None:
+                raise ValueError(f"{self.method.label}: an EVF model needs a support set")
+            pixels, action = episode.support
+            extra = action[None].to(self.device) if getattr(wm, "support_action", False) else None
+            with torch.no_grad():
+                self.context = wm.encode_context(pixels[None].to(self.device), extra)[0][0]
+
+    def still_reward(self, reset_td: TensorDictBase, observed: TensorDictBase, goal: torch.Tensor) -> float:
+        """The model's reward of not pushing for one push duration (the no-op MPC compares against).
+
+        A learned model imagines ``FRAMES_PER_PUSH`` frames with the pusher held still (so its
+        prediction is as blurry as that of a push); the simulator's is the observed frame.
+        """
+        from evf_rl.envs.pushing import FRAMES_PER_PUSH, VIEW_SIZE
+        from evf_rl.envs.video_model_env import masked_l2_reward
+        from torchrl.envs.utils import step_mdp
+
+        if self.sim is not None:
+            frame = observed["pixels"].float() / 255.0
+            return float(masked_l2_reward(frame, goal.float() / 255.0, observed["pusher_mask"].bool()).sum())
+        env = self.still_env
+        td = env.reset(reset_td)
+        xy = torch.as_tensor(self.env.pusher_pos(), dtype=torch.float32) / (VIEW_SIZE / 2)
+        still = torch.cat([xy.clamp(-1, 1), torch.zeros(2)]).to(self.device)
+        with torch.no_grad():
+            for _ in range(FRAMES_PER_PUSH):
+                td["action"] = still
+                td = env.step(td)
+                reward = float(td["next", "reward"].sum())
+                td = step_mdp(td, keep_other=True)
+        return reward
+
+    def plan(self, push: TensorDictBase, goal: torch.Tensor, pushed: bool, observed: TensorDictBase | None = None
+             ) -> tuple[torch.Tensor, torch.Tensor, float, float | None]:
+        """Plans one push from the real env's current state.
+
+        Returns:
+            ``(action [2], imagined last frame of its push float [3, S, S], its imagined reward,
+            the imagined reward of not pushing or None when ``observed`` is None)``.
+        """
+        S = goal.shape[-1]
+        goal_mask = torch.ones(1, S, S, dtype=torch.bool)
+        if self.sim is not None:
+            td = TensorDict({"sim_state": torch.as_tensor(_physics_of(self.env).get_state().copy()),
+                             "sim_pushed": torch.tensor([pushed]), "goal_pixels": goal, "goal_mask": goal_mask}, [])
+        else:
+            wm = self.method.model
+            tc = wm.context_frames
+            frames, actions = push["pixels"], push["action"]
+            if frames.shape[0] < tc:  # pad with the first frame (a still start)
+                frames = torch.cat([frames[:1].expand(tc - frames.shape[0], *frames.shape[1:]), frames])
+                actions = torch.cat([actions[:1].expand(tc - actions.shape[0], -1), actions])
+            td = TensorDict({"context_pixels": frames[-tc:], "context_action": actions[-tc:], "goal_pixels": goal,
+                             "goal_mask": goal_mask,
+                             "push_centre": torch.as_tensor(self.env.object_pose()[:2], dtype=torch.float32)}, [])
+            if self.context is not None:
+                td["context"] = self.context
+            td = td.to(self.device)
+        reset_td = td
+        td = self.model_env.reset(reset_td)
+        td = self.planner(td)
+        # CEM's elite mean is a poor plan where the elites straddle the direction's wrap at ±pi
+        # (their mean points the other way), so the better of the mean and the best sample is run
+        plans = torch.stack([self.planner.last_plan, self.planner.last_best_plan])  # [2, T, 2]
+        roll = self.planner.imagine(td.exclude("action").expand(2).clone(), plans)
+        returns = roll["next", "reward"].reshape(2, -1).sum(-1)
+        best = int(returns.argmax())
+        self.choices[best] += 1
+        action = plans[best, 0].detach().cpu()
+        imagined = roll["next", "pixels"][best, 0].detach().float().cpu()
+        still = None if observed is None else self.still_reward(reset_td, observed, goal)
+        return action, imagined, float(roll["next", "reward"][best, 0].sum()), still
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+
+
+def _run_episode(controller: _Controller, episode: _Episode, *, env: Any, task: str, seed: int,
+                 stop_early: bool, shrink: int = 1) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    stopped_at = None
+    executed_pushes = 0
+    td = env.reset(TensorDict({"object_id": torch.tensor(episode.object_id),
+                               "init_object_pose": torch.as_tensor(episode.start_pose)}, []))
+    controller.start_episode(episode, seed)
+    obs = _view(td, shrink)
+    push = obs["push"]
+    executed = [obs["pixels"].clone()]
+    imagined = [obs["pixels"].float() / 255.0]
+    poses = [env.object_pose()]
+    replan_ms = []
+    num_steps = len(episode.goal_poses)
+    for k in range(num_steps):
+        if controller.planner is None:  # no-motion: the object stays where it is
+            executed.append(executed[-1]), imagined.append(imagined[-1]), poses.append(poses[-1])
+            continue
+        t = time.perf_counter()
+        action, frame, reward, still = controller.plan(push, episode.goal_images[k], pushed=k > 0,
+                                                       observed=obs if stop_early else None)
+        replan_ms.append(1e3 * (time.perf_counter() - t))
+        if stop_early and reward < still:
+            # the model predicts that its best push makes things worse than staying put: the episode
+            # ends (MPC's no-op). A tie (pixel L2 is flat while the object and the goal do not overlap)
+            # keeps pushing.
+            stopped_at = k
+            break
+        td["action"] = _env_action(action, env.object_spec.footprint_radius)
+        td = env.step(td)["next"]
+        executed_pushes += 1
+        obs = _view(td, shrink)
+        push = obs["push"]
+        executed.append(obs["pixels"].clone()), imagined.append(frame), poses.append(env.object_pose())
+    for _ in range(len(poses) - 1, num_steps):  # stopped early: the object stays
+        executed.append(executed[-1]), imagined.append(imagined[-1]), poses.append(poses[-1])
+    poses_np = np.stack(poses)
+    goal = episode.goal_poses
+    if task == "reposition":
+        dist = np.linalg.norm(poses_np[:, :2] - goal[-1, :2], axis=-1) * 1e3  # every step vs the goal
+        errors = {"final_mm": float(dist[-1]), "initial_mm": float(dist[0]), "min_mm": float(dist.min()),
+                  "yaw_deg": abs(math.degrees(_wrap(poses_np[-1, 2] - goal[-1, 2]))), "errors_mm": dist.tolist()}
+    else:
+        dist = np.linalg.norm(poses_np[1:, :2] - goal[:, :2], axis=-1) * 1e3  # after push k vs reference k
+        errors = {"mean_mm": float(dist.mean()), "final_mm": float(dist[-1]), "errors_mm": dist.tolist(),
+                  "yaw_deg": abs(math.degrees(_wrap(poses_np[-1, 2] - goal[-1, 2])))}
+    return {
+        "seed": seed, "object_id": episode.object_id, "start_pose": episode.start_pose.tolist(),
+        "goal_pose": goal[-1].tolist(), "final_pose": poses_np[-1].tolist(), **errors,
+        "pushes": executed_pushes, "stopped_at": stopped_at,
+        "replans": len(replan_ms),
+        "executed_plan": {"elite_mean": controller.choices[0], "best_sample": controller.choices[1]},
+        "ms_per_replan": float(np.mean(replan_ms)) if replan_ms else 0.0,
+        "wall_s": time.perf_counter() - t0,
+        "_video": {"executed": torch.stack(executed), "imagined": torch.stack(imagined),
+                   "goal": torch.cat([episode.goal_images[:1], episode.goal_images])},
+    }
+
+
+# ------------------------------------------------------------------------------------ reporting
+
+
+def _aggregate(task: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    final = np.array([e["final_mm"] for e in episodes], dtype=float)
+    out: dict[str, Any] = {"episodes": episodes, "num_episodes": len(episodes)}
+    if task == "reposition":
+        out.update(mean_mm=float(final.mean()), median_mm=float(np.median(final)))
+        out["mean_yaw_deg"] = float(np.mean([e["yaw_deg"] for e in episodes]))
+    else:
+        over_time = np.array([e["mean_mm"] for e in episodes], dtype=float)
+        out.update(mean_mm=float(over_time.mean()), final_mm=float(final.mean()),
+                   median_mm=float(np.median(over_time)), median_final_mm=float(np.median(final)))
+    replans = [e["ms_per_replan"] for e in episodes if e["replans"]]
+    out["ms_per_replan"] = float(np.mean(replans)) if replans else 0.0
+    out["ms_per_episode"] = float(1e3 * np.mean([e["wall_s"] for e in episodes]))
+    return out
+
+
+def _markdown(results: dict[str, Any]) -> str:
+    lines = ["# Visual MPC on the pushing benchmark (paper Table 1 layout)", ""]
+    order = {m: i for i, m in enumerate(CONTROL_METHODS)}
+    for task, title, types in (("reposition", "Re-positioning", (("mean", "mean_mm"), ("median", "median_mm"))),
+                               ("track", "Trajectory tracking", (("mean", "mean_mm"), ("final", "final_mm")))):
+        block = results.get("results", {}).get(task)
+        if not block:
+            continue
+        labels = sorted({m for split in block.values() for m in split["methods"]},
+                        key=lambda m: (order.get(m.split(" ")[0], 99), m))
+        what = "final position error" if task == "reposition" else "mean over time / final offset"
+        lines += [f"**{title}** (mm; {what})",
+                  "", "| Method | Type | Seen | Unseen |", "|---|---|---|---|"]
+        for label in labels:
+            for name, key in types:
+                cells = []
+                for split in ("seen", "unseen"):
+                    entry = block.get(split, {}).get("methods", {}).get(label)
+                    cells.append("–" if entry is None else f"{entry[key]:.1f}")
+                lines.append(f"| {label} | {name} | {cells[0]} | {cells[1]} |")
+        lines.append("")
+        for split, entry in sorted(block.items()):
+            s = entry["settings"]
+            n = {m: v["num_episodes"] for m, v in entry["methods"].items()}
+            ms = ", ".join(f"{m} {v['ms_per_replan']:.0f} ms/replan" for m, v in entry["methods"].items()
+                           if v["ms_per_replan"])
+            lines.append(
+                f"*{title}, {split}*: seeds {entry['seeds']}, {s['objects_per_seed']} object(s) per seed, episodes "
+                f"{n}; CEM {s['num_candidates']} candidates, top {s['top_k']}, {s['optim_steps']} iteration(s), "
+                f"horizon {s['planning_horizon']} push(es); "
+                + (f"up to {s['max_pushes']} pushes"
+                   + (" (stop when the best push is predicted to hurt)" if s.get("stop_early") else "")
+                   + (f", goal {s['goal_pushes']} random push(es) away" if s.get("goal_pushes")
+                      else f", goal {1e3 * s['goal_distance']:.0f} mm away")
+                   if task == "reposition" else f"reference video of {s['track_pushes']} pushes")
+                + f"; {entry['support_source']}; image {entry['image_size']} px (rendered at {s['render_size']})"
+                + (" (quick budget)" if s.get("quick") else "") + (f"; {ms}" if ms else "") + ".")
+        lines.append("")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------ entry point
+
+
+def run_control(
+    *,
+    runs: Sequence[str | os.PathLike] = (),
+    task: Literal["reposition", "track"] = "reposition",
+    split: Literal["seen", "unseen"] = "unseen",
+    seeds: int = 5,
+    out: str | os.PathLike,
+    methods: Sequence[str] | None = None,
+    data: str | os.PathLike | None = None,
+    quick: bool = False,
+    seed: int = 0,
+    num_candidates: int = 200,
+    top_k: int = 10,
+    optim_steps: int = 3,
+    max_pushes: int = 5,
+    planning_horizon: int = 1,
+    objects_per_seed: int = 4,
+    goal_distance: float = 0.05,
+    goal_pushes: int = 0,
+    track_pushes: int = 10,
+    stop_early: bool = True,
+    support_size: int | None = None,
+    support_length: int | None = None,
+    image_size: int | None = None,
+    render_size: int | None = None,
+    catalogue: str = "omnipush-sim",
+    device: str | torch.device | None = None,
+    progress: bool | None = None,
+    make_env: Callable[..., Any] | None = None,
+) -> dict[str, Any]:
+    """Runs the re-positioning or tracking task for every method; writes results and GIFs to ``out``.
+
+    Args:
+        runs: run directories (``evf-rl train --out``); each gives ``"EVF"`` or ``"SAVP"`` by the
+            checkpoint's model kind (labels get the run name when a kind repeats).
+        task: ``"reposition"`` or ``"track"``.
+        split: objects of the catalogue's ``"seen"`` or ``"unseen"`` split.
+        seeds: number of seeds (``seed, seed + 1, ...``); each draws ``objects_per_seed`` objects
+            and their start/goal poses.
+        out: output directory.
+        methods: subset of ``"no-motion"``, ``"SAVP"``, ``"EVF"``, ``"simulator"`` (or run labels);
+            default all (SAVP/EVF only where a run provides them).
+        data: a dataset directory of the same catalogue: EVF's support clips are drawn from it and
+            objects are restricted to the split's objects it holds; without it the support comes
+            from random pushes recorded by the env before the episode.
+        quick: a tiny budget for demos and tests: every budget argument left at its default becomes
+            16 candidates, top 4, 1 iteration, 2 pushes, 1 object per seed, 2 reference pushes.
+        seed: base seed (objects, poses, support, planner).
+        num_candidates: CEM candidates (paper 200).
+        top_k: CEM elites (paper 10).
+        optim_steps: CEM iterations per replan.
+        max_pushes: executed pushes per re-positioning episode.
+        planning_horizon: pushes per plan.
+        objects_per_seed: objects drawn per seed.
+        goal_distance: re-positioning goal distance (m).
+        goal_pushes: ``n > 0``: the goal is where ``n`` random pushes take the object instead.
+        track_pushes: pushes of the tracking reference video.
+        stop_early: re-positioning episodes end once the model predicts that its best push is worse
+            than not pushing.
+        support_size: EVF support clips (default: the run's training value).
+        support_length: frames per support clip (default: the run's training value).
+        image_size: frame size without any run (default 64); must match the runs' models.
+        render_size: simulator rendering size (see :class:`ControlSettings`).
+        catalogue: object catalogue.
+        device: model device (default CUDA when available).
+        progress: tqdm bar over episodes (None: only on a TTY).
+        make_env: ``make_env(image_size=...) -> PushingEnv`` (tests may inject a smaller env).
+
+    Returns:
+        The results dict written to ``out/results.json`` (this call's ``task`` and ``split`` under
+        ``"methods"`` and ``"summary"``; every task/split in ``out`` under ``"results"``), with
+        ``"files"``.
+
+    Examples:
+        >>> res = run_control(task="reposition", split="unseen", seeds=1, out="runs/control",
+        ...                   methods=("no-motion", "simulator"), quick=True)  # doctest: +SKIP
+        >>> res["summary"]["simulator"]["median_mm"] < res["summary"]["no-motion"]["median_mm"]  # doctest: +SKIP
+        True
+
+    Reference: EVF §Real World Pushing, Table 1 (5 seeds; mean/median; mean over time/final offset).
+    """
+    from tqdm.auto import tqdm
+
+    from evf_rl.envs.objects import catalogue as get_catalogue
+    from evf_rl.envs.pushing_env import PushingEnv
+    from evf_rl.evaluation.plots import video_grid_gif
+    from evf_rl.training import resolve_device
+
+    if task not in CONTROL_TASKS:
+        raise ValueError(f"task: expected one of {CONTROL_TASKS}, got {task!r}")
+    if split not in ("seen", "unseen"):
+        raise ValueError(f"split: expected 'seen' or 'unseen', got {split!r}")
+    if seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {seeds}")
+    t_all = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dev = resolve_device(device)
+    settings = ControlSettings(num_candidates=num_candidates, top_k=top_k, optim_steps=optim_steps,
+                               planning_horizon=planning_horizon, max_pushes=max_pushes,
+                               objects_per_seed=objects_per_seed, goal_distance=goal_distance, goal_pushes=goal_pushes,
+                               track_pushes=track_pushes, stop_early=stop_early, support_size=support_size,
+                               support_length=support_length, render_size=render_size, quick=quick)
+    if quick:
+        left = {k: v for k, v in _QUICK.items() if getattr(settings, k) == getattr(_DEFAULTS, k)}
+        settings = replace(settings, **left)
+
+    all_methods = [_Method("no-motion", "no-motion")] + _methods_from_runs(runs, device=dev) + \
+        [_Method("simulator", "simulator")]
+    if methods is not None:
+        wanted = list(methods)
+        chosen = [m for m in all_methods if m.label in wanted or m.base in wanted]
+        missing = [w for w in wanted if not any(w in (m.label, m.base) for m in all_methods)]
+        if missing:
+            raise ValueError(f"methods {missing} are not available (have {[m.label for m in all_methods]}; "
+                             f"SAVP/EVF need a run directory in runs=)")
+        all_methods = chosen
+    model_sizes = {m.model.image_size for m in all_methods if m.model is not None}
+    if len(model_sizes) > 1:
+        raise ValueError(f"the runs' models have different image sizes {sorted(model_sizes)}")
+    S = next(iter(model_sizes)) if model_sizes else (image_size or 64)
+    if image_size is not None and image_size != S:
+        raise ValueError(f"image_size={image_size} does not match the models' image size {S}")
+
+    cat = get_catalogue(catalogue)
+    ids = cat.split(split)
+    dataset = None
+    if data is not None:
+        from evf_rl.data import EpisodicDataset
+        from evf_rl.data.shards import read_manifest
+
+        name = read_manifest(Path(data)).get("catalogue")
+        if name is not None and name != catalogue:
+            raise ValueError(f"{data}: dataset of catalogue {name!r}, but the control task uses {catalogue!r}")
+        try:
+            dataset = EpisodicDataset(data, split=split, clip_length=2, support_size=0, support_length=1,
+                                      with_actions=True, image_size=S)
+        except ValueError as err:
+            raise ValueError(f"{data}: cannot serve {split!r} objects at {S} px for EVF support clips ({err})") from err
+        if settings.render_size is None:  # render as the dataset was rendered, then area-downsample like it
+            settings = replace(settings, render_size=dataset.stored_image_size)
+        ids = [i for i in ids if i in set(dataset.object_ids)]
+        if not ids:
+            raise ValueError(f"{data}: holds none of the {split!r} objects of {catalogue!r}")
+    evf = [m for m in all_methods if m.model is not None and m.model.context_dim > 0]
+    sup_size = {m.label: settings.support_size or int(m.config.get("data", {}).get("support_size", 5)) for m in evf}
+    sup_len = {m.label: settings.support_length or int(m.config.get("data", {}).get("support_length", 12)) for m in evf}
+    support_source = "no support"
+    if evf:
+        support_source = "support: dataset clips" if dataset is not None else "support: env pushes"
+
+    if settings.render_size is None:  # the default dataset is rendered at 64 px (smaller models downsample it)
+        settings = replace(settings, render_size=64 if S < 64 and 64 % S == 0 else S)
+    R = settings.render_size
+    if R % S:
+        raise ValueError(f"render_size={R} must be a multiple of the models' image size {S}")
+    k = R // S
+    env = PushingEnv(image_size=R, catalogue=catalogue) if make_env is None else make_env(image_size=R)
+    seed_list = [seed + i for i in range(seeds)]
+    plan = [(s, oid) for s in seed_list for oid in _choose_objects(ids, seed=s, split=split,
+                                                                   count=settings.objects_per_seed)]
+    controllers: dict[str, _Controller] = {}
+    episodes: dict[str, list[dict[str, Any]]] = {m.label: [] for m in all_methods}
+    videos: dict[str, dict[str, torch.Tensor]] = {}
+    try:
+        env.set_object(plan[0][1])
+        for m in all_methods:
+            controllers[m.label] = _Controller(m, env=env, settings=settings, image_size=S, device=dev,
+                                               seed=_seed(seed, 3))
+        bar = tqdm(total=len(plan) * len(all_methods), desc=f"plan {task}/{split}", unit="episode",
+                   disable=False if progress else None if progress is None else True)
+        for s, oid in plan:
+            env.set_object(oid)
+            base = _make_episode(env, task=task, seed=s, oid=oid, settings=settings, k=k)
+            for m in all_methods:
+                episode = base
+                if m.label in sup_size:
+                    rng = np.random.default_rng(_seed(s, oid, 4))
+                    if dataset is not None:
+                        support = _dataset_support(dataset, oid, size=sup_size[m.label], length=sup_len[m.label],
+                                                   rng=rng)
+                    else:
+                        support = _record_support(env, size=sup_size[m.label], length=sup_len[m.label], rng=rng,
+                                                  k=k)
+                    episode = replace(base, support=support)
+                result = _run_episode(controllers[m.label], episode, env=env, task=task, seed=_seed(s, oid, 5),
+                                      stop_early=settings.stop_early and task == "reposition", shrink=k)
+                video = result.pop("_video")
+                videos.setdefault(m.label, video)
+                episodes[m.label].append(result)
+                bar.update(1)
+                bar.set_postfix(method=m.label, final_mm=f"{result['final_mm']:.1f}")
+        bar.close()
+    finally:
+        for c in controllers.values():
+            c.close()
+        env.close()
+
+    files: dict[str, str] = {}
+    for label, video in videos.items():
+        path = out / f"{task}_{split}_{_slug(label)}.gif"
+        video_grid_gif({"executed": video["executed"], "imagined": video["imagined"], "goal": video["goal"]},
+                       path, fps=2.0)
+        files[f"gif:{label}"] = str(path)
+    method_results = {}
+    for m in all_methods:
+        agg = _aggregate(task, episodes[m.label])
+        agg["run"] = str(m.run) if m.run is not None else None
+        agg["base"] = m.base
+        method_results[m.label] = agg
+    entry = {"task": task, "split": split, "seeds": seed_list, "settings": asdict(settings),
+             "protocol": _PROTOCOL,
+             "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
+             "image_size": S, "catalogue": catalogue, "data": str(data) if data is not None else None,
+             "device": str(dev), "objects": sorted({oid for _, oid in plan}), "methods": method_results,
+             "wall_s": time.perf_counter() - t_all}
+    json_path, md_path = out / "results.json", out / "results.md"
+    merged: dict[str, Any] = {"results": {}}
+    if json_path.is_file():
+        try:
+            merged["results"] = json.loads(json_path.read_text()).get("results", {})
+        except (ValueError, OSError):
+            logger.warning("%s: unreadable, overwritten", json_path)
+    merged["results"].setdefault(task, {})[split] = entry
+    summary = {label: {k: v[k] for k in ("mean_mm", "median_mm", "final_mm", "ms_per_replan") if k in v}
+               for label, v in method_results.items()}
+    files.update(results=str(json_path), table=str(md_path))
+    result = {**entry, "summary": summary, "files": files, "results": merged["results"]}
+    _atomic_write_text(json_path, json.dumps(result, indent=2))
+    _atomic_write_text(md_path, _markdown(result))
+    logger.info("control %s/%s: %s", task, split, summary)
+    return result
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Adds the ``plan`` options to ``parser`` (used by ``evf-rl plan``)."""
+    d = _DEFAULTS
+    parser.add_argument("--runs", nargs="*", default=[], type=Path,
+                        help="run directories (evf-rl train --out): EVF or SAVP by checkpoint kind")
+    parser.add_argument("--task", choices=CONTROL_TASKS, default="reposition", help="control task")
+    parser.add_argument("--split", choices=("seen", "unseen"), default="unseen", help="objects of this split")
+    parser.add_argument("--seeds", type=int, default=5, help="number of seeds (paper: 5)")
+    parser.add_argument("--out", required=True, type=Path, help="output directory (results merge across calls)")
+    parser.add_argument("--methods", nargs="+", default=None,
+                        help=f"subset of {', '.join(CONTROL_METHODS)} (default: all available)")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="dataset directory: EVF support clips from it (default: recorded env pushes)")
+    parser.add_argument("--quick", action="store_true", help="tiny budget (demo/smoke test)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed")
+    parser.add_argument("--num-candidates", type=int, default=d.num_candidates, help="CEM candidates (paper 200)")
+    parser.add_argument("--top-k", type=int, default=d.top_k, help="CEM elites (paper 10)")
+    parser.add_argument("--optim-steps", type=int, default=d.optim_steps, help="CEM iterations per replan")
+    parser.add_argument("--max-pushes", type=int, default=d.max_pushes, help="pushes per re-positioning episode")
+    parser.add_argument("--horizon", type=int, default=d.planning_horizon, help="pushes per plan")
+    parser.add_argument("--objects-per-seed", type=int, default=d.objects_per_seed, help="objects per seed")
+    parser.add_argument("--goal-distance", type=float, default=d.goal_distance, help="re-positioning goal (m)")
+    parser.add_argument("--goal-pushes", type=int, default=d.goal_pushes,
+                        help="re-positioning: goal where this many random pushes take the object (0: --goal-distance)")
+    parser.add_argument("--track-pushes", type=int, default=d.track_pushes, help="pushes of the tracking video")
+    parser.add_argument("--no-stop-early", action="store_true",
+                        help="re-positioning: always execute --max-pushes pushes")
+    parser.add_argument("--support-size", type=int, default=None, help="EVF support clips (default: run's)")
+    parser.add_argument("--support-length", type=int, default=None, help="frames per support clip (default: run's)")
+    parser.add_argument("--image-size", type=int, default=None, help="frame size without runs (default 64)")
+    parser.add_argument("--render-size", type=int, default=None,
+                        help="simulator rendering size, area-downsampled to the models' (default: as the data)")
+    parser.add_argument("--device", default=None, help="cpu, cuda, ... (default: CUDA when available)")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return parser
+
+
+def main(args: argparse.Namespace) -> dict[str, Any]:
+    """Runs :func:`run_control` from parsed :func:`add_arguments` options; returns its results."""
+    if getattr(args, "threads", None) is not None:
+        torch.set_num_threads(args.threads)
+    results = run_control(
+        runs=args.runs, task=args.task, split=args.split, seeds=args.seeds, out=args.out, methods=args.methods,
+        data=args.data, quick=args.quick, seed=args.seed, num_candidates=args.num_candidates, top_k=args.top_k,
+        optim_steps=args.optim_steps, max_pushes=args.max_pushes, planning_horizon=args.horizon,
+        objects_per_seed=args.objects_per_seed, goal_distance=args.goal_distance,
+        goal_pushes=args.goal_pushes, track_pushes=args.track_pushes,
+        stop_early=not args.no_stop_early, support_size=args.support_size, support_length=args.support_length,
+        image_size=args.image_size, render_size=args.render_size,
+        device=args.device, progress=False if args.no_progress else None,
+    )
+    logger.info("wrote %s", results["files"]["table"])
+    return results

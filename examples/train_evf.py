@@ -1,0 +1,71 @@
+"""Recipe: train EVF on the pushing benchmark and look at its imagined futures, TorchRL style.
+
+    python examples/train_evf.py                          # examples/train_evf.yaml (small, CPU)
+    python examples/train_evf.py --config my.yaml --out runs/my-evf
+
+Linear on purpose: data → model → loss → the library's training loop → evaluation. Every piece is a
+library part (the same ones `evf-rl train` and `evf-rl evaluate` use); this file only wires them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+import yaml
+
+from evf_rl.config import config_from_dict, preset
+from evf_rl.data import EpisodicDataset
+from evf_rl.data.generate import generate_dataset
+from evf_rl.evaluation import best_of_n, summarize
+from evf_rl.evaluation.plots import video_grid_gif
+from evf_rl.training import load_world_model, train
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=Path(__file__).with_name("train_evf.yaml"))
+    parser.add_argument("--out", type=Path, default=Path("runs/example-evf"))
+    args = parser.parse_args()
+    spec = yaml.safe_load(args.config.read_text())
+
+    # 1. data: simulate pushes of a few seen and unseen objects (resumes if interrupted)
+    data = Path(spec["data"]["path"])
+    generate_dataset(data, objects=spec["data"]["objects"], pushes_per_object=spec["data"]["pushes_per_object"],
+                     image_size=spec["data"]["image_size"], workers=spec["data"]["workers"], seed=spec["seed"])
+
+    # 2. config: a named preset with the YAML's overrides (resolved once, here)
+    cfg = preset(spec["preset"], model="evf").to_dict()
+    for section, values in spec.get("overrides", {}).items():
+        cfg[section].update(values)
+    cfg["seed"] = spec["seed"]
+    config = config_from_dict(cfg)
+
+    # 3. the one training loop: EpisodicDataset → EVFWorldModel → SetELBOLoss → Adam, TorchRL CSVLogger
+    result = train(config, data=data, out=args.out, resume=(args.out / "checkpoint.pt").exists())
+    print(f"trained {result.steps} steps, {result.sequences_per_s:.2f} sequences/s: {result.final_metrics}")
+
+    # 4. evaluation: best-of-N PSNR/SSIM/LPIPS of prior samples on objects the model never saw
+    model = load_world_model(args.out)
+    held_out = EpisodicDataset(data, split="unseen", clip_length=config.data.clip_length,
+                               support_size=config.data.support_size, support_length=config.data.support_length,
+                               with_actions=False, seed=spec["seed"], image_size=config.model.image_size)
+    batch = held_out.sample(4)
+    c = model.context_frames  # predictions of frames 1..T-1; score only frames after the context
+    target = batch["query", "pixels"][:, c:].float() / 255
+
+    @torch.no_grad()
+    def sample_fn(k: int) -> torch.Tensor:  # k prior samples [B, k, T-C, 3, H, W]
+        return model.imagine(batch.clone(), num_samples=k)["query", "pred_pixels"][:, :, c - 1:]
+
+    scores = best_of_n(sample_fn, target, num_samples=spec["eval"]["samples"])
+    for metric, values in scores.values.items():
+        s = summarize(values)
+        print(f"{metric}: {float(s.mean_over_steps):.4f} ± {float(s.se_over_steps):.4f} (last frame {float(s.last):.4f})")
+    video_grid_gif({"ground truth": target[0], "EVF (sample)": sample_fn(1)[0, 0]}, args.out / "example.gif")
+    print(f"wrote {args.out / 'example.gif'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,110 @@
+"""The training loop: end to end on the debug preset, exact resume, non-finite stop, checkpoints."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from evf_rl.config import preset
+from evf_rl.training import (
+    CHECKPOINT_NAME,
+    ELBOUpdate,
+    NonFiniteLossError,
+    load_checkpoint,
+    load_world_model,
+    train,
+)
+
+
+def _debug(kind="evf", steps=4):
+    cfg = preset("debug", model=kind)
+    cfg.optim.steps = steps
+    cfg.log.checkpoint_every = 2
+    cfg.log.gif_every = 0
+    cfg.log.log_every = 2
+    return cfg
+
+
+@pytest.mark.parametrize("kind", ["evf", "savp"])
+def test_debug_training_writes_checkpoint_and_logs(tiny_dataset, tmp_path, kind):
+    cfg = _debug(kind)
+    cfg.log.gif_every = 4
+    result = train(cfg, data=tiny_dataset, out=tmp_path / "run", progress=False)
+    assert result.steps == 4 and result.checkpoint.is_file()
+    state = load_checkpoint(tmp_path / "run")
+    assert state["step"] == 4 and state["model_hparams"]["kind"] == kind
+    assert (tmp_path / "run" / "previews" / "step_0000004.gif").stat().st_size > 0
+    assert any((tmp_path / "run" / "logs").rglob("loss.csv"))
+    model = load_world_model(tmp_path / "run")
+    assert not model.training
+    for k in ("loss", "loss_reconstruction", "loss_kl_z", "loss_kl_context"):
+        assert k in result.final_metrics
+
+
+def test_resume_ends_with_the_same_weights(tiny_dataset, tmp_path):
+    straight = train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "a", progress=False)
+    train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "b", steps=2, progress=False)
+    resumed = train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "b", resume=True, progress=False)
+    assert resumed.steps == straight.steps == 4
+    a = load_checkpoint(straight.checkpoint)
+    b = load_checkpoint(resumed.checkpoint)
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    # the resumed run's CSV holds each step once
+    rows = (tmp_path / "b" / "logs").rglob("loss.csv")
+    steps = [int(line.split(",")[0]) for f in rows for line in f.read_text().splitlines()]
+    assert sorted(steps) == sorted(set(steps))
+
+
+def test_existing_run_needs_resume(tiny_dataset, tmp_path):
+    train(_debug(steps=2), data=tiny_dataset, out=tmp_path / "r", progress=False)
+    with pytest.raises(FileExistsError, match="resume"):
+        train(_debug(steps=2), data=tiny_dataset, out=tmp_path / "r", progress=False)
+
+
+class _NaNAt(ELBOUpdate):
+    """An update whose loss turns NaN at step 3."""
+
+    def __call__(self, batch, step):
+        if step == 3:
+            original = self.loss_fn.forward
+
+            def nan_forward(td):
+                out = original(td)
+                out["loss_reconstruction"] = out["loss_reconstruction"] * float("nan")
+                return out
+
+            self.loss_fn.forward = nan_forward
+        return super().__call__(batch, step)
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tiny_dataset, tmp_path):
+    with pytest.raises(NonFiniteLossError, match="step 3"):
+        train(_debug(steps=6), data=tiny_dataset, out=tmp_path / "r", progress=False, make_update=_NaNAt)
+    state = load_checkpoint(tmp_path / "r")
+    assert state["step"] == 2
+    assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+
+
+def test_corrupt_checkpoint_is_named(tmp_path):
+    bad = tmp_path / CHECKPOINT_NAME
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match=str(bad)):
+        load_checkpoint(bad)
+    with pytest.raises(FileNotFoundError, match="evf-rl train"):
+        load_checkpoint(tmp_path / "missing")
+
+
+def test_cli_train_debug_end_to_end(tiny_dataset, tmp_path):
+    run = tmp_path / "cli"
+    cmd = [sys.executable, "-m", "evf_rl.cli", "train", "--data", str(tiny_dataset), "--model", "evf",
+           "--preset", "debug", "--out", str(run), "--steps", "3"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "trained evf (debug) for 3 steps" in proc.stdout
+    assert (run / CHECKPOINT_NAME).is_file() and (run / "summary.json").is_file()
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2 and "--resume" in again.stderr
