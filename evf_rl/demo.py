@@ -96,8 +96,7 @@ def run_demo(
     for kind in ("evf", "savp"):
         t = _stage(f"train {kind}")
         run = out / f"train-{kind}"
-        cfg = preset("cpu", model=kind)
-        cfg.model.image_size = image_size
+        cfg = preset("cpu", model=kind)  # 32 px model on the 64 px data (downsampled at load)
         cfg.seed = seed
         cfg.log.gif_every = steps
         cfg.log.checkpoint_every = max(1, steps // 3)

@@ -1,0 +1,183 @@
+"""Tests of the visual-MPC control tasks (evf_rl.evaluation.control), tiny and real.
+
+The learned models are real EVF/SAVP runs of the ``debug`` preset (32 px, ngf 4, 2 training steps),
+loaded through ``load_world_model``; the simulator model and ``PushingEnv`` are the real physics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from evf_rl.evaluation.control import SimulatorModelEnv, add_arguments, main, run_control
+
+S = 32
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # the CI machine has 2 shared cores: OpenMP spinning makes tiny convs ~10x slower with 2 threads
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    # real (tiny) training runs: the debug preset, 2 steps on the MuJoCo-free synthetic dataset
+    from evf_rl.config import preset
+    from evf_rl.data.synthetic import write_synthetic_dataset
+    from evf_rl.training import train
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("runs")
+    data = write_synthetic_dataset(root / "data", objects=3, unseen=1, pushes_per_object=4, image_size=S)
+    out = {}
+    for kind in ("evf", "savp"):
+        cfg = preset("debug", model=kind)
+        cfg.log.gif_every = 10**6
+        train(cfg, data=data, out=root / kind, steps=2, progress=False)
+        out[kind] = root / kind
+    torch.set_num_threads(n)
+    return out
+
+
+def _gif_frames(path) -> int:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return im.n_frames
+
+
+@pytest.mark.parametrize("render_size", [S, 2 * S])
+def test_simulator_model_predicts_the_executed_push(render_size):
+    from evf_rl.envs.pushing_env import PushingEnv
+
+    k = render_size // S
+    real = PushingEnv(image_size=render_size, object_id=0, seed=0)
+    sim = SimulatorModelEnv(real.object_spec, image_size=S, render_size=render_size, grid=2)
+    try:
+        td = real.reset(TensorDict({"object_id": torch.tensor(0), "init_object_pose": torch.tensor([0.01, 0.0, 0.3])}))
+        goal = torch.nn.functional.avg_pool2d(real.render_goal((0.05, 0.0, 0.3)).float()[None], k)[0] / 255.0
+        for i, action in enumerate(([0.1, 0.2], [-0.6, -0.5])):  # the second push settles first
+            start = TensorDict({"sim_state": torch.as_tensor(real._physics.get_state().copy()),
+                                "sim_pushed": torch.tensor([i > 0]), "goal_pixels": goal}, [])
+            cand = sim.reset(start).expand(3).clone()
+            cand["action"] = torch.tensor([action, [0.9, 0.0], action])
+            pred = sim.step(cand)["next"]
+            radius = real.object_spec.footprint_radius
+            td["action"] = torch.tensor([action[0] * math.pi, np.clip(action[1] * 0.03 / radius, -1, 1)],
+                                        dtype=torch.float32)
+            td = real.step(td)["next"]
+            executed = torch.nn.functional.avg_pool2d(td["pixels"].float()[None], k)[0] / 255.0
+            # the candidate with the executed action predicts the executed frame; another does not
+            assert (pred["pixels"][0] - executed).abs().mean() < 0.01
+            assert (pred["pixels"][1] - executed).abs().mean() > (pred["pixels"][0] - executed).abs().mean()
+            torch.testing.assert_close(pred["pixels"][0], pred["pixels"][2])
+            assert pred["reward"].shape == (3, 1) and bool(pred["sim_pushed"].all())
+    finally:
+        sim.close()
+        real.close()
+
+
+def test_plan_cli_no_motion_and_simulator(tmp_path):
+    parser = add_arguments(argparse.ArgumentParser())
+    out = tmp_path / "control"
+    args = parser.parse_args([
+        "--task", "reposition", "--split", "unseen", "--seeds", "1", "--out", str(out),
+        "--methods", "no-motion", "simulator", "--image-size", str(S), "--goal-pushes", "1",
+        "--num-candidates", "24", "--top-k", "4", "--optim-steps", "2", "--max-pushes", "2",
+        "--objects-per-seed", "1", "--no-progress",
+    ])
+    res = main(args)
+    assert set(res["methods"]) == {"no-motion", "simulator"}
+    (still,), (sim,) = res["methods"]["no-motion"]["episodes"], res["methods"]["simulator"]["episodes"]
+    assert still["start_pose"] == sim["start_pose"] and still["goal_pose"] == sim["goal_pose"]
+    initial = 1e3 * np.linalg.norm(np.subtract(still["start_pose"][:2], still["goal_pose"][:2]))
+    assert initial > 10.0  # the goal is one push away
+    # doing nothing leaves exactly the initial distance; the simulator as the model reduces it
+    assert still["final_mm"] == pytest.approx(initial, abs=1e-3)
+    assert still["pushes"] == 0
+    assert sim["final_mm"] < 0.5 * initial
+    assert sim["pushes"] >= 1 and res["methods"]["simulator"]["ms_per_replan"] > 0
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["settings"]["num_candidates"] == 24 and saved["settings"]["optim_steps"] == 2
+    assert saved["settings"]["render_size"] == 64  # 32 px models see 64 px renders area-downsampled
+    assert saved["results"]["reposition"]["unseen"]["methods"]["simulator"]["median_mm"] == pytest.approx(
+        sim["final_mm"])
+    table = (out / "results.md").read_text()
+    assert "| simulator | median |" in table and "24 candidates" in table
+    for label in ("no-motion", "simulator"):
+        gif = out / f"reposition_unseen_{label}.gif"
+        assert gif.is_file() and _gif_frames(gif) == 3  # start + max_pushes columns
+
+
+def test_learned_models_reposition_and_track(tmp_path, runs):
+    out = tmp_path / "control"
+    res = run_control(runs=[runs["evf"], runs["savp"]], task="reposition", split="seen", seeds=1, out=out,
+                      methods=("EVF", "SAVP"), quick=True, seed=0, progress=False, stop_early=False)
+    assert res["settings"]["num_candidates"] == 16 and res["settings"]["quick"]
+    assert res["support_source"] == "support: env pushes"
+    for label in ("EVF", "SAVP"):
+        (ep,) = res["methods"][label]["episodes"]
+        assert ep["pushes"] == 2 and ep["replans"] == 2 and ep["ms_per_replan"] > 0
+        assert len(ep["errors_mm"]) == 3 and ep["errors_mm"][-1] == pytest.approx(ep["final_mm"])
+        # the executed pushes moved the object
+        assert np.linalg.norm(np.subtract(ep["final_pose"][:2], ep["start_pose"][:2])) > 1e-3
+        assert _gif_frames(out / f"reposition_seen_{label.lower()}.gif") == 3
+    assert res["summary"]["EVF"]["mean_mm"] == pytest.approx(res["methods"]["EVF"]["episodes"][0]["final_mm"])
+    # a second task into the same directory is merged into the table
+    res2 = run_control(task="track", split="unseen", seeds=1, out=out, methods=("no-motion", "simulator"),
+                       quick=True, image_size=S, progress=False)
+    (ep,) = res2["methods"]["no-motion"]["episodes"]
+    assert len(ep["errors_mm"]) == 2 and ep["mean_mm"] == pytest.approx(np.mean(ep["errors_mm"]))
+    table = (out / "results.md").read_text()
+    assert "Re-positioning" in table and "Trajectory tracking" in table and "| EVF | mean |" in table
+    saved = json.loads((out / "results.json").read_text())
+    assert set(saved["results"]) == {"reposition", "track"}
+
+
+def test_rejects_bad_inputs(tmp_path, runs):
+    from evf_rl.data.synthetic import write_synthetic_dataset
+
+    with pytest.raises(ValueError, match="task"):
+        run_control(task="juggle", out=tmp_path)
+    with pytest.raises(ValueError, match="EVF"):
+        run_control(methods=("EVF",), out=tmp_path, image_size=S)
+    data = write_synthetic_dataset(tmp_path / "syn", objects=2, unseen=1, pushes_per_object=2, image_size=S)
+    with pytest.raises(ValueError, match="catalogue"):
+        run_control(runs=[runs["evf"]], methods=("EVF",), data=data, out=tmp_path, quick=True)
+
+
+def test_evf_support_from_a_dataset_of_the_catalogue(tmp_path, runs):
+    from evf_rl.data.generate import generate_dataset
+    from evf_rl.envs.objects import catalogue
+
+    oid = catalogue().split("unseen")[3]
+    data = tmp_path / "data"
+    generate_dataset(data, objects=[oid], pushes_per_object=3, workers=1, seed=0, image_size=S)
+    res = run_control(runs=[runs["evf"]], task="reposition", split="unseen", seeds=1, out=tmp_path / "out",
+                      methods=("EVF",), data=data, quick=True, progress=False)
+    # objects are restricted to the split's objects the dataset holds, support clips come from it
+    assert res["objects"] == [oid] and res["support_source"] == "support: dataset clips"
+    assert res["settings"]["render_size"] == S  # rendered as the dataset was
+    assert res["support"]["size"]["EVF"] == 2 and res["support"]["length"]["EVF"] == 5  # the run's values
+    assert res["methods"]["EVF"]["episodes"][0]["replans"] >= 1
+
+
+def test_reposition_stops_when_no_push_helps(tmp_path):
+    # goal == start: the simulator predicts that every push makes things worse, so it never pushes
+    res = run_control(task="reposition", split="seen", seeds=1, out=tmp_path, methods=("simulator",),
+                      goal_distance=0.0, num_candidates=8, top_k=2, optim_steps=1, max_pushes=2,
+                      objects_per_seed=1, image_size=S, progress=False)
+    (ep,) = res["methods"]["simulator"]["episodes"]
+    assert ep["stopped_at"] == 0 and ep["pushes"] == 0 and ep["final_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert len(ep["errors_mm"]) == 3
