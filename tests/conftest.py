@@ -20,9 +20,10 @@ def tiny_dataset(tmp_path_factory):
                                    pushes_per_object=4, image_size=32, seed=0)
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():
-    """Tiny convolutions run far slower with several threads on a busy 2-core machine."""
+    """One intra-op thread for the whole session (module fixtures included): tiny convolutions run
+    10-40x slower with OpenMP threads spinning on a busy 2-core machine."""
     import torch
 
     previous = torch.get_num_threads()

@@ -18,14 +18,6 @@ from evf_rl.modules.planners import VisualCEMPlanner
 S = 16
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _reset_td(context_dim: int, *, tc: int = 2, seed: int = 0) -> TensorDict:
     g = torch.Generator().manual_seed(seed)
     td = TensorDict(

@@ -20,15 +20,6 @@ from evf_rl.evaluation.control import SimulatorModelEnv, add_arguments, main, ru
 S = 32
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # the CI machine has 2 shared cores: OpenMP spinning makes tiny convs ~10x slower with 2 threads
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     # real (tiny) training runs: the debug preset, 2 steps on the MuJoCo-free synthetic dataset
@@ -36,8 +27,6 @@ def runs(tmp_path_factory):
     from evf_rl.data.synthetic import write_synthetic_dataset
     from evf_rl.training import train
 
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("runs")
     data = write_synthetic_dataset(root / "data", objects=3, unseen=1, pushes_per_object=4, image_size=S)
     out = {}
@@ -46,7 +35,6 @@ def runs(tmp_path_factory):
         cfg.log.gif_every = 10**6
         train(cfg, data=data, out=root / kind, steps=2, progress=False)
         out[kind] = root / kind
-    torch.set_num_threads(n)
     return out
 
 

@@ -23,17 +23,8 @@ KW = dict(samples=3, horizon=6, clips_per_object=1, support_size=2, finetune_ste
 ALL = ["EVF", "SAVP", "SAVP-F", "SAVP-MAML", "copy-last-frame"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # The CI machine's 2 cores are shared; 2 OpenMP threads under contention run ~20x slower.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory, one_thread):
+def setup(tmp_path_factory):
     from evf_rl.config import preset
     from evf_rl.data.synthetic import write_synthetic_dataset
     from evf_rl.training import train

@@ -15,17 +15,8 @@ from evf_rl.evaluation.video import BestOfNResult, best_of_n, summarize
 B, T, H = 2, 3, 32
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # The CI machine's 2 cores are shared; 2 OpenMP threads under contention run ~20x slower.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
-def lpips_model(one_thread) -> LPIPS:
+def lpips_model() -> LPIPS:
     return LPIPS.from_pretrained()
 
 

@@ -11,15 +11,6 @@ from evf_rl.envs.toy import QuadraticToyEnv
 from evf_rl.modules.planners import VisualCEMPlanner, cem_optimize, colored_noise
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # the test machines are shared: intra-op threads only add contention for these tiny sizes
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 TARGET = [0.5, -0.25]
 
 

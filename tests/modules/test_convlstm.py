@@ -9,15 +9,6 @@ import torch.nn.functional as F
 from evf_rl.modules import ConvLSTMCell
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny convs are far slower with 2 threads on a shared 2-core machine (thread contention)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _reference_step(cell: ConvLSTMCell, x, h, c):
     """SAVP's BasicConv2DLSTMCell written out: gates i, j, f, o; forget bias; IN on gates and cell."""
     gates = F.conv2d(torch.cat([x, h], 1), cell.gates.weight, padding=cell.gates.padding)

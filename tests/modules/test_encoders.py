@@ -10,15 +10,6 @@ import torch
 from evf_rl.modules import ExperienceEncoder, FrameEncoder
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny convs are far slower with 2 threads on a shared 2-core machine (thread contention)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _exp_encoder(**kw) -> ExperienceEncoder:
     torch.manual_seed(0)
     args = dict(context_dim=3, image_size=16, conv_channels=(4, 4, 4, 4), feature_dim=8, hidden_dim=8)

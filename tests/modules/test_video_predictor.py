@@ -8,15 +8,6 @@ import torch
 from evf_rl.modules import VideoPredictor, scheduled_sampling_probability
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny convs are far slower with 2 threads on a shared 2-core machine (thread contention)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _predictor(**kw) -> VideoPredictor:
     torch.manual_seed(0)
     args = dict(action_dim=4, z_dim=2, context_dim=3, image_size=16, ngf=4)

@@ -9,15 +9,6 @@ from tensordict import TensorDict
 from evf_rl.modules import EVFWorldModel, make_world_model
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny convs are far slower with 2 threads on a shared 2-core machine (thread contention)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 TINY = dict(
     image_size=16, ngf=4, nef=4, z_dim=2, encoder_conv_channels=(4, 4, 4, 4), encoder_feature_dim=8,
     encoder_hidden_dim=8,

@@ -12,15 +12,6 @@ from evf_rl.objectives import SetELBOLoss
 from evf_rl.objectives.set_elbo import gaussian_kl_standard
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny convs are far slower with 2 threads on a shared 2-core machine (thread contention)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _model(kind="evf", **kw):
     torch.manual_seed(0)
     args = dict(image_size=16, ngf=4, nef=4, z_dim=2)

@@ -1,0 +1,41 @@
+"""Subprocess smoke tests of the recipes and benchmark scripts with tiny budgets."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(args, cwd, timeout=900):
+    env = dict(os.environ, MUJOCO_GL="egl", RL_WARNINGS="0", MPLBACKEND="Agg", OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    return proc.stdout
+
+
+@pytest.mark.slow
+def test_train_evf_example_runs(tmp_path):
+    spec = yaml.safe_load((ROOT / "examples" / "train_evf.yaml").read_text())
+    spec["data"].update(objects=[0, 1, 50], pushes_per_object=4, workers=1)
+    spec["overrides"] = {"optim": {"steps": 2}, "log": {"checkpoint_every": 1, "gif_every": 2},
+                         "data": {"support_size": 2, "clip_length": 6, "support_length": 6}}
+    spec["eval"]["samples"] = 2
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(spec))
+    out = _run([str(ROOT / "examples" / "train_evf.py"), "--config", str(cfg), "--out", "runs/ex"], cwd=tmp_path)
+    assert "trained 2 steps" in out and "psnr:" in out
+    assert (tmp_path / "runs" / "ex" / "example.gif").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_bench_train_step_prints_the_ratio_last(tmp_path):
+    out = _run([str(ROOT / "benchmarks" / "bench_train_step.py"), "--presets", "debug", "--repeats", "1"],
+               cwd=tmp_path)
+    assert out.strip().splitlines()[-1].startswith("overhead=")
