@@ -50,6 +50,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                    help="meta-train with MAML (second order) or first-order MAML: the SAVP-MAML baseline")
     p.add_argument("--inner-steps", type=int, default=None, help="MAML inner adaptation steps")
     p.add_argument("--inner-lr", type=float, default=None, help="MAML inner learning rate")
+    p.add_argument("--objects-per-batch", type=int, default=None,
+                   help="objects (tasks) per batch (default: the preset's 1; MAML defaults to 4)")
     p.add_argument("--init-from", type=Path, default=None,
                    help="start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP)")
     p.set_defaults(func=_cmd_train)
@@ -69,6 +71,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.logger is not None:
         cfg.log.logger = args.logger
     cfg.meta.algorithm = args.meta
+    if args.objects_per_batch is not None:
+        cfg.data.objects_per_batch = args.objects_per_batch
+    elif args.meta != "none":
+        cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
     if args.inner_steps is not None:
         cfg.meta.inner_steps = args.inner_steps
     if args.inner_lr is not None:

@@ -110,10 +110,12 @@ class MetaConfig:
 
     algorithm: Literal["none", "maml", "fomaml"] = "none"
     """``"maml"`` (second order), ``"fomaml"`` (first order) or ``"none"``."""
-    inner_steps: int = 1
+    inner_steps: int = 2
     """Adaptation steps on each task's support clips inside a meta-step."""
-    inner_lr: float = 5e-4
-    """Learning rate of the inner (adaptation) SGD steps."""
+    inner_lr: float = 5.0
+    """Step size of the inner (adaptation) SGD steps. Plain SGD on a mean-L1 ELBO of ~5e-3 sees
+    gradient norms of ~0.02, so a step of 5.0 moves the weights by ~0.1 — about what one Adam step at
+    5e-4 does to these ~10^6 parameters (SAVP-F adapts with Adam at 5e-4)."""
 
 
 @dataclass
@@ -210,7 +212,7 @@ def _debug() -> TrainConfig:
 
 def _cpu() -> TrainConfig:
     # Sized for 2 CPU cores: both models train side by side, one thread each, well within an hour
-    # (1250 steps): 32x32 frames (area-downsampled from the default 64 px dataset at load time),
+    # (2000 steps): 32x32 frames (area-downsampled from the default 64 px dataset at load time),
     # ngf 8 with 3x3 ConvLSTM kernels, a slim experience encoder, 2 context + 8 predicted frames.
     # Measured speed: README "Results" (benchmarks/bench_train_step.py).
     return TrainConfig(
@@ -221,7 +223,7 @@ def _cpu() -> TrainConfig:
         ),
         data=DataConfig(clip_length=10, support_size=3, support_length=10, batch_size=8),
         loss=LossConfig(beta=1e-3, gamma=1e-3, beta_warmup_steps=500),
-        optim=OptimConfig(lr=1e-3, steps=1250),
+        optim=OptimConfig(lr=1e-3, steps=2000),
         log=LogConfig(log_every=20, checkpoint_every=250, gif_every=500, gif_clips=4),
         threads=1,
         preset="cpu",

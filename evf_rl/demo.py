@@ -38,9 +38,8 @@ def _contact_sheet(data: Path, path: Path, *, clips_per_object: int = 2, length:
     rows = {}
     for oid in ds.object_ids:
         spec = ds.spec(oid)
-        starts = [start for start, _ in ds.clips(oid, clip_length=length)][:clips_per_object]
-        batch = ds.load([oid] * len(starts), starts, [[] for _ in starts], clip_length=length,
-                        support_length=length)
+        starts = ds.clips(oid, clip_length=length)[:clips_per_object]
+        batch = ds.load([oid] * len(starts), starts, None, clip_length=length)
         for k, clip in enumerate(batch["query", "pixels"]):
             rows[f"{oid}: {spec.get('family', '?')} #{k}"] = clip
     return contact_sheet_png(rows, path)

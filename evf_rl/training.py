@@ -478,19 +478,21 @@ class _Preview:
         from evf_rl.data import EpisodicDataset
 
         dc = config.data
-        try:
-            ds = EpisodicDataset(
-                data, split=dc.eval_split, clip_length=dc.clip_length, support_size=dc.support_size,
+
+        def dataset(split: str):
+            return EpisodicDataset(
+                data, split=split, clip_length=dc.clip_length, support_size=dc.support_size,
                 support_length=dc.support_length, with_actions=dc.support_actions, seed=config.seed,
                 image_size=config.model.image_size,
             )
+
+        try:
+            ds = dataset(dc.eval_split)
         except ValueError:
             log.warning("no %r objects in %s: previews use the training split", dc.eval_split, data)
-            ds = EpisodicDataset(
-                data, split=dc.train_split, clip_length=dc.clip_length, support_size=dc.support_size,
-                support_length=dc.support_length, with_actions=dc.support_actions, seed=config.seed,
-                image_size=config.model.image_size,
-            )
+            ds = dataset(dc.train_split)
+        # one clip from each of several objects (the sampler's objects_per_batch is 1 by default)
+        ds.objects_per_batch = min(config.log.gif_clips, ds.num_objects)
         self.batch = ds.sample(config.log.gif_clips, generator=np.random.default_rng([config.seed, 10**6])).to(device)
         self.seed = config.seed
         self.dir = out / "previews"
