@@ -85,7 +85,7 @@ def main() -> None:
     data = args.data
     if data is None:
         data = str(write_synthetic_dataset(tempfile.mkdtemp(prefix="bench-train-"), objects=4, unseen=1,
-                                           pushes_per_object=6, image_size=64))
+                                           pushes_per_object=12, image_size=64))
     print(f"torch {torch.__version__}, threads {args.threads or torch.get_num_threads()}, data {data}")
     ratios = []
     for name in args.presets:
