@@ -28,8 +28,6 @@ import functools
 import json
 import logging
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,6 +39,7 @@ import torch
 from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
+from evf_rl._atomic import atomic_torch_save, atomic_write_text
 from evf_rl.config import TrainConfig, config_from_dict
 
 __all__ = [
@@ -93,34 +92,6 @@ def resolve_device(device: str | torch.device | None) -> torch.device:
 # Checkpoints
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _atomic_write_text(text: str, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_checkpoint(
     path: str | Path,
     *,
@@ -150,7 +121,7 @@ def save_checkpoint(
         "elapsed_s": float(elapsed_s),
         "metrics": {k: float(v) for k, v in (metrics or {}).items()},
     }
-    _atomic_torch_save(state, path)
+    atomic_torch_save(state, path)
     return path
 
 
@@ -223,7 +194,7 @@ def _truncate_csv_logs(scalars_dir: Path, after_step: int) -> None:
         lines = csv.read_text().splitlines()
         kept = [ln for ln in lines if ln and int(ln.split(",", 1)[0]) <= after_step]
         if len(kept) != len(lines):
-            _atomic_write_text("".join(ln + "\n" for ln in kept), csv)
+            atomic_write_text(csv, "".join(ln + "\n" for ln in kept))
 
 
 def _scalar_metrics(loss_td: TensorDictBase) -> dict[str, float]:
@@ -397,7 +368,7 @@ def train(
             )
         model.load_state_dict(source["model"])
         log.info("initialised from %s (step %d)", init_from, source["step"])
-    _atomic_write_text(json.dumps(config.to_dict(), indent=2), out / "config.json")
+    atomic_write_text(out / "config.json", json.dumps(config.to_dict(), indent=2))
 
     logger = _make_logger(config.log.logger, out)
     preview = _Preview(config, data, out, device) if config.log.gif_every > 0 else None
@@ -464,7 +435,7 @@ def train(
         "meta": config.meta.algorithm,
         "init_from": str(init_from) if init_from is not None else None,
     }
-    _atomic_write_text(json.dumps(summary, indent=2), out / "summary.json")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return result
 
 

@@ -69,7 +69,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
 
-__all__ = ["EpisodicDataset", "SPLITS"]
+__all__ = ["EpisodicDataset", "SPLITS", "downsample_mask", "downsample_pixels"]
 
 logger = logging.getLogger(__name__)
 
@@ -514,21 +514,10 @@ class EpisodicDataset(IterableDataset):
         return td
 
     def _resize_pixels(self, pix: torch.Tensor) -> torch.Tensor:
-        """Area-downsample uint8 frames ``[..., 3, S, S]`` to ``image_size`` (no-op at the stored size)."""
-        if self.image_size == self.stored_image_size or pix.numel() == 0:
-            return pix
-        lead, k = pix.shape[:-3], self.stored_image_size // self.image_size
-        x = pix.reshape(-1, *pix.shape[-3:]).float()
-        x = torch.nn.functional.avg_pool2d(x, k)
-        return x.round_().clamp_(0, 255).to(torch.uint8).reshape(*lead, *x.shape[-3:])
+        return downsample_pixels(pix, self.stored_image_size // self.image_size)
 
     def _resize_mask(self, mask: torch.Tensor) -> torch.Tensor:
-        """A downsampled pixel is covered by the pusher when any of its source pixels is."""
-        if self.image_size == self.stored_image_size or mask.numel() == 0:
-            return mask
-        lead, k = mask.shape[:-3], self.stored_image_size // self.image_size
-        x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), k)
-        return x.bool().reshape(*lead, *x.shape[-3:])
+        return downsample_mask(mask, self.stored_image_size // self.image_size)
 
     def _clip_slice(self, oid: int, start: int, length: int) -> slice:
         seg = self._segments[oid]
@@ -617,6 +606,28 @@ class EpisodicDataset(IterableDataset):
             f"clip_length={self.clip_length}, support_size={self.support_size}, support_length={self.support_length}, "
             f"image_size={self.image_size}, objects_per_batch={self.objects_per_batch})"
         )
+
+
+def downsample_pixels(pixels: torch.Tensor, factor: int) -> torch.Tensor:
+    """Area-average uint8 frames ``[..., 3, S, S]`` by an integer ``factor`` (1: unchanged).
+
+    How the dataset serves frames smaller than stored, and how evaluation/control feed models
+    rendered frames, so every model sees frames made the same way.
+    """
+    if factor == 1 or pixels.numel() == 0:
+        return pixels
+    lead = pixels.shape[:-3]
+    x = torch.nn.functional.avg_pool2d(pixels.reshape(-1, *pixels.shape[-3:]).float(), factor)
+    return x.round_().clamp_(0, 255).to(torch.uint8).reshape(*lead, *x.shape[-3:])
+
+
+def downsample_mask(mask: torch.Tensor, factor: int) -> torch.Tensor:
+    """Max-pool bool masks ``[..., 1, S, S]``: a coarse pixel is covered when any source pixel is."""
+    if factor == 1 or mask.numel() == 0:
+        return mask
+    lead = mask.shape[:-3]
+    x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), factor)
+    return x.bool().reshape(*lead, *x.shape[-3:])
 
 
 def _identity(batch: TensorDict) -> TensorDict:

@@ -129,9 +129,9 @@ def _area(part: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
-VISUAL_XML = f"""
+VISUAL_XML = """
   <visual>
-    <global offwidth="{{offsize}}" offheight="{{offsize}}"/>
+    <global offwidth="{offsize}" offheight="{offsize}"/>
     <quality offsamples="0" shadowsize="0"/>
     <headlight active="0"/>
   </visual>"""

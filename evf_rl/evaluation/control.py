@@ -55,7 +55,6 @@ import logging
 import math
 import os
 import re
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -68,6 +67,9 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
+
+from evf_rl._atomic import atomic_write_text
+from evf_rl.data.episodic import downsample_mask, downsample_pixels
 
 __all__ = [
     "CONTROL_METHODS",
@@ -183,47 +185,17 @@ def _env_action(action: torch.Tensor, radius: float) -> torch.Tensor:
                         dtype=torch.float32)
 
 
-def _area(pixels: torch.Tensor, k: int) -> torch.Tensor:
-    """Area-downsamples uint8 frames ``[..., 3, R, R]`` by ``k`` (as ``EpisodicDataset`` does)."""
-    if k == 1:
-        return pixels
-    lead = pixels.shape[:-3]
-    x = torch.nn.functional.avg_pool2d(pixels.reshape(-1, *pixels.shape[-3:]).float(), k)
-    return x.round_().clamp_(0, 255).to(torch.uint8).reshape(*lead, *x.shape[-3:])
-
-
-def _max_pool(mask: torch.Tensor, k: int) -> torch.Tensor:
-    if k == 1:
-        return mask
-    lead = mask.shape[:-3]
-    x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), k)
-    return x.bool().reshape(*lead, *x.shape[-3:])
-
-
 def _view(td: TensorDictBase, k: int) -> TensorDict:
     """The model-size view of a PushingEnv observation (frames area-downsampled by ``k``)."""
     return TensorDict({
-        "pixels": _area(td["pixels"], k), "pusher_mask": _max_pool(td["pusher_mask"], k),
-        "push": TensorDict({"pixels": _area(td["push", "pixels"], k), "action": td["push", "action"]}, []),
+        "pixels": downsample_pixels(td["pixels"], k), "pusher_mask": downsample_mask(td["pusher_mask"], k),
+        "push": TensorDict({"pixels": downsample_pixels(td["push", "pixels"], k), "action": td["push", "action"]},
+                           []),
     }, [])
 
 
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _seed(*ints: int) -> int:
@@ -382,7 +354,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
             px = np.full((cap, 2), np.nan)
             pp[:m], px[:m] = poses_np[chunk], pusher_np[chunk]
             frames.append(self._renderer.render(pp, px)[:m])
-        frame = _area(torch.from_numpy(np.concatenate(frames)), self._k).float() / 255.0  # [n, 3, S, S]
+        frame = downsample_pixels(torch.from_numpy(np.concatenate(frames)), self._k).float() / 255.0  # [n, 3, S, S]
         mask = pusher_mask_from_xy(torch.as_tensor(pusher_np, dtype=torch.float32), S).reshape(n, 1, S, S)
         goal = td.get(k["goal"]).reshape(n, 3, S, S).float()
         goal_mask = td.get(k["goal_mask"], None)
@@ -413,7 +385,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
             self._physics.set_state(state.reshape(-1, state.shape[-1])[0].cpu().numpy())
         frame = self._renderer.render(np.tile(self._physics.object_pose(), (self._renderer.capacity, 1)),
                                       np.tile(self._physics.pusher_pos(), (self._renderer.capacity, 1)))[0]
-        frame = _area(torch.from_numpy(frame), self._k).numpy()
+        frame = downsample_pixels(torch.from_numpy(frame), self._k).numpy()
         pushed = tensordict.get(k["pushed"], None)
         if pushed is None:
             pushed = torch.zeros(*bs, 1, dtype=torch.bool)
@@ -503,7 +475,7 @@ def _record_support(env: Any, *, size: int, length: int, rng: np.random.Generato
         direction = _inward_direction(pose, rng)
         td["action"] = torch.tensor([direction, 0.0])
         td = env.step(td)
-        pixels.append(_area(td["next", "push", "pixels"], k)), actions.append(td["next", "push", "action"])
+        pixels.append(downsample_pixels(td["next", "push", "pixels"], k)), actions.append(td["next", "push", "action"])
         td = td["next"]
     pixels_t, actions_t = torch.cat(pixels), torch.cat(actions)
     n = size * length
@@ -545,7 +517,7 @@ def _make_episode(env: Any, *, task: str, seed: int, oid: int, settings: Control
             d = rng.uniform(-math.pi, math.pi)
             goal[:2] += settings.goal_distance * np.array([math.cos(d), math.sin(d)])
         goals = np.repeat(goal[None], settings.max_pushes, axis=0)
-        img = _area(env.render_goal(goal).cpu(), k)
+        img = downsample_pixels(env.render_goal(goal).cpu(), k)
         images = img[None].expand(settings.max_pushes, *img.shape).clone()
     else:  # record the reference video with the simulator
         td = env.reset(TensorDict({"object_id": torch.tensor(oid), "init_object_pose": torch.as_tensor(start)}, []))
@@ -555,7 +527,7 @@ def _make_episode(env: Any, *, task: str, seed: int, oid: int, settings: Control
             td = env.step(td)["next"]
             poses.append(env.object_pose())
         goals = np.stack(poses)
-        images = _area(torch.stack([env.render_goal(p).cpu() for p in goals]), k)
+        images = downsample_pixels(torch.stack([env.render_goal(p).cpu() for p in goals]), k)
     return _Episode(seed=seed, object_id=oid, start_pose=start, goal_poses=goals, goal_images=images)
 
 
@@ -1050,8 +1022,8 @@ def run_control(
                for label, v in method_results.items()}
     files.update(results=str(json_path), table=str(md_path))
     result = {**entry, "summary": summary, "files": files, "results": merged["results"]}
-    _atomic_write_text(json_path, json.dumps(result, indent=2))
-    _atomic_write_text(md_path, _markdown(result))
+    atomic_write_text(json_path, json.dumps(result, indent=2))
+    atomic_write_text(md_path, _markdown(result))
     logger.info("control %s/%s: %s", task, split, summary)
     return result
 

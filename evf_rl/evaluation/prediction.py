@@ -44,7 +44,6 @@ import logging
 import math
 import os
 import re
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
+
+from evf_rl._atomic import atomic_write_text
 
 __all__ = ["METHOD_NAMES", "add_arguments", "evaluate_prediction", "main", "select_clips"]
 
@@ -195,21 +196,6 @@ def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.devic
 
 def _derive_seed(*ints: int) -> int:
     return int(np.random.SeedSequence([int(i) for i in ints]).generate_state(1, np.uint32)[0])
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600 files
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _num(x: float) -> float | None:
@@ -568,8 +554,8 @@ def evaluate_prediction(
     results["wall_time_s"] = time.perf_counter() - t_total
     results["files"]["results"] = str(out / "results.json")
     results["files"]["table"] = str(out / "results.md")
-    _atomic_write_text(out / "results.md", _markdown(results))
-    _atomic_write_text(out / "results.json", json.dumps(results, indent=2))
+    atomic_write_text(out / "results.md", _markdown(results))
+    atomic_write_text(out / "results.json", json.dumps(results, indent=2))
     return results
 
 
