@@ -8,6 +8,7 @@ Names are imported lazily (MuJoCo, GL and TorchRL start only when a name that ne
 - :mod:`~evf_rl.envs.rendering`: the tiled renderer shared by the generator and the env.
 - :mod:`~evf_rl.envs.pushing_env`: :class:`PushingEnv` (TorchRL ``EnvBase``, one push per step).
 - :mod:`~evf_rl.envs.video_model_env`: ``VideoModelEnv`` (the world model as a TorchRL env).
+- :mod:`~evf_rl.envs.simulator_model_env`: ``SimulatorModelEnv`` (the simulator as the planner's model).
 - :mod:`~evf_rl.envs.toy`: small mock envs and a toy world model for tests and docs.
 
 Reference: DESIGN.md §2, §4.
@@ -26,6 +27,7 @@ _EXPORTS = {
     "pushing_env": ("PushingEnv",),
     "video_model_env": ("VideoModelEnv", "circle_push_start", "masked_l2_reward", "physics_push_start_fn",
                         "push_frame_actions"),
+    "simulator_model_env": ("SimulatorModelEnv", "ray_push_start"),
     "toy": ("QuadraticToyEnv", "ToyVideoPredictor", "ToyVideoWorldModel"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}

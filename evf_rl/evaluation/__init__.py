@@ -46,7 +46,6 @@ _EXPORTS: dict[str, str] = {
     "CONTROL_METHODS": "control",
     "CONTROL_TASKS": "control",
     "ControlSettings": "control",
-    "SimulatorModelEnv": "control",
     "run_control": "control",
     # plots
     "contact_sheet_png": "plots",

@@ -31,7 +31,7 @@ Methods (the model is the only thing that differs):
   from the dataset (``data``) when given (the same generator and push statistics as in training),
   otherwise ``support_size`` random pushes recorded by ``PushingEnv`` from the view centre before
   the start pose is set (not part of the task).
-* ``"simulator"``: :class:`SimulatorModelEnv`, the physics itself as the planner's model: the same
+* ``"simulator"``: :class:`~evf_rl.envs.simulator_model_env.SimulatorModelEnv`, the physics itself as the planner's model: the same
   CEM over the same push actions, each candidate simulated from an exact copy of the current
   physics state and scored with the same masked pixel L2 on its rendered final frame (the ceiling).
 
@@ -63,22 +63,18 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs.model_based import ModelBasedEnvBase
+from tensordict import TensorDict, TensorDictBase
 
 from evf_rl._atomic import atomic_write_text
 from evf_rl.data.episodic import downsample_mask, downsample_pixels
+from evf_rl.envs.simulator_model_env import MAX_OFFSET, SimulatorModelEnv, offset_fraction, ray_push_start
 
 __all__ = [
     "CONTROL_METHODS",
     "CONTROL_TASKS",
     "ControlSettings",
-    "SimulatorModelEnv",
     "add_arguments",
     "main",
-    "ray_push_start",
     "run_control",
 ]
 
@@ -90,8 +86,6 @@ CONTROL_TASKS = ("reposition", "track")
 CONTROL_METHODS = ("no-motion", "SAVP", "EVF", "simulator")
 """Method names, in table order (SAVP/EVF come from run directories)."""
 
-MAX_OFFSET = 0.03
-"""Lateral push offset (metres) at action ``a[1] = ±1`` (``VideoModelEnv``'s ``max_offset``)."""
 
 
 # ------------------------------------------------------------------------------------ settings
@@ -160,28 +154,10 @@ def _physics_of(env: Any) -> Any:
     return physics
 
 
-def _offset_fraction(offset_m: float, radius: float) -> float:
-    """Metres of lateral offset -> PushingEnv's fraction of the footprint radius, clipped."""
-    return float(np.clip(offset_m / max(radius, 1e-6), -1.0, 1.0))
-
-
-def ray_push_start(physics: Any, direction: float, fraction: float) -> np.ndarray | None:
-    """PushingEnv's push start: ray cast at ``fraction`` of the footprint radius, shrunk to hit.
-
-    Mirrors :meth:`PushingEnv.push_start` on a bare :class:`PushingPhysics` (same shrink schedule).
-    """
-    radius = physics.spec.footprint_radius
-    for scale in np.linspace(1.0, 0.0, 11):
-        start = physics.push_start(float(direction), float(fraction) * radius * scale)
-        if start is not None:
-            return start
-    return None
-
-
 def _env_action(action: torch.Tensor, radius: float) -> torch.Tensor:
     """Planner action ``[dir/pi, offset/MAX_OFFSET]`` -> PushingEnv action ``[dir, fraction]``."""
     a = action.detach().cpu().double().reshape(2)
-    return torch.tensor([float(a[0]) * math.pi, _offset_fraction(float(a[1]) * MAX_OFFSET, radius)],
+    return torch.tensor([float(a[0]) * math.pi, offset_fraction(float(a[1]) * MAX_OFFSET, radius)],
                         dtype=torch.float32)
 
 
@@ -204,214 +180,6 @@ def _seed(*ints: int) -> int:
 
 def _slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", label).strip("-").lower() or "method"
-
-
-# ------------------------------------------------------------------------------- simulator model
-
-
-class _SimulateStep(TensorDictModuleBase):
-    """``td [N] -> td`` with the final frame, the new physics state and the reward of one push."""
-
-    def __init__(self, owner: SimulatorModelEnv):
-        super().__init__()
-        self._owner = [owner]  # a list: not a registered submodule (no recursion through the env)
-        k = owner.keys
-        self.in_keys = [k["state"], k["pushed"], k["goal"], k["action"]]
-        self.out_keys = [k["pixels"], k["state"], k["pushed"], k["reward"]]
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        return self._owner[0]._simulate(td)
-
-
-class SimulatorModelEnv(ModelBasedEnvBase):
-    """The pushing simulator used as the planner's model (the ceiling of Table 1).
-
-    Same action space as :class:`~evf_rl.envs.video_model_env.VideoModelEnv` in ``"push"`` mode
-    (``[direction / pi, offset / max_offset]`` in ``[-1, 1]``), same reward
-    (:func:`~evf_rl.envs.video_model_env.masked_l2_reward` of the last frame of the push, pusher
-    masked out); each candidate is simulated from its own copy of the physics state (``sim_state``:
-    ``qpos, qvel, act``) exactly as :class:`PushingEnv` executes a push (settling interval when the
-    object was pushed before, ray-cast start, ``FRAMES_PER_PUSH - 1`` frames of straight push) and
-    its final frame is rendered by a tiled renderer (``grid**2`` candidates per GL call).
-
-    Reset: ``env.reset(td)`` with ``sim_state`` (float64 ``[D]``, e.g.
-    ``physics.get_state()``), ``sim_pushed`` (bool ``[1]``: whether :class:`PushingEnv` will settle
-    first), ``goal_pixels`` and optionally ``goal_mask``. Call :meth:`set_object` first.
-
-    Args:
-        spec: the object's :class:`~evf_rl.envs.objects.ObjectSpec`.
-        image_size: S, the size of the frames scored against the goal.
-        render_size: rendering size, a multiple of S (frames are area-downsampled to S as the
-            dataset's are); default S.
-        max_offset: lateral offset in metres at action ±1.
-        grid: renderer grid (``grid**2`` frames per GL call).
-        pixels_key, state_key, pushed_key, goal_key, goal_mask_key, action_key, reward_key: keys.
-
-    Examples:
-        >>> from evf_rl.envs.pushing_env import PushingEnv
-        >>> real = PushingEnv(image_size=16, object_id=0)
-        >>> sim = SimulatorModelEnv(real.object_spec, image_size=16, grid=2)
-        >>> td = sim.reset(TensorDict({"sim_state": torch.as_tensor(real._physics.get_state()),
-        ...     "sim_pushed": torch.tensor([False]), "goal_pixels": real.render_goal((0.05, 0, 0))}))
-        >>> td["action"] = torch.tensor([0.0, 0.0])
-        >>> sim.step(td)["next", "reward"].shape
-        torch.Size([1])
-        >>> sim.close(); real.close()
-
-    Reference: notes/simulation.md §4 (the simulator-as-model ceiling); EVF §Real World Pushing.
-    """
-
-    def __init__(self, spec: Any, *, image_size: int = 64, render_size: int | None = None,
-                 max_offset: float = MAX_OFFSET, grid: int = 4,
-                 pixels_key: NestedKey = "pixels", state_key: NestedKey = "sim_state",
-                 pushed_key: NestedKey = "sim_pushed", goal_key: NestedKey = "goal_pixels",
-                 goal_mask_key: NestedKey = "goal_mask", action_key: NestedKey = "action",
-                 reward_key: NestedKey = "reward") -> None:
-        from evf_rl.envs.rendering import TiledRenderer
-
-        self.keys = {"pixels": pixels_key, "state": state_key, "pushed": pushed_key, "goal": goal_key,
-                     "goal_mask": goal_mask_key, "action": action_key, "reward": reward_key}
-        self.image_size = image_size
-        self.render_size = image_size if render_size is None else render_size
-        if self.render_size % image_size:
-            raise ValueError(f"render_size={self.render_size} must be a multiple of image_size={image_size}")
-        self._k = self.render_size // image_size
-        self.max_offset = max_offset
-        self._renderer = TiledRenderer(image_size=self.render_size, grid=grid)
-        self._physics = None
-        self._set_spec(spec)
-        super().__init__(_SimulateStep(self), device="cpu")
-        S = image_size
-        D = int(self._physics.get_state().shape[0])
-        self.observation_spec = Composite({
-            pixels_key: Unbounded((3, S, S)),
-            state_key: Unbounded((D,), dtype=torch.float64),
-            pushed_key: Categorical(2, (1,), dtype=torch.bool),
-            goal_key: Unbounded((3, S, S)),
-            goal_mask_key: Categorical(2, (1, S, S), dtype=torch.bool),
-        })
-        self.full_action_spec = Composite({action_key: Bounded(-1.0, 1.0, (2,))})
-        self.full_reward_spec = Composite({reward_key: Unbounded((1,))})
-
-    def _set_spec(self, spec: Any) -> None:
-        from evf_rl.envs.pushing import PushingPhysics
-
-        self._physics = PushingPhysics.from_spec(spec, image_size=self.render_size)
-        self._renderer.set_objects([spec] * self._renderer.capacity)
-
-    def set_object(self, spec: Any) -> None:
-        """Swaps the simulated object (same state layout for every object of a catalogue)."""
-        self._set_spec(spec)
-
-    def simulate_push(self, state: np.ndarray, pushed: bool, direction: float, offset: float
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One push from ``state``: returns ``(new_state, object_pose [3], pusher_xy [2])``.
-
-        Args:
-            state: physics state ``[D]`` (``qpos, qvel, act``).
-            pushed: whether the object was pushed since it was placed (then it settles one interval).
-            direction: push direction (radians).
-            offset: lateral offset (metres, + left), converted as :class:`PushingEnv` does.
-        """
-        from evf_rl.envs.pushing import FRAMES_PER_PUSH, PUSH_SPEED
-
-        p = self._physics
-        with p.reset_context():
-            p.set_state(np.asarray(state, dtype=np.float64))
-        if pushed:
-            p.advance((0.0, 0.0))
-        start = ray_push_start(p, direction, _offset_fraction(offset, p.spec.footprint_radius))
-        if start is not None:  # an object out of reach stays put (the pusher is parked)
-            p.set_pusher(start)
-            velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
-            for _ in range(FRAMES_PER_PUSH - 1):
-                p.advance(velocity)
-        return p.get_state().copy(), p.object_pose(), p.pusher_pos()
-
-    def _simulate(self, td: TensorDictBase) -> TensorDictBase:
-        from evf_rl.envs.pushing import pusher_mask_from_xy
-        from evf_rl.envs.video_model_env import masked_l2_reward
-
-        k = self.keys
-        bs = td.batch_size
-        n = math.prod(bs)
-        S = self.image_size
-        states = td.get(k["state"]).reshape(n, -1).detach().cpu().double().numpy()
-        pushed = td.get(k["pushed"]).reshape(n).detach().cpu().numpy()
-        action = td.get(k["action"]).reshape(n, 2).detach().cpu().double().numpy()
-        new_states, poses, pusher = [], [], []
-        for i in range(n):
-            s, pose, xy = self.simulate_push(states[i], bool(pushed[i]), float(action[i, 0]) * math.pi,
-                                             float(action[i, 1]) * self.max_offset)
-            new_states.append(s), poses.append(pose), pusher.append(xy)
-        poses_np, pusher_np = np.stack(poses), np.stack(pusher)
-        cap = self._renderer.capacity
-        frames = []
-        for i in range(0, n, cap):
-            chunk = slice(i, min(i + cap, n))
-            m = chunk.stop - chunk.start
-            pp = np.zeros((cap, 3))
-            px = np.full((cap, 2), np.nan)
-            pp[:m], px[:m] = poses_np[chunk], pusher_np[chunk]
-            frames.append(self._renderer.render(pp, px)[:m])
-        frame = downsample_pixels(torch.from_numpy(np.concatenate(frames)), self._k).float() / 255.0  # [n, 3, S, S]
-        mask = pusher_mask_from_xy(torch.as_tensor(pusher_np, dtype=torch.float32), S).reshape(n, 1, S, S)
-        goal = td.get(k["goal"]).reshape(n, 3, S, S).float()
-        goal_mask = td.get(k["goal_mask"], None)
-        goal_mask = goal_mask.reshape(n, 1, S, S) if goal_mask is not None else None
-        reward = masked_l2_reward(frame, goal, mask, goal_mask)
-        td.set(k["pixels"], frame.reshape(*bs, 3, S, S))
-        td.set(k["state"], torch.from_numpy(np.stack(new_states)).reshape(*bs, -1))
-        td.set(k["pushed"], torch.ones(*bs, 1, dtype=torch.bool))
-        td.set(k["reward"], reward.reshape(*bs, 1))
-        return td
-
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        k = self.keys
-        if tensordict is None or k["state"] not in tensordict.keys(True, True):
-            bs = tensordict.batch_size if tensordict is not None else self.batch_size
-            out = self.full_observation_spec.zero(bs)
-            out.set(k["state"], torch.as_tensor(self._physics.get_state()).expand(*bs, -1).clone())
-            out.set(k["goal_mask"], torch.ones_like(out.get(k["goal_mask"])))
-            return out
-        bs = tensordict.batch_size
-        S = self.image_size
-        if k["goal"] not in tensordict.keys(True, True):
-            raise KeyError(f"SimulatorModelEnv.reset: missing {k['goal']!r} (goal image [3, {S}, {S}]).")
-        goal = tensordict.get(k["goal"])
-        goal = goal.float() / 255.0 if goal.dtype == torch.uint8 else goal.float()
-        state = tensordict.get(k["state"]).double()
-        with self._physics.reset_context():
-            self._physics.set_state(state.reshape(-1, state.shape[-1])[0].cpu().numpy())
-        frame = self._renderer.render(np.tile(self._physics.object_pose(), (self._renderer.capacity, 1)),
-                                      np.tile(self._physics.pusher_pos(), (self._renderer.capacity, 1)))[0]
-        frame = downsample_pixels(torch.from_numpy(frame), self._k).numpy()
-        pushed = tensordict.get(k["pushed"], None)
-        if pushed is None:
-            pushed = torch.zeros(*bs, 1, dtype=torch.bool)
-        goal_mask = tensordict.get(k["goal_mask"], None)
-        if goal_mask is None:
-            goal_mask = torch.ones(*bs, 1, S, S, dtype=torch.bool)
-        return TensorDict({
-            k["pixels"]: (torch.from_numpy(frame).float() / 255.0).expand(*bs, 3, S, S).clone(),
-            k["state"]: state, k["pushed"]: pushed.reshape(*bs, 1).bool(),
-            k["goal"]: goal.reshape(*bs, 3, S, S), k["goal_mask"]: goal_mask.reshape(*bs, 1, S, S).bool(),
-        }, batch_size=bs)
-
-    def _set_seed(self, seed: int | None) -> None:
-        pass  # deterministic
-
-    def any_done(self, tensordict: TensorDictBase) -> bool:
-        return False
-
-    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return tensordict
-
-    def close(self, *, raise_if_closed: bool = True) -> None:
-        renderer = self.__dict__.get("_renderer")
-        if renderer is not None:
-            renderer.close()
-        super().close(raise_if_closed=raise_if_closed)
 
 
 # ------------------------------------------------------------------------------------ methods
@@ -577,7 +345,7 @@ class _Controller:
         physics = _physics_of(self.env)
         radius = physics.spec.footprint_radius
         for i, (d, o) in enumerate(zip(direction.tolist(), offset.tolist())):
-            start = ray_push_start(physics, d, _offset_fraction(o, radius))
+            start = ray_push_start(physics, d, offset_fraction(o, radius))
             if start is not None:
                 out[i] = torch.as_tensor(start, dtype=out.dtype, device=out.device)
         return out

@@ -15,7 +15,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from evf_rl.evaluation.control import SimulatorModelEnv, add_arguments, main, run_control
+from evf_rl.envs.simulator_model_env import SimulatorModelEnv
+from evf_rl.evaluation.control import add_arguments, main, run_control
 
 S = 32
 
