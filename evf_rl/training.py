@@ -40,7 +40,7 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from evf_rl._atomic import atomic_torch_save, atomic_write_text
-from evf_rl.config import TrainConfig, config_from_dict
+from evf_rl.config import TrainConfig
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -482,8 +482,3 @@ class _Preview:
         path = self.dir / f"step_{step:07d}.gif"
         video_grid_gif({"ground truth": truth.cpu(), "prediction (prior)": pred.cpu()}, path, fps=4)
         return path
-
-
-def train_from_checkpoint_config(run_dir: str | Path) -> TrainConfig:
-    """The :class:`TrainConfig` a run directory was trained with."""
-    return config_from_dict(json.loads((Path(run_dir) / "config.json").read_text()))

@@ -31,6 +31,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from PIL import Image, ImageDraw, ImageFont
 
+from evf_rl._atomic import atomic_write
+
 __all__ = [
     "contact_sheet_png",
     "learning_curves",
@@ -42,27 +44,11 @@ __all__ = [
 _METRIC_LABELS = {"psnr": "PSNR (dB)", "ssim": "SSIM", "lpips": "LPIPS distance"}
 
 
-def _atomic_path(path: str | os.PathLike) -> tuple[Path, Path]:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    # mkstemp creates 0600 files; give outputs the usual permissions (umask applied)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    return path, Path(tmp)
-
-
 def _save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int) -> Path:
-    path, tmp = _atomic_path(path)
-    try:
-        FigureCanvasAgg(fig)
-        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    path = Path(path)
+    FigureCanvasAgg(fig)
+    return atomic_write(path, lambda f: fig.savefig(f, dpi=dpi, format=path.suffix.lstrip(".") or "png"),
+                        binary=True)
 
 
 def _to_numpy(x: Any) -> np.ndarray:
@@ -235,13 +221,9 @@ def video_grid_gif(
     ]
     import imageio.v3 as iio
 
-    path, tmp = _atomic_path(path)
-    try:
-        iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return atomic_write(
+        path, lambda f: f.write(iio.imwrite("<bytes>", np.stack(frames), extension=".gif",
+                                            duration=1000.0 / fps, loop=0)), binary=True)
 
 
 def contact_sheet_png(
@@ -275,13 +257,7 @@ def contact_sheet_png(
     if len(sizes) != 1:
         raise ValueError(f"all clips must share the frame size (H, W), got {sorted(sizes)}")
     image = _compose_rows(items, pad=pad, header=None)
-    path, tmp = _atomic_path(path)
-    try:
-        Image.fromarray(image).save(tmp, format="PNG")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return atomic_write(path, lambda f: Image.fromarray(image).save(f, format="PNG"), binary=True)
 
 
 def _is_continuous(values: np.ndarray) -> bool:
