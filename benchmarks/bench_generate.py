@@ -24,9 +24,10 @@ import time
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from torchrl.envs.libs.dm_control import DMControlWrapper  # noqa: E402
 
+# torch and torchrl are imported inside naive_ms_per_push: the fast path's spawned workers re-run
+# this module's top level (as ``__mp_main__``), and importing torchrl there would add ~4 s of CPU per
+# worker that has nothing to do with the generator (``evf-rl generate``'s entry module is light).
 from evf_rl.data.generate import generate_dataset  # noqa: E402
 from evf_rl.envs.objects import catalogue  # noqa: E402
 from evf_rl.envs.pushing import FRAMES_PER_PUSH, make_environment  # noqa: E402
@@ -40,6 +41,9 @@ def _cpu_seconds() -> float:
 
 def naive_ms_per_push(object_ids, pushes: int, image_size: int) -> tuple[float, float]:
     """(wall, CPU) ms per 12-frame push with ``DMControlWrapper(from_pixels=True)``."""
+    import torch
+    from torchrl.envs.libs.dm_control import DMControlWrapper
+
     cat = catalogue()
     envs = [DMControlWrapper(make_environment(cat.objects[i], seed=i, image_size=image_size), from_pixels=True,
                              pixels_only=False, camera_id="top",

@@ -33,7 +33,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control picks a GL backen
 import numpy as np  # noqa: E402
 from dm_control import mujoco as dm_mujoco  # noqa: E402
 from dm_control.rl import control  # noqa: E402
-from dm_control.suite import base  # noqa: E402
 
 from evf_rl.envs.objects import ObjectSpec  # noqa: E402
 
@@ -423,7 +422,7 @@ def sample_push(physics: PushingPhysics, rng: np.random.Generator, *, max_tries:
     return direction, physics.push_start(direction, 0.0)  # the centroid line always hits
 
 
-class PushTask(base.Task):
+class PushTask(control.Task):
     """One push per episode; episodes are stitched (the object keeps its pose between resets).
 
     ``initialize_episode`` restores the state left by the previous push, lets the scene settle for
@@ -437,7 +436,9 @@ class PushTask(base.Task):
     """
 
     def __init__(self, random=None, goal=(0.0, 0.0)) -> None:
-        super().__init__(random=random)
+        # control.Task, not dm_control.suite's base.Task: importing the suite package loads every
+        # suite domain (and scipy), half a second in each generator worker
+        self.random = random if isinstance(random, np.random.RandomState) else np.random.RandomState(random)
         self._goal = np.asarray(goal, dtype=float)
         self._state: np.ndarray | None = None
         self._velocity = np.zeros(2)
@@ -454,6 +455,9 @@ class PushTask(base.Task):
         direction, start = sample_push(physics, np.random.default_rng(self.random.randint(2**31)))
         physics.set_pusher(start)
         self._velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
+
+    def action_spec(self, physics: PushingPhysics):
+        return dm_mujoco.action_spec(physics)
 
     def before_step(self, action, physics: PushingPhysics) -> None:
         physics.set_pusher_velocity(action)
