@@ -9,7 +9,7 @@ Both run in this process (the fast path's workers are spawned children), each ti
 over ``--repeats`` blocks, since these machines are shared and noisy. The last line printed is
 ``speedup=<naive ms per push / fast ms per push>``.
 
-Usage: ``MUJOCO_GL=egl python benchmarks/bench_generate.py [--objects 32 --pushes 20 --workers 2]``
+Usage: ``MUJOCO_GL=egl python benchmarks/bench_generate.py [--objects 32 --pushes 100 --workers 2]``
 """
 
 from __future__ import annotations
@@ -37,6 +37,16 @@ def _cpu_seconds() -> float:
     """CPU time of this process and its finished children (the spawned workers)."""
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _one_per_family(n: int) -> list[int]:
+    """The first n object ids taking the families in turn (object costs differ by family)."""
+    cat = catalogue()
+    by_family: dict[str, list[int]] = {}
+    for i in range(len(cat.objects)):
+        by_family.setdefault(cat.objects[i].family, []).append(i)
+    order = [ids[k] for k in range(max(map(len, by_family.values()))) for ids in by_family.values() if k < len(ids)]
+    return sorted(order[:n])
 
 
 def naive_ms_per_push(object_ids, pushes: int, image_size: int) -> tuple[float, float]:
@@ -83,17 +93,20 @@ def fast_ms_per_push(n_objects: int, pushes: int, image_size: int, workers: int)
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--objects", type=int, default=32, help="objects for the fast path")
-    parser.add_argument("--pushes", type=int, default=25, help="pushes per object (fast path)")
-    parser.add_argument("--naive-objects", type=int, default=2)
-    parser.add_argument("--naive-pushes", type=int, default=8)
+    parser.add_argument("--objects", type=int, default=32, help="objects for the fast path (4 of each family)")
+    parser.add_argument("--pushes", type=int, default=100,
+                        help="pushes per object, fast path (evf-rl generate's default)")
+    parser.add_argument("--naive-objects", type=int, default=8,
+                        help="objects for the naive path, taken one per family in turn (the same mix)")
+    parser.add_argument("--naive-pushes", type=int, default=4)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    naive_ids = _one_per_family(args.naive_objects)
     naive, fast, naive_cpu, fast_cpu = [], [], [], []
     for _ in range(args.repeats):
-        wall, cpu = naive_ms_per_push(range(args.naive_objects), args.naive_pushes, args.image_size)
+        wall, cpu = naive_ms_per_push(naive_ids, args.naive_pushes, args.image_size)
         naive.append(wall)
         naive_cpu.append(cpu)
         wall, cpu = fast_ms_per_push(args.objects, args.pushes, args.image_size, args.workers)

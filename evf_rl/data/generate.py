@@ -1,20 +1,21 @@
 """Parallel, resumable generation of the simulated Omnipush-style pushing dataset.
 
 One shard per object (:mod:`evf_rl.data.shards`) holds ``pushes_per_object`` stitched random
-pushes of ``FRAMES_PER_PUSH`` frames each. Objects are simulated in groups: every object has its own
-physics model (so its trajectory never depends on which objects share its group), and a group's
-frames are rendered together by one :class:`~evf_rl.envs.rendering.TiledRenderer` frame per time
-step, object ``i`` always in arena ``i % 16``; crops depend only on their own arena. With a seed
-per object (``np.random.SeedSequence([seed, object_id])``) the data are therefore identical for
-any ``workers`` and after any resume.
+pushes of ``FRAMES_PER_PUSH`` frames each. Objects are simulated in groups of up to 16: every object
+has its own physics model (so its trajectory never depends on which objects share its group), and a
+group's frames are drawn together, one :class:`~evf_rl.envs.rendering.RasterRenderer` call per time
+step, each frame depending only on its own object. With a seed per object
+(``np.random.SeedSequence([seed, object_id])``) the data are therefore identical for any
+``workers`` and after any resume.
 
 Reliability: shards are written atomically and recorded in ``manifest.json`` (rewritten atomically
 after every group). Rerunning the same command completes the missing shards, re-validates the
 existing ones (checksums, metadata, object spec) and regenerates those that fail; temporary
 directories of killed runs are removed.
 
-Speed (``benchmarks/bench_generate.py``): one tiled GL frame per time step for up to 16 objects,
-cheap render flags, spawn workers with ``LP_NUM_THREADS=1``; against TorchRL's
+Speed (``benchmarks/bench_generate.py``): frames are filled as 2-D polygons (the top-down
+orthographic view of flat-lit prisms; pixel-identical to the GL reference renderer up to a few edge
+pixels), so the run is physics-bound; spawn workers; against TorchRL's
 ``DMControlWrapper(from_pixels=True)`` stepping the same task frame by frame.
 
 Reference: paper §4.1 (Omnipush: random 5 cm pushes, stitched per object); DESIGN.md §4, §7.
@@ -53,7 +54,7 @@ __all__ = ["add_arguments", "generate_dataset", "main", "simulate_objects"]
 
 logger = logging.getLogger(__name__)
 
-GRID = 4  # arenas per side of the tiled render: 16 objects per GL frame
+GROUP = 16  # objects simulated (and checkpointed) together by one job
 _COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "pushes_per_object")
 
 
@@ -62,12 +63,12 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
     """Simulates and renders ``num_pushes`` stitched random pushes of each object.
 
     Args:
-        items: ``(object_id, spec)`` pairs; ``object_id % 16`` must differ between items (the arena).
+        items: ``(object_id, spec)`` pairs.
         num_pushes: P pushes per object.
         seed: dataset seed; object ``i`` draws from ``np.random.SeedSequence([seed, i])``.
         image_size: S.
-        renderer: a :class:`~evf_rl.envs.rendering.TiledRenderer` (grid 4) to reuse; one is created
-            (and closed) if None.
+        renderer: a :class:`~evf_rl.envs.rendering.RasterRenderer` of ``image_size`` to reuse (its
+            objects are replaced); one is created if None.
 
     Returns:
         ``{object_id: arrays}`` with the shard arrays of :data:`evf_rl.data.shards.ARRAY_DTYPES`,
@@ -76,23 +77,15 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
     from evf_rl.envs.pushing import (
         FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics, push_actions, pusher_mask_np, recentre_if_drifted,
         sample_push)
-    from evf_rl.envs.rendering import TiledRenderer
+    from evf_rl.envs.rendering import RasterRenderer
 
-    own = renderer is None
-    if own:
-        renderer = TiledRenderer(image_size=image_size, grid=GRID)
-    if renderer.image_size != image_size or renderer.grid != GRID:
-        raise ValueError(f"simulate_objects: renderer must have image_size={image_size}, grid={GRID}; "
-                         f"got {renderer.image_size}, {renderer.grid}")
-    slots = [oid % renderer.capacity for oid, _ in items]
-    if len(set(slots)) != len(slots):
-        raise ValueError(f"simulate_objects: object ids {[o for o, _ in items]} collide in arenas {slots}")
+    if renderer is None:
+        renderer = RasterRenderer(image_size=image_size)
+    if renderer.image_size != image_size:
+        raise ValueError(f"simulate_objects: renderer must have image_size={image_size}, got {renderer.image_size}")
     k, f, s = len(items), FRAMES_PER_PUSH, image_size
     n = num_pushes * f
-    arena_specs: list[ObjectSpec | None] = [None] * (max(slots) + 1)
-    for slot, (_, spec) in zip(slots, items):
-        arena_specs[slot] = spec
-    renderer.set_objects(arena_specs)
+    renderer.set_objects([spec for _, spec in items])
     physics = [PushingPhysics.from_spec(spec, image_size=image_size) for _, spec in items]
     rngs = [np.random.default_rng(np.random.SeedSequence([seed, oid])) for oid, _ in items]
     out = [{
@@ -100,16 +93,16 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
         "object_pose": np.empty((n, 3), np.float32), "pusher_pos": np.empty((n, 2), np.float32),
         "push_index": np.repeat(np.arange(num_pushes, dtype=np.int32), f),
         "segment_start": np.zeros(n, bool)} for _ in items]
-    poses = np.zeros((len(arena_specs), 3))
-    pusher = np.full((len(arena_specs), 2), np.nan)
+    poses = np.zeros((k, 3))
+    pusher = np.zeros((k, 2))
 
     def record(frame: int) -> None:
         for j, ph in enumerate(physics):
-            poses[slots[j]], pusher[slots[j]] = ph.object_pose(), ph.pusher_pos()
-            out[j]["object_pose"][frame], out[j]["pusher_pos"][frame] = poses[slots[j]], pusher[slots[j]]
+            poses[j], pusher[j] = ph.object_pose(), ph.pusher_pos()
+            out[j]["object_pose"][frame], out[j]["pusher_pos"][frame] = poses[j], pusher[j]
         frames = renderer.render(poses, pusher)
         for j in range(k):
-            out[j]["pixels"][frame] = frames[slots[j]]
+            out[j]["pixels"][frame] = frames[j]
 
     for j, ph in enumerate(physics):
         ph.set_object_pose((0.0, 0.0, rngs[j].uniform(-math.pi, math.pi)))
@@ -131,8 +124,6 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
             for j, ph in enumerate(physics):
                 ph.advance(velocity[j])
             record(first + t)
-    if own:
-        renderer.close()
     result = {}
     for j, (oid, _) in enumerate(items):
         arrays = out[j]
@@ -152,26 +143,11 @@ class _Job:
     image_size: int
 
 
-_RENDERER = None  # one renderer (GL context) per process
-
-
-def _init_worker() -> None:
-    os.environ["LP_NUM_THREADS"] = "1"  # one llvmpipe thread per worker: workers do not compete
-    os.environ.setdefault("MUJOCO_GL", "egl")
-
-
 def _run_job(job: _Job) -> list[tuple[int, dict]]:
-    global _RENDERER
     from evf_rl.envs.pushing import FRAMES_PER_PUSH
-    from evf_rl.envs.rendering import TiledRenderer
 
-    if _RENDERER is None or _RENDERER.image_size != job.image_size:
-        if _RENDERER is not None:
-            _RENDERER.close()
-        _RENDERER = TiledRenderer(image_size=job.image_size, grid=GRID)
     specs = [(oid, ObjectSpec.from_dict(spec)) for oid, spec, _ in job.items]
-    arrays = simulate_objects(specs, num_pushes=job.num_pushes, seed=job.seed, image_size=job.image_size,
-                              renderer=_RENDERER)
+    arrays = simulate_objects(specs, num_pushes=job.num_pushes, seed=job.seed, image_size=job.image_size)
     entries = []
     for oid, spec, split in job.items:
         a = arrays.pop(oid)
@@ -182,22 +158,32 @@ def _run_job(job: _Job) -> list[tuple[int, dict]]:
     return entries
 
 
-def _make_groups(object_ids: Sequence[int], workers: int) -> list[list[int]]:
-    """Groups of at most 16 objects with distinct arenas (``id % 16``), at least one per worker."""
-    n_groups = max(min(workers, len(object_ids)), math.ceil(len(object_ids) / GRID**2))
+def _physics_cost(spec: ObjectSpec) -> float:
+    """Relative simulation cost of an object: each extra convex part adds floor contacts.
+
+    Measured per physics step while pushing (``mj_step``, this machine): one part 23-38 us,
+    L/T (two parts) 32-43 us, omni (up to five parts) 56-77 us.
+    """
+    return 1.0 + 0.25 * (len(spec.parts) - 1)
+
+
+def _make_groups(object_ids: Sequence[int], workers: int, costs: Sequence[float]) -> list[list[int]]:
+    """Jobs of about ``GROUP`` objects with balanced simulation cost, a multiple of ``workers`` of them.
+
+    Greedy longest-processing-time assignment (most expensive object first, to the cheapest job), so
+    that every worker gets the same number of jobs of about the same cost and none waits on a
+    straggler at the end. Grouping never changes the data, only the schedule.
+    """
+    if not object_ids:
+        return []
+    n_groups = min(len(object_ids), workers * math.ceil(len(object_ids) / (workers * GROUP)))
     groups: list[list[int]] = [[] for _ in range(n_groups)]
-    used: list[set[int]] = [set() for _ in range(n_groups)]
-    for i, oid in enumerate(object_ids):
-        for g in [(i + d) % len(groups) for d in range(len(groups))]:
-            if oid % GRID**2 not in used[g] and len(groups[g]) < GRID**2:
-                break
-        else:
-            groups.append([])
-            used.append(set())
-            g = len(groups) - 1
+    load = [0.0] * n_groups
+    for cost, oid in sorted(zip(costs, object_ids), key=lambda c: (-c[0], c[1])):
+        g = min(range(n_groups), key=lambda i: (load[i], len(groups[i]), i))
         groups[g].append(oid)
-        used[g].add(oid % GRID**2)
-    return [g for g in groups if g]
+        load[g] += cost
+    return [sorted(g) for g in groups]
 
 
 def _versions() -> dict[str, str]:
@@ -304,7 +290,7 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
     write_manifest(out, manifest)
     logger.info("generate_dataset: %d of %d shards valid, generating %d", len(ids) - len(todo), len(ids), len(todo))
     jobs = [_Job(str(out), tuple((o, cat.objects[o].to_dict(), split_of.get(o, split)) for o in group),
-                 pushes_per_object, seed, image_size) for group in _make_groups(todo, workers)]
+                 pushes_per_object, seed, image_size) for group in _make_groups(todo, workers, [_physics_cost(cat.objects[o]) for o in todo])]
     bar = tqdm(total=len(ids), initial=len(ids) - len(todo), unit="object", desc="generate",
                disable=None if progress else True)
     try:
@@ -313,7 +299,7 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
                 _record(out, manifest, entries, bar)
         else:
             # ProcessPoolExecutor, not Pool: a worker that dies raises BrokenProcessPool instead of hanging
-            with concurrent.futures.ProcessPoolExecutor(min(workers, len(jobs)), initializer=_init_worker,
+            with concurrent.futures.ProcessPoolExecutor(min(workers, len(jobs)),
                                                         mp_context=multiprocessing.get_context("spawn")) as pool:
                 for future in concurrent.futures.as_completed([pool.submit(_run_job, job) for job in jobs]):
                     _record(out, manifest, future.result(), bar)

@@ -5,7 +5,7 @@ Names are imported lazily (MuJoCo, GL and TorchRL start only when a name that ne
 - :mod:`~evf_rl.envs.objects`: :class:`ObjectSpec`, shape families, :func:`catalogue`.
 - :mod:`~evf_rl.envs.pushing`: MJCF, dm_control ``PushingPhysics`` / ``PushTask``, the push primitive,
   constants and the per-frame action helpers.
-- :mod:`~evf_rl.envs.rendering`: the tiled renderer shared by the generator and the env.
+- :mod:`~evf_rl.envs.rendering`: the rasteriser shared by the generator and the envs, and its GL reference.
 - :mod:`~evf_rl.envs.pushing_env`: :class:`PushingEnv` (TorchRL ``EnvBase``, one push per step).
 - :mod:`~evf_rl.envs.video_model_env`: ``VideoModelEnv`` (the world model as a TorchRL env).
 - :mod:`~evf_rl.envs.simulator_model_env`: ``SimulatorModelEnv`` (the simulator as the planner's model).
@@ -23,7 +23,7 @@ _EXPORTS = {
     "pushing": ("ACTION_DIM", "FRAMES_PER_PUSH", "FRAME_DT", "PUSHER_RADIUS", "PUSH_SPEED", "VIEW_SIZE",
                 "PushTask", "PushingPhysics", "make_environment", "push_actions", "pusher_mask_from_xy", "pusher_mask_np",
                 "sample_push"),
-    "rendering": ("TiledRenderer",),
+    "rendering": ("RasterRenderer", "TiledRenderer", "shaded_rgb"),
     "pushing_env": ("PushingEnv",),
     "video_model_env": ("VideoModelEnv", "circle_push_start", "masked_l2_reward", "physics_push_start_fn",
                         "push_frame_actions"),

@@ -81,6 +81,12 @@ _MAX_RECENTRE = 0.07
 
 FLOOR_RGBA = (0.55, 0.55, 0.58, 1.0)
 PUSHER_RGBA = (0.12, 0.12, 0.14, 1.0)
+# The look: one directional light straight down (no headlight, no specular); objects and the pusher
+# glow a little. Every face seen by the top-down camera is therefore flat-coloured, rgb times
+# ``LIGHT_AMBIENT + LIGHT_DIFFUSE + emission`` (rendering.py's rasteriser relies on this).
+LIGHT_AMBIENT = 0.3
+LIGHT_DIFFUSE = 0.5
+EMISSION = 0.3  # objects and pusher; the floor has none
 
 
 def _fmt(values) -> str:
@@ -107,7 +113,7 @@ def object_mjcf(spec: ObjectSpec, *, prefix: str = "", physics: bool = True) -> 
     assets, geoms = [], []
     h = spec.half_height
     area = spec.area
-    assets.append(f'<material name="{prefix}object" rgba="{_fmt(spec.rgba)}" emission="0.3" '
+    assets.append(f'<material name="{prefix}object" rgba="{_fmt(spec.rgba)}" emission="{EMISSION}" '
                   f'specular="0" shininess="0"/>')
     for k, part in enumerate(spec.parts):
         verts = np.concatenate([np.c_[part, np.full(len(part), -h)], np.c_[part, np.full(len(part), h)]])
@@ -136,10 +142,10 @@ VISUAL_XML = """
   </visual>"""
 # Only a directional light (no headlight, no specular): shading does not depend on where an object
 # is in the frame, so a tile of a tiled render equals a single-view render.
-LIGHT_XML = ('<light name="sun" directional="true" castshadow="false" pos="0 0 2" dir="0 0 -1" '
-             'ambient="0.3 0.3 0.3" diffuse="0.5 0.5 0.5" specular="0 0 0"/>')
+LIGHT_XML = (f'<light name="sun" directional="true" castshadow="false" pos="0 0 2" dir="0 0 -1" '
+             f'ambient="{_fmt([LIGHT_AMBIENT] * 3)}" diffuse="{_fmt([LIGHT_DIFFUSE] * 3)}" specular="0 0 0"/>')
 FLOOR_MATERIAL_XML = f'<material name="floor" rgba="{_fmt(FLOOR_RGBA)}" specular="0" shininess="0"/>'
-PUSHER_MATERIAL_XML = f'<material name="pusher" rgba="{_fmt(PUSHER_RGBA)}" specular="0" emission="0.3"/>'
+PUSHER_MATERIAL_XML = f'<material name="pusher" rgba="{_fmt(PUSHER_RGBA)}" specular="0" emission="{EMISSION}"/>'
 
 
 def make_model_xml(spec: ObjectSpec, *, image_size: int = 64) -> str:

@@ -17,8 +17,9 @@ visual-MPC loop feeds to a video model. After a reset the push entries repeat th
 (a still clip with zero velocity). Reward: minus the distance (m) from the object to the goal
 position (:meth:`set_goal`, default the view centre); the env never terminates on its own.
 
-Frames come from the generator's renderer (:class:`~evf_rl.envs.rendering.TiledRenderer`, one
-view), so env frames look like dataset frames.
+Every key is a constructor argument (the defaults are the names above). Frames come from the
+generator's renderer (:class:`~evf_rl.envs.rendering.RasterRenderer`), so env frames look like
+dataset frames.
 
 Reference: paper §4.3 (visual MPC re-positioning: push an object to a goal image); DESIGN.md §4.
 """
@@ -27,12 +28,13 @@ from __future__ import annotations
 
 import math
 import os
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from tensordict import TensorDict, TensorDictBase  # noqa: E402
+from tensordict import NestedKey, TensorDict, TensorDictBase  # noqa: E402
 from torchrl.data import Binary, Bounded, Composite, Unbounded  # noqa: E402
 from torchrl.envs import EnvBase  # noqa: E402
 
@@ -45,9 +47,14 @@ from evf_rl.envs.pushing import (  # noqa: E402
     push_actions,
     pusher_mask_from_xy,
 )
-from evf_rl.envs.rendering import TiledRenderer  # noqa: E402
+from evf_rl.envs.rendering import RasterRenderer  # noqa: E402
 
 __all__ = ["PushingEnv"]
+
+
+def _key(key: Any) -> Any:
+    """A NestedKey as ``TensorDict.keys(True, True)`` lists it (a 1-tuple is its string)."""
+    return key[0] if isinstance(key, tuple) and len(key) == 1 else key
 
 
 class PushingEnv(EnvBase):
@@ -60,6 +67,12 @@ class PushingEnv(EnvBase):
         image_size: S.
         seed: seed of the reset pose draws.
         device: device of the returned tensors.
+        pixels_key, object_pose_key, pusher_pos_key, pusher_mask_key, object_id_key: observation
+            keys (``pixels_key``, ``object_pose_key`` and ``pusher_mask_key`` also name the
+            entries under ``push_key``).
+        push_key: key of the whole push (``[12, ...]`` entries, the actions under ``action_key``).
+        init_pose_key: optional reset input, the object's start pose ``(x, y, yaw)``.
+        action_key, reward_key: the action and reward keys.
 
     Examples:
         >>> env = PushingEnv(image_size=32)
@@ -72,33 +85,41 @@ class PushingEnv(EnvBase):
 
     def __init__(self, *, catalogue: str = "omnipush-sim", object_id: int | None = None,
                  spec: ObjectSpec | None = None, image_size: int = 64, seed: int | None = None,
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", pixels_key: NestedKey = "pixels",
+                 object_pose_key: NestedKey = "object_pose", pusher_pos_key: NestedKey = "pusher_pos",
+                 pusher_mask_key: NestedKey = "pusher_mask", object_id_key: NestedKey = "object_id",
+                 push_key: NestedKey = "push", init_pose_key: NestedKey = "init_object_pose",
+                 action_key: NestedKey = "action", reward_key: NestedKey = "reward") -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
+        self.keys = {"pixels": pixels_key, "object_pose": object_pose_key, "pusher_pos": pusher_pos_key,
+                     "pusher_mask": pusher_mask_key, "object_id": object_id_key, "push": push_key,
+                     "init_pose": init_pose_key, "action": action_key, "reward": reward_key}
         self._catalogue = get_catalogue(catalogue)
         self.image_size = image_size
-        self._renderer = TiledRenderer(image_size=image_size, grid=1)
+        self._renderer = RasterRenderer(image_size=image_size)
         self._goal = np.zeros(2)
         self._rng = np.random.default_rng(seed)
         self._pushed = False
         self.set_object(object_id if spec is None else spec)
         s, f = image_size, FRAMES_PER_PUSH
-        pixels = Bounded(0, 255, (3, s, s), dtype=torch.uint8)
-        self.observation_spec = Composite(
-            pixels=pixels,
-            object_pose=Unbounded((3,), dtype=torch.float32),
-            pusher_pos=Unbounded((2,), dtype=torch.float32),
-            pusher_mask=Binary(shape=(1, s, s), dtype=torch.bool),
-            object_id=Unbounded((), dtype=torch.int64),
-            push=Composite(
-                pixels=Bounded(0, 255, (f, 3, s, s), dtype=torch.uint8),
-                action=Bounded(-1.0, 1.0, (f, 4), dtype=torch.float32),
-                object_pose=Unbounded((f, 3), dtype=torch.float32),
-                pusher_mask=Binary(shape=(f, 1, s, s), dtype=torch.bool),
-            ),
-        )
-        self.action_spec = Bounded(torch.tensor([-math.pi, -1.0]), torch.tensor([math.pi, 1.0]), (2,),
-                                   dtype=torch.float32)
-        self.reward_spec = Unbounded((1,), dtype=torch.float32)
+        k = self.keys
+        observation = Composite({
+            k["pixels"]: Bounded(0, 255, (3, s, s), dtype=torch.uint8),
+            k["object_pose"]: Unbounded((3,), dtype=torch.float32),
+            k["pusher_pos"]: Unbounded((2,), dtype=torch.float32),
+            k["pusher_mask"]: Binary(shape=(1, s, s), dtype=torch.bool),
+            k["object_id"]: Unbounded((), dtype=torch.int64),
+        })
+        observation[k["push"]] = Composite({
+            k["pixels"]: Bounded(0, 255, (f, 3, s, s), dtype=torch.uint8),
+            k["action"]: Bounded(-1.0, 1.0, (f, 4), dtype=torch.float32),
+            k["object_pose"]: Unbounded((f, 3), dtype=torch.float32),
+            k["pusher_mask"]: Binary(shape=(f, 1, s, s), dtype=torch.bool),
+        })
+        self.observation_spec = observation
+        self.full_action_spec = Composite({k["action"]: Bounded(torch.tensor([-math.pi, -1.0]),
+                                                                torch.tensor([math.pi, 1.0]), (2,), dtype=torch.float32)})
+        self.full_reward_spec = Composite({k["reward"]: Unbounded((1,), dtype=torch.float32)})
 
     # ----------------------------------------------------------------- object, pose, goal
     @property
@@ -182,14 +203,17 @@ class PushingEnv(EnvBase):
         masks = pusher_mask_from_xy(pusher_t, self.image_size)
         pixels = torch.from_numpy(np.stack(frames))
         poses_t = torch.as_tensor(np.stack(poses), dtype=torch.float32)
-        return TensorDict({
-            "pixels": pixels[-1], "object_pose": poses_t[-1], "pusher_pos": pusher_t[-1], "pusher_mask": masks[-1],
-            "object_id": torch.tensor(self._object_id, dtype=torch.int64),
-            "push": TensorDict({"pixels": pixels, "action": torch.from_numpy(actions), "object_pose": poses_t,
-                                "pusher_mask": masks}, batch_size=[]),
-            "reward": torch.tensor([self._reward()], dtype=torch.float32),
+        k = self.keys
+        out = TensorDict({
+            k["pixels"]: pixels[-1], k["object_pose"]: poses_t[-1], k["pusher_pos"]: pusher_t[-1],
+            k["pusher_mask"]: masks[-1], k["object_id"]: torch.tensor(self._object_id, dtype=torch.int64),
+            k["reward"]: torch.tensor([self._reward()], dtype=torch.float32),
             "done": torch.zeros(1, dtype=torch.bool), "terminated": torch.zeros(1, dtype=torch.bool),
         }, batch_size=[], device=self.device)
+        out[k["push"]] = TensorDict({k["pixels"]: pixels, k["action"]: torch.from_numpy(actions),
+                                     k["object_pose"]: poses_t, k["pusher_mask"]: masks}, batch_size=[],
+                                    device=self.device)
+        return out
 
     def _reward(self) -> float:
         return -float(np.linalg.norm(self._physics.object_pose()[:2] - self._goal))
@@ -200,16 +224,18 @@ class PushingEnv(EnvBase):
         return frame, pose, pusher
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        """Resets to ``tensordict["object_id"]`` (optional) at ``tensordict["init_object_pose"]``.
+        """Resets to ``tensordict[object_id_key]`` (optional) at ``tensordict[init_pose_key]``.
 
         Without ``init_object_pose`` the object sits at the view centre with a random yaw.
         """
-        if tensordict is not None and "object_id" in tensordict.keys():
-            oid = int(tensordict["object_id"])
+        k = self.keys
+        given = set(tensordict.keys(True, True)) if tensordict is not None else set()
+        if _key(k["object_id"]) in given:
+            oid = int(tensordict[k["object_id"]])
             if oid != self._object_id:
                 self.set_object(oid)
-        if tensordict is not None and "init_object_pose" in tensordict.keys():
-            pose = tensordict["init_object_pose"].detach().cpu().double().numpy().reshape(3)
+        if _key(k["init_pose"]) in given:
+            pose = tensordict[k["init_pose"]].detach().cpu().double().numpy().reshape(3)
         else:
             pose = np.array([0.0, 0.0, self._rng.uniform(-math.pi, math.pi)])
         self.set_object_pose(pose)
@@ -218,10 +244,10 @@ class PushingEnv(EnvBase):
         still[:, :2] = np.clip(pusher / (VIEW_SIZE / 2), -1, 1)
         out = self._observation([frame] * FRAMES_PER_PUSH, [pose] * FRAMES_PER_PUSH, [pusher] * FRAMES_PER_PUSH,
                                 still)
-        return out.exclude("reward")
+        return out.exclude(k["reward"])
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(self.action_key).detach().cpu().double().numpy().reshape(2)
+        action = tensordict.get(self.keys["action"]).detach().cpu().double().numpy().reshape(2)
         direction = float(action[0])
         if self._pushed:
             self._physics.advance((0.0, 0.0))

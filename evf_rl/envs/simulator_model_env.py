@@ -70,7 +70,8 @@ class SimulatorModelEnv(ModelBasedEnvBase):
     masked out); each candidate is simulated from its own copy of the physics state (``sim_state``:
     ``qpos, qvel, act``) exactly as :class:`PushingEnv` executes a push (settling interval when the
     object was pushed before, ray-cast start, ``FRAMES_PER_PUSH - 1`` frames of straight push) and
-    its final frame is rendered by a tiled renderer (``grid**2`` candidates per GL call).
+    its final frame is drawn by the dataset's renderer (:class:`~evf_rl.envs.rendering.RasterRenderer`,
+    all candidates in one vectorised call).
 
     Reset: ``env.reset(td)`` with ``sim_state`` (float64 ``[D]``, e.g.
     ``physics.get_state()``), ``sim_pushed`` (bool ``[1]``: whether :class:`PushingEnv` will settle
@@ -82,13 +83,12 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         render_size: rendering size, a multiple of S (frames are area-downsampled to S as the
             dataset's are); default S.
         max_offset: lateral offset in metres at action ±1.
-        grid: renderer grid (``grid**2`` frames per GL call).
         pixels_key, state_key, pushed_key, goal_key, goal_mask_key, action_key, reward_key: keys.
 
     Examples:
         >>> from evf_rl.envs.pushing_env import PushingEnv
         >>> real = PushingEnv(image_size=16, object_id=0)
-        >>> sim = SimulatorModelEnv(real.object_spec, image_size=16, grid=2)
+        >>> sim = SimulatorModelEnv(real.object_spec, image_size=16)
         >>> td = sim.reset(TensorDict({"sim_state": torch.as_tensor(real._physics.get_state()),
         ...     "sim_pushed": torch.tensor([False]), "goal_pixels": real.render_goal((0.05, 0, 0))}))
         >>> td["action"] = torch.tensor([0.0, 0.0])
@@ -100,12 +100,12 @@ class SimulatorModelEnv(ModelBasedEnvBase):
     """
 
     def __init__(self, spec: Any, *, image_size: int = 64, render_size: int | None = None,
-                 max_offset: float = MAX_OFFSET, grid: int = 4,
+                 max_offset: float = MAX_OFFSET,
                  pixels_key: NestedKey = "pixels", state_key: NestedKey = "sim_state",
                  pushed_key: NestedKey = "sim_pushed", goal_key: NestedKey = "goal_pixels",
                  goal_mask_key: NestedKey = "goal_mask", action_key: NestedKey = "action",
                  reward_key: NestedKey = "reward") -> None:
-        from evf_rl.envs.rendering import TiledRenderer
+        from evf_rl.envs.rendering import RasterRenderer
 
         self.keys = {"pixels": pixels_key, "state": state_key, "pushed": pushed_key, "goal": goal_key,
                      "goal_mask": goal_mask_key, "action": action_key, "reward": reward_key}
@@ -115,7 +115,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
             raise ValueError(f"render_size={self.render_size} must be a multiple of image_size={image_size}")
         self._k = self.render_size // image_size
         self.max_offset = max_offset
-        self._renderer = TiledRenderer(image_size=self.render_size, grid=grid)
+        self._renderer = RasterRenderer(image_size=self.render_size)
         self._physics = None
         self._set_spec(spec)
         super().__init__(_SimulateStep(self), device="cpu")
@@ -135,7 +135,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         from evf_rl.envs.pushing import PushingPhysics
 
         self._physics = PushingPhysics.from_spec(spec, image_size=self.render_size)
-        self._renderer.set_objects([spec] * self._renderer.capacity)
+        self._renderer.set_objects([spec])  # one arena: render() draws it at every pose given
 
     def set_object(self, spec: Any) -> None:
         """Swaps the simulated object (same state layout for every object of a catalogue)."""
@@ -183,16 +183,8 @@ class SimulatorModelEnv(ModelBasedEnvBase):
                                              float(action[i, 1]) * self.max_offset)
             new_states.append(s), poses.append(pose), pusher.append(xy)
         poses_np, pusher_np = np.stack(poses), np.stack(pusher)
-        cap = self._renderer.capacity
-        frames = []
-        for i in range(0, n, cap):
-            chunk = slice(i, min(i + cap, n))
-            m = chunk.stop - chunk.start
-            pp = np.zeros((cap, 3))
-            px = np.full((cap, 2), np.nan)
-            pp[:m], px[:m] = poses_np[chunk], pusher_np[chunk]
-            frames.append(self._renderer.render(pp, px)[:m])
-        frame = downsample_pixels(torch.from_numpy(np.concatenate(frames)), self._k).float() / 255.0  # [n, 3, S, S]
+        frames = self._renderer.render(poses_np, pusher_np)
+        frame = downsample_pixels(torch.from_numpy(frames), self._k).float() / 255.0  # [n, 3, S, S]
         mask = pusher_mask_from_xy(torch.as_tensor(pusher_np, dtype=torch.float32), S).reshape(n, 1, S, S)
         goal = td.get(k["goal"]).reshape(n, 3, S, S).float()
         goal_mask = td.get(k["goal_mask"], None)
@@ -221,8 +213,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         state = tensordict.get(k["state"]).double()
         with self._physics.reset_context():
             self._physics.set_state(state.reshape(-1, state.shape[-1])[0].cpu().numpy())
-        frame = self._renderer.render(np.tile(self._physics.object_pose(), (self._renderer.capacity, 1)),
-                                      np.tile(self._physics.pusher_pos(), (self._renderer.capacity, 1)))[0]
+        frame = self._renderer.render(self._physics.object_pose()[None], self._physics.pusher_pos()[None])[0]
         frame = downsample_pixels(torch.from_numpy(frame), self._k).numpy()
         pushed = tensordict.get(k["pushed"], None)
         if pushed is None:

@@ -1,4 +1,4 @@
-"""Physics plausibility, the push primitive, action/mask helpers and the tiled renderer."""
+"""Physics plausibility, the push primitive, action/mask helpers and the renderers."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 from evf_rl.envs.objects import FAMILIES, catalogue
 from evf_rl.envs.pushing import (FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics, make_environment,
                                  push_actions, pusher_mask_from_xy, recentre_if_drifted, sample_push)
-from evf_rl.envs.rendering import TiledRenderer
+from evf_rl.envs.rendering import RasterRenderer, TiledRenderer, shaded_rgb
 
 
 @pytest.mark.parametrize("family", ["box", "triangle", "L", "omni"])
@@ -102,6 +102,56 @@ def test_tiled_crops_match_single_view_and_physics_render():
     assert diff.any() and not (diff & ~mask).any()
     tiled.close()
     single.close()
+
+
+def _random_scenes(rng, specs):
+    poses = np.c_[rng.uniform(-0.04, 0.04, (len(specs), 2)), rng.uniform(-math.pi, math.pi, len(specs))]
+    along = rng.uniform(0.05, 0.1, (len(specs), 1))
+    return poses, poses[:, :2] + along * np.c_[np.cos(poses[:, 2]), np.sin(poses[:, 2])]
+
+
+@pytest.mark.parametrize("size", [16, 64])
+def test_raster_frames_equal_the_gl_frames(size):
+    cat = catalogue()
+    specs = [next(o for o in cat.objects if o.family == f) for f in FAMILIES] * 2  # every family, 16 arenas
+    poses, pusher = _random_scenes(np.random.default_rng(size), specs)
+    poses[-1, :2] = 0.13  # partly outside the view
+    pusher[-2] = np.nan  # a hidden pusher
+    gl = TiledRenderer(image_size=size, grid=4)
+    gl.set_objects(specs)
+    raster = RasterRenderer(image_size=size, chunk=5)  # several vectorised passes
+    raster.set_objects(specs)
+    want, got = gl.render(poses, pusher), raster.render(poses, pusher)
+    gl.close()
+    assert got.shape == want.shape == (16, 3, size, size) and got.dtype == np.uint8
+    differ = (got != want).any(1)
+    # the same pixels up to centres lying exactly on an edge (GL snaps vertices to 1/256 pixel)
+    assert differ.sum() <= max(3, 1e-4 * differ.size), differ.sum()
+    row, col = int((0.5 - poses[0, 1] / VIEW_SIZE) * size), int((poses[0, 0] / VIEW_SIZE + 0.5) * size)
+    assert (got[0, :, row, col] == shaded_rgb(specs[0].rgba, 0.3)).all()  # the box's centre has its colour
+
+
+def test_raster_arenas_broadcast_empty_and_errors():
+    spec = catalogue().objects[5]
+    raster = RasterRenderer(image_size=32)
+    poses, pusher = _random_scenes(np.random.default_rng(0), [spec] * 3)
+    raster.set_objects([spec])  # one arena drawn at every pose
+    many = raster.render(poses, pusher)
+    raster.set_objects([spec] * 3)
+    np.testing.assert_array_equal(raster.render(poses, pusher), many)
+    for i in range(3):  # each frame depends only on its own arena
+        raster.set_objects([spec])
+        np.testing.assert_array_equal(raster.render(poses[i:i + 1], pusher[i:i + 1])[0], many[i])
+    raster.set_objects([None])
+    empty = raster.render(np.zeros((1, 3)), None)[0]
+    assert (empty == shaded_rgb((0.55, 0.55, 0.58), 0.0)[:, None, None]).all()  # only floor
+    raster.set_objects([spec, spec])
+    with pytest.raises(ValueError, match="3 poses for 2 arenas"):
+        raster.render(poses, pusher)
+    with pytest.raises(RuntimeError, match="set_objects"):
+        RasterRenderer(image_size=32).render(poses, pusher)
+    with pytest.raises(ValueError, match="image_size >= 8"):
+        RasterRenderer(image_size=4)
 
 
 def test_dm_control_environment_runs_one_push_per_episode():

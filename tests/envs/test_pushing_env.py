@@ -31,6 +31,20 @@ def test_default_env_passes_check_env_specs():
     e.close()
 
 
+def test_every_key_is_an_argument():
+    e = PushingEnv(image_size=16, seed=0, pixels_key="image", object_pose_key=("state", "pose"),
+                   pusher_mask_key="mask", push_key="clip", init_pose_key="start", action_key="push_action",
+                   reward_key="r")
+    check_env_specs(e)
+    td = e.reset(TensorDict({"start": torch.tensor([0.01, 0.0, 0.2])}, []))
+    torch.testing.assert_close(td["state", "pose"], torch.tensor([0.01, 0.0, 0.2]), atol=1e-5, rtol=0)
+    out = e.step(td.set("push_action", torch.tensor([0.0, 0.0])))["next"]
+    assert out["clip", "image"].shape == (FRAMES_PER_PUSH, 3, 16, 16) and out["clip", "push_action"].shape[-1] == 4
+    assert torch.equal(out["clip", "state", "pose"][-1], out["state", "pose"]) and "r" in out.keys()
+    assert "pixels" not in out.keys() and out["mask"].shape == (1, 16, 16)
+    e.close()
+
+
 def test_reset_to_object_and_pose_then_push(env):
     pose = torch.tensor([0.02, -0.01, 0.5])
     td = env.reset(TensorDict({"object_id": torch.tensor(7), "init_object_pose": pose}, []))

@@ -52,7 +52,7 @@ def test_simulator_model_predicts_the_executed_push(render_size):
 
     k = render_size // S
     real = PushingEnv(image_size=render_size, object_id=0, seed=0)
-    sim = SimulatorModelEnv(real.object_spec, image_size=S, render_size=render_size, grid=2)
+    sim = SimulatorModelEnv(real.object_spec, image_size=S, render_size=render_size)
     try:
         td = real.reset(TensorDict({"object_id": torch.tensor(0), "init_object_pose": torch.tensor([0.01, 0.0, 0.3])}))
         goal = torch.nn.functional.avg_pool2d(real.render_goal((0.05, 0.0, 0.3)).float()[None], k)[0] / 255.0
