@@ -62,6 +62,10 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
                      image_size: int, renderer=None) -> dict[int, dict[str, np.ndarray]]:
     """Simulates and renders ``num_pushes`` stitched random pushes of each object.
 
+    Each object is simulated on its own physics model from its own seed, its poses and pusher
+    positions recorded, and its frames drawn afterwards in large vectorised batches (a frame
+    depends only on the object, its pose and the pusher position).
+
     Args:
         items: ``(object_id, spec)`` pairs.
         num_pushes: P pushes per object.
@@ -74,63 +78,61 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
         ``{object_id: arrays}`` with the shard arrays of :data:`evf_rl.data.shards.ARRAY_DTYPES`,
         N = P * 12 frames.
     """
-    from evf_rl.envs.pushing import (
-        FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics, push_actions, pusher_mask_np, recentre_if_drifted,
-        sample_push)
+    from evf_rl.envs.pushing import pusher_mask_np
     from evf_rl.envs.rendering import RasterRenderer
 
     if renderer is None:
         renderer = RasterRenderer(image_size=image_size)
     if renderer.image_size != image_size:
         raise ValueError(f"simulate_objects: renderer must have image_size={image_size}, got {renderer.image_size}")
-    k, f, s = len(items), FRAMES_PER_PUSH, image_size
-    n = num_pushes * f
-    renderer.set_objects([spec for _, spec in items])
-    physics = [PushingPhysics.from_spec(spec, image_size=image_size) for _, spec in items]
-    rngs = [np.random.default_rng(np.random.SeedSequence([seed, oid])) for oid, _ in items]
-    out = [{
-        "pixels": np.empty((n, 3, s, s), np.uint8), "action": np.zeros((n, 4), np.float32),
-        "object_pose": np.empty((n, 3), np.float32), "pusher_pos": np.empty((n, 2), np.float32),
-        "push_index": np.repeat(np.arange(num_pushes, dtype=np.int32), f),
-        "segment_start": np.zeros(n, bool)} for _ in items]
-    poses = np.zeros((k, 3))
-    pusher = np.zeros((k, 2))
-
-    def record(frame: int) -> None:
-        for j, ph in enumerate(physics):
-            poses[j], pusher[j] = ph.object_pose(), ph.pusher_pos()
-            out[j]["object_pose"][frame], out[j]["pusher_pos"][frame] = poses[j], pusher[j]
-        frames = renderer.render(poses, pusher)
-        for j in range(k):
-            out[j]["pixels"][frame] = frames[j]
-
-    for j, ph in enumerate(physics):
-        ph.set_object_pose((0.0, 0.0, rngs[j].uniform(-math.pi, math.pi)))
-    velocity = np.zeros((k, 2))
-    for push in range(num_pushes):
-        first = push * f
-        for j, ph in enumerate(physics):
-            ph.advance((0.0, 0.0))  # the object settles while the pusher moves to the next start
-            recentred = recentre_if_drifted(ph)
-            direction, start = sample_push(ph, rngs[j])
-            ph.set_pusher(start)
-            out[j]["segment_start"][first] = push == 0 or recentred
-            out[j]["action"][first:first + f - 1] = push_actions(start, direction, steps=f - 1)
-            if push > 0:  # the interval before this push teleports the pusher to its start
-                out[j]["action"][first - 1] = np.r_[np.clip(start / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
-            velocity[j] = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
-        record(first)
-        for t in range(1, f):
-            for j, ph in enumerate(physics):
-                ph.advance(velocity[j])
-            record(first + t)
     result = {}
-    for j, (oid, _) in enumerate(items):
-        arrays = out[j]
-        arrays["action"][-1] = np.r_[np.clip(arrays["pusher_pos"][-1] / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
-        arrays["pusher_mask"] = pusher_mask_np(arrays["pusher_pos"], s)
+    for oid, spec in items:
+        arrays, poses, pusher = _simulate_one(spec, np.random.default_rng(np.random.SeedSequence([seed, oid])),
+                                              num_pushes, image_size)
+        renderer.set_objects([spec])
+        arrays["pixels"] = renderer.render(poses, pusher)
+        arrays["pusher_mask"] = pusher_mask_np(arrays["pusher_pos"], image_size)
         result[oid] = arrays
     return result
+
+
+def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, image_size: int
+                  ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """One object's stitched pushes: ``(arrays without pixels and mask, poses [N, 3], pusher [N, 2])``.
+
+    The poses and pusher positions are returned in float64 for rendering; the arrays hold them as
+    float32.
+    """
+    from evf_rl.envs.pushing import (
+        FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics, push_actions, recentre_if_drifted, sample_push)
+
+    f = FRAMES_PER_PUSH
+    n = num_pushes * f
+    physics = PushingPhysics.from_spec(spec, image_size=image_size)
+    poses, pusher = np.empty((n, 3)), np.empty((n, 2))
+    action = np.zeros((n, 4), np.float32)
+    segment_start = np.zeros(n, bool)
+    physics.set_object_pose((0.0, 0.0, rng.uniform(-math.pi, math.pi)))
+    for push in range(num_pushes):
+        first = push * f
+        physics.advance((0.0, 0.0))  # the object settles while the pusher moves to the next start
+        recentred = recentre_if_drifted(physics)
+        direction, start = sample_push(physics, rng)
+        physics.set_pusher(start)
+        segment_start[first] = push == 0 or recentred
+        action[first:first + f - 1] = push_actions(start, direction, steps=f - 1)
+        if push > 0:  # the interval before this push teleports the pusher to its start
+            action[first - 1] = np.r_[np.clip(start / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
+        velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
+        for t in range(f):
+            if t:
+                physics.advance(velocity)
+            poses[first + t], pusher[first + t] = physics.object_pose(), physics.pusher_pos()
+    pusher32 = pusher.astype(np.float32)
+    action[-1] = np.r_[np.clip(pusher32[-1] / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
+    arrays = {"action": action, "object_pose": poses.astype(np.float32), "pusher_pos": pusher32,
+              "push_index": np.repeat(np.arange(num_pushes, dtype=np.int32), f), "segment_start": segment_start}
+    return arrays, poses, pusher
 
 
 # ----------------------------------------------------------------------------- workers
