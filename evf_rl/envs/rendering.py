@@ -12,11 +12,14 @@ GL context.
 
 :class:`TiledRenderer` renders the same scene with MuJoCo's OpenGL renderer (many arenas per GL
 frame, cropped; MSAA off, flat floor, no shadows / reflections / skybox, one GL context per
-renderer). It is the reference the rasteriser is tested against: the two agree on about 99 % of the
-pixels and differ only on edge pixels (``tests/envs/test_pushing.py``).
+renderer). It is the reference the rasteriser is tested against: over the 84,000 frames of the
+default dataset the two differ on 1.4e-5 of the pixels, all on polygon edges where GL's snapping of
+vertices to 1/256 pixel decides a pixel centre lying on the edge (``tests/envs/test_pushing.py``).
+Per frame, the rasteriser costs 0.03-0.07 ms, tiled GL ~0.23 ms and ``physics.render`` ~2.8 ms.
 
-Both take poses ``(x, y, yaw)`` (the object flat on the table: the slight tilt physics allows,
-<= 1.5 degrees, shifts a top face by well under a pixel) and pusher positions, and return uint8
+Both take poses ``(x, y, yaw)`` (the object flat on the table, as the GL renderer's mocap bodies
+are: the slight tilt physics allows, <= 1.5 degrees, shifts a top face by well under a pixel) and
+pusher positions, and return uint8
 ``[K, 3, S, S]`` frames, row 0 = +y, column 0 = -x.
 
 Dimension legend: K arenas (frames), S image size.

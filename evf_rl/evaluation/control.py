@@ -647,7 +647,6 @@ def run_control(
 
     from evf_rl.envs.objects import catalogue as get_catalogue
     from evf_rl.envs.pushing_env import PushingEnv
-    from evf_rl.evaluation.plots import video_grid_gif
     from evf_rl.training import resolve_device
 
     if task not in CONTROL_TASKS:
@@ -669,16 +668,7 @@ def run_control(
         left = {k: v for k, v in _QUICK.items() if getattr(settings, k) == getattr(_DEFAULTS, k)}
         settings = replace(settings, **left)
 
-    all_methods = [_Method("no-motion", "no-motion")] + _methods_from_runs(runs, device=dev) + \
-        [_Method("simulator", "simulator")]
-    if methods is not None:
-        wanted = list(methods)
-        chosen = [m for m in all_methods if m.label in wanted or m.base in wanted]
-        missing = [w for w in wanted if not any(w in (m.label, m.base) for m in all_methods)]
-        if missing:
-            raise ValueError(f"methods {missing} are not available (have {[m.label for m in all_methods]}; "
-                             f"SAVP/EVF need a run directory in runs=)")
-        all_methods = chosen
+    all_methods = _select_methods(runs, methods, device=dev)
     model_sizes = {m.model.image_size for m in all_methods if m.model is not None}
     if len(model_sizes) > 1:
         raise ValueError(f"the runs' models have different image sizes {sorted(model_sizes)}")
@@ -686,21 +676,10 @@ def run_control(
     if image_size is not None and image_size != S:
         raise ValueError(f"image_size={image_size} does not match the models' image size {S}")
 
-    cat = get_catalogue(catalogue)
-    ids = cat.split(split)
+    ids = get_catalogue(catalogue).split(split)
     dataset = None
     if data is not None:
-        from evf_rl.data import EpisodicDataset
-        from evf_rl.data.shards import read_manifest
-
-        name = read_manifest(Path(data)).get("catalogue")
-        if name is not None and name != catalogue:
-            raise ValueError(f"{data}: dataset of catalogue {name!r}, but the control task uses {catalogue!r}")
-        try:
-            dataset = EpisodicDataset(data, split=split, clip_length=2, support_size=0, support_length=1,
-                                      with_actions=True, image_size=S)
-        except ValueError as err:
-            raise ValueError(f"{data}: cannot serve {split!r} objects at {S} px for EVF support clips ({err})") from err
+        dataset = _support_dataset(data, catalogue=catalogue, split=split, image_size=S)
         if settings.render_size is None:  # render as the dataset was rendered, then area-downsample like it
             settings = replace(settings, render_size=dataset.stored_image_size)
         ids = [i for i in ids if i in set(dataset.object_ids)]
@@ -760,24 +739,60 @@ def run_control(
             c.close()
         env.close()
 
+    entry = {"task": task, "split": split, "seeds": seed_list, "settings": asdict(settings),
+             "protocol": _PROTOCOL,
+             "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
+             "image_size": S, "catalogue": catalogue, "data": str(data) if data is not None else None,
+             "device": str(dev), "objects": sorted({oid for _, oid in plan}),
+             "methods": {m.label: {**_aggregate(task, episodes[m.label]),
+                                   "run": str(m.run) if m.run is not None else None, "base": m.base}
+                         for m in all_methods},
+             "wall_s": time.perf_counter() - t_all}
+    return _write_results(out, entry, videos)
+
+
+def _select_methods(runs: Sequence[str | os.PathLike], methods: Sequence[str] | None, *, device: torch.device
+                    ) -> list[_Method]:
+    """no-motion, the runs' models and the simulator, restricted to ``methods`` (labels or kinds)."""
+    available = [_Method("no-motion", "no-motion")] + _methods_from_runs(runs, device=device) + \
+        [_Method("simulator", "simulator")]
+    if methods is None:
+        return available
+    wanted = list(methods)
+    missing = [w for w in wanted if not any(w in (m.label, m.base) for m in available)]
+    if missing:
+        raise ValueError(f"methods {missing} are not available (have {[m.label for m in available]}; "
+                         f"SAVP/EVF need a run directory in runs=)")
+    return [m for m in available if m.label in wanted or m.base in wanted]
+
+
+def _support_dataset(data: str | os.PathLike, *, catalogue: str, split: str, image_size: int) -> Any:
+    """The dataset EVF's support clips come from (checked against the task's catalogue and size)."""
+    from evf_rl.data import EpisodicDataset
+    from evf_rl.data.shards import read_manifest
+
+    name = read_manifest(Path(data)).get("catalogue")
+    if name is not None and name != catalogue:
+        raise ValueError(f"{data}: dataset of catalogue {name!r}, but the control task uses {catalogue!r}")
+    try:
+        return EpisodicDataset(data, split=split, clip_length=2, support_size=0, support_length=1,
+                               with_actions=True, image_size=image_size)
+    except ValueError as err:
+        raise ValueError(f"{data}: cannot serve {split!r} objects at {image_size} px for EVF support clips "
+                         f"({err})") from err
+
+
+def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]]) -> dict[str, Any]:
+    """Writes one task/split's GIFs, and ``results.json`` / ``results.md`` merged with earlier ones."""
+    from evf_rl.evaluation.plots import video_grid_gif
+
+    task, split = entry["task"], entry["split"]
     files: dict[str, str] = {}
     for label, video in videos.items():
         path = out / f"{task}_{split}_{_slug(label)}.gif"
         video_grid_gif({"executed": video["executed"], "imagined": video["imagined"], "goal": video["goal"]},
                        path, fps=2.0)
         files[f"gif:{label}"] = str(path)
-    method_results = {}
-    for m in all_methods:
-        agg = _aggregate(task, episodes[m.label])
-        agg["run"] = str(m.run) if m.run is not None else None
-        agg["base"] = m.base
-        method_results[m.label] = agg
-    entry = {"task": task, "split": split, "seeds": seed_list, "settings": asdict(settings),
-             "protocol": _PROTOCOL,
-             "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
-             "image_size": S, "catalogue": catalogue, "data": str(data) if data is not None else None,
-             "device": str(dev), "objects": sorted({oid for _, oid in plan}), "methods": method_results,
-             "wall_s": time.perf_counter() - t_all}
     json_path, md_path = out / "results.json", out / "results.md"
     merged: dict[str, Any] = {"results": {}}
     if json_path.is_file():
@@ -787,7 +802,7 @@ def run_control(
             logger.warning("%s: unreadable, overwritten", json_path)
     merged["results"].setdefault(task, {})[split] = entry
     summary = {label: {k: v[k] for k in ("mean_mm", "median_mm", "final_mm", "ms_per_replan") if k in v}
-               for label, v in method_results.items()}
+               for label, v in entry["methods"].items()}
     files.update(results=str(json_path), table=str(md_path))
     result = {**entry, "summary": summary, "files": files, "results": merged["results"]}
     atomic_write_text(json_path, json.dumps(result, indent=2))
