@@ -3,11 +3,14 @@
 Naive: the same task as a dm_control ``control.Environment`` (one episode = one push), wrapped by
 TorchRL's ``DMControlWrapper(from_pixels=True)`` and stepped frame by frame (``rollout``), which
 renders every frame with ``physics.render``. Fast: :func:`evf_rl.data.generate.generate_dataset`
-(tiled GL renders of 16 objects per frame, spawn workers), shards written to disk included.
+(rasterised frames, spawn workers), worker start-up and shard writing included. Both use the same
+mix of objects (families in turn: their physics costs differ by 2x).
 
 Both run in this process (the fast path's workers are spawned children), each timed as the minimum
-over ``--repeats`` blocks, since these machines are shared and noisy. The last line printed is
-``speedup=<naive ms per push / fast ms per push>``.
+over ``--repeats`` blocks, since these machines are shared and noisy. A third measurement splits the
+fast path's CPU per push into its stages in one process (physics, rendering, writing) and says how
+much slower each push gets when both cores are busy, which bounds what more work on rendering or
+writing could gain. The last line printed is ``speedup=<naive ms per push / fast ms per push>``.
 
 Usage: ``MUJOCO_GL=egl python benchmarks/bench_generate.py [--objects 32 --pushes 100 --workers 2]``
 """
@@ -91,6 +94,41 @@ def fast_ms_per_push(n_objects: int, pushes: int, image_size: int, workers: int)
         shutil.rmtree(out, ignore_errors=True)
 
 
+def fast_breakdown(object_ids, pushes: int, image_size: int) -> dict[str, float]:
+    """CPU ms per push of the fast path's three stages, in this process (one core, nothing beside it).
+
+    ``simulate`` is the physics with push sampling and bookkeeping, ``render`` the rasteriser,
+    ``write`` the atomic shard write (checksums, fsync).
+    """
+    from evf_rl.data.generate import _simulate_one
+    from evf_rl.data.shards import write_shard
+    from evf_rl.envs.pushing import pusher_mask_np
+    from evf_rl.envs.rendering import RasterRenderer
+
+    cat, renderer = catalogue(), RasterRenderer(image_size=image_size)
+    out = tempfile.mkdtemp(prefix="bench-generate-stages-")
+    spent = {"simulate": 0.0, "render": 0.0, "write": 0.0}
+    try:
+        for oid in object_ids:
+            spec = cat.objects[oid]
+            t0 = time.process_time()
+            arrays, poses, pusher = _simulate_one(spec, np.random.default_rng(oid), pushes, image_size)
+            t1 = time.process_time()
+            renderer.set_objects([spec])
+            arrays["pixels"] = renderer.render(poses, pusher)
+            arrays["pusher_mask"] = pusher_mask_np(arrays["pusher_pos"], image_size)
+            t2 = time.process_time()
+            write_shard(out, oid, arrays, {"spec": spec.to_dict(), "split": "seen", "num_pushes": pushes,
+                                           "frames_per_push": FRAMES_PER_PUSH})
+            t3 = time.process_time()
+            for key, dt in zip(spent, (t1 - t0, t2 - t1, t3 - t2)):
+                spent[key] += dt
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    n = len(object_ids) * pushes
+    return {key: 1000 * v / n for key, v in spent.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", type=int, default=32, help="objects for the fast path (4 of each family)")
@@ -102,6 +140,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--stage-objects", type=int, default=16, help="objects for the per-stage breakdown")
+    parser.add_argument("--stage-pushes", type=int, default=25, help="pushes per object, per-stage breakdown")
     args = parser.parse_args()
     naive_ids = _one_per_family(args.naive_objects)
     naive, fast, naive_cpu, fast_cpu = [], [], [], []
@@ -114,6 +154,12 @@ def main() -> None:
         fast_cpu.append(cpu)
         print(f"naive {naive[-1]:.1f} ms/push (cpu {naive_cpu[-1]:.1f})   fast {fast[-1]:.1f} ms/push "
               f"(cpu {fast_cpu[-1]:.1f}, all processes)   load {os.getloadavg()[0]:.1f}", flush=True)
+    stages = fast_breakdown(_one_per_family(args.stage_objects), args.stage_pushes, args.image_size)
+    print("fast path stages, CPU ms per push in one process: "
+          + ", ".join(f"{k} {v:.2f}" for k, v in stages.items())
+          + f"; with {args.workers} workers a push costs {min(fast_cpu) / sum(stages.values()):.2f}x that CPU; "
+            f"with free rendering and writing and perfect scaling the ratio would be "
+            f"{args.workers * min(naive) / stages['simulate']:.1f}")
     mb_per_1000 = args.image_size**2 * FRAMES_PER_PUSH * (3 + 1) * 1000 / 1e6  # uint8 pixels + bool mask
     print(f"naive (DMControlWrapper from_pixels) min {min(naive):.1f} ms/push; "
           f"fast (generate_dataset, {args.workers} workers) min {min(fast):.1f} ms/push; "

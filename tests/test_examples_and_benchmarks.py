@@ -39,3 +39,13 @@ def test_bench_train_step_prints_the_ratio_last(tmp_path):
     out = _run([str(ROOT / "benchmarks" / "bench_train_step.py"), "--presets", "debug", "--repeats", "1"],
                cwd=tmp_path)
     assert out.strip().splitlines()[-1].startswith("overhead=")
+
+
+@pytest.mark.slow
+def test_bench_generate_prints_the_ratio_last(tmp_path):
+    out = _run([str(ROOT / "benchmarks" / "bench_generate.py"), "--objects", "2", "--pushes", "2", "--naive-objects", "2",
+                "--naive-pushes", "1", "--repeats", "1", "--image-size", "16", "--stage-objects", "2",
+                "--stage-pushes", "2"], cwd=tmp_path)
+    lines = out.strip().splitlines()
+    assert lines[-1].startswith("speedup=") and float(lines[-1].split("=")[1]) > 0
+    assert any(line.startswith("fast path stages") for line in lines)
