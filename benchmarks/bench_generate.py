@@ -139,9 +139,9 @@ def main() -> None:
     parser.add_argument("--naive-pushes", type=int, default=4)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--image-size", type=int, default=64)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--stage-objects", type=int, default=16, help="objects for the per-stage breakdown")
-    parser.add_argument("--stage-pushes", type=int, default=25, help="pushes per object, per-stage breakdown")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--stage-objects", type=int, default=8, help="objects for the per-stage breakdown")
+    parser.add_argument("--stage-pushes", type=int, default=100, help="pushes per object, per-stage breakdown")
     args = parser.parse_args()
     naive_ids = _one_per_family(args.naive_objects)
     naive, fast, naive_cpu, fast_cpu = [], [], [], []

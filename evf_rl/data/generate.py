@@ -1,22 +1,21 @@
 """Parallel, resumable generation of the simulated Omnipush-style pushing dataset.
 
 One shard per object (:mod:`evf_rl.data.shards`) holds ``pushes_per_object`` stitched random
-pushes of ``FRAMES_PER_PUSH`` frames each. Objects are simulated in groups of up to 16: every object
-has its own physics model (so its trajectory never depends on which objects share its group), and a
-group's frames are drawn together, one :class:`~evf_rl.envs.rendering.RasterRenderer` call per time
-step, each frame depending only on its own object. With a seed per object
-(``np.random.SeedSequence([seed, object_id])``) the data are therefore identical for any
-``workers`` and after any resume.
+pushes of ``FRAMES_PER_PUSH`` frames each; each object is one job for the spawned workers, the most
+expensive first. Every object has its own physics model and its own seed
+(``np.random.SeedSequence([seed, object_id])``); its frames are drawn after its simulation by
+:class:`~evf_rl.envs.rendering.RasterRenderer`, each frame depending only on the object, its pose
+and the pusher position. The data are therefore identical for any ``workers`` and after any resume.
 
 Reliability: shards are written atomically and recorded in ``manifest.json`` (rewritten atomically
-after every group). Rerunning the same command completes the missing shards, re-validates the
+after every shard). Rerunning the same command completes the missing shards, re-validates the
 existing ones (checksums, metadata, object spec) and regenerates those that fail; temporary
 directories of killed runs are removed.
 
-Speed (``benchmarks/bench_generate.py``): frames are filled as 2-D polygons (the top-down
-orthographic view of flat-lit prisms; pixel-identical to the GL reference renderer up to a few edge
-pixels), so the run is physics-bound; spawn workers; against TorchRL's
-``DMControlWrapper(from_pixels=True)`` stepping the same task frame by frame.
+Speed (``benchmarks/bench_generate.py``, against TorchRL's ``DMControlWrapper(from_pixels=True)``
+stepping the same task frame by frame): frames are filled as 2-D polygons without GL (the
+top-down orthographic view of flat-lit prisms: the GL renderer's frames up to edge pixels), many
+per call, so the run is physics-bound: ``mj_step`` takes about 80 % of the CPU.
 
 Reference: paper §4.1 (Omnipush: random 5 cm pushes, stitched per object); DESIGN.md §4, §7.
 """
@@ -37,7 +36,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from evf_rl.data.shards import (
     ShardError,
@@ -54,7 +52,6 @@ __all__ = ["add_arguments", "generate_dataset", "main", "simulate_objects"]
 
 logger = logging.getLogger(__name__)
 
-GROUP = 16  # objects simulated (and checkpointed) together by one job
 _COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "pushes_per_object")
 
 
@@ -138,26 +135,25 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
 # ----------------------------------------------------------------------------- workers
 @dataclasses.dataclass(frozen=True)
 class _Job:
+    """One object's shard: simulated, rendered and written by a worker."""
+
     out: str
-    items: tuple[tuple[int, dict, str], ...]  # (object_id, spec dict, split)
+    object_id: int
+    spec: dict
+    split: str
     num_pushes: int
     seed: int
     image_size: int
 
 
-def _run_job(job: _Job) -> list[tuple[int, dict]]:
+def _run_job(job: _Job) -> tuple[int, dict]:
     from evf_rl.envs.pushing import FRAMES_PER_PUSH
 
-    specs = [(oid, ObjectSpec.from_dict(spec)) for oid, spec, _ in job.items]
-    arrays = simulate_objects(specs, num_pushes=job.num_pushes, seed=job.seed, image_size=job.image_size)
-    entries = []
-    for oid, spec, split in job.items:
-        a = arrays.pop(oid)
-        meta = {"spec": spec, "split": split, "num_pushes": job.num_pushes, "frames_per_push": FRAMES_PER_PUSH,
-                "image_size": job.image_size, "seed": job.seed,
-                "num_recentres": int(a["segment_start"].sum()) - 1}
-        entries.append((oid, write_shard(job.out, oid, a, meta).manifest_entry()))
-    return entries
+    arrays = simulate_objects([(job.object_id, ObjectSpec.from_dict(job.spec))], num_pushes=job.num_pushes,
+                              seed=job.seed, image_size=job.image_size)[job.object_id]
+    meta = {"spec": job.spec, "split": job.split, "num_pushes": job.num_pushes, "frames_per_push": FRAMES_PER_PUSH,
+            "image_size": job.image_size, "seed": job.seed, "num_recentres": int(arrays["segment_start"].sum()) - 1}
+    return job.object_id, write_shard(job.out, job.object_id, arrays, meta).manifest_entry()
 
 
 def _physics_cost(spec: ObjectSpec) -> float:
@@ -169,23 +165,14 @@ def _physics_cost(spec: ObjectSpec) -> float:
     return 1.0 + 0.25 * (len(spec.parts) - 1)
 
 
-def _make_groups(object_ids: Sequence[int], workers: int, costs: Sequence[float]) -> list[list[int]]:
-    """Jobs of about ``GROUP`` objects with balanced simulation cost, a multiple of ``workers`` of them.
+def _schedule(object_ids: Sequence[int], costs: Sequence[float]) -> list[int]:
+    """Objects in the order jobs are handed out: most expensive first (ties by id).
 
-    Greedy longest-processing-time assignment (most expensive object first, to the cheapest job), so
-    that every worker gets the same number of jobs of about the same cost and none waits on a
-    straggler at the end. Grouping never changes the data, only the schedule.
+    With one job per object and idle workers taking the next one, this longest-first order leaves
+    only cheap objects for the end, so no worker waits long on a straggler. The order never changes
+    the data, only the schedule.
     """
-    if not object_ids:
-        return []
-    n_groups = min(len(object_ids), workers * math.ceil(len(object_ids) / (workers * GROUP)))
-    groups: list[list[int]] = [[] for _ in range(n_groups)]
-    load = [0.0] * n_groups
-    for cost, oid in sorted(zip(costs, object_ids), key=lambda c: (-c[0], c[1])):
-        g = min(range(n_groups), key=lambda i: (load[i], len(groups[i]), i))
-        groups[g].append(oid)
-        load[g] += cost
-    return [sorted(g) for g in groups]
+    return [oid for _, oid in sorted(zip(costs, object_ids), key=lambda c: (-c[0], c[1]))]
 
 
 def _versions() -> dict[str, str]:
@@ -291,30 +278,31 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
     manifest["object_ids"] = sorted(set(manifest.get("object_ids", [])) | set(ids))
     write_manifest(out, manifest)
     logger.info("generate_dataset: %d of %d shards valid, generating %d", len(ids) - len(todo), len(ids), len(todo))
-    jobs = [_Job(str(out), tuple((o, cat.objects[o].to_dict(), split_of.get(o, split)) for o in group),
-                 pushes_per_object, seed, image_size) for group in _make_groups(todo, workers, [_physics_cost(cat.objects[o]) for o in todo])]
+    jobs = [_Job(str(out), o, cat.objects[o].to_dict(), split_of.get(o, split), pushes_per_object, seed, image_size)
+            for o in _schedule(todo, [_physics_cost(cat.objects[o]) for o in todo])]
+    from tqdm.auto import tqdm  # here, not at import: the spawned workers do not need it (0.1 s each)
+
     bar = tqdm(total=len(ids), initial=len(ids) - len(todo), unit="object", desc="generate",
                disable=None if progress else True)
     try:
         if workers == 1 or len(jobs) <= 1:
-            for entries in map(_run_job, jobs):
-                _record(out, manifest, entries, bar)
+            for oid, entry in map(_run_job, jobs):
+                _record(out, manifest, oid, entry, bar)
         else:
             # ProcessPoolExecutor, not Pool: a worker that dies raises BrokenProcessPool instead of hanging
             with concurrent.futures.ProcessPoolExecutor(min(workers, len(jobs)),
                                                         mp_context=multiprocessing.get_context("spawn")) as pool:
                 for future in concurrent.futures.as_completed([pool.submit(_run_job, job) for job in jobs]):
-                    _record(out, manifest, future.result(), bar)
+                    _record(out, manifest, *future.result(), bar)
     finally:
         bar.close()
     return manifest
 
 
-def _record(out: Path, manifest: dict, entries: list[tuple[int, dict]], bar) -> None:
-    for oid, entry in entries:
-        manifest["shards"][f"{oid:04d}"] = entry
+def _record(out: Path, manifest: dict, object_id: int, entry: dict, bar) -> None:
+    manifest["shards"][f"{object_id:04d}"] = entry
     write_manifest(out, manifest)
-    bar.update(len(entries))
+    bar.update(1)
 
 
 # ----------------------------------------------------------------------------- command line

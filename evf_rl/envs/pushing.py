@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control picks a GL backend (headless machines)
 
+import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from dm_control import mujoco as dm_mujoco  # noqa: E402
 from dm_control.rl import control  # noqa: E402
@@ -76,6 +77,8 @@ PUSHER_RADIUS = 0.01
 PUSHER_HALF_HEIGHT = 0.02
 ACTION_DIM = 4
 _RAYS = 9  # rays across the pusher width
+_RAY_OFFSETS = np.linspace(-PUSHER_RADIUS, PUSHER_RADIUS, _RAYS)  # lateral offset of each ray
+_RAY_GROUPS = np.array([1, 1, 1, 0, 1, 1], dtype=np.uint8)  # geom groups rays see: 3 holds the hidden weights
 _VIEW_MARGIN = 0.01  # keep the footprint this far inside the view when re-centring
 _MAX_RECENTRE = 0.07
 
@@ -314,14 +317,12 @@ class PushingPhysics(dm_mujoco.Physics):
         reach = self.spec.footprint_radius + PUSHER_RADIUS + 0.02
         object_body, pusher_body = self._addr()["obj_body"], self._addr()["pusher_body"]
         base_pt = np.array([pose[0], pose[1], self.data.xpos[object_body][2]]) - reach * d + offset * n
-        groups = np.array([1, 1, 1, 0, 1, 1], dtype=np.uint8)  # group 3 holds the hidden weights
         geomid = np.zeros(1, dtype=np.int32)
+        m, data, bodies = self.model.ptr, self.data.ptr, self.model.geom_bodyid
         best = math.inf
-        for u in np.linspace(-PUSHER_RADIUS, PUSHER_RADIUS, _RAYS):
-            dist = dm_mujoco.wrapper.mjbindings.mjlib.mj_ray(
-                self.model.ptr, self.data.ptr, base_pt + u * n, d, groups, 0, pusher_body, geomid)
-            hit = dist >= 0 and int(self.model.geom_bodyid[geomid[0]]) == object_body
-            if not hit:
+        for u, origin in zip(_RAY_OFFSETS, base_pt + _RAY_OFFSETS[:, None] * n):
+            dist = mujoco.mj_ray(m, data, origin, d, _RAY_GROUPS, 0, pusher_body, geomid)
+            if dist < 0 or int(bodies[geomid[0]]) != object_body:
                 if abs(u) < 1e-9:
                     return None
                 continue

@@ -117,16 +117,15 @@ def test_cli_module(tmp_path):
     assert len(shard) == 2 * FRAMES_PER_PUSH and shard.meta["split"] == "unseen"
 
 
-def test_jobs_balance_simulation_cost_across_workers():
-    from evf_rl.data.generate import GROUP, _make_groups, _physics_cost
+def test_jobs_are_handed_out_most_expensive_first():
+    from evf_rl.data.generate import _physics_cost, _schedule
 
     cat = catalogue()
     ids = list(range(70))
     costs = [_physics_cost(cat.objects[i]) for i in ids]
     assert max(costs) > 1.5 * min(costs)  # omni objects cost about twice a box
-    groups = _make_groups(ids, 2, costs)
-    assert sorted(o for g in groups for o in g) == ids and len(groups) % 2 == 0
-    assert all(len(g) <= GROUP for g in groups)
-    load = [sum(costs[o] for o in g) for g in groups]
-    assert max(load) - min(load) <= max(costs)  # greedy balance: within one object's cost
-    assert _make_groups([], 2, []) == [] and _make_groups([3], 4, [1.0]) == [[3]]
+    order = _schedule(ids, costs)
+    assert sorted(order) == ids
+    ordered = [costs[o] for o in order]
+    assert ordered == sorted(ordered, reverse=True) and cat.objects[order[0]].family == "omni"
+    assert _schedule([], []) == []
