@@ -6,11 +6,13 @@ renders every frame with ``physics.render``. Fast: :func:`evf_rl.data.generate.g
 (rasterised frames, spawn workers), worker start-up and shard writing included. Both use the same
 mix of objects (families in turn: their physics costs differ by 2x).
 
-Both run in this process (the fast path's workers are spawned children), each timed as the minimum
-over ``--repeats`` blocks, since these machines are shared and noisy. A third measurement splits the
-fast path's CPU per push into its stages in one process (physics, rendering, writing) and says how
-much slower each push gets when both cores are busy, which bounds what more work on rendering or
-writing could gain. The last line printed is ``speedup=<naive ms per push / fast ms per push>``.
+Both run in this process (the fast path's workers are spawned children). These machines are shared
+and their speed drifts by tens of per cent within minutes, so each fast run is paired with naive
+runs just before and after it, and the result is the median ratio over ``--repeats`` pairs. A third
+measurement splits the fast path's CPU per push into its stages in one process (physics, rendering,
+writing) and says how much more CPU a push takes when both cores are busy: it bounds what more work
+on rendering or writing could gain. The last line printed is
+``speedup=<median over pairs of naive ms per push / fast ms per push>``.
 
 Usage: ``MUJOCO_GL=egl python benchmarks/bench_generate.py [--objects 32 --pushes 100 --workers 2]``
 """
@@ -21,6 +23,7 @@ import argparse
 import os
 import resource
 import shutil
+import statistics
 import tempfile
 import time
 
@@ -144,29 +147,38 @@ def main() -> None:
     parser.add_argument("--stage-pushes", type=int, default=100, help="pushes per object, per-stage breakdown")
     args = parser.parse_args()
     naive_ids = _one_per_family(args.naive_objects)
-    naive, fast, naive_cpu, fast_cpu = [], [], [], []
+
+    def naive_now() -> tuple[float, float]:
+        return naive_ms_per_push(naive_ids, args.naive_pushes, args.image_size)
+
+    # each fast run is paired with naive runs just before and after it, so that both see the same
+    # state of the (shared, noisy) machine; the result is the median ratio over the pairs
+    ratios, naive_cpu, fast_cpu = [], [], []
     for _ in range(args.repeats):
-        wall, cpu = naive_ms_per_push(naive_ids, args.naive_pushes, args.image_size)
-        naive.append(wall)
-        naive_cpu.append(cpu)
+        before = naive_now()
         wall, cpu = fast_ms_per_push(args.objects, args.pushes, args.image_size, args.workers)
-        fast.append(wall)
+        after = naive_now()
+        naive = (before[0] + after[0]) / 2
+        ratios.append(naive / wall)
+        naive_cpu.append((before[1] + after[1]) / 2)
         fast_cpu.append(cpu)
-        print(f"naive {naive[-1]:.1f} ms/push (cpu {naive_cpu[-1]:.1f})   fast {fast[-1]:.1f} ms/push "
-              f"(cpu {fast_cpu[-1]:.1f}, all processes)   load {os.getloadavg()[0]:.1f}", flush=True)
+        print(f"naive {naive:.1f} ms/push (cpu {naive_cpu[-1]:.1f})   fast {wall:.1f} ms/push "
+              f"(cpu {cpu:.1f}, all processes)   ratio {ratios[-1]:.2f}   load {os.getloadavg()[0]:.1f}", flush=True)
+    naive_wall = naive_now()[0]
     stages = fast_breakdown(_one_per_family(args.stage_objects), args.stage_pushes, args.image_size)
     print("fast path stages, CPU ms per push in one process: "
           + ", ".join(f"{k} {v:.2f}" for k, v in stages.items())
-          + f"; with {args.workers} workers a push costs {min(fast_cpu) / sum(stages.values()):.2f}x that CPU; "
-            f"with free rendering and writing and perfect scaling the ratio would be "
-            f"{args.workers * min(naive) / stages['simulate']:.1f}")
+          + f" (naive {naive_wall:.1f} ms/push just before); with free rendering and writing and "
+            f"{args.workers} workers scaling perfectly the ratio would be "
+            f"{args.workers * naive_wall / stages['simulate']:.1f}; "
+            f"with {args.workers} workers a push took {statistics.median(fast_cpu) / sum(stages.values()):.2f}x "
+            f"the CPU of one process")
     mb_per_1000 = args.image_size**2 * FRAMES_PER_PUSH * (3 + 1) * 1000 / 1e6  # uint8 pixels + bool mask
-    print(f"naive (DMControlWrapper from_pixels) min {min(naive):.1f} ms/push; "
-          f"fast (generate_dataset, {args.workers} workers) min {min(fast):.1f} ms/push; "
-          f"~{mb_per_1000:.0f} MB on disk per 1000 pushes; CPU ms/push naive {min(naive_cpu):.1f} "
-          f"fast {min(fast_cpu):.1f} (cpu ratio {min(naive_cpu) / min(fast_cpu):.2f})")
-    print(f"speedup={min(naive) / min(fast):.2f}")
-
+    print(f"naive: DMControlWrapper(from_pixels=True); fast: generate_dataset, {args.workers} workers; "
+          f"~{mb_per_1000:.0f} MB on disk per 1000 pushes; ratio over {args.repeats} pairs min {min(ratios):.2f} "
+          f"median {statistics.median(ratios):.2f} max {max(ratios):.2f}; CPU ratio "
+          f"{statistics.median(naive_cpu) / statistics.median(fast_cpu):.2f}")
+    print(f"speedup={statistics.median(ratios):.2f}")
 
 if __name__ == "__main__":
     np.set_printoptions(precision=3)
