@@ -49,3 +49,11 @@ def test_bench_generate_prints_the_ratio_last(tmp_path):
     lines = out.strip().splitlines()
     assert lines[-1].startswith("speedup=") and float(lines[-1].split("=")[1]) > 0
     assert any(line.startswith("fast path stages") for line in lines)
+
+
+def test_bench_physics_prints_the_ratio_last(tmp_path):
+    out = _run([str(ROOT / "benchmarks" / "bench_physics.py"), "--per-family", "1", "--reference-dt", "0.001"],
+               cwd=tmp_path)
+    lines = out.strip().splitlines()
+    assert lines[-1].startswith("cost_ratio=") and float(lines[-1].split("=")[1]) > 1  # the finer step costs more
+    assert "8 pushes" in lines[0] and "worst penetration" in out
