@@ -125,13 +125,13 @@ class RasterRenderer:
         self._specs = list(specs)
         # per vertex-count class, per arena: that arena's parts padded to the class width [n, E, 2]
         # (object frame); classes keep the work of a box from being padded to a 24-gon's
-        self._parts: dict[int, list[np.ndarray]] = {}
+        classes: dict[int, list[list[np.ndarray]]] = {}
         for i, spec in enumerate(self._specs):
             for part in spec.parts if spec is not None else []:
                 width = next(w for w in (*_WIDTHS, len(part)) if w >= len(part))
-                self._parts.setdefault(width, [[] for _ in self._specs])[i].append(_padded(part, width))
+                classes.setdefault(width, [[] for _ in self._specs])[i].append(_padded(part, width))
         self._parts = {w: [np.stack(p) if p else np.empty((0, w, 2)) for p in per_arena]
-                       for w, per_arena in sorted(self._parts.items())}
+                       for w, per_arena in sorted(classes.items())}
         self._colours = np.stack([shaded_rgb(spec.rgba, EMISSION) if spec is not None else self._floor
                                   for spec in self._specs])
 
