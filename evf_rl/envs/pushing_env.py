@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -50,11 +49,6 @@ from evf_rl.envs.pushing import (  # noqa: E402
 from evf_rl.envs.rendering import RasterRenderer  # noqa: E402
 
 __all__ = ["PushingEnv"]
-
-
-def _key(key: Any) -> Any:
-    """A NestedKey as ``TensorDict.keys(True, True)`` lists it (a 1-tuple is its string)."""
-    return key[0] if isinstance(key, tuple) and len(key) == 1 else key
 
 
 class PushingEnv(EnvBase):
@@ -197,7 +191,7 @@ class PushingEnv(EnvBase):
         self._physics.set_pusher(start - 0.02 * np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)]))
 
     # ----------------------------------------------------------------- TorchRL API
-    def _observation(self, frames: list[np.ndarray], poses: list[np.ndarray], pusher: list[np.ndarray],
+    def _observation(self, frames: list[np.ndarray] | np.ndarray, poses: list[np.ndarray], pusher: list[np.ndarray],
                      actions: np.ndarray) -> TensorDict:
         pusher_t = torch.as_tensor(np.stack(pusher), dtype=torch.float32)
         masks = pusher_mask_from_xy(pusher_t, self.image_size)
@@ -218,28 +212,24 @@ class PushingEnv(EnvBase):
     def _reward(self) -> float:
         return -float(np.linalg.norm(self._physics.object_pose()[:2] - self._goal))
 
-    def _snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        pose, pusher = self._physics.object_pose(), self._physics.pusher_pos()
-        frame = self._renderer.render(pose[None], pusher[None])[0]
-        return frame, pose, pusher
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         """Resets to ``tensordict[object_id_key]`` (optional) at ``tensordict[init_pose_key]``.
 
-        Without ``init_object_pose`` the object sits at the view centre with a random yaw.
+        Without an initial pose the object sits at the view centre with a random yaw.
         """
         k = self.keys
-        given = set(tensordict.keys(True, True)) if tensordict is not None else set()
-        if _key(k["object_id"]) in given:
-            oid = int(tensordict[k["object_id"]])
-            if oid != self._object_id:
-                self.set_object(oid)
-        if _key(k["init_pose"]) in given:
-            pose = tensordict[k["init_pose"]].detach().cpu().double().numpy().reshape(3)
+        oid = tensordict.get(k["object_id"], None) if tensordict is not None else None
+        if oid is not None and int(oid) != self._object_id:
+            self.set_object(int(oid))
+        pose = tensordict.get(k["init_pose"], None) if tensordict is not None else None
+        if pose is not None:
+            pose = pose.detach().cpu().double().numpy().reshape(3)
         else:
             pose = np.array([0.0, 0.0, self._rng.uniform(-math.pi, math.pi)])
         self.set_object_pose(pose)
-        frame, pose, pusher = self._snapshot()
+        pose, pusher = self._physics.object_pose(), self._physics.pusher_pos()
+        frame = self._renderer.render(pose[None], pusher[None])[0]
         still = np.zeros((FRAMES_PER_PUSH, 4), np.float32)
         still[:, :2] = np.clip(pusher / (VIEW_SIZE / 2), -1, 1)
         out = self._observation([frame] * FRAMES_PER_PUSH, [pose] * FRAMES_PER_PUSH, [pusher] * FRAMES_PER_PUSH,
@@ -256,14 +246,13 @@ class PushingEnv(EnvBase):
         actions = np.zeros((FRAMES_PER_PUSH, 4), np.float32)
         actions[:-1] = push_actions(start, direction)
         velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
-        frames, poses, pusher = [], [], []
+        poses, pusher = [], []
         for t in range(FRAMES_PER_PUSH):
             if t:
                 self._physics.advance(velocity)
-            frame, pose, xy = self._snapshot()
-            frames.append(frame)
-            poses.append(pose)
-            pusher.append(xy)
+            poses.append(self._physics.object_pose())
+            pusher.append(self._physics.pusher_pos())
+        frames = self._renderer.render(np.stack(poses), np.stack(pusher))  # all frames of the push in one call
         actions[-1, :2] = np.clip(pusher[-1] / (VIEW_SIZE / 2), -1, 1)
         self._pushed = True
         return self._observation(frames, poses, pusher, actions)
