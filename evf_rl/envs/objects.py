@@ -1,13 +1,24 @@
 """Pushable objects: shape families, hidden physical properties and named catalogues.
 
 An :class:`ObjectSpec` fully describes one object of the pushing benchmark: its visible footprint
-(a shape family and its parameters, a colour, a height) and the properties no single frame shows
-(extra weights that move the centre of mass, the mass of the body, the table friction). Specs are
-plain data that round-trip through JSON, so every dataset shard carries the exact object it holds.
+(a shape family and its parameters, a colour, a height) and the properties no single frame shows:
+hidden weights that move the centre of mass, the pusher-object friction, the body mass and the
+table friction. Specs are plain data that round-trip through JSON, so every dataset shard carries
+the exact object it holds.
+
+What moves a quasi-statically pushed object is where its centre of mass sits and how much the
+pusher's contact resists sliding; uniform table friction and total mass change a push by about a
+millimetre, no more than the integration error. The ``omnipush-sim`` catalogue therefore builds
+every object as a light shell (0.08-0.15 kg) carrying one or two hidden weights that together weigh
+1.5-4x the shell, placed at least 0.55 of the footprint radius from the area centroid, with a
+pusher friction of 0.1-0.9. Every visible shape comes twice ("twins"): the twin's weights are
+placed elsewhere (mirrored or opposite where the shape allows it, never at a placement that a
+rotational symmetry of the shape makes equivalent) and its pusher friction is at least 0.4 away.
+Appearance therefore never identifies dynamics.
 
 A footprint is a union of convex polygons ("parts", metres, object frame, centred on the area
 centroid); the simulator extrudes every part into a mesh prism, so round shapes are polygons too
-(flat-lying primitive cylinders make MuJoCo's contacts jitter, see ``notes/simulation.md``).
+(flat-lying primitive cylinders make MuJoCo's contacts jitter).
 
 Families: ``box``, ``cylinder``, ``ellipse``, ``triangle``, ``polygon`` (random convex), ``L``, ``T``
 and ``omni`` (an Omnipush-like central square whose four sides are each flat, a box tab or a round
@@ -33,11 +44,15 @@ __all__ = [
     "ObjectSpec",
     "catalogue",
     "catalogue_names",
+    "PROPERTY_NAMES",
     "footprint_parts",
 ]
 
 FAMILIES = ("box", "cylinder", "ellipse", "triangle", "polygon", "L", "T", "omni")
 _ROUND_SEGMENTS = 24  # polygon resolution of circles, ellipses and bumps
+PROPERTY_NAMES = ("com_x / R", "com_y / R", "weight ratio / 4", "pusher friction")
+"""Entries of :meth:`ObjectSpec.hidden_properties` (R: footprint radius; ratio: weights / body mass)."""
+_MAX_WEIGHT_RATIO = 4.0
 
 
 def _jsonable(value: Any) -> Any:
@@ -59,6 +74,7 @@ class ObjectSpec:
         mass: mass of the uniform body without the extra weights (kg).
         friction: object-table sliding friction coefficient.
         weights: hidden extra point masses ``(x, y, mass)`` in the object frame (metres, kg).
+        pusher_friction: pusher-object sliding friction coefficient (the pusher's contacts use it).
 
     Examples:
         >>> spec = ObjectSpec(name="b", family="box", params={"width": 0.08, "length": 0.05},
@@ -77,6 +93,7 @@ class ObjectSpec:
     mass: float = 0.3
     friction: float = 0.4
     weights: tuple[tuple[float, float, float], ...] = ()
+    pusher_friction: float = 0.3
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
@@ -88,9 +105,14 @@ class ObjectSpec:
         self.weights = tuple(tuple(float(v) for v in w) for w in self.weights)
         if any(len(w) != 3 for w in self.weights):
             raise ValueError(f"ObjectSpec.weights must be (x, y, mass) triples, got {self.weights}")
-        self.half_height, self.mass, self.friction = map(
-            float, (self.half_height, self.mass, self.friction)
+        self.half_height, self.mass, self.friction, self.pusher_friction = map(
+            float, (self.half_height, self.mass, self.friction, self.pusher_friction)
         )
+        if self.mass <= 0 or self.friction < 0 or self.pusher_friction < 0:
+            raise ValueError(
+                f"ObjectSpec: mass must be > 0 and frictions >= 0, got mass={self.mass}, "
+                f"friction={self.friction}, pusher_friction={self.pusher_friction}"
+            )
 
     # ---------------------------------------------------------------- serialisation
     def to_dict(self) -> dict[str, Any]:
@@ -137,6 +159,25 @@ class ObjectSpec:
         w = np.asarray(self.weights)
         com = (w[:, :2] * w[:, 2:]).sum(0) / self.total_mass
         return (float(com[0]), float(com[1]))
+
+    def hidden_properties(self) -> np.ndarray:
+        """The normalised hidden properties, float32 ``[4]`` (see :data:`PROPERTY_NAMES`).
+
+        ``(com_x / R, com_y / R, sum(weights) / mass / 4, pusher_friction)``: the centre-of-mass
+        offset in the object frame relative to the footprint radius, the weight-to-body mass ratio
+        (4 is the catalogue's largest) and the pusher-object friction. This is the oracle context
+        (``make_world_model("oracle", ...)``), the upper bound of what any learned context can give.
+
+        Examples:
+            >>> spec = ObjectSpec(name="b", family="box", params={"width": 0.08, "length": 0.06},
+            ...                   mass=0.1, weights=[(0.03, 0.0, 0.2)], pusher_friction=0.5)
+            >>> [round(float(v), 3) for v in spec.hidden_properties()]
+            [0.4, 0.0, 0.5, 0.5]
+        """
+        cx, cy = self.com_offset
+        r = self.footprint_radius
+        ratio = sum(w[2] for w in self.weights) / self.mass
+        return np.array([cx / r, cy / r, ratio / _MAX_WEIGHT_RATIO, self.pusher_friction], dtype=np.float32)
 
     def appearance(self) -> str:
         """A key equal for two specs exactly when they look the same in every frame."""
@@ -329,53 +370,127 @@ def _shape_key(family: str, params: dict[str, Any]) -> str:
     return json.dumps([family, params], sort_keys=True)
 
 
-def _hidden(parts: list[np.ndarray], rng: np.random.RandomState, *, min_weights: int = 0) -> dict[str, Any]:
-    area = sum(_polygon_area(q) for q in parts)
+def _inside(parts: list[np.ndarray], pt: np.ndarray, inset: float = 0.0) -> bool:
+    """Whether ``pt`` and the four points ``inset`` away from it lie in the footprint."""
+    probes = [pt] + ([pt + inset * np.array(d) for d in ((1, 0), (-1, 0), (0, 1), (0, -1))] if inset else [])
+    return all(any(_point_in_convex(q, x) for q in parts) for x in probes)
+
+
+def _rotational_symmetries(family: str, parts: list[np.ndarray]) -> list[float] | None:
+    """Angles (radians) of the rotations that map the footprint onto itself; ``None``: all of them."""
+    if family == "cylinder":
+        return None
     lo, hi = np.min([q.min(0) for q in parts], 0), np.max([q.max(0) for q in parts], 0)
-    weights = []
-    for _ in range(int(rng.randint(min_weights, 4))):
-        while True:  # rejection sampling of a point inside the footprint, 5 mm from the extremes
-            pt = rng.uniform(lo + 0.005, hi - 0.005)
-            if any(_point_in_convex(q, pt) for q in parts):
-                break
-        weights.append((round(float(pt[0]), 4), round(float(pt[1]), 4), round(float(rng.uniform(0.05, 0.2)), 3)))
-    # visible body mass grows with area (a thin plastic shell of the Omnipush kind)
-    mass = round(float(np.clip(area * rng.uniform(40.0, 70.0), 0.15, 0.5)), 3)
-    return {"mass": mass, "friction": round(float(rng.uniform(0.2, 0.6)), 3), "weights": weights}
+    ticks = (np.arange(25) + 0.5) / 25  # cell centres: no probe lies exactly on an edge
+    grid = np.stack(np.meshgrid(lo[0] + ticks * (hi[0] - lo[0]), lo[1] + ticks * (hi[1] - lo[1])), -1).reshape(-1, 2)
+    inside = np.array([_inside(parts, g) for g in grid])
+    angles = [0.0]
+    for theta in (math.pi / 2, math.pi, 3 * math.pi / 2):
+        c, s = math.cos(theta), math.sin(theta)
+        rotated = grid @ np.array([[c, s], [-s, c]])
+        if np.mean(np.array([_inside(parts, g) for g in rotated]) == inside) > 0.995:
+            angles.append(theta)
+    return angles
+
+
+def _com(weights: list[tuple[float, float, float]], mass: float) -> np.ndarray:
+    w = np.asarray(weights, dtype=float)
+    return (w[:, :2] * w[:, 2:]).sum(0) / (mass + w[:, 2].sum())
+
+
+def _distinct(com_a: np.ndarray, com_b: np.ndarray, symmetries: list[float] | None) -> bool:
+    """Whether no rotational symmetry of the shape turns one centre-of-mass offset into the other."""
+    scale = max(np.linalg.norm(com_a), np.linalg.norm(com_b))
+    if symmetries is None:  # a disc: only the offset's length is visible to the dynamics
+        return abs(np.linalg.norm(com_a) - np.linalg.norm(com_b)) >= 0.25 * scale
+    gaps = []
+    for theta in symmetries:
+        c, s = math.cos(theta), math.sin(theta)
+        gaps.append(np.linalg.norm(com_b - np.array([[c, -s], [s, c]]) @ com_a))
+    return min(gaps) >= max(0.5 * scale, 0.005)
+
+
+def _weights(parts: list[np.ndarray], mass: float, rng: np.random.RandomState) -> list[tuple[float, float, float]]:
+    """One or two hidden weights of 1.5-4x the shell's mass at >= 0.55 R, moving the CoM >= 0.3 R."""
+    radius = max(float(np.linalg.norm(q, axis=1).max()) for q in parts)
+    lo, hi = np.min([q.min(0) for q in parts], 0), np.max([q.max(0) for q in parts], 0)
+    while True:
+        ratio = float(rng.uniform(1.5, _MAX_WEIGHT_RATIO))
+        count = 1 if rng.uniform() < 0.7 else 2
+        points = []
+        while len(points) < count:  # rejection sampling: inside (4 mm from the edges) and far out
+            pt = rng.uniform(lo, hi)
+            if np.linalg.norm(pt) >= 0.55 * radius and _inside(parts, pt, inset=0.004):
+                points.append(pt)
+        weights = [(round(float(x), 4), round(float(y), 4), round(ratio * mass / count, 4)) for x, y in points]
+        if np.linalg.norm(_com(weights, mass)) >= 0.3 * radius:
+            return weights
+
+
+def _twin_weights(parts: list[np.ndarray], weights: list[tuple[float, float, float]], mass: float,
+                  symmetries: list[float] | None, rng: np.random.RandomState) -> list[tuple[float, float, float]] | None:
+    """The twin's weights: opposite or mirrored where that stays inside and is a different object.
+
+    ``None`` when 30 fresh placements were all equivalent to ``weights`` (the caller draws anew).
+    """
+    com_a = _com(weights, mass)
+    for sx, sy in ((-1, -1), (1, -1), (-1, 1)):  # opposite, mirrored in the x axis, mirrored in the y axis
+        moved = [(round(sx * x, 4), round(sy * y, 4), m) for x, y, m in weights]
+        if all(_inside(parts, np.array(w[:2]), inset=0.004) for w in moved) and _distinct(
+                com_a, _com(moved, mass), symmetries):
+            return moved
+    for _ in range(30):  # no mirror is both inside and distinct (e.g. a disc): place the weights anew
+        moved = _weights(parts, mass, rng)
+        if _distinct(com_a, _com(moved, mass), symmetries):
+            return moved
+    return None
+
+
+def _pusher_frictions(rng: np.random.RandomState) -> tuple[float, float]:
+    """Two pusher frictions in [0.1, 0.9], at least 0.4 apart."""
+    a = float(rng.uniform(0.1, 0.9))
+    low, high = (0.1, a - 0.4), (a + 0.4, 0.9)
+    spans = [(lo, hi) for lo, hi in (low, high) if hi > lo]
+    widths = np.array([hi - lo for lo, hi in spans])
+    lo, hi = spans[int(rng.choice(len(spans), p=widths / widths.sum()))]
+    return round(a, 3), round(float(rng.uniform(lo, hi)), 3)
 
 
 def _omnipush_sim() -> Catalogue:
-    """50 seen objects (35 shapes, 15 with a hidden-property twin) and 20 unseen (14 shapes, 6 twins).
+    """50 seen objects (25 shapes, each as two twins) and 20 unseen (10 shapes, each as two twins).
 
-    Unseen shapes never share a shape key with a seen one; twins share everything visible and
-    differ in mass, friction and extra weights (at least one weight, friction differs by >= 0.15).
+    Unseen shapes never share a shape key with a seen one. Twins share everything visible and differ
+    in the placement of their hidden weights and in pusher friction (>= 0.4 apart); see the module
+    docstring for the ranges.
     """
     rng = np.random.RandomState(20191030)
     used: set[str] = set()
     objects: list[ObjectSpec] = []
     splits: dict[str, list[int]] = {"seen": [], "unseen": []}
-    for split, n_shapes, n_twins in (("seen", 35, 15), ("unseen", 14, 6)):
+    for split, n_shapes in (("seen", 25), ("unseen", 10)):
         for k in range(n_shapes):
             family = FAMILIES[k % len(FAMILIES)]
-            while True:
+            twin = None
+            while twin is None:  # a shape whose far-out region is too small for two distinct twins is redrawn
                 params = _shape_params(family, rng)
-                if _shape_key(family, params) not in used:
-                    break
+                if _shape_key(family, params) in used:
+                    continue
+                parts = footprint_parts(family, params)
+                mass = round(float(rng.uniform(0.08, 0.15)), 3)
+                symmetries = _rotational_symmetries(family, parts)
+                for _ in range(3):
+                    weights = _weights(parts, mass, rng)
+                    twin = _twin_weights(parts, weights, mass, symmetries, rng)
+                    if twin is not None:
+                        break
             used.add(_shape_key(family, params))
-            parts = footprint_parts(family, params)
             look = dict(family=family, params=params, rgba=(*_PALETTE[len(objects) % len(_PALETTE)], 1.0),
                         half_height=round(float(rng.uniform(0.012, 0.02)), 4))
-            variants = [_hidden(parts, rng)]
-            if k < n_twins:
-                while True:
-                    twin = _hidden(parts, rng, min_weights=1)
-                    if abs(twin["friction"] - variants[0]["friction"]) >= 0.15:
-                        break
-                variants.append(twin)
-            for v, hidden in enumerate(variants):
+            for v, (w, mu_p) in enumerate(zip((weights, twin), _pusher_frictions(rng))):
                 splits[split].append(len(objects))
-                objects.append(ObjectSpec(name=f"{split}-{family}-{k:02d}{'ab'[v] if n_twins > k else ''}",
-                                          **look, **hidden))
+                objects.append(ObjectSpec(name=f"{split}-{family}-{k:02d}{'ab'[v]}", **look, mass=mass,
+                                          friction=round(float(rng.uniform(0.2, 0.6)), 3), weights=w,
+                                          pusher_friction=mu_p))
     return Catalogue("omnipush-sim", tuple(objects), {s: tuple(ids) for s, ids in splits.items()})
 
 

@@ -184,7 +184,8 @@ def make_model_xml(spec: ObjectSpec, *, image_size: int = 64) -> str:
       <joint name="pusher_x" type="slide" axis="1 0 0" range="-0.2 0.2" armature="0.1"/>
       <joint name="pusher_y" type="slide" axis="0 1 0" range="-0.2 0.2" armature="0.1"/>
       <geom name="pusher" type="cylinder" size="{PUSHER_RADIUS} {PUSHER_HALF_HEIGHT}" mass="1" material="pusher"
-            contype="4" conaffinity="2" condim="3" priority="1" friction="0.3 0.005 0.0001"/>
+            contype="4" conaffinity="2" condim="3" priority="1"
+            friction="{spec.pusher_friction:.6g} 0.005 0.0001"/>
     </body>
   </worldbody>
   <actuator>

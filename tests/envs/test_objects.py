@@ -63,13 +63,67 @@ def test_catalogue_sizes_splits_and_determinism():
 def test_catalogue_has_look_alikes_with_different_hidden_properties():
     cat = catalogue()
     pairs = cat.look_alike_pairs()
-    assert len(pairs) >= 10
+    assert len(pairs) == 35  # every visible shape comes exactly twice
+    assert sorted(i for pair in pairs for i in pair) == list(range(len(cat)))
     seen = set(cat.split("seen"))
-    assert any(a in seen for a, _ in pairs) and any(a not in seen for a, _ in pairs)
     for a, b in pairs:
+        assert (a in seen) == (b in seen)  # twins share a split: appearance never identifies dynamics there
         sa, sb = cat.objects[a], cat.objects[b]
         assert sa.appearance() == sb.appearance()
-        assert (sa.weights, sa.mass, sa.friction) != (sb.weights, sb.mass, sb.friction)
+        assert abs(sa.pusher_friction - sb.pusher_friction) >= 0.4 - 1e-9
+        assert not np.allclose(sa.hidden_properties(), sb.hidden_properties())
+
+
+def test_hidden_weights_are_heavy_far_out_and_inside_the_footprint():
+    from evf_rl.envs.objects import _inside
+
+    for spec in catalogue().objects:
+        assert 0.08 <= spec.mass <= 0.15 and 0.1 <= spec.pusher_friction <= 0.9
+        assert 1 <= len(spec.weights) <= 2
+        ratio = sum(w[2] for w in spec.weights) / spec.mass
+        assert 1.5 - 1e-3 <= ratio <= 4.0 + 1e-3, spec.name
+        for x, y, _ in spec.weights:
+            assert np.hypot(x, y) >= 0.55 * spec.footprint_radius - 1e-4, spec.name
+            assert _inside(spec.parts, np.array([x, y])), spec.name
+        assert np.hypot(*spec.com_offset) >= 0.3 * spec.footprint_radius - 1e-4, spec.name
+
+
+def test_twins_are_not_the_same_object_turned():
+    """A twin's centre of mass is no rotational symmetry of the shape away from the other's."""
+    from evf_rl.envs.objects import _distinct, _rotational_symmetries
+
+    cat = catalogue()
+    for a, b in cat.look_alike_pairs():
+        sa, sb = cat.objects[a], cat.objects[b]
+        sym = _rotational_symmetries(sa.family, sa.parts)
+        assert _distinct(np.array(sa.com_offset), np.array(sb.com_offset), sym), (sa.name, sb.name)
+    box = next(o for o in cat.objects if o.family == "box")
+    ellipse = next(o for o in cat.objects if o.family == "ellipse")
+    tri = next(o for o in cat.objects if o.family == "triangle")
+    assert _rotational_symmetries("box", box.parts) == pytest.approx([0.0, np.pi])
+    assert _rotational_symmetries("ellipse", ellipse.parts) == pytest.approx([0.0, np.pi])
+    assert _rotational_symmetries("triangle", tri.parts) == [0.0]
+    assert _rotational_symmetries("cylinder", []) is None
+    # a weight turned by 180 degrees in a box is the same object; mirrored in an axis it is not
+    assert not _distinct(np.array([0.01, 0.02]), np.array([-0.01, -0.02]), [0.0, np.pi])
+    assert _distinct(np.array([0.01, 0.02]), np.array([0.01, -0.02]), [0.0, np.pi])
+
+
+def test_hidden_properties_are_normalised_and_reach_the_physics():
+    from evf_rl.envs.pushing import PushingPhysics
+
+    spec = ObjectSpec(name="b", family="box", params={"width": 0.08, "length": 0.06}, mass=0.1,
+                      weights=[(0.03, 0.0, 0.2)], pusher_friction=0.55)
+    cx, cy = spec.com_offset
+    np.testing.assert_allclose(spec.hidden_properties(),
+                               [cx / spec.footprint_radius, cy / spec.footprint_radius, 2.0 / 4, 0.55], rtol=1e-6)
+    physics = PushingPhysics.from_spec(spec)
+    pusher = physics.model.name2id("pusher", "geom")
+    assert physics.model.geom_friction[pusher, 0] == pytest.approx(0.55)
+    assert physics.model.geom_priority[pusher] > max(
+        physics.model.geom_priority[physics.model.name2id(n, "geom")] for n in ("floor", "object_part0"))
+    with pytest.raises(ValueError, match="pusher_friction"):
+        ObjectSpec(name="x", family="box", params={"width": 0.05, "length": 0.05}, pusher_friction=-0.1)
 
 
 def test_unseen_shapes_do_not_occur_among_seen():
