@@ -57,3 +57,14 @@ def test_bench_physics_prints_the_ratio_last(tmp_path):
     lines = out.strip().splitlines()
     assert lines[-1].startswith("cost_ratio=") and float(lines[-1].split("=")[1]) > 1  # the finer step costs more
     assert "8 pushes" in lines[0] and "worst penetration" in out
+
+
+def test_bench_adaptation_signal_prints_the_twin_figures_last(tmp_path):
+    out = _run([str(ROOT / "benchmarks" / "bench_adaptation_signal.py"), "--pairs", "2", "--pushes", "2",
+                "--chained", "2", "--image-size", "32"], cwd=tmp_path, timeout=300)
+    lines = out.strip().splitlines()
+    fields = dict(item.split("=") for item in lines[-1].split())
+    assert sorted(fields) == ["frac_ge1px", "twin_psnr32", "twin_psnr32_mean"], lines[-1]
+    psnr, frac = float(fields["twin_psnr32"]), float(fields["frac_ge1px"])
+    assert 0.0 < psnr <= 60.0 and 0.0 <= frac <= 1.0  # finite: identical frames are capped at 60 dB
+    assert lines[0].startswith("2 look-alike pairs x 2 pushes") and "chained, end of push 2" in out

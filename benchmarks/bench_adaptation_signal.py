@@ -1,0 +1,169 @@
+"""Twin divergence through ``PushingEnv``: how much one push shows of the hidden properties.
+
+The ``omnipush-sim`` catalogue makes every visible shape twice ("twins", ``look_alike_pairs``):
+same footprint, colour and height, different weight placement and pusher friction. Only motion can
+tell them apart, so a model can adapt to an object only as far as twins diverge within what it sees.
+For every pair and each of ``--pushes`` push sequences, both twins start at rest at the same seeded
+pose near the view centre and get the same actions (direction, offset) through the public env: the
+direction and offset are drawn once, as the generator draws them (a non-grazing centre ray, the end
+kept in view), from the first twin's state; at push 1 the twins' states are identical, so the push
+starts at the same point for both (checked). A push is what a 2 + 10 frame prediction covers (12
+frames). Chained pushes (``--chained``, default 5) continue each twin from its own state with the
+same action sequence.
+
+Measured, per push (at push 1 and at the end of the chain):
+
+* twin PSNR at 32 px: both twins' frames area-downsampled to 32 px (``downsample_pixels``), the
+  MSE pooled over the push's frames after the first (all pixels and channels), PSNR =
+  10 log10(1 / MSE) per push (capped at ``MAX_DB`` when the frames are identical); printed as the
+  mean of the per-push PSNR and as the PSNR of the mean MSE over all pushes;
+* the largest displacement (pixels at 32 px, ``VIEW_SIZE / 32`` m each) between corresponding
+  footprint vertices (``spec.parts``) placed by each twin's final pose, and the share of pushes where
+  it reaches 1 px.
+
+Target: ``twin_psnr32 <= 30`` dB and ``frac_ge1px >= 0.7`` at push 1 (a single push separates twins).
+The last line is ``twin_psnr32=<PSNR of the MSE pooled over all pushes, dB> frac_ge1px=<share>``,
+followed on the same line by ``twin_psnr32_mean=<mean of the per-push PSNR>`` (which weighs the
+pushes where twins barely differ as much as the others; it is the higher, stricter figure).
+
+Usage: ``MUJOCO_GL=egl python benchmarks/bench_adaptation_signal.py [--pushes 8 --pairs 35 --chained 5]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from evf_rl.envs.objects import FAMILIES, catalogue  # noqa: E402
+from evf_rl.envs.pushing import PUSH_DISTANCE, VIEW_SIZE, recentre_radius  # noqa: E402
+
+# torch, tensordict and the env are imported in main(): ``--help`` stays instant.
+
+SIZE = 32  # the resolution the figures are taken at
+MAX_DB = 60.0  # PSNR of a push whose 32 px frames are identical (MSE 0)
+_START_SPREAD = 0.02  # start positions uniform in +-2 cm around the view centre
+
+
+def draw_action(physics, rng: np.random.Generator, *, max_tries: int = 64) -> tuple[float, float]:
+    """(direction, offset as a fraction of the footprint radius) valid for ``physics``' object.
+
+    As the generator draws pushes: the centre ray must hit at the drawn offset and the nominal end
+    stays within the re-centre radius; else a centre-line push toward the view centre.
+    """
+    pose, radius, limit = physics.object_pose(), physics.spec.footprint_radius, recentre_radius(physics.spec)
+    for _ in range(max_tries):
+        direction, offset = float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(-0.7, 0.7))
+        end = pose[:2] + PUSH_DISTANCE * np.array([math.cos(direction), math.sin(direction)])
+        if np.hypot(*end) <= limit and physics.push_start(direction, offset * radius) is not None:
+            return direction, offset
+    return math.atan2(-pose[1], -pose[0]), 0.0
+
+
+def corners(spec, pose) -> np.ndarray:
+    """World ``(x, y)`` of all footprint vertices of ``spec`` at ``pose = (x, y, yaw)``: ``[N, 2]``."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    verts = np.concatenate(spec.parts)
+    return verts @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2])
+
+
+def measure(push_a, push_b, spec, factor: int) -> tuple[float, float]:
+    """(MSE at 32 px over the frames after the first, largest vertex displacement in 32 px pixels)."""
+    from evf_rl.data.episodic import downsample_pixels
+
+    fa = downsample_pixels(push_a["pixels"][1:], factor).double() / 255.0
+    fb = downsample_pixels(push_b["pixels"][1:], factor).double() / 255.0
+    mse = float(((fa - fb) ** 2).mean())
+    pa, pb = (p["object_pose"][-1].double().numpy() for p in (push_a, push_b))
+    disp = float(np.linalg.norm(corners(spec, pa) - corners(spec, pb), axis=1).max()) * SIZE / VIEW_SIZE
+    return mse, disp
+
+
+def psnr(mse) -> np.ndarray:
+    return np.minimum(MAX_DB, 10 * np.log10(1.0 / np.maximum(np.asarray(mse, dtype=float), 1e-30)))
+
+
+def summary(mse: np.ndarray, disp: np.ndarray) -> str:
+    return (f"PSNR32 per-push mean {psnr(mse).mean():6.2f} dB, of mean MSE {float(psnr(mse.mean())):6.2f} dB; "
+            f"max vertex displacement median {np.median(disp):5.2f} px, >= 1 px in {np.mean(disp >= 1):.3f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pushes", type=int, default=8, help="push sequences per look-alike pair")
+    parser.add_argument("--pairs", type=int, default=None, help="only the first N pairs (quick runs)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--image-size", type=int, default=64, help="render size (a multiple of 32)")
+    parser.add_argument("--chained", type=int, default=5, help="pushes per chained sequence (1: single pushes only)")
+    args = parser.parse_args()
+    if args.image_size % SIZE or args.chained < 1 or args.pushes < 1:
+        parser.error(f"--image-size must be a multiple of {SIZE}; --chained and --pushes at least 1")
+
+    import torch
+    from tensordict import TensorDict
+    from tqdm.auto import tqdm
+
+    from evf_rl.envs import PushingEnv
+
+    cat = catalogue("omnipush-sim")
+    pairs = cat.look_alike_pairs()[: args.pairs]
+    factor = args.image_size // SIZE
+    rng = np.random.default_rng(args.seed)
+    env_a, env_b = (PushingEnv(catalogue="omnipush-sim", image_size=args.image_size) for _ in range(2))
+    # (mse, disp) of every sequence's first push and of its last chained push; the family of each sequence
+    first, last, families = [], [], []
+    still = shrunk = 0  # pushes that moved the first twin < 1 mm; chained pushes twin b needed a smaller offset
+    bar = tqdm(total=len(pairs) * args.pushes, desc="twin pushes", unit="seq")
+    for a, b in pairs:
+        spec = cat.objects[a]
+        radius = spec.footprint_radius
+        assert cat.objects[b].appearance() == spec.appearance(), (a, b)
+        for _ in range(args.pushes):
+            pose = np.array([*rng.uniform(-_START_SPREAD, _START_SPREAD, 2), rng.uniform(-math.pi, math.pi)])
+            tds = [env.reset(TensorDict({"object_id": torch.tensor(oid), "init_object_pose": torch.as_tensor(pose)},
+                                        [])) for env, oid in ((env_a, a), (env_b, b))]
+            for k in range(args.chained):
+                direction, offset = draw_action(env_a.physics, rng)
+                if k == 0:  # same state, same shape: the same contact
+                    assert np.allclose(env_a.push_start(direction, offset), env_b.push_start(direction, offset))
+                elif env_b.physics.push_start(direction, offset * radius) is None:
+                    shrunk += 1
+                action = torch.tensor([direction, offset], dtype=torch.float32)
+                before = env_a.object_pose()[:2].copy()
+                tds = [env.step(td.set("action", action))["next"] for env, td in zip((env_a, env_b), tds)]
+                still += int(np.hypot(*(env_a.object_pose()[:2] - before)) < 1e-3)
+                if k == 0:
+                    first.append(measure(tds[0]["push"], tds[1]["push"], spec, factor))
+                if k == args.chained - 1 and args.chained > 1:
+                    last.append(measure(tds[0]["push"], tds[1]["push"], spec, factor))
+            families.append(spec.family)
+            bar.update()
+    bar.close()
+    for env in (env_a, env_b):
+        env.close()
+
+    mse, disp = np.array(first).T
+    fam = np.array(families)
+    print(f"{len(pairs)} look-alike pairs x {args.pushes} pushes, rendered at {args.image_size} px, measured at "
+          f"{SIZE} px ({1000 * VIEW_SIZE / SIZE:.1f} mm/px), seed {args.seed}; {still} of "
+          f"{len(first) * args.chained} pushes moved the first twin < 1 mm; "
+          f"{int((mse == 0).sum())} single pushes gave identical 32 px frames (PSNR capped at {MAX_DB:g} dB)")
+    for f in FAMILIES:
+        sel = fam == f
+        if sel.any():
+            print(f"  {f:<8} ({sel.sum() // args.pushes:2d} pairs) {summary(mse[sel], disp[sel])}")
+    print(f"single push, all: {summary(mse, disp)}")
+    if last:
+        mse_c, disp_c = np.array(last).T
+        print(f"chained, end of push {args.chained} (not the target; twin b needed a smaller offset in "
+              f"{shrunk} of {len(last) * (args.chained - 1)} later pushes): {summary(mse_c, disp_c)}")
+    print(f"twin_psnr32={float(psnr(mse.mean())):.2f} frac_ge1px={np.mean(disp >= 1):.3f} "
+          f"twin_psnr32_mean={psnr(mse).mean():.2f}")
+
+
+if __name__ == "__main__":
+    main()
