@@ -16,6 +16,8 @@ key                                shape / dtype                   meaning
 ``("query", "object_pose")``       ``[B, T, 3]`` float32           ground-truth (x, y, yaw)
 ``("query", "pusher_mask")``       ``[B, T, 1, H, W]`` bool        pixels covered by the pusher
 ``("query", "start")``             ``[B]`` int64                   first frame of the clip in the shard
+``"object_properties"``            ``[B, P]`` float32              the object's true hidden properties
+                                                                   (oracle context; absent when P = 0)
 ``("support", "pixels")``          ``[B, M, T_s, 3, H, W]`` uint8  M other clips of the same object
 ``("support", "action")``          ``[B, M, T_s, 4]`` float32      only with ``with_actions=True``
 ``("support", "object_pose")``     ``[B, M, T_s, 3]`` float32      only with ``with_support_pose=True``
@@ -36,10 +38,18 @@ Sampling rules:
 - ``objects_per_batch=1`` (default; the paper's batches of 8 from one object) draws all B items from
   one object; ``K > 1`` draws K distinct objects and splits B among them as evenly as possible
   (items grouped by object).
-- ``|D|`` (``"dataset_size"``) is the number of non-overlapping clips of length T the object's data
-  holds: ``sum over segments of floor(segment_length / T)``. With T = 12 frames per push and
-  segments made of whole pushes this is the number of pushes, the "trajectories" of the set-level
-  ELBO's ``γ/|D|`` term.
+- ``|D|`` (``"dataset_size"``) is the number of trajectories of the object, the "trajectories" of
+  the set-level ELBO's ``γ/|D|`` term: one trajectory is one recorded push, so |D| is
+  ``sum over segments of floor(segment_length / F)`` with F the shard's ``"frames_per_push"``
+  (``meta.json``; 12 for generated data), i.e. the number of pushes when segments hold whole pushes
+  (100 pushes give |D| = 100 whatever the training clip length T). Shards that record no
+  ``"frames_per_push"`` fall back to F = T (the number of non-overlapping training clips).
+
+``"object_properties"`` are the normalised hidden properties of the object's spec
+(:meth:`~evf_rl.envs.ObjectSpec.hidden_properties`: centre-of-mass offset / R in the object frame,
+weight-to-body mass ratio / 4, pusher friction), or the spec's own ``"hidden_properties"`` list for
+other datasets (the synthetic squares store their hidden gain there). Only the oracle context of
+``make_world_model("oracle", ...)`` reads them; the learned models never see them.
 
 TorchRL's replay buffers are not used here: no sampler groups slices by object, and support sets
 must exclude the query window (notes/torchrl.md §5.5). Arrays stay memory-mapped; a batch copies
@@ -68,6 +78,7 @@ from tensordict.utils import NestedKey
 from torch.utils.data import IterableDataset, get_worker_info
 
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
+from evf_rl.envs.objects import FAMILIES, ObjectSpec
 
 __all__ = ["EpisodicDataset", "SPLITS", "downsample_mask", "downsample_pixels"]
 
@@ -176,6 +187,7 @@ class EpisodicDataset(IterableDataset):
         image_size: int | None = None,
         object_id_key: NestedKey = "object_id",
         dataset_size_key: NestedKey = "dataset_size",
+        object_properties_key: NestedKey = "object_properties",
         query_key: NestedKey = "query",
         support_key: NestedKey = "support",
     ) -> None:
@@ -197,6 +209,7 @@ class EpisodicDataset(IterableDataset):
         self.seed = seed
         self.object_id_key = object_id_key
         self.dataset_size_key = dataset_size_key
+        self.object_properties_key = object_properties_key
         self.query_key = query_key
         self.support_key = support_key
         self._rng = np.random.default_rng(seed)
@@ -250,6 +263,12 @@ class EpisodicDataset(IterableDataset):
         if len(set(action_dims.values())) != 1:
             raise ValueError(f"{self.path}: objects have different action sizes {action_dims}")
         self.action_dim: int = next(iter(action_dims.values()))
+        self._properties = {oid: _spec_properties(self._meta[oid].get("spec", {})) for oid in self.object_ids}
+        dims = {oid: 0 if p is None else len(p) for oid, p in self._properties.items()}
+        if len(set(dims.values())) != 1:
+            raise ValueError(f"{self.path}: objects have different numbers of hidden properties {dims}")
+        self.properties_dim: int = next(iter(dims.values()))
+        """``P``, the length of ``"object_properties"`` (0: the specs give none and the key is absent)."""
         if self.objects_per_batch > self.num_objects:
             raise ValueError(
                 f"objects_per_batch={self.objects_per_batch} exceeds the {self.num_objects} objects of split {split!r}"
@@ -268,18 +287,33 @@ class EpisodicDataset(IterableDataset):
         """The object's spec, the plain dict of its ``meta.json`` (``ObjectSpec.from_dict`` builds one)."""
         return copy.deepcopy(self._meta[self._check_object(object_id)].get("spec", {}))
 
+    def object_properties(self, object_id: int) -> np.ndarray:
+        """The object's true hidden properties, float32 ``[P]`` (the oracle context)."""
+        props = self._properties[self._check_object(object_id)]
+        if props is None:
+            raise ValueError(f"{self.path}: object {object_id}'s spec records no hidden properties")
+        return props.copy()
+
     def num_frames(self, object_id: int) -> int:
         """N, the number of frames of the object's shard."""
         return int(self._segments[self._check_object(object_id)][-1, 1])
 
     def dataset_size(self, object_id: int, clip_length: int | None = None) -> int:
-        """|D|: the number of non-overlapping clips of ``clip_length`` (default T) the object's data holds.
+        """|D|: the number of trajectories (recorded pushes) in the object's data (module docstring).
 
-        ``sum over segments of floor(segment_length / clip_length)``; the number of pushes when
-        ``clip_length`` is the push length and segments hold whole pushes.
+        ``sum over segments of floor(segment_length / F)`` with F the shard's ``"frames_per_push"``
+        (falling back to the clip length T when the shard records none): the number of pushes when
+        segments hold whole pushes. An explicit ``clip_length`` counts non-overlapping clips of that
+        length instead.
         """
-        length = self.clip_length if clip_length is None else _as_int(clip_length, "clip_length", minimum=1)
-        seg = self._segments[self._check_object(object_id)]
+        oid = self._check_object(object_id)
+        if clip_length is not None:
+            length = _as_int(clip_length, "clip_length", minimum=1)
+        elif self._meta[oid].get("frames_per_push") is not None:
+            length = _as_int(self._meta[oid]["frames_per_push"], "frames_per_push", minimum=1)
+        else:
+            length = self.clip_length
+        seg = self._segments[oid]
         return int(_capacity(seg[:, 1] - seg[:, 0], length).sum())
 
     def _check_object(self, object_id: int) -> int:
@@ -507,6 +541,9 @@ class EpisodicDataset(IterableDataset):
         td = TensorDict(batch_size=[b])
         td.set(self.object_id_key, torch.from_numpy(oids.copy()))
         td.set(self.dataset_size_key, torch.from_numpy(sizes))
+        if self.properties_dim:
+            props = np.stack([self._properties[int(o)] for o in oids]).astype(np.float32)
+            td.set(self.object_properties_key, torch.from_numpy(props))
         td.set(self.query_key, query)
         td.set(self.support_key, support)
         if self.device is not None:
@@ -606,6 +643,15 @@ class EpisodicDataset(IterableDataset):
             f"clip_length={self.clip_length}, support_size={self.support_size}, support_length={self.support_length}, "
             f"image_size={self.image_size}, objects_per_batch={self.objects_per_batch})"
         )
+
+
+def _spec_properties(spec: dict) -> np.ndarray | None:
+    """Hidden properties from a shard's spec dict: its ``"hidden_properties"`` or an ObjectSpec's."""
+    if "hidden_properties" in spec:
+        return np.asarray(spec["hidden_properties"], dtype=np.float32).reshape(-1)
+    if spec.get("family") in FAMILIES and "params" in spec:
+        return ObjectSpec.from_dict(spec).hidden_properties()
+    return None  # not an object of the pushing benchmark: no properties, no "object_properties" key
 
 
 def downsample_pixels(pixels: torch.Tensor, factor: int) -> torch.Tensor:

@@ -102,7 +102,7 @@ def synthetic_object_arrays(
     }
     spec = {"name": f"square-{object_id:03d}", "family": "square", "params": {"side": params["side"]},
             "rgba": [*params["rgb"], 1.0], "gain": params["gain"], "weights": [], "mass": params["gain"],
-            "friction": 0.0}
+            "friction": 0.0, "hidden_properties": [params["gain"]]}
     return arrays, spec
 
 

@@ -95,8 +95,7 @@ def test_sampling_invariants(synthetic_dataset, clip_length, support_size, suppo
                 assert b <= q or a >= q + clip_length, "support overlaps the query window"
             for (a0, b0), (a1, b1) in zip(windows, windows[1:]):
                 assert b0 <= a1, "support clips overlap each other"
-        expected_size = sum((e - b) // clip_length for b, e in [(0, 36), (36, 72)])
-        assert (td["dataset_size"] == expected_size).all()
+        assert (td["dataset_size"] == 6).all(), "|D| is the object's 6 pushes, whatever the clip length"
     assert seen_objects == {0, 1, 2, 5, 6}
 
 
@@ -257,3 +256,20 @@ def test_corrupt_shard_names_file(fresh_dataset):
     with pytest.raises(ShardError, match="truncated") as err:
         EpisodicDataset(fresh_dataset, **kw)
     assert str(err.value).startswith(str(pixels))
+
+
+@pytest.mark.parametrize("clip_length", [4, 5, 10, 12])
+def test_dataset_size_counts_the_pushes_of_the_shard(synthetic_dataset, tmp_path, make_synthetic_arrays, clip_length):
+    from evf_rl.data.shards import write_manifest, write_shard
+
+    # frames_per_push = 12 in meta.json: |D| = 6 pushes (3 per segment), not the clips of length T.
+    ds = EpisodicDataset(synthetic_dataset, clip_length=clip_length, support_size=1, seed=0)
+    assert [ds.dataset_size(o) for o in ds.object_ids] == [6, 6, 6]
+    assert ds.dataset_size(0, clip_length=clip_length) == 2 * (36 // clip_length)  # explicit: clips of that length
+    # A shard that records no frames_per_push falls back to non-overlapping clips of T.
+    meta = {"spec": {"name": "obj0"}, "split": "seen", "num_pushes": 6}
+    write_shard(tmp_path, 0, make_synthetic_arrays(0), meta)
+    write_manifest(tmp_path, {"shards": {"0000": {"object_id": 0}}})
+    bare = EpisodicDataset(tmp_path, clip_length=clip_length, support_size=1, seed=0)
+    assert bare.dataset_size(0) == 2 * (36 // clip_length)
+    assert int(bare.sample(2, generator=0)["dataset_size"][0]) == 2 * (36 // clip_length)

@@ -63,3 +63,15 @@ def test_dataset_serves_downsampled_frames(tmp_path):
         assert "image_size=12" in str(err)
     else:
         raise AssertionError("a non-divisor image_size must be rejected")
+
+
+def test_batches_carry_the_true_hidden_properties(tmp_path):
+    root = write_synthetic_dataset(tmp_path / "syn", objects=4, unseen=1, pushes_per_object=3, image_size=16)
+    ds = EpisodicDataset(root, split="all", clip_length=4, support_size=1, batch_size=3, seed=0)
+    assert ds.properties_dim == 1
+    td = ds.sample()
+    for oid, props in zip(td["object_id"].tolist(), td["object_properties"]):
+        np.testing.assert_allclose(props.numpy(), [ds.spec(oid)["gain"]], rtol=1e-6)
+        np.testing.assert_array_equal(props.numpy(), ds.object_properties(oid))
+    renamed = EpisodicDataset(root, split="all", clip_length=4, support_size=1, object_properties_key=("hidden", "p"))
+    assert ("hidden", "p") in renamed.sample(2).keys(True)
