@@ -125,6 +125,14 @@ class ExperienceEncoder(nn.Module):
     ``loc`` and ``log σ²`` (clipped to [-10, 10]; ``scale = exp(0.5 log σ²)``). ``M`` and ``T_s`` may
     change between calls and need not match the query length.
 
+    With ``query_frames > 0`` (an option beyond the paper) the encoder also reads the query's first
+    ``query_frames`` context frames through the same per-frame net and feeds their features beside
+    the pooled support state into the heads (through one hidden layer). A per-object c from the
+    support videos alone cannot know how the query's object is turned; with the query's frames the
+    encoder can express the hidden properties in the query's image frame (e.g. where the centre of
+    mass lies in the picture), the form in which the generator uses them. The context frames are
+    given at test time too, so nothing leaks.
+
     Args:
         context_dim: ``Dc`` (EVF code: 5).
         image_size: ``S``, a multiple of 16.
@@ -133,6 +141,7 @@ class ExperienceEncoder(nn.Module):
         conv_channels: widths of the four per-frame convs.
         feature_dim: per-frame feature size fed to the LSTM.
         hidden_dim: LSTM size.
+        query_frames: query context frames read beside the support set (0: the paper's encoder).
 
     Examples:
         >>> enc = ExperienceEncoder(context_dim=3, image_size=16, conv_channels=(4, 4, 4, 4), feature_dim=8, hidden_dim=8)
@@ -153,8 +162,11 @@ class ExperienceEncoder(nn.Module):
         conv_channels: tuple[int, int, int, int] = (32, 64, 64, 64),
         feature_dim: int = 128,
         hidden_dim: int = 128,
+        query_frames: int = 0,
     ) -> None:
         super().__init__()
+        if query_frames < 0:
+            raise ValueError(f"query_frames must be >= 0, got {query_frames}")
         if image_size % 16 != 0:
             raise ValueError(f"image_size must be a multiple of 16, got {image_size}")
         if len(conv_channels) != 4:
@@ -168,31 +180,53 @@ class ExperienceEncoder(nn.Module):
         self.convs = nn.Sequential(*layers)
         self.features = nn.Linear(c_in * (image_size // 16) ** 2, feature_dim)
         self.lstm = nn.LSTM(feature_dim + action_dim, hidden_dim, batch_first=True)
+        self.query_frames = query_frames
+        self.query_head = (
+            nn.Linear(hidden_dim + query_frames * feature_dim, hidden_dim) if query_frames > 0 else None
+        )
         self.loc = nn.Linear(hidden_dim, context_dim)
         self.logvar = nn.Linear(hidden_dim, context_dim)
 
+    def _frame_features(self, frames: torch.Tensor) -> torch.Tensor:
+        """``[N, C, H, W]`` -> ``[N, feature_dim]``."""
+        return F.relu(self.features(self.convs(frames).flatten(1)))
+
     def forward(
-        self, support_pixels: torch.Tensor, support_action: torch.Tensor | None = None
+        self,
+        support_pixels: torch.Tensor,
+        support_action: torch.Tensor | None = None,
+        query_pixels: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Encode a support set.
 
         Args:
             support_pixels: ``[B, M, T_s, C, H, W]`` float in [0, 1].
             support_action: ``[B, M, T_s, A]``, required iff ``action_dim > 0``.
+            query_pixels: ``[B, T_q >= query_frames, C, H, W]``, the query's context frames; required
+                iff ``query_frames > 0``.
 
         Returns:
             ``(loc, scale)``, each ``[B, Dc]``.
         """
         B, M, T, C, H, W = support_pixels.shape
+        Q = self.query_frames
+        if Q > 0 and (query_pixels is None or query_pixels.ndim != 5 or query_pixels.shape[0] != B
+                      or query_pixels.shape[1] < Q or tuple(query_pixels.shape[2:]) != (C, H, W)):
+            raise ValueError(
+                f"query_pixels: expected [{B}, >= {Q}, {C}, {H}, {W}] (the query's context frames), "
+                f"got {None if query_pixels is None else tuple(query_pixels.shape)}"
+            )
         if (support_action is None) != (self.action_dim == 0):
             raise ValueError(
                 f"support_action: expected {'None' if self.action_dim == 0 else f'[B, M, T_s, {self.action_dim}]'}, "
                 f"got {None if support_action is None else tuple(support_action.shape)}"
             )
-        x = self.convs(support_pixels.reshape(B * M * T, C, H, W))  # [BMT, c, S/16, S/16]
-        x = F.relu(self.features(x.flatten(1))).view(B * M, T, -1)  # [BM, T, feature_dim]
+        x = self._frame_features(support_pixels.reshape(B * M * T, C, H, W)).view(B * M, T, -1)  # [BM, T, F]
         if support_action is not None:
             x = torch.cat([x, support_action.reshape(B * M, T, -1)], dim=-1)
         _, (h, _) = self.lstm(x)  # h: [1, BM, hidden]
         h = h[-1].view(B, M, -1).mean(dim=1)  # [B, hidden], the sample mean over the M videos
+        if self.query_head is not None:
+            q = self._frame_features(query_pixels[:, :Q].reshape(B * Q, C, H, W)).view(B, -1)  # [B, Q*F]
+            h = F.relu(self.query_head(torch.cat([h, q], dim=-1)))  # [B, hidden]
         return _normal_params(self.loc(h), self.logvar(h))

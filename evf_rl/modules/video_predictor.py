@@ -22,6 +22,15 @@ the current frame (kernels from the enc2 ConvLSTM state, identity-offset, lower-
 normalised to sum 1), the current frame, the first frame (the SNA skip) and a generated "scratch"
 image; the masks are a softmax over candidates of a head that also sees the candidates.
 
+Conditioning (``conditioning``): ``"concat"`` is the paper's: ``[a_t, LSTM(z_t), c]`` tiled over
+space and concatenated to every conv and ConvLSTM input. The instance norm that follows each conv
+subtracts a spatially constant input map again (it only shifts each channel by a constant), so
+with little training the network learns to ignore it. ``"film"`` keeps the concatenation and in
+addition predicts a per-channel scale and shift of every conv block's instance norm from the same
+vector (feature-wise linear modulation, i.e. a conditional instance norm,
+``IN(x) · (1 + γ(u)) + β(u)``; γ and β start at zero, so an untrained FiLM model equals the concat
+one), which normalisation cannot erase.
+
 One deliberate addition to SAVP: the CDNA dense layer reads ``[flatten(enc2 state), cond]`` rather
 than the state alone. The instance norm after every conv and on the ConvLSTM gates removes a
 spatially constant input (the tiled conditioning) everywhere except near the zero-padded borders,
@@ -38,6 +47,7 @@ Reference: EVF paper §Model Architectures; SAVP ``SAVPCell`` (``video_predictio
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -83,21 +93,30 @@ def _tile(cond: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
 
 
 class _ConvBlock(nn.Module):
-    """conv → (2×2 avg-pool | ×2 bilinear upsample before the conv | none) → IN → ReLU."""
+    """conv → (2×2 avg-pool | ×2 bilinear upsample before the conv | none) → IN (→ FiLM) → ReLU.
 
-    def __init__(self, c_in: int, c_out: int, kernel_size: int, resample: str) -> None:
+    With ``film_dim > 0`` the normalised maps are modulated by ``1 + γ(u)`` and shifted by ``β(u)``,
+    both linear in the conditioning vector ``u`` ``[N, film_dim]`` (zero-initialised).
+    """
+
+    def __init__(self, c_in: int, c_out: int, kernel_size: int, resample: str, film_dim: int = 0) -> None:
         super().__init__()
         self.resample = resample
         self.conv = nn.Conv2d(c_in, c_out, kernel_size, padding=kernel_size // 2)
         self.norm = nn.InstanceNorm2d(c_out, affine=True)
+        self.film = nn.Linear(film_dim, 2 * c_out) if film_dim > 0 else None
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
         if self.resample == "up":
             x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
         x = self.conv(x)
         if self.resample == "down":
             x = F.avg_pool2d(x, 2)
-        return F.relu(self.norm(x))
+        x = self.norm(x)
+        if self.film is not None:
+            gamma, beta = self.film(cond)[:, :, None, None].chunk(2, dim=1)  # [N, c_out, 1, 1] each
+            x = x * (1.0 + gamma) + beta
+        return F.relu(x)
 
 
 class VideoPredictor(nn.Module):
@@ -116,6 +135,8 @@ class VideoPredictor(nn.Module):
         schedule_sampling_k: ``None`` (default) feeds ground truth on the context frames only and the
             model's own predictions afterwards; a float ``k`` (SAVP: 900) enables scheduled sampling
             in :meth:`rollout` with ``P(GT) = k / (k + exp(step / k))`` drawn per batch item.
+        conditioning: ``"concat"`` (the paper's tiled concatenation) or ``"film"`` (concatenation
+            plus FiLM of every conv block's instance norm; see the module docstring).
 
     Examples:
         >>> g = VideoPredictor(action_dim=4, z_dim=2, context_dim=3, image_size=16, ngf=4)
@@ -140,8 +161,11 @@ class VideoPredictor(nn.Module):
         num_cdna_kernels: int = 4,
         cdna_kernel_size: int = 5,
         schedule_sampling_k: float | None = None,
+        conditioning: Literal["concat", "film"] = "concat",
     ) -> None:
         super().__init__()
+        if conditioning not in ("concat", "film"):
+            raise ValueError(f"conditioning: expected 'concat' or 'film', got {conditioning!r}")
         if image_size % 8 != 0 or image_size < 16:
             raise ValueError(f"image_size must be a multiple of 8 and >= 16, got {image_size}")
         if z_dim < 1:
@@ -151,27 +175,33 @@ class VideoPredictor(nn.Module):
         self.action_dim, self.z_dim, self.context_dim = action_dim, z_dim, context_dim
         self.image_size, self.channels, self.ngf = image_size, channels, ngf
         self.num_cdna_kernels, self.cdna_kernel_size = num_cdna_kernels, cdna_kernel_size
-        self.schedule_sampling_k = schedule_sampling_k
+        self.schedule_sampling_k, self.conditioning = schedule_sampling_k, conditioning
         U = action_dim + z_dim + context_dim
         self.cond_dim = U
         g, lk = ngf, lstm_kernel_size
+        fd = U if conditioning == "film" else 0
         self.z_lstm = nn.LSTMCell(z_dim, z_dim)
-        self.enc0 = _ConvBlock(2 * channels + U, g, 5, "down")
-        self.enc1 = _ConvBlock(g + U, 2 * g, 3, "down")
-        self.enc2 = _ConvBlock(2 * g + U, 4 * g, 3, "down")
-        self.dec0 = _ConvBlock(4 * g + U, 2 * g, 3, "up")
-        self.dec1 = _ConvBlock(4 * g + U, g, 3, "up")  # [dec0, enc1]
-        self.dec2 = _ConvBlock(2 * g + U, g, 3, "up")  # [dec1, enc0]
+        self.enc0 = _ConvBlock(2 * channels + U, g, 5, "down", fd)
+        self.enc1 = _ConvBlock(g + U, 2 * g, 3, "down", fd)
+        self.enc2 = _ConvBlock(2 * g + U, 4 * g, 3, "down", fd)
+        self.dec0 = _ConvBlock(4 * g + U, 2 * g, 3, "up", fd)
+        self.dec1 = _ConvBlock(4 * g + U, g, 3, "up", fd)  # [dec0, enc1]
+        self.dec2 = _ConvBlock(2 * g + U, g, 3, "up", fd)  # [dec1, enc0]
         self.lstms = nn.ModuleList(
             [ConvLSTMCell(c + U, c, lk) for c in (g, 2 * g, 4 * g, 2 * g, g)]
         )  # after enc0, enc1, enc2, dec0, dec1
         K, k = num_cdna_kernels, cdna_kernel_size
         bottom = image_size // 8
         self.cdna = nn.Linear(4 * g * bottom * bottom + U, K * k * k)
-        self.scratch = nn.Sequential(_ConvBlock(g, g, 3, "none"), nn.Conv2d(g, channels, 3, padding=1))
-        self.mask_features = _ConvBlock(g, g, 3, "none")
+        self.scratch_features = _ConvBlock(g, g, 3, "none", fd)
+        self.scratch_out = nn.Conv2d(g, channels, 3, padding=1)
+        self.mask_features = _ConvBlock(g, g, 3, "none", fd)
         self.mask_out = nn.Conv2d(g + (K + 3) * channels, K + 3, 3, padding=1)
         _init_savp(self)
+        for m in self.modules():  # FiLM starts as the identity: an untrained FiLM model is the concat one
+            if isinstance(m, _ConvBlock) and m.film is not None:
+                nn.init.zeros_(m.film.weight)
+                nn.init.zeros_(m.film.bias)
 
     # ----------------------------------------------------------------------------------------- state
     def state_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -256,18 +286,18 @@ class VideoPredictor(nn.Module):
             new[f"convlstm{i}_h"], new[f"convlstm{i}_c"] = h, c
             return h
 
-        e0 = lstm(0, self.enc0(_tile(cond, torch.cat([frame, first_frame], 1))))  # [N, g, S/2, S/2]
-        e1 = lstm(1, self.enc1(_tile(cond, e0)))  # [N, 2g, S/4, S/4]
-        e2 = lstm(2, self.enc2(_tile(cond, e1)))  # [N, 4g, S/8, S/8]
-        d0 = lstm(3, self.dec0(_tile(cond, e2)))  # [N, 2g, S/4, S/4]
-        d1 = lstm(4, self.dec1(_tile(cond, torch.cat([d0, e1], 1))))  # [N, g, S/2, S/2]
-        d2 = self.dec2(_tile(cond, torch.cat([d1, e0], 1)))  # [N, g, S, S]
+        e0 = lstm(0, self.enc0(_tile(cond, torch.cat([frame, first_frame], 1)), cond))  # [N, g, S/2, S/2]
+        e1 = lstm(1, self.enc1(_tile(cond, e0), cond))  # [N, 2g, S/4, S/4]
+        e2 = lstm(2, self.enc2(_tile(cond, e1), cond))  # [N, 4g, S/8, S/8]
+        d0 = lstm(3, self.dec0(_tile(cond, e2), cond))  # [N, 2g, S/4, S/4]
+        d1 = lstm(4, self.dec1(_tile(cond, torch.cat([d0, e1], 1)), cond))  # [N, g, S/2, S/2]
+        d2 = self.dec2(_tile(cond, torch.cat([d1, e0], 1)), cond)  # [N, g, S, S]
 
-        scratch = torch.sigmoid(self.scratch(d2))  # [N, C, S, S]
+        scratch = torch.sigmoid(self.scratch_out(self.scratch_features(d2, cond)))  # [N, C, S, S]
         candidates = torch.cat(
             [self._cdna(frame, e2, cond), frame[:, None], first_frame[:, None], scratch[:, None]], dim=1
         )  # [N, K+3, C, S, S]
-        logits = self.mask_out(torch.cat([self.mask_features(d2), candidates.flatten(1, 2)], 1))
+        logits = self.mask_out(torch.cat([self.mask_features(d2, cond), candidates.flatten(1, 2)], 1))
         masks = torch.softmax(logits, dim=1)  # [N, K+3, S, S]
         pred = (masks[:, :, None] * candidates).sum(1)  # [N, C, S, S]
         pred = pred.reshape(*lead, C, H, W)

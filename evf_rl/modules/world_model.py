@@ -4,7 +4,12 @@ Dimension legend: ``B`` batch, ``N`` samples per batch item, ``M`` support video
 ``T_s`` support time, ``C`` channels, ``H = W = S`` image size, ``A`` action dim, ``Dz``, ``Dc``.
 
 ``context_dim = 0`` is the SAVP baseline: the same generator without a context input and without
-an experience encoder.
+an experience encoder. ``context_source="oracle"`` (``make_world_model("oracle", ...)``) is the upper
+bound of any context: c is the object's true normalised hidden properties, read from the batch
+(``"object_properties"``, written by :class:`~evf_rl.data.EpisodicDataset`), not inferred from the
+support set. With ``oracle_frame="image"`` (default) its first two entries, the centre-of-mass
+offset in the object frame, are turned by the yaw of the query's first frame into the image frame:
+that is the form in which the generator can use it (in the object frame it barely can).
 
 Reference: EVF paper §Method (Overview; Variational Auto-encoders Over Sets; Stochastic Lower Bound)
 and §Model Architectures; SAVP for the prior/posterior use of z at test time.
@@ -12,6 +17,7 @@ and §Model Architectures; SAVP for the prior/posterior use of z at test time.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import torch
@@ -35,6 +41,8 @@ _KEY_DEFAULTS: dict[str, NestedKey] = {
     "pred_pixels_key": ("query", "pred_pixels"),
     "z_loc_key": ("query", "z_loc"),
     "z_scale_key": ("query", "z_scale"),
+    "properties_key": "object_properties",
+    "object_pose_key": ("query", "object_pose"),
 }
 
 
@@ -71,7 +79,16 @@ class EVFWorldModel(TensorDictModuleBase):
             (see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
         context_mode: how :meth:`imagine` picks c from E_φ(c | S): ``"sample"`` (default, one
             reparameterised draw per sample) or ``"mean"``. :meth:`observe` always samples.
+        conditioning: the generator's use of ``[a, z, c]``: ``"concat"`` (the paper's) or ``"film"``
+            (see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
+        context_source: ``"encoder"`` (E_φ(c | S), EVF) or ``"oracle"`` (c = the batch's true hidden
+            properties ``properties_key`` ``[B, Dc]``; no experience encoder, no KL(c)).
+        oracle_frame: ``"image"`` (the oracle's first two entries turned by the yaw of
+            ``object_pose_key`` at frame 0) or ``"object"`` (as stored).
+        context_query: E_φ also reads the query's ``context_frames`` context frames, so that c can be
+            expressed in the query's frame (see :class:`~evf_rl.modules.encoders.ExperienceEncoder`).
         pixels_key, action_key, support_pixels_key, support_action_key: input keys.
+        properties_key, object_pose_key: the oracle's input keys.
         context_loc_key, context_scale_key, context_sample_key, pred_pixels_key, z_loc_key, z_scale_key:
             output keys.
 
@@ -112,6 +129,10 @@ class EVFWorldModel(TensorDictModuleBase):
         cdna_kernel_size: int = 5,
         schedule_sampling_k: float | None = None,
         context_mode: Literal["sample", "mean"] = "sample",
+        conditioning: Literal["concat", "film"] = "concat",
+        context_source: Literal["encoder", "oracle"] = "encoder",
+        oracle_frame: Literal["image", "object"] = "image",
+        context_query: bool = False,
         pixels_key: NestedKey = ("query", "pixels"),
         action_key: NestedKey = ("query", "action"),
         support_pixels_key: NestedKey = ("support", "pixels"),
@@ -122,10 +143,21 @@ class EVFWorldModel(TensorDictModuleBase):
         pred_pixels_key: NestedKey = ("query", "pred_pixels"),
         z_loc_key: NestedKey = ("query", "z_loc"),
         z_scale_key: NestedKey = ("query", "z_scale"),
+        properties_key: NestedKey = "object_properties",
+        object_pose_key: NestedKey = ("query", "object_pose"),
     ) -> None:
         super().__init__()
         if context_mode not in ("sample", "mean"):
             raise ValueError(f"context_mode: expected 'sample' or 'mean', got {context_mode!r}")
+        if context_source not in ("encoder", "oracle"):
+            raise ValueError(f"context_source: expected 'encoder' or 'oracle', got {context_source!r}")
+        if oracle_frame not in ("image", "object"):
+            raise ValueError(f"oracle_frame: expected 'image' or 'object', got {oracle_frame!r}")
+        if context_source == "oracle" and context_dim < (2 if oracle_frame == "image" else 1):
+            raise ValueError(
+                f"context_dim: the oracle needs the number of hidden properties (>= 2 with oracle_frame='image'), "
+                f"got {context_dim}"
+            )
         if context_frames < 1:
             raise ValueError(f"context_frames must be >= 1, got {context_frames}")
         if context_dim < 0:
@@ -135,6 +167,7 @@ class EVFWorldModel(TensorDictModuleBase):
             "support_action_key": support_action_key, "context_loc_key": context_loc_key,
             "context_scale_key": context_scale_key, "context_sample_key": context_sample_key,
             "pred_pixels_key": pred_pixels_key, "z_loc_key": z_loc_key, "z_scale_key": z_scale_key,
+            "properties_key": properties_key, "object_pose_key": object_pose_key,
         }  # fmt: skip
         keys = {k: _as_key(v) for k, v in keys.items()}
         for name, key in keys.items():
@@ -147,15 +180,19 @@ class EVFWorldModel(TensorDictModuleBase):
             "encoder_conv_channels": encoder_conv_channels, "encoder_feature_dim": encoder_feature_dim,
             "encoder_hidden_dim": encoder_hidden_dim, "lstm_kernel_size": lstm_kernel_size,
             "num_cdna_kernels": num_cdna_kernels, "cdna_kernel_size": cdna_kernel_size,
-            "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode, **keys,
+            "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode,
+            "conditioning": conditioning, "context_source": context_source, "oracle_frame": oracle_frame,
+            "context_query": context_query, **keys,
         }  # fmt: skip
         self.action_dim, self.image_size, self.channels = action_dim, image_size, channels
         self.z_dim, self.context_dim, self.context_frames = z_dim, context_dim, context_frames
         self.context_mode, self.posterior_action, self.support_action = context_mode, posterior_action, support_action
+        self.context_source, self.oracle_frame = context_source, oracle_frame
+        self.context_query = bool(context_query) and context_source == "encoder" and context_dim > 0
         self.predictor = VideoPredictor(
             action_dim=action_dim, z_dim=z_dim, context_dim=context_dim, image_size=image_size, channels=channels,
             ngf=ngf, lstm_kernel_size=lstm_kernel_size, num_cdna_kernels=num_cdna_kernels,
-            cdna_kernel_size=cdna_kernel_size, schedule_sampling_k=schedule_sampling_k,
+            cdna_kernel_size=cdna_kernel_size, schedule_sampling_k=schedule_sampling_k, conditioning=conditioning,
         )  # fmt: skip
         self.frame_encoder = FrameEncoder(
             z_dim=z_dim, context_dim=context_dim, action_dim=action_dim if posterior_action else 0,
@@ -166,23 +203,35 @@ class EVFWorldModel(TensorDictModuleBase):
                 context_dim=context_dim, image_size=image_size, channels=channels,
                 action_dim=action_dim if support_action else 0, conv_channels=encoder_conv_channels,
                 feature_dim=encoder_feature_dim, hidden_dim=encoder_hidden_dim,
+                query_frames=context_frames if self.context_query else 0,
             )  # fmt: skip
-            if context_dim > 0
+            if context_dim > 0 and context_source == "encoder"
             else None
         )
         k = self
-        self.in_keys = [k.pixels_key, k.action_key] + (
-            [k.support_pixels_key] + ([k.support_action_key] if support_action else []) if context_dim > 0 else []
-        )
-        self.out_keys = [k.pred_pixels_key, k.z_loc_key, k.z_scale_key] + (
-            [k.context_loc_key, k.context_scale_key, k.context_sample_key] if context_dim > 0 else []
-        )
+        if self.experience_encoder is not None:
+            context_in = [k.support_pixels_key] + ([k.support_action_key] if support_action else [])
+            context_out = [k.context_loc_key, k.context_scale_key, k.context_sample_key]
+        elif context_dim > 0:  # the oracle
+            context_in = [k.properties_key] + ([k.object_pose_key] if oracle_frame == "image" else [])
+            context_out = [k.context_sample_key]
+        else:
+            context_in, context_out = [], []
+        self.in_keys = [k.pixels_key, k.action_key] + context_in
+        self.out_keys = [k.pred_pixels_key, k.z_loc_key, k.z_scale_key] + context_out
 
     # ------------------------------------------------------------------------------------- config
     @property
     def kind(self) -> str:
-        """``"evf"`` or ``"savp"`` (``context_dim == 0``)."""
-        return "evf" if self.context_dim > 0 else "savp"
+        """``"evf"``, ``"savp"`` (``context_dim == 0``) or ``"oracle"`` (``context_source="oracle"``)."""
+        if self.context_dim == 0:
+            return "savp"
+        return "oracle" if self.context_source == "oracle" else "evf"
+
+    @property
+    def context_is_inferred(self) -> bool:
+        """Whether c comes from E_φ(c | S) (and so has a posterior whose KL the set-ELBO pays)."""
+        return self.experience_encoder is not None
 
     @property
     def hparams(self) -> dict[str, Any]:
@@ -231,19 +280,26 @@ class EVFWorldModel(TensorDictModuleBase):
 
     # ---------------------------------------------------------------------------------- encoders
     def encode_context(
-        self, support_pixels: torch.Tensor, support_action: torch.Tensor | None = None
+        self,
+        support_pixels: torch.Tensor,
+        support_action: torch.Tensor | None = None,
+        query_pixels: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """E_φ(c | S) for a support set.
 
         Args:
             support_pixels: ``[B, M, T_s, C, H, W]`` uint8, or float in [0, 1].
             support_action: ``[B, M, T_s, A]``; required iff the model was built with ``support_action=True``.
+            query_pixels: ``[B, T_q, C, H, W]``, the query's context frames, read when the model was built
+                with ``context_query=True``. ``None`` there uses the first support video's first frames
+                (an embedding of the object in that video's frame, e.g. for t-SNE of support sets).
 
         Returns:
             ``(loc, scale)``, each ``[B, Dc]``.
         """
         if self.experience_encoder is None:
-            raise ValueError("encode_context: this is a SAVP model (context_dim=0), it has no experience encoder")
+            raise ValueError(f"encode_context: this {self.kind.upper()} model (context_source={self.context_source!r}, "
+                             f"context_dim={self.context_dim}) has no experience encoder")
         x = support_pixels
         C, S = self.channels, self.image_size
         if x.ndim != 6 or tuple(x.shape[-3:]) != (C, S, S) or not (x.dtype == torch.uint8 or x.is_floating_point()):
@@ -251,7 +307,31 @@ class EVFWorldModel(TensorDictModuleBase):
                 f"support_pixels: expected shape [B, M, T_s, {C}, {S}, {S}] and dtype uint8 or float, "
                 f"got shape {list(x.shape)} dtype {x.dtype}"
             )
-        return self.experience_encoder(_to_float_pixels(x), support_action)
+        if self.context_query:
+            query_pixels = x[:, 0, : self.context_frames] if query_pixels is None else query_pixels
+            query_pixels = _to_float_pixels(query_pixels[:, : self.context_frames])
+        else:
+            query_pixels = None
+        return self.experience_encoder(_to_float_pixels(x), support_action, query_pixels)
+
+    def oracle_context(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The oracle's c ``[B, Dc]``: ``properties_key``, its first two entries turned into the image frame.
+
+        With ``oracle_frame="image"`` the offset ``(p_0, p_1)`` (object frame) becomes
+        ``R(yaw_0) (p_0, p_1)`` with ``yaw_0`` the object's yaw in the query's first frame
+        (``object_pose_key[:, 0, 2]``), i.e. where the centre of mass lies in the picture.
+        """
+        if self.context_source != "oracle":
+            raise ValueError(f"oracle_context: this is a {self.kind} model, its c does not come from the batch")
+        props = self._get(tensordict, self.properties_key, (None, self.context_dim), "B, Dc", pixels=False)
+        if self.oracle_frame == "object":
+            return props
+        pose = self._get(tensordict, self.object_pose_key, (props.shape[0], None, 3), "B, T, 3", pixels=False)
+        yaw = pose[:, 0, 2]
+        cos, sin = torch.cos(yaw), torch.sin(yaw)
+        x, y = props[:, 0], props[:, 1]
+        turned = torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
+        return torch.cat([turned, props[:, 2:]], dim=-1)
 
     def posterior_z(
         self,
@@ -308,11 +388,14 @@ class EVFWorldModel(TensorDictModuleBase):
         pixels, action = self._query(tensordict, same_length=True)
         B, T, C, H, W = pixels.shape
         context = None
-        if self.context_dim > 0:
-            c_loc, c_scale = self.encode_context(*self._support(tensordict, B))
+        if self.experience_encoder is not None:
+            c_loc, c_scale = self.encode_context(*self._support(tensordict, B), pixels[:, : self.context_frames])
             context = c_loc + c_scale * torch.randn_like(c_loc)  # [B, Dc]
             tensordict.set(self.context_loc_key, c_loc)
             tensordict.set(self.context_scale_key, c_scale)
+            tensordict.set(self.context_sample_key, context)
+        elif self.context_dim > 0:  # the oracle
+            context = self.oracle_context(tensordict).to(pixels.dtype)
             tensordict.set(self.context_sample_key, context)
         z_loc, z_scale = self._posterior(pixels, action, context)  # [B, T-1, Dz]
         z = z_loc + z_scale * torch.randn_like(z_loc)
@@ -341,7 +424,7 @@ class EVFWorldModel(TensorDictModuleBase):
             tensordict: batch ``[B]``; for EVF without ``context`` it needs the support set.
             num_samples: ``N`` independent samples per batch item (own z's and, with
                 ``context_mode="sample"``, own c); ``None`` for a single one without the sample dim.
-            context: a given c ``[B, Dc]`` instead of E_φ(c | S) (EVF only).
+            context: a given c ``[B, Dc]`` instead of E_φ(c | S) or the oracle's properties.
             generator: random generator for every draw (reproducible rollouts).
 
         Returns:
@@ -362,8 +445,10 @@ class EVFWorldModel(TensorDictModuleBase):
 
         ctx = None
         if self.context_dim > 0:
-            if context is None:
-                c_loc, c_scale = self.encode_context(*self._support(tensordict, B))
+            if context is None and self.experience_encoder is None:  # the oracle
+                ctx = self.oracle_context(tensordict).to(pixels.dtype)[:, None].expand(B, N, -1)
+            elif context is None:
+                c_loc, c_scale = self.encode_context(*self._support(tensordict, B), pixels)
                 tensordict.set(self.context_loc_key, c_loc)
                 tensordict.set(self.context_scale_key, c_scale)
                 c_loc, c_scale = c_loc[:, None].expand(B, N, -1), c_scale[:, None].expand(B, N, -1)
@@ -392,11 +477,15 @@ class EVFWorldModel(TensorDictModuleBase):
         return tensordict
 
 
-def make_world_model(kind: Literal["evf", "savp"] = "evf", *, action_dim: int, image_size: int = 64, **kwargs: Any):
-    """Build an EVF or SAVP world model with working defaults.
+def make_world_model(
+    kind: Literal["evf", "savp", "oracle"] = "evf", *, action_dim: int, image_size: int = 64, **kwargs: Any
+):
+    """Build an EVF, SAVP or oracle-context world model with working defaults.
 
     Args:
-        kind: ``"evf"`` (context_dim 5 by default) or ``"savp"`` (context_dim 0: no experience encoder).
+        kind: ``"evf"`` (context_dim 5 by default), ``"savp"`` (context_dim 0: no experience encoder)
+            or ``"oracle"`` (c = the batch's true hidden properties; ``context_dim`` is their number,
+            4 for the pushing benchmark, see :meth:`~evf_rl.envs.ObjectSpec.hidden_properties`).
         action_dim: ``A``.
         image_size: ``S``.
         **kwargs: any other :class:`EVFWorldModel` argument (e.g. ``ngf``, ``z_dim``, keys).
@@ -410,6 +499,9 @@ def make_world_model(kind: Literal["evf", "savp"] = "evf", *, action_dim: int, i
         (0, True)
         >>> make_world_model(**savp.hparams).hparams == savp.hparams
         True
+        >>> oracle = make_world_model("oracle", action_dim=4, image_size=16, ngf=4, nef=4, context_dim=4)
+        >>> oracle.kind, oracle.experience_encoder is None, oracle.in_keys[-2:]
+        ('oracle', True, ['object_properties', ('query', 'object_pose')])
 
     Reference: EVF §Experiments (SAVP baseline: the same generator without c).
     """
@@ -421,6 +513,13 @@ def make_world_model(kind: Literal["evf", "savp"] = "evf", *, action_dim: int, i
         kwargs.setdefault("context_dim", 5)
         if kwargs["context_dim"] <= 0:
             raise ValueError(f"context_dim: expected > 0 for kind='evf', got {kwargs['context_dim']}")
+        if kwargs.get("context_source", "encoder") != "encoder":
+            raise ValueError(f"context_source: expected 'encoder' for kind='evf', got {kwargs['context_source']!r}")
+    elif kind == "oracle":
+        kwargs.setdefault("context_dim", 4)
+        if kwargs.get("context_source", "oracle") != "oracle":
+            raise ValueError(f"context_source: expected 'oracle' for kind='oracle', got {kwargs['context_source']!r}")
+        kwargs["context_source"] = "oracle"
     else:
-        raise ValueError(f"kind: expected 'evf' or 'savp', got {kind!r}")
+        raise ValueError(f"kind: expected 'evf', 'savp' or 'oracle', got {kind!r}")
     return EVFWorldModel(action_dim=action_dim, image_size=image_size, **kwargs)

@@ -214,3 +214,93 @@ def test_input_validation_names_the_key(mutate, key):
     with pytest.raises(ValueError, match=key) as err:
         wm.observe(td)
     assert "expected" in str(err.value)
+
+
+# ------------------------------------------------------------------------------------ the oracle
+
+
+def _oracle_batch(B=2, T=4, S=16) -> TensorDict:
+    td = _batch(B=B, T=T, S=S)
+    g = torch.Generator().manual_seed(1)
+    td["object_properties"] = torch.rand(B, 4, generator=g) * 2 - 1
+    td["query", "object_pose"] = torch.rand(B, T, 3, generator=g)
+    return td
+
+
+def test_oracle_reads_the_properties_not_the_support_set():
+    oracle = _model("oracle", context_dim=4, oracle_frame="object")
+    assert oracle.kind == "oracle" and oracle.experience_encoder is None and not oracle.context_is_inferred
+    assert "object_properties" in oracle.in_keys and ("support", "pixels") not in oracle.in_keys
+    td = _oracle_batch()
+    out = oracle(td.clone())
+    torch.testing.assert_close(out["context", "sample"], td["object_properties"])
+    assert ("context", "loc") not in out.keys(True)
+    # another support set changes nothing; other properties change the prediction
+    other = td.clone()
+    other["support", "pixels"] = torch.zeros_like(other["support", "pixels"])
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    a = oracle.imagine(td.clone(), num_samples=2, generator=g1)["query", "pred_pixels"]
+    b = oracle.imagine(other, num_samples=2, generator=g2)["query", "pred_pixels"]
+    torch.testing.assert_close(a, b)
+    swapped = td.clone()
+    swapped["object_properties"] = swapped["object_properties"].flip(0)
+    c = oracle.imagine(swapped, num_samples=2, generator=torch.Generator().manual_seed(3))["query", "pred_pixels"]
+    assert not torch.allclose(a, c)
+
+
+def test_oracle_image_frame_turns_the_centre_of_mass_by_the_first_yaw():
+    oracle = _model("oracle", context_dim=4)
+    td = _oracle_batch()
+    td["object_properties"] = torch.tensor([[0.5, 0.0, 0.3, 0.7], [0.0, -0.4, 0.1, 0.2]])
+    td["query", "object_pose"][:, 0, 2] = torch.tensor([torch.pi / 2, torch.pi])
+    c = oracle.oracle_context(td)
+    torch.testing.assert_close(c, torch.tensor([[0.0, 0.5, 0.3, 0.7], [0.0, 0.4, 0.1, 0.2]]), atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="object_properties"):
+        oracle(_batch())  # no properties in the batch: a clear error naming the key
+
+
+def test_oracle_has_no_context_kl_and_round_trips_its_hparams():
+    from evf_rl.objectives import SetELBOLoss
+
+    oracle = _model("oracle", context_dim=4, conditioning="film")
+    loss = SetELBOLoss(oracle)(_oracle_batch())
+    assert float(loss["loss_kl_context"]) == 0.0
+    again = make_world_model(**oracle.hparams)
+    assert again.hparams == oracle.hparams and again.kind == "oracle"
+    with pytest.raises(ValueError, match="context_source"):
+        make_world_model("evf", action_dim=4, context_source="oracle", **TINY)
+
+
+# ------------------------------------------------------------------ conditioning and query context
+
+
+def test_film_starts_as_concat_and_its_parameters_get_gradients():
+    concat, film = _model("evf", conditioning="concat"), _model("evf", conditioning="film")
+    missing, unexpected = film.load_state_dict(concat.state_dict(), strict=False)
+    assert not unexpected and missing and all(".film." in k for k in missing)
+    td = _batch()
+    g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    a = concat.imagine(td.clone(), num_samples=2, generator=g1)["query", "pred_pixels"]
+    b = film.imagine(td.clone(), num_samples=2, generator=g2)["query", "pred_pixels"]
+    torch.testing.assert_close(a, b)  # zero-initialised FiLM is the identity
+    film(td.clone())["query", "pred_pixels"].mean().backward()
+    film_params = [p for n, p in film.named_parameters() if ".film." in n]
+    assert film_params and all(p.grad is not None and p.grad.abs().sum() > 0 for p in film_params)
+
+
+def test_query_conditioned_encoder_reads_the_query_context_frames():
+    wm = _model("evf", context_query=True)
+    assert wm.experience_encoder.query_frames == wm.context_frames
+    td = _batch()
+    loc = wm(td.clone())["context", "loc"]
+    other = td.clone()
+    other["query", "pixels"][:, : wm.context_frames] = 0
+    assert not torch.allclose(loc, wm(other)["context", "loc"])
+    later = td.clone()  # frames after the context never reach the encoder
+    later["query", "pixels"][:, wm.context_frames:] = 0
+    torch.testing.assert_close(loc, wm(later)["context", "loc"])
+    # without a query, the encoder uses the first support video's first frames
+    sup = td["support", "pixels"]
+    torch.testing.assert_close(wm.encode_context(sup)[0], wm.encode_context(sup, None, sup[:, 0])[0])
+    plain = _model("evf")
+    assert plain.experience_encoder.query_head is None
