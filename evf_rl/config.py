@@ -39,8 +39,9 @@ __all__ = [
 class ModelConfig:
     """World-model architecture (arguments of :func:`evf_rl.modules.make_world_model`)."""
 
-    kind: Literal["evf", "savp"] = "evf"
-    """``"evf"`` (experience encoder + context) or ``"savp"`` (the same generator, no context)."""
+    kind: Literal["evf", "savp", "oracle"] = "evf"
+    """``"evf"`` (experience encoder + context), ``"savp"`` (the same generator, no context) or
+    ``"oracle"`` (c = the object's true hidden properties from the batch: the upper bound)."""
     image_size: int = 64
     """Frame side in pixels; must match the dataset."""
     ngf: int = 32
@@ -51,11 +52,22 @@ class ModelConfig:
     """Size of the context embedding c (ignored for ``savp``, which has none)."""
     context_frames: int = 2
     """Ground-truth frames the predictor is conditioned on."""
+    conditioning: Literal["concat", "film"] = "concat"
+    """How the generator takes ``[a, z, c]``: tiled concatenation (the paper) or concatenation plus FiLM."""
+    context_query: bool = False
+    """EVF only: the experience encoder also reads the query's context frames (c in the query's frame)."""
+    oracle_frame: Literal["image", "object"] = "image"
+    """Oracle only: give the centre-of-mass offset in the image frame (turned by the first frame's yaw)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Further keyword arguments forwarded to ``make_world_model`` unchanged."""
 
-    def world_model_kwargs(self, *, action_dim: int) -> dict[str, Any]:
-        """Keyword arguments for :func:`evf_rl.modules.make_world_model`."""
+    def world_model_kwargs(self, *, action_dim: int, properties_dim: int = 0) -> dict[str, Any]:
+        """Keyword arguments for :func:`evf_rl.modules.make_world_model`.
+
+        Args:
+            action_dim: the dataset's ``A``.
+            properties_dim: the dataset's number of hidden properties (the oracle's ``context_dim``).
+        """
         kwargs: dict[str, Any] = dict(
             kind=self.kind,
             action_dim=action_dim,
@@ -63,9 +75,16 @@ class ModelConfig:
             ngf=self.ngf,
             z_dim=self.z_dim,
             context_frames=self.context_frames,
+            conditioning=self.conditioning,
         )
         if self.kind == "evf":
             kwargs["context_dim"] = self.context_dim
+            kwargs["context_query"] = self.context_query
+        elif self.kind == "oracle":
+            if properties_dim < 1:
+                raise ValueError("model kind 'oracle' needs a dataset whose objects record hidden properties")
+            kwargs["context_dim"] = properties_dim
+            kwargs["oracle_frame"] = self.oracle_frame
         kwargs.update(self.extra)
         return kwargs
 
@@ -99,23 +118,39 @@ class LossConfig:
     beta: float = 1e-3
     """Weight of KL(q(z)||p(z)) per step (SAVP ``kl_weight``)."""
     gamma: float = 1e-3
-    """Weight of KL(E(c|S)||p(c)), divided by |D| (the paper's stochastic bound)."""
+    """Weight of KL(E(c|S)||p(c)), divided by |D| (the paper's stochastic bound) and by the T-1 predicted frames."""
     beta_warmup_steps: int = 0
     """Linear warm-up of β from 0 over this many steps (0 = full weight from the start)."""
+    beta_warmup_start: int = 0
+    """Step at which the β warm-up starts (β = 0 before it, full β at start + beta_warmup_steps)."""
+    motion_weight: float = 0.0
+    """Extra reconstruction weight w on moving, non-pusher pixels (error × (1 + w) there; 0 = plain loss)."""
 
 
 @dataclass
 class MetaConfig:
-    """Meta-training (the SAVP-MAML baseline); ``algorithm="none"`` is plain ELBO training."""
+    """Meta-training (the SAVP-MAML baseline); ``algorithm="none"`` is plain ELBO training.
+
+    The inner loop is the test-time adaptation rule of :func:`evf_rl.adaptation.finetune` (a fresh
+    Adam on the task's support clips used as query clips), so a meta-trained model is adapted at test
+    time exactly as it was meta-trained; the defaults are the paper's SAVP-F/SAVP-MAML rule (50 Adam
+    steps at 5e-4). ``evf-rl evaluate`` reads ``inner_steps``/``inner_lr`` from a SAVP-MAML run's
+    checkpoint for its adaptation.
+    """
 
     algorithm: Literal["none", "maml", "fomaml"] = "none"
-    """``"maml"`` (second order), ``"fomaml"`` (first order) or ``"none"``."""
-    inner_steps: int = 2
-    """Adaptation steps on each task's support clips inside a meta-step."""
-    inner_lr: float = 5.0
-    """Step size of the inner (adaptation) SGD steps. Plain SGD on a mean-L1 ELBO of ~5e-3 sees
-    gradient norms of ~0.02, so a step of 5.0 moves the weights by ~0.1 — about what one Adam step at
-    5e-4 does to these ~10^6 parameters (SAVP-F adapts with Adam at 5e-4)."""
+    """``"maml"`` (second order) or ``"fomaml"`` (first order), or ``"none"``."""
+    inner_optimizer: Literal["adam"] = "adam"
+    """Optimiser of the inner loop: Adam, the test-time rule (recorded so a checkpoint names its rule)."""
+    inner_steps: int = 50
+    """Adam steps on each task's support clips inside a meta-step (and at test time)."""
+    inner_lr: float = 5e-4
+    """Learning rate of the inner Adam steps (and of the test-time adaptation)."""
+
+    def __post_init__(self) -> None:
+        if self.inner_optimizer != "adam":
+            raise ValueError(f"MetaConfig.inner_optimizer: only 'adam' (the test-time rule), "
+                             f"got {self.inner_optimizer!r}")
 
 
 @dataclass
@@ -211,19 +246,21 @@ def _debug() -> TrainConfig:
 
 
 def _cpu() -> TrainConfig:
-    # Sized for 2 CPU cores: both models train side by side, one thread each, well within an hour
-    # (2000 steps): 32x32 frames (area-downsampled from the default 64 px dataset at load time),
-    # ngf 8 with 3x3 ConvLSTM kernels, a slim experience encoder, 2 context + 8 predicted frames.
+    # Sized for 2 CPU cores: SAVP, the oracle and EVF train side by side, one thread each, in about
+    # 90 minutes (4000 steps): 32x32 frames (area-downsampled from the default 64 px dataset at load
+    # time), ngf 8 with 3x3 ConvLSTM kernels, a slim experience encoder, 2 context + 8 predicted
+    # frames. FiLM conditioning and a query-conditioned encoder: with the paper's concatenation the
+    # generator ignores even a perfect context at this budget (README "Results").
     # Measured speed: README "Results" (benchmarks/bench_train_step.py).
     return TrainConfig(
         model=ModelConfig(
-            image_size=32, ngf=8, z_dim=8, context_dim=5,
+            image_size=32, ngf=8, z_dim=8, context_dim=5, conditioning="film", context_query=True,
             extra=dict(lstm_kernel_size=3, nef=16, encoder_conv_channels=[8, 16, 16, 16],
                        encoder_feature_dim=32, encoder_hidden_dim=32),
         ),
         data=DataConfig(clip_length=10, support_size=3, support_length=10, batch_size=8),
         loss=LossConfig(beta=1e-3, gamma=1e-3, beta_warmup_steps=500),
-        optim=OptimConfig(lr=1e-3, steps=2000),
+        optim=OptimConfig(lr=1e-3, steps=4000),
         log=LogConfig(log_every=20, checkpoint_every=250, gif_every=500, gif_clips=4),
         threads=1,
         preset="cpu",
@@ -231,12 +268,13 @@ def _cpu() -> TrainConfig:
 
 
 def _paper() -> TrainConfig:
-    # notes/reference-code.md §1.5: 64x64, 2 context + 10 predicted, batch 8 from one object,
-    # Adam 1e-3, L1 + 1e-3 KL with the 50k -> 100k linear anneal, nz 8, context 5, ngf 32.
+    # 64x64, 2 context + 10 predicted, batch 8 from one object, Adam 1e-3, L1 + 1e-3 KL with the
+    # reference code's linear anneal: β = 0 until step 50k, then linear to full β at step 100k
+    # (beta_warmup_start=50k, beta_warmup_steps=50k), nz 8, context 5, ngf 32.
     return TrainConfig(
         model=ModelConfig(image_size=64, ngf=32, z_dim=8, context_dim=5),
         data=DataConfig(clip_length=12, support_size=5, support_length=12, batch_size=8),
-        loss=LossConfig(beta=1e-3, gamma=1e-3, beta_warmup_steps=100_000),
+        loss=LossConfig(beta=1e-3, gamma=1e-3, beta_warmup_start=50_000, beta_warmup_steps=50_000),
         optim=OptimConfig(lr=1e-3, steps=100_000, grad_clip=None),
         log=LogConfig(log_every=50, checkpoint_every=1000, gif_every=5000, gif_clips=4),
         preset="paper",
@@ -246,12 +284,12 @@ def _paper() -> TrainConfig:
 PRESETS = {"debug": _debug, "cpu": _cpu, "paper": _paper}
 
 
-def preset(name: str, *, model: Literal["evf", "savp"] = "evf") -> TrainConfig:
+def preset(name: str, *, model: Literal["evf", "savp", "oracle"] = "evf") -> TrainConfig:
     """Return a fresh :class:`TrainConfig` for a named preset.
 
     Args:
         name: ``"debug"``, ``"cpu"`` or ``"paper"``.
-        model: ``"evf"`` or ``"savp"``.
+        model: ``"evf"``, ``"savp"`` or ``"oracle"``.
 
     Examples:
         >>> cfg = preset("debug", model="savp")
@@ -260,8 +298,8 @@ def preset(name: str, *, model: Literal["evf", "savp"] = "evf") -> TrainConfig:
     """
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
-    if model not in ("evf", "savp"):
-        raise ValueError(f"unknown model kind {model!r}; choose 'evf' or 'savp'")
+    if model not in ("evf", "savp", "oracle"):
+        raise ValueError(f"unknown model kind {model!r}; choose 'evf', 'savp' or 'oracle'")
     cfg = PRESETS[name]()
     cfg.model.kind = model
     return cfg

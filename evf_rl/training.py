@@ -335,10 +335,12 @@ def train(
 
     torch.manual_seed(config.seed)
     factory = make_model or make_world_model
-    model = factory(**config.model.world_model_kwargs(action_dim=dataset.action_dim)).to(device)
+    model = factory(**config.model.world_model_kwargs(
+        action_dim=dataset.action_dim, properties_dim=dataset.properties_dim)).to(device)
     loss_fn = SetELBOLoss(
         model, beta=config.loss.beta, gamma=config.loss.gamma,
-        beta_warmup_steps=config.loss.beta_warmup_steps,
+        beta_warmup_steps=config.loss.beta_warmup_steps, beta_warmup_start=config.loss.beta_warmup_start,
+        motion_weight=config.loss.motion_weight,
     )
     optimizer = torch.optim.Adam(model.parameters(), lr=config.optim.lr)
 

@@ -26,6 +26,31 @@ def test_paper_preset_matches_the_paper():
     assert cfg.optim.lr == 1e-3 and cfg.model.ngf == 32 and cfg.model.z_dim == 8
 
 
+def test_paper_preset_ramps_beta_from_50k_to_100k():
+    from evf_rl.modules import make_world_model
+    from evf_rl.objectives import SetELBOLoss
+
+    lc = preset("paper").loss
+    assert (lc.beta_warmup_start, lc.beta_warmup_steps, lc.motion_weight) == (50_000, 50_000, 0.0)
+    wm = make_world_model("savp", action_dim=4, image_size=16, ngf=4, nef=4, z_dim=2)
+    loss = SetELBOLoss(wm, beta=lc.beta, gamma=lc.gamma, beta_warmup_start=lc.beta_warmup_start,
+                       beta_warmup_steps=lc.beta_warmup_steps)
+    for step, frac in [(0, 0.0), (50_000, 0.0), (75_000, 0.5), (100_000, 1.0), (150_000, 1.0)]:
+        loss.set_step(step)
+        assert loss.current_beta().item() == pytest.approx(lc.beta * frac)
+
+
+def test_meta_config_is_the_test_time_rule():
+    from evf_rl.config import MetaConfig
+
+    meta = preset("paper").meta
+    assert (meta.inner_optimizer, meta.inner_steps, meta.inner_lr) == ("adam", 50, 5e-4)  # SAVP-F's rule
+    with pytest.raises(ValueError, match="inner_optimizer"):
+        MetaConfig(inner_optimizer="sgd")
+    with pytest.raises(ValueError, match="inner_optimizer"):
+        config_from_dict({"meta": {"inner_optimizer": "sgd"}})
+
+
 def test_savp_kwargs_have_no_context():
     kwargs = preset("debug", model="savp").model.world_model_kwargs(action_dim=4)
     assert "context_dim" not in kwargs and kwargs["kind"] == "savp"

@@ -2,14 +2,24 @@
 
 Dimension legend: ``B`` batch, ``T`` query time, ``C, H, W`` image, ``Dz`` latent dim, ``Dc`` context dim.
 
-Per batch item (one query video τ of an object's dataset D, support set S ⊂ D):
+Per batch item (one query video τ of an object's dataset D, support set S ⊂ D), the negative ELBO of
+the clip is a sum over its ``T-1`` predicted frames plus one context term per clip. Every term is
+normalised **per predicted frame**, i.e. the clip objective is divided by ``T-1``:
 
-``loss = rec(τ) + β(step) · Σ_t KL(q_ψ(z_t) ‖ N(0, I)) / (T-1) + γ / |D| · KL(E_φ(c | S) ‖ N(0, I))``
+``loss = rec(τ) + β(step) · Σ_t KL(q_ψ(z_t) ‖ N(0, I)) / (T-1) + γ / (|D|·(T-1)) · KL(E_φ(c|S) ‖ N(0, I))``
 
-with the SAVP normalisation: the reconstruction is a per-pixel mean (L1 by default) over the T-1
-predicted frames, the z-KL is summed over latent dims and averaged over (t, b), and the context KL
-is summed over dims, divided by ``|D|`` (``"dataset_size"``) and averaged over b (the paper's
-stochastic lower bound rescales it by 1/|D| because only S is encoded).
+with the SAVP normalisation of the per-frame terms: the reconstruction is a per-pixel mean (L1 by
+default) over the T-1 predicted frames, the z-KL is summed over latent dims and averaged over
+(t, b); the context KL is summed over dims, divided by ``|D|`` (``"dataset_size"``; the paper's
+stochastic lower bound rescales it by 1/|D| because only S is encoded) and by the ``T-1`` predicted
+frames of the query clip, then averaged over b. So γ weighs KL(c) against one predicted frame's
+reconstruction exactly as β weighs KL(z_t), and γ keeps the paper's meaning whatever the clip length.
+
+Optional motion weighting (``motion_weight = w > 0``): the per-pixel reconstruction error of frame
+t+1 is multiplied by ``1 + w · moving``, where ``moving`` marks the pixels whose ground truth changes
+between frames t and t+1 (max over channels of ``|I_{t+1} - I_t| > 0.02`` in [0, 1] units) and, when
+the batch holds a pusher mask, that the pusher does not cover at frame t+1. The term stays a mean
+over all pixels (the weights are not renormalised), so ``w = 0`` is exactly the plain loss.
 
 Reference: EVF paper §Variational Auto-encoders Over Sets (Eq. objective) and §Stochastic Lower
 Bound; SAVP ``generator_loss_fn`` for the normalisation.
@@ -26,7 +36,10 @@ from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import LossModule
 
-__all__ = ["SetELBOLoss", "gaussian_kl_standard"]
+__all__ = ["MOTION_THRESHOLD", "SetELBOLoss", "gaussian_kl_standard"]
+
+MOTION_THRESHOLD = 0.02
+"""A pixel "moves" from frame t to t+1 when max over channels of ``|I_{t+1} - I_t|`` exceeds this (in [0, 1])."""
 
 
 def gaussian_kl_standard(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
@@ -41,7 +54,12 @@ def gaussian_kl_standard(loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor
 
 
 class SetELBOLoss(LossModule):
-    """Negative set-level ELBO: reconstruction + β·KL_z + γ/|D|·KL_c.
+    """Negative set-level ELBO per predicted frame: reconstruction + β·KL_z + γ/(|D|·(T-1))·KL_c.
+
+    Normalisation convention: every term is "per predicted frame" of the query clip (see the
+    module docstring): the reconstruction is a per-pixel mean over the ``T-1`` predicted frames,
+    KL(z) is averaged over the ``T-1`` steps, and KL(c), which the clip pays once, is divided by
+    ``|D|`` and by ``T-1``. All three are then averaged over the batch.
 
     ``forward`` runs ``world_model.observe`` on a shallow copy of the batch (so one reparameterised
     c per batch item and one posterior z per step are drawn *inside* forward, whatever TorchRL's
@@ -64,6 +82,10 @@ class SetELBOLoss(LossModule):
         beta_warmup_steps: length of the linear β ramp (0: none).
         beta_warmup_start: step at which the ramp starts.
         reconstruction: ``"l1"`` (SAVP) or ``"l2"``, both per-pixel means.
+        motion_weight: ``w`` of the motion-weighted reconstruction: each pixel's error is multiplied
+            by ``1 + w`` where the ground truth moves (``max_c |I_{t+1} - I_t| > 0.02``) outside the
+            pusher mask of frame t+1 (when ``pusher_mask`` is in the batch), by 1 elsewhere; still a
+            mean over all pixels. 0 (default): the plain reconstruction.
 
     Returns (forward):
         TensorDict with ``loss_reconstruction``, ``loss_kl_z``, ``loss_kl_context`` (exactly 0 for
@@ -71,7 +93,8 @@ class SetELBOLoss(LossModule):
         ``kl_context_raw``, ``beta`` (the current β).
 
     Keys (``_AcceptedKeys``): ``pixels``, ``pred_pixels``, ``z_loc``, ``z_scale``, ``context_loc``,
-    ``context_scale``, ``dataset_size`` (``[B]``, read only when the model has a context and γ > 0).
+    ``context_scale``, ``dataset_size`` (``[B]``, read only when the model has a context and γ > 0),
+    ``pusher_mask`` (``[B, T, 1, H, W]`` bool, optional, read only with ``motion_weight > 0``).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -99,6 +122,8 @@ class SetELBOLoss(LossModule):
             z_loc, z_scale: posterior over z ``[B, T-1, Dz]``.
             context_loc, context_scale: E_φ(c | S) ``[B, Dc]`` (absent for SAVP).
             dataset_size: ``|D|`` per batch item ``[B]``.
+            pusher_mask: pixels covered by the pusher ``[B, T, 1, H, W]`` bool (optional; only the
+                motion-weighted reconstruction reads it, to leave the robot's own motion unweighted).
         """
 
         pixels: NestedKey = ("query", "pixels")
@@ -108,6 +133,7 @@ class SetELBOLoss(LossModule):
         context_loc: NestedKey = ("context", "loc")
         context_scale: NestedKey = ("context", "scale")
         dataset_size: NestedKey = "dataset_size"
+        pusher_mask: NestedKey = ("query", "pusher_mask")
 
     default_keys = _AcceptedKeys
     _WM_KEY_ATTRS = {
@@ -124,14 +150,17 @@ class SetELBOLoss(LossModule):
         beta_warmup_steps: int = 0,
         beta_warmup_start: int = 0,
         reconstruction: Literal["l1", "l2"] = "l1",
+        motion_weight: float = 0.0,
     ) -> None:
         super().__init__()
         if reconstruction not in ("l1", "l2"):
             raise ValueError(f"reconstruction: expected 'l1' or 'l2', got {reconstruction!r}")
-        if beta < 0 or gamma < 0 or beta_warmup_steps < 0:
-            raise ValueError(f"beta, gamma, beta_warmup_steps must be >= 0, got {beta}, {gamma}, {beta_warmup_steps}")
+        if beta < 0 or gamma < 0 or beta_warmup_steps < 0 or motion_weight < 0:
+            raise ValueError(f"beta, gamma, beta_warmup_steps, motion_weight must be >= 0, got {beta}, {gamma}, "
+                             f"{beta_warmup_steps}, {motion_weight}")
         self.world_model = world_model
         self.reconstruction = reconstruction
+        self.motion_weight = float(motion_weight)
         self.beta_warmup_steps, self.beta_warmup_start = int(beta_warmup_steps), int(beta_warmup_start)
         self.register_coeff_buffer("beta", beta)
         self.register_coeff_buffer("gamma", gamma)
@@ -162,6 +191,25 @@ class SetELBOLoss(LossModule):
             raise ValueError(f"SetELBOLoss: key {key!r} ({name}) missing after the world model ran")
         return td.get(key)
 
+    def motion_mask(self, td: TensorDictBase, frames: torch.Tensor) -> torch.Tensor:
+        """``moving`` of the predicted frames 1..T-1, ``[B, T-1, 1, H, W]`` bool (see the class docstring).
+
+        Args:
+            td: the batch; its ``pusher_mask`` key, when present, removes the pixels the pusher covers
+                at frame t+1.
+            frames: ground truth frames 0..T-1 in [0, 1], ``[B, T, C, H, W]``.
+        """
+        moving = (frames[:, 1:] - frames[:, :-1]).abs().amax(dim=2, keepdim=True) > MOTION_THRESHOLD
+        key = self.tensor_keys.pusher_mask
+        if key in td.keys(include_nested=True):
+            mask = td.get(key)
+            B, T, _, H, W = frames.shape
+            if mask.dim() != 5 or mask.shape[0] != B or mask.shape[1] < T or tuple(mask.shape[2:]) != (1, H, W):
+                raise ValueError(f"SetELBOLoss: {key!r}: expected shape [{B}, {T}, 1, {H}, {W}] bool, "
+                                 f"got {list(mask.shape)}")
+            moving = moving & ~mask[:, 1:T].bool()
+        return moving
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Compute the loss terms for a batch ``[B]`` (see the class docstring)."""
         td = tensordict.copy()  # shallow: the model's outputs do not leak into the caller's batch
@@ -172,24 +220,31 @@ class SetELBOLoss(LossModule):
         target = pixels.float().div(255.0) if pixels.dtype == torch.uint8 else pixels
         pred = self._read(td, "pred_pixels")
         B, T1, C, H, W = pred.shape
-        target = target[:, 1 : T1 + 1]  # frames 1..T-1
+        frames = target[:, : T1 + 1]  # frames 0..T-1
+        target = frames[:, 1:]  # frames 1..T-1
         err = pred - target
-        rec = err.abs().mean() if self.reconstruction == "l1" else err.pow(2).mean()
+        per_pixel = err.abs() if self.reconstruction == "l1" else err.pow(2)
+        if self.motion_weight > 0:  # [B, T-1, 1, H, W] broadcast over channels; still a mean over all pixels
+            weight = 1.0 + self.motion_weight * self.motion_mask(td, frames).to(per_pixel.dtype)
+            per_pixel = per_pixel * weight
+        rec = per_pixel.mean()
 
         kl_z = gaussian_kl_standard(self._read(td, "z_loc"), self._read(td, "z_scale")).mean()  # over (b, t)
         beta = self.current_beta()
 
         context_dim = getattr(self.world_model, "context_dim", None)
         has_context = context_dim > 0 if context_dim is not None else self.tensor_keys.context_loc in td.keys(True)
+        # an oracle context is given, not inferred: it has no posterior and so no KL(c)
+        has_context = has_context and getattr(self.world_model, "context_is_inferred", True)
         if has_context:  # a model with a context must write it: a missing key raises, never a silent 0
             kl_c = gaussian_kl_standard(self._read(td, "context_loc"), self._read(td, "context_scale"))  # [B]
             if float(self.gamma) > 0:
                 size = self._read(td, "dataset_size").to(kl_c.dtype).reshape(B)
                 if (size <= 0).any():
                     raise ValueError(f"{self.tensor_keys.dataset_size!r}: expected positive |D|, got {size.tolist()}")
-                loss_kl_c = (self.gamma * kl_c / size).mean()
+                loss_kl_c = (self.gamma * kl_c / (size * T1)).mean()  # per predicted frame, like rec and KL(z)
             else:
-                loss_kl_c = (self.gamma * kl_c).mean()
+                loss_kl_c = (self.gamma * kl_c / T1).mean()
             kl_c_raw = kl_c.mean()
         else:  # SAVP: no context, the term is exactly zero
             loss_kl_c = torch.zeros((), device=pred.device, dtype=pred.dtype)

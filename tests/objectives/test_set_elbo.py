@@ -59,7 +59,8 @@ def test_terms_match_their_definitions():
     assert kl_z.shape == (2, 3)
     torch.testing.assert_close(out["loss_kl_z"], 0.5 * kl_z.mean())
     kl_c = gaussian_kl_standard(ref["context", "loc"], ref["context", "scale"])
-    torch.testing.assert_close(out["loss_kl_context"], (2.0 * kl_c / torch.tensor([10.0, 40.0])).mean())
+    # per predicted frame: divided by |D| and by the T-1 = 3 predicted frames, like rec and KL(z)
+    torch.testing.assert_close(out["loss_kl_context"], (2.0 * kl_c / (torch.tensor([10.0, 40.0]) * 3)).mean())
     torch.testing.assert_close(out["kl_context_raw"], kl_c.mean())
     # closed-form KL against torch.distributions
     loc, scale = torch.randn(4, 3), torch.rand(4, 3) + 0.1
@@ -98,15 +99,129 @@ def test_zero_weights_zero_their_terms():
 
 def test_beta_warmup_follows_the_step_counter():
     loss = SetELBOLoss(_model(), beta=1e-2, beta_warmup_steps=100, beta_warmup_start=50)
-    for step, frac in [(0, 0.0), (50, 0.0), (100, 0.5), (150, 1.0), (10_000, 1.0)]:
+    # 0 before the start, linear from step 50 to step 150, full weight after
+    for step, frac in [(0, 0.0), (49, 0.0), (50, 0.0), (51, 0.01), (75, 0.25), (100, 0.5), (149, 0.99),
+                       (150, 1.0), (151, 1.0), (10_000, 1.0)]:
         loss.set_step(step)
         assert loss.current_beta().item() == pytest.approx(1e-2 * frac)
     loss.set_step(100)
     out = loss(_batch())
     assert out["beta"].item() == pytest.approx(5e-3)
     torch.testing.assert_close(out["loss_kl_z"], 5e-3 * out["kl_z_raw"])
+    loss.set_step(20)
+    assert loss(_batch())["loss_kl_z"].item() == 0.0
     assert "step_count" in loss.state_dict()
     assert SetELBOLoss(_model(), beta=1e-2).current_beta().item() == pytest.approx(1e-2)
+    no_start = SetELBOLoss(_model(), beta=1e-2, beta_warmup_steps=100)  # start 0: ramp over steps 0..100
+    no_start.set_step(25)
+    assert no_start.current_beta().item() == pytest.approx(2.5e-3)
+
+
+class _FixedModel(torch.nn.Module):
+    """A stand-in world model that writes fixed outputs: every loss term is computable by hand."""
+
+    def __init__(self, pred, z_loc, z_scale, c_loc=None, c_scale=None):
+        super().__init__()
+        self.context_dim = 0 if c_loc is None else c_loc.shape[-1]
+        self.out = dict(pred=pred, z_loc=z_loc, z_scale=z_scale, c_loc=c_loc, c_scale=c_scale)
+        self.dummy = torch.nn.Parameter(torch.zeros(()))
+
+    def observe(self, td, step=None):
+        o = self.out
+        td["query", "pred_pixels"] = o["pred"] + self.dummy
+        td["query", "z_loc"], td["query", "z_scale"] = o["z_loc"], o["z_scale"]
+        if o["c_loc"] is not None:
+            td["context", "loc"], td["context", "scale"] = o["c_loc"], o["c_scale"]
+        return td
+
+
+def test_total_loss_on_a_hand_computed_case():
+    # B = 2 clips of T = 3 frames (T-1 = 2 predicted), 1x1x2 "images", all targets 0.
+    B, T = 2, 3
+    pred = torch.full((B, T - 1, 1, 1, 2), 0.25)  # L1 = 0.25 everywhere
+    z_loc = torch.tensor([[[1.0], [0.0]], [[0.0], [2.0]]])  # KL(N(mu, 1) || N(0, 1)) = mu^2 / 2: 0.5, 0, 0, 2
+    c_loc = torch.tensor([[2.0], [4.0]])  # KL(c) = 2 and 8
+    wm = _FixedModel(pred, z_loc, torch.ones(B, T - 1, 1), c_loc, torch.ones(B, 1))
+    td = TensorDict({"query": {"pixels": torch.zeros(B, T, 1, 1, 2)}, "dataset_size": torch.tensor([4.0, 8.0])}, [B])
+    out = SetELBOLoss(wm, beta=0.1, gamma=0.5)(td)
+    assert out["loss_reconstruction"].item() == pytest.approx(0.25)
+    assert out["loss_kl_z"].item() == pytest.approx(0.1 * (0.5 + 0 + 0 + 2) / 4)  # 0.0625
+    # γ·KL(c) / (|D|·(T-1)), averaged over b: (0.5·2/(4·2) + 0.5·8/(8·2)) / 2 = (0.125 + 0.25) / 2
+    assert out["loss_kl_context"].item() == pytest.approx(0.1875)
+    assert out["kl_context_raw"].item() == pytest.approx(5.0)
+    assert _total(out).item() == pytest.approx(0.25 + 0.0625 + 0.1875)  # = 0.5
+    assert SetELBOLoss(wm, beta=0.1, gamma=0.0)(td)["loss_kl_context"].item() == 0.0
+
+
+def _motion_case():
+    """One clip of 3 RGB frames of 1x4 pixels. Frame 1: pixel 0 turns on; frame 2: pixel 1 changes by
+    0.5 and pixel 2 by 0.01 (below the 0.02 threshold): moving = {(t=1, px 0), (t=2, px 1)}."""
+    frames = torch.zeros(1, 3, 3, 1, 4)
+    frames[:, 1:, :, :, 0] = 1.0
+    frames[:, 2, :, :, 1] = 0.5
+    frames[:, 2, :, :, 2] = 0.01
+    err = torch.zeros(1, 2, 3, 1, 4)
+    err[:, 0, :, :, 0] = 0.1  # only the moving pixels are wrong
+    err[:, 1, :, :, 1] = 0.1
+    return frames, err
+
+
+@pytest.mark.parametrize("w", [1.0, 3.0])
+def test_motion_weight_scales_the_error_of_moving_pixels(w):
+    frames, err = _motion_case()
+    wm = _FixedModel(frames[:, 1:] + err, torch.zeros(1, 2, 1), torch.ones(1, 2, 1))
+    td = TensorDict({"query": {"pixels": frames}}, [1])
+    plain = SetELBOLoss(wm, beta=0.0)(td)["loss_reconstruction"].item()
+    assert plain == pytest.approx(0.1 * 6 / 24)  # 6 wrong values out of 2 frames x 3 channels x 4 pixels
+    weighted = SetELBOLoss(wm, beta=0.0, motion_weight=w)(td)["loss_reconstruction"].item()
+    assert weighted == pytest.approx((1 + w) * plain)  # still a mean over all 24 values
+    mask = SetELBOLoss(wm, motion_weight=w).motion_mask(td, frames)
+    assert mask.shape == (1, 2, 1, 1, 4) and mask.flatten().tolist() == [1, 0, 0, 0, 0, 1, 0, 0]
+    # an error on a still pixel is not weighted
+    err2 = err.clone()
+    err2[:, 1, :, :, 3] = 0.2
+    wm2 = _FixedModel(frames[:, 1:] + err2, torch.zeros(1, 2, 1), torch.ones(1, 2, 1))
+    got = SetELBOLoss(wm2, beta=0.0, motion_weight=w)(td)["loss_reconstruction"].item()
+    assert got == pytest.approx(((1 + w) * 0.6 + 0.6) / 24)
+    # L2: squared errors, the same weights
+    l2 = SetELBOLoss(wm, beta=0.0, motion_weight=w, reconstruction="l2")(td)["loss_reconstruction"].item()
+    assert l2 == pytest.approx((1 + w) * 0.01 * 6 / 24)
+
+
+def test_motion_weight_excludes_pusher_pixels():
+    frames, err = _motion_case()
+    wm = _FixedModel(frames[:, 1:] + err, torch.zeros(1, 2, 1), torch.ones(1, 2, 1))
+    pusher = torch.zeros(1, 3, 1, 1, 4, dtype=torch.bool)
+    pusher[:, 2, :, :, 1] = True  # the pusher covers pixel 1 at frame 2: its change is the robot's
+    pusher[:, 0, :, :, 0] = True  # at frame 0 only: pixel 0's change into frame 1 stays weighted
+    td = TensorDict({"query": {"pixels": frames, "pusher_mask": pusher}}, [1])
+    w = 3.0
+    out = SetELBOLoss(wm, beta=0.0, motion_weight=w)(td)["loss_reconstruction"].item()
+    assert out == pytest.approx(((1 + w) * 0.3 + 0.3) / 24)
+    # the key is configurable like the others; a remapped, absent key excludes nothing
+    loss = SetELBOLoss(wm, beta=0.0, motion_weight=w)
+    loss.set_keys(pusher_mask=("query", "robot"))
+    assert loss(td)["loss_reconstruction"].item() == pytest.approx((1 + w) * 0.6 / 24)
+    td2 = TensorDict({"query": {"pixels": frames, "robot": pusher}}, [1])
+    assert loss(td2)["loss_reconstruction"].item() == pytest.approx(out)
+    with pytest.raises(ValueError, match="robot"):
+        loss(TensorDict({"query": {"pixels": frames, "robot": pusher[:, :, :, :, :2]}}, [1]))
+
+
+def test_zero_motion_weight_is_exactly_the_plain_loss():
+    wm = _model("savp")
+    td = _batch().exclude("support")
+    td["query", "pusher_mask"] = torch.rand(2, 4, 1, 16, 16) > 0.5
+    torch.manual_seed(0)
+    out = SetELBOLoss(wm, motion_weight=0.0)(td)
+    torch.manual_seed(0)
+    ref = wm.observe(td.copy())
+    plain = (ref["query", "pred_pixels"] - td["query", "pixels"][:, 1:].float() / 255).abs().mean()
+    assert torch.equal(out["loss_reconstruction"], plain)
+    torch.manual_seed(0)
+    assert SetELBOLoss(wm, motion_weight=2.0)(td)["loss_reconstruction"] > plain  # random frames: most pixels move
+    with pytest.raises(ValueError, match="motion_weight"):
+        SetELBOLoss(wm, motion_weight=-1.0)
 
 
 def test_loss_samples_z_and_c_inside_forward():
