@@ -9,7 +9,8 @@ so the global pyplot backend is never changed and no display is needed. If ``MPL
 set, it is pointed at a fresh temporary folder *before* matplotlib is imported, so nothing is
 written to ``~/.config`` or ``~/.cache``. Every output file is written atomically (temporary file
 in the same folder, then :func:`os.replace`). GIFs are written with imageio (pillow plugin),
-looping forever.
+looping forever. In GIF grids and contact sheets, small frames are upscaled (nearest neighbour, an
+integer factor) to at least ``min_frame_px`` (128) pixels per cell, and labels use a ~15 px font.
 
 Reference: paper §4, Fig. 4 (per-step PSNR/SSIM/LPIPS curves with a training-length marker),
 Fig. 3/5 (qualitative predictions) and Fig. 6 (t-SNE of the experience embeddings).
@@ -18,6 +19,7 @@ Fig. 3/5 (qualitative predictions) and Fig. 6 (t-SNE of the experience embedding
 from __future__ import annotations
 
 import csv
+import functools
 import os
 import tempfile
 from pathlib import Path
@@ -138,35 +140,87 @@ def _frames_uint8(x: Any, *, name: str) -> np.ndarray:
     return np.moveaxis(a, -3, -1)
 
 
-def _font() -> ImageFont.ImageFont:
-    return ImageFont.load_default()
+_LABEL_FONT_PX = 15  # label / header text height, legible next to >= 128 px cells
+
+
+@functools.lru_cache(maxsize=None)
+def _font(size: int = _LABEL_FONT_PX) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
+    """A ``size``-pixel font: Pillow's scalable default font (Pillow >= 10.1 with FreeType), else
+    matplotlib's bundled DejaVu Sans, else Pillow's fixed bitmap font (~11 px) as a last resort."""
+    try:
+        return ImageFont.load_default(size=size)
+    except (TypeError, ImportError, OSError, AttributeError):  # Pillow < 10.1 or no FreeType
+        pass
+    try:
+        from matplotlib import font_manager
+
+        return ImageFont.truetype(font_manager.findfont("DejaVu Sans"), size)
+    except (ImportError, OSError, ValueError):
+        return ImageFont.load_default()
+
+
+def _text_box(text: str) -> tuple[int, int, int, int]:
+    # (left, top, right, bottom) of ``text`` drawn at (0, 0) in the label font.
+    return ImageDraw.Draw(Image.new("RGB", (1, 1))).textbbox((0, 0), text, font=_font())
 
 
 def _text_width(text: str) -> int:
-    box = ImageDraw.Draw(Image.new("RGB", (1, 1))).textbbox((0, 0), text, font=_font())
+    box = _text_box(text)
     return box[2] - box[0]
 
 
+def _upscale_factor(h: int, w: int, min_frame_px: int) -> int:
+    """Integer nearest-neighbour factor so that both frame sides reach ``min_frame_px``:
+    ``ceil(min_frame_px / min(h, w))``, at least 1 (frames are never shrunk)."""
+    if min_frame_px < 0:
+        raise ValueError(f"min_frame_px must be >= 0, got {min_frame_px}")
+    return max(1, -(-int(min_frame_px) // max(1, min(h, w))))
+
+
+def _upscale(cells: np.ndarray, factor: int) -> np.ndarray:
+    # uint8 [..., H, W, 3] -> [..., factor * H, factor * W, 3], nearest neighbour (pixel blocks).
+    if factor == 1:
+        return cells
+    return np.repeat(np.repeat(cells, factor, axis=-3), factor, axis=-2)
+
+
 def _compose_rows(
-    rows: Sequence[tuple[str | None, np.ndarray]], *, pad: int, header: str | None
+    rows: Sequence[tuple[str | None, np.ndarray]],
+    *,
+    pad: int,
+    header: str | None,
+    min_frame_px: int = 128,
 ) -> np.ndarray:
-    # rows: (label, uint8 [C, H, W, 3] cells) -> one uint8 [H_total, W_total, 3] image.
-    h, w = rows[0][1].shape[1:3]
-    label_w = max((_text_width(lbl) for lbl, _ in rows if lbl), default=0)
+    # rows: (label, uint8 [C, H, W, 3] cells) -> one uint8 [H_total, W_total, 3] image. Cells are
+    # upscaled by _upscale_factor; labels sit in their own column left of the cells (vertically
+    # centred on the row), the header in its own band above them, so text never covers a frame.
+    h0, w0 = rows[0][1].shape[1:3]
+    factor = _upscale_factor(h0, w0, min_frame_px)
+    h, w = h0 * factor, w0 * factor
+    font = _font()
+    boxes = {lbl: _text_box(lbl) for lbl, _ in rows if lbl}
+    label_w = max((b[2] - b[0] for b in boxes.values()), default=0)
     label_w = label_w + 2 * pad if label_w else 0
-    header_h = 14 if header else 0
+    text_pad = max(pad, 2)
+    if header:
+        hb = _text_box(header)
+        header_h = (hb[3] - hb[1]) + 2 * text_pad
+    else:
+        header_h = 0
     ncols = max(r.shape[0] for _, r in rows)
     width = label_w + pad + ncols * (w + pad)
     height = header_h + pad + len(rows) * (h + pad)
     canvas = Image.new("RGB", (width, height), (255, 255, 255))
     draw = ImageDraw.Draw(canvas)
     if header:
-        draw.text((pad, 1), header, fill=(0, 0, 0), font=_font())
+        draw.text((pad - hb[0], text_pad - hb[1]), header, fill=(0, 0, 0), font=font)
     for i, (label, cells) in enumerate(rows):
         y = header_h + pad + i * (h + pad)
         if label:
-            draw.text((pad, y + max(0, h // 2 - 6)), label, fill=(0, 0, 0), font=_font())
-        for j, cell in enumerate(cells):
+            b = boxes[label]
+            ty = y + max(0, (h - (b[3] - b[1])) // 2) - b[1]
+            draw.text((pad - b[0], ty), label, fill=(0, 0, 0), font=font)
+        for j, cell in enumerate(_upscale(cells, factor)):
             canvas.paste(Image.fromarray(cell), (label_w + pad + j * (w + pad), y))
     return np.asarray(canvas)
 
@@ -178,6 +232,7 @@ def video_grid_gif(
     fps: float = 8.0,
     pad: int = 2,
     show_time: bool = True,
+    min_frame_px: int = 128,
 ) -> Path:
     """Writes a looping GIF: one labelled row per video source, one column per clip.
 
@@ -191,6 +246,10 @@ def video_grid_gif(
         pad: white padding between cells (pixels).
         show_time: write ``t = i`` above each frame (also keeps consecutive GIF frames distinct,
             which the GIF encoder would otherwise merge).
+        min_frame_px: frames smaller than this are upscaled (nearest neighbour, integer factor
+            ``ceil(min_frame_px / min(H, W))``) so that each cell is at least this many pixels
+            wide and high, e.g. 32 px frames are drawn 4x as 128 px cells; larger frames are
+            drawn 1:1. ``0`` or ``1`` disables upscaling.
 
     Returns:
         The written path. The GIF has ``T`` frames.
@@ -216,6 +275,7 @@ def video_grid_gif(
             [(name, a[:, t]) for name, a in arrays.items()],
             pad=pad,
             header=f"t = {t}" if show_time else None,
+            min_frame_px=min_frame_px,
         )
         for t in range(num_frames)
     ]
@@ -231,6 +291,7 @@ def contact_sheet_png(
     path: str | os.PathLike,
     *,
     pad: int = 2,
+    min_frame_px: int = 128,
 ) -> Path:
     """Writes a PNG with one row of frames per clip (frames left to right in time).
 
@@ -240,6 +301,9 @@ def contact_sheet_png(
             [0, 1]. Rows may have different ``T`` but must share ``H, W``.
         path: output ``.png``.
         pad: white padding between frames (pixels).
+        min_frame_px: frames smaller than this are upscaled (nearest neighbour, integer factor
+            ``ceil(min_frame_px / min(H, W))``); larger frames are drawn 1:1. ``0`` or ``1``
+            disables upscaling.
 
     Returns:
         The written path.
@@ -256,7 +320,7 @@ def contact_sheet_png(
     sizes = {a.shape[1:3] for _, a in items}
     if len(sizes) != 1:
         raise ValueError(f"all clips must share the frame size (H, W), got {sorted(sizes)}")
-    image = _compose_rows(items, pad=pad, header=None)
+    image = _compose_rows(items, pad=pad, header=None, min_frame_px=min_frame_px)
     return atomic_write(path, lambda f: Image.fromarray(image).save(f, format="PNG"), binary=True)
 
 

@@ -81,6 +81,91 @@ def test_contact_sheet(tmp_path):
         contact_sheet_png({"a": torch.rand(2, 3, 16, 16), "b": torch.rand(2, 3, 8, 8)}, tmp_path / "x.png")
 
 
+def _cell_spans(mask_1d):
+    # [start, stop) runs of True in a 1-d boolean array.
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask_1d.astype(np.int8), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def _check_cells_and_text(img, *, n_rows, n_cols, cell_px):
+    """Solid red frames: every cell is an exact, untouched cell_px square; dark text exists and lies
+    only outside the cells (label column left of them, header band above them)."""
+    rgb = img[..., :3].astype(int)
+    red = (rgb[..., 0] > 200) & (rgb[..., 1] < 60) & (rgb[..., 2] < 60)
+    rows = _cell_spans(red.any(axis=1))
+    cols = _cell_spans(red.any(axis=0))
+    assert len(rows) == n_rows and len(cols) == n_cols
+    assert all(b - a == cell_px for a, b in rows + cols)
+    for a, b in rows:
+        for c, d in cols:
+            assert red[a:b, c:d].all()  # no text (or anything else) drawn over a frame
+    dark = rgb.max(axis=-1) < 128
+    assert dark.any()
+    ys, xs = np.nonzero(dark)
+    inside = np.zeros_like(dark)
+    for a, b in rows:
+        for c, d in cols:
+            inside[a:b, c:d] = True
+    assert not (dark & inside).any()
+    # Text is not clipped by the canvas edge.
+    assert ys.min() > 0 and xs.min() > 0 and ys.max() < img.shape[0] - 1
+    return rows, cols, dark
+
+
+def test_video_grid_gif_upscales_small_frames_and_labels_clear_frames(tmp_path):
+    t, h = 3, 32
+    red = torch.zeros(t, 3, h, h)
+    red[:, 0] = 1.0
+    two = red[None].expand(2, -1, -1, -1, -1)  # [K=2, T, 3, H, W]
+    path = video_grid_gif({"ground truth": two, "prediction (prior)": two},
+                          tmp_path / "big.gif")
+    frames = iio.imread(path, index=None)
+    assert frames.shape[0] == t
+    # 32 px -> ceil(128 / 32) = 4x: two rows of 128 px cells, plus padding, labels and header.
+    assert frames.shape[1] >= 2 * 128 and frames.shape[2] >= 2 * 128
+    for frame in frames:
+        rows, cols, dark = _check_cells_and_text(frame, n_rows=2, n_cols=2, cell_px=128)
+        assert dark[: rows[0][0]].any()  # the "t = i" header above the first row
+        assert dark[:, : cols[0][0]].any()  # the row labels left of the first column
+        # Labels are drawn at a legible size (~15 px glyphs, not the 11 px bitmap font).
+        label_rows = np.flatnonzero(dark[rows[0][0]:rows[0][1], : cols[0][0]].any(axis=1))
+        assert label_rows.max() - label_rows.min() >= 10
+    # A non-multiple size still gets an integer factor: 24 px -> ceil(128 / 24) = 6x = 144 px.
+    odd = torch.zeros(2, 3, 24, 24)
+    odd[:, 0] = 1.0
+    frames_odd = iio.imread(video_grid_gif({"a": odd}, tmp_path / "odd.gif"), index=None)
+    _check_cells_and_text(frames_odd[0], n_rows=1, n_cols=1, cell_px=144)
+    # min_frame_px is an option: 0 keeps the frames 1:1.
+    frames_1to1 = iio.imread(video_grid_gif({"a": red}, tmp_path / "small.gif", min_frame_px=0), index=None)
+    _check_cells_and_text(frames_1to1[0], n_rows=1, n_cols=1, cell_px=32)
+
+
+def test_video_grid_gif_does_not_upscale_128px_frames(tmp_path):
+    red = torch.zeros(2, 3, 128, 128)
+    red[:, 0] = 1.0
+    frames = iio.imread(video_grid_gif({"gt": red, "m": red}, tmp_path / "g.gif"), index=None)
+    _check_cells_and_text(frames[0], n_rows=2, n_cols=1, cell_px=128)
+    assert frames.shape[1] < 2 * 256  # not doubled
+    big = torch.zeros(1, 3, 160, 160)
+    big[:, 0] = 1.0
+    frames_big = iio.imread(video_grid_gif({"gt": big}, tmp_path / "b.gif"), index=None)
+    _check_cells_and_text(frames_big[0], n_rows=1, n_cols=1, cell_px=160)  # never shrunk
+
+
+def test_contact_sheet_upscales_small_frames_and_labels_clear_frames(tmp_path):
+    red = np.zeros((5, 3, 32, 32), dtype=np.uint8)
+    red[:, 0] = 255
+    img = read_png(contact_sheet_png({"obj_000: box #0": red, "obj_001: tri #1": red}, tmp_path / "s.png"))
+    rows, cols, dark = _check_cells_and_text(img, n_rows=2, n_cols=5, cell_px=128)
+    assert dark[:, : cols[0][0]].any()
+    # 128 px frames are drawn 1:1 (unlabelled rows from an array [R, T, 3, H, W]).
+    red_128 = red.repeat(4, axis=-1).repeat(4, axis=-2)[None]
+    img_128 = read_png(contact_sheet_png(red_128, tmp_path / "t.png"))
+    red_mask = (img_128[..., 0] > 200) & (img_128[..., 1] < 60) & (img_128[..., 2] < 60)
+    assert [b - a for a, b in _cell_spans(red_mask.any(axis=1))] == [128]
+    assert [b - a for a, b in _cell_spans(red_mask.any(axis=0))] == [128] * 5
+
+
 def test_tsne_plot_tiny(tmp_path):
     rng = np.random.default_rng(0)
     emb = np.concatenate([rng.normal(loc=5 * i, size=(6, 4)) for i in range(3)])
