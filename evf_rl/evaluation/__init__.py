@@ -7,6 +7,7 @@ scikit-learn and the LPIPS weights are only touched when the corresponding funct
 - :mod:`~evf_rl.evaluation.lpips`: :class:`LPIPS` (AlexNet, v0.1, plain torch), :func:`lpips_distance`.
 - :mod:`~evf_rl.evaluation.video`: :func:`best_of_n` (SAVP best-of-N protocol), :func:`summarize`.
 - :mod:`~evf_rl.evaluation.retrieval`: :func:`retrieval_scores`.
+- :mod:`~evf_rl.evaluation.statistics`: :func:`paired_bootstrap_ci`, :func:`share_of_gain` (paired over clips).
 - :mod:`~evf_rl.evaluation.plots`: per-step curves, GIF grids, contact sheets, t-SNE, learning curves.
 
 Reference: paper §4 (evaluation protocol).
@@ -39,6 +40,11 @@ _EXPORTS: dict[str, str] = {
     "summarize": "video",
     # retrieval
     "retrieval_scores": "retrieval",
+    # statistics (paired comparisons over clips)
+    "GainShare": "statistics",
+    "PairedDifference": "statistics",
+    "paired_bootstrap_ci": "statistics",
+    "share_of_gain": "statistics",
     # prediction (the `evf-rl evaluate` protocol)
     "evaluate_prediction": "prediction",
     "select_clips": "prediction",

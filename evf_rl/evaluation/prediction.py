@@ -1,14 +1,16 @@
 """Video-prediction evaluation of trained runs and baselines on identical clips (``evf-rl evaluate``).
 
 Dimension legend: ``B`` query clips of one object, ``N`` prior samples, ``k`` samples per call,
-``C`` context frames, ``K`` predicted frames (the horizon), ``L = C + K`` clip length, ``M`` support
-clips, ``T_s`` support length, ``3, H, W`` RGB frames, ``Dc`` context size.
+``C`` context frames, ``K`` predicted frames (the longest horizon), ``L = C + K`` clip length,
+``M`` support clips, ``T_s`` support length, ``3, H, W`` RGB frames, ``Dc`` context size, ``P``
+hidden properties.
 
-Protocol (paper §Experiments, SAVP's evaluation, notes/reference-code.md §4):
+Protocol (paper §Experiments; SAVP's evaluation: best of N prior samples, per-step curves):
 
 - **Methods.** Every run directory is read from its checkpoint: ``kind="evf"`` gives ``"EVF"``;
-  ``kind="savp"`` trained plainly (``config.meta.algorithm == "none"``) gives ``"SAVP"`` and
-  ``"SAVP-F"`` (finetuned on the object's support set); ``kind="savp"`` meta-trained
+  ``kind="oracle"`` gives ``"oracle"`` (c = the object's true hidden properties, the upper bound of
+  any context); ``kind="savp"`` trained plainly (``config.meta.algorithm == "none"``) gives
+  ``"SAVP"`` and ``"SAVP-F"`` (finetuned on the object's support set); ``kind="savp"`` meta-trained
   (``"maml"``/``"fomaml"``) gives ``"SAVP-MAML"``, finetuned the same way as SAVP-F, as the paper
   says. ``"copy-last-frame"`` (the last context frame repeated; deterministic, so ``N = 1``) is
   always added. Labels that occur twice get the run directory's name appended.
@@ -19,19 +21,39 @@ Protocol (paper §Experiments, SAVP's evaluation, notes/reference-code.md §4):
   pairwise disjoint and never crossing a segment start. The same ``S`` is EVF's experience and
   SAVP-F's / SAVP-MAML's finetuning data (finetuned once per object, not per clip). The models see
   only the ``C`` context frames and all ``L - 1`` actions of a query, so ``K`` may exceed the
-  training length (stitched pushes).
-- **Best of N.** ``N`` prior samples per clip (batched, ``chunk`` at a time) through
-  :func:`~evf_rl.evaluation.best_of_n`: per clip and per metric the sample with the best
-  time-averaged value. The first sample's values are also kept ("single sample", no oracle).
+  training length (stitched pushes); the oracle also gets ``"object_properties"`` and the object
+  pose of the ``C`` context frames (never a future frame).
+- **Samples.** ``N`` prior samples per clip (batched, ``chunk`` at a time), each scored once per
+  predicted frame. Three numbers per clip and metric, each the time average over the predicted
+  frames: **best of N** (the SAVP protocol of :func:`~evf_rl.evaluation.best_of_n`: per clip and
+  per metric the sample with the best time-averaged value, lowest index on ties), **single sample**
+  (the first seeded sample: no selection by the ground truth) and **mean over N** (the mean of
+  the N samples' values). Every horizon ``h`` of ``horizons`` is scored on the first ``h``
+  predicted frames of the same predictions (best of N chosen on those ``h`` frames).
+- **Paired differences.** Every method minus SAVP on the same clips (per-clip differences of the
+  time-averaged values), with the mean and a percentile-bootstrap interval over clips
+  (:func:`~evf_rl.evaluation.statistics.paired_bootstrap_ci`); with an EVF and an oracle run also
+  EVF's share of the oracle's gain, ``(EVF - SAVP) / (oracle - SAVP)``
+  (:func:`~evf_rl.evaluation.statistics.share_of_gain`).
+- **Support swap** (EVF and oracle runs; SAVP as a control whose drop must be exactly 0): one
+  seeded sample per clip of object A predicted from (a) A's own support set, (b) the support set
+  of A's look-alike twin (another object of the split with the same ``family``, ``params``,
+  ``rgba`` and ``half_height``, so it looks the same in every frame but has other hidden
+  properties; its support set drawn the same way as A's) and (c) that of a random other object
+  (seeded, not A's twin), with the same random draws in all three so that only the context
+  differs. For the oracle the swap replaces ``"object_properties"``. Reported: the paired drops
+  ``own - twin`` and ``own - random`` with their intervals.
 - **Summaries.** Per predicted step mean ± s.e. over clips, the mean over predicted frames and the
   last frame (:func:`~evf_rl.evaluation.summarize`).
 - **Context embeddings** (EVF runs only): the ``loc`` of ``E(c|S)`` of ``retrieval_sets`` disjoint
   support sets per object, drawn in a t-SNE coloured by family and by the hidden property, and
   nearest-neighbour retrieval scores (:func:`~evf_rl.evaluation.retrieval_scores`).
 
-Outputs (all written atomically) in ``out/``: ``results.json``, ``results.md``, ``curves.png``
-(x = 1-based frame number, dashed line at the training clip length), ``predictions.gif`` (ground
-truth and each method's best-PSNR sample, context frames prepended), ``tsne.png``.
+Outputs in ``out/``, results before pictures: ``results.json`` and ``results.md`` are written
+(atomically) before any plot is drawn; then ``curves.png`` (best of N, x = 1-based frame number,
+dashed line at the training clip length), ``predictions.gif`` (ground truth and each method's
+best-PSNR sample, context frames prepended) and ``tsne.png``. A plot that fails logs a warning
+naming it and the reason, is noted in ``notes`` and leaves the results in place.
 
 Reference: paper §Experiments (Omnipush: Fig. 4 curves, Fig. 3 qualitative, Fig. 6 t-SNE).
 """
@@ -47,7 +69,7 @@ import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -61,10 +83,13 @@ __all__ = ["METHOD_NAMES", "add_arguments", "evaluate_prediction", "main", "sele
 logger = logging.getLogger(__name__)
 
 #: Base labels of the methods :func:`evaluate_prediction` can evaluate.
-METHOD_NAMES = ("EVF", "SAVP", "SAVP-F", "SAVP-MAML", "copy-last-frame")
+METHOD_NAMES = ("EVF", "oracle", "SAVP", "SAVP-F", "SAVP-MAML", "copy-last-frame")
 _METRICS = ("psnr", "ssim", "lpips")
+_VARIANTS = ("single", "mean_over_n", "best")  # per-clip values kept for every method and horizon
+_SWAP_VARIANTS = ("own", "twin", "random")
 _DEFAULT_CONTEXT = 2
 _DEFAULT_SUPPORT_LENGTH = 12  # FRAMES_PER_PUSH: one push per support video
+_DEFAULT_HORIZONS = (10, 20)  # the paper's 2 + 10 frames, and a longer rollout
 
 
 # ------------------------------------------------------------------------------------------ clips
@@ -109,7 +134,7 @@ def select_clips(
     skipped: dict[int, str] = {}
     L = int(clip_length)
     for oid in dataset.object_ids:
-        s_starts = np.asarray(dataset.clips(oid, support_length), np.int64)[:support_size]
+        s_starts = _support_starts(dataset, oid, support_size, support_length)
         if len(s_starts) < support_size:
             skipped[oid] = f"only {len(s_starts)} non-overlapping support clips of {support_length} frames"
             continue
@@ -132,6 +157,11 @@ def select_clips(
     return support, queries, skipped
 
 
+def _support_starts(dataset: Any, oid: int, size: int, length: int) -> np.ndarray:
+    """The evaluation's support set of one object: its first ``size`` non-overlapping clips."""
+    return np.asarray(dataset.clips(oid, length), np.int64)[:size]
+
+
 def _retrieval_sets(dataset: Any, oid: int, *, size: int, length: int, num_sets: int, seed: int) -> np.ndarray:
     """``[k, M]`` starts of ``k <= num_sets`` pairwise disjoint support sets of one object."""
     clips = np.asarray(dataset.clips(oid, length), np.int64)  # non-overlapping
@@ -139,6 +169,35 @@ def _retrieval_sets(dataset: Any, oid: int, *, size: int, length: int, num_sets:
     rng = np.random.default_rng([int(seed), int(oid), 1])
     picked = clips[rng.permutation(len(clips))[: k * size]]
     return np.sort(picked.reshape(k, size), axis=1)
+
+
+def _appearance(spec: dict) -> str | None:
+    """A key equal for two spec dicts exactly when the objects look the same (None: unknown look)."""
+    if not spec or "family" not in spec or "params" not in spec:
+        return None
+    return json.dumps([spec.get("family"), spec.get("params"), spec.get("rgba"), spec.get("half_height")],
+                      sort_keys=True)
+
+
+def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed: int,
+                   objects: Sequence[int]) -> tuple[dict[int, int | None], dict[int, int | None]]:
+    """Per evaluated object: its look-alike twin and a seeded random other object (not a twin).
+
+    Only objects of the split with room for a support set qualify; ``None`` where there is none.
+    """
+    ids = [int(o) for o in dataset.object_ids
+           if len(_support_starts(dataset, o, support_size, support_length)) == support_size]
+    look = {o: _appearance(dataset.spec(o)) for o in ids}
+    twin_of: dict[int, int | None] = {}
+    random_of: dict[int, int | None] = {}
+    for o in objects:
+        key = _appearance(dataset.spec(o))
+        twins = [t for t in ids if t != o and key is not None and look[t] == key]
+        twin_of[o] = twins[0] if twins else None
+        others = [t for t in ids if t != o and t not in twins]
+        rng = np.random.default_rng([int(seed), int(o), 4])
+        random_of[o] = int(others[rng.integers(len(others))]) if others else None
+    return twin_of, random_of
 
 
 # ---------------------------------------------------------------------------------------- methods
@@ -170,6 +229,8 @@ def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.devic
         model = load_world_model(run, device=device)
         if kind == "evf":
             bases = ["EVF"]
+        elif kind == "oracle" and algorithm == "none":
+            bases = ["oracle"]
         elif kind == "savp" and algorithm == "none":
             bases = ["SAVP", "SAVP-F"]
         elif kind == "savp" and algorithm in ("maml", "fomaml"):
@@ -189,6 +250,16 @@ def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.devic
         if n > 1:
             m.label = f"{m.label} #{n}"
     return methods
+
+
+def _model_kind(model: torch.nn.Module | None) -> str | None:
+    if model is None:
+        return None
+    hparams = getattr(model, "hparams", None)
+    if isinstance(hparams, dict) and "kind" in hparams:
+        return str(hparams["kind"])
+    kind = getattr(model, "kind", None)
+    return str(kind) if kind is not None else None
 
 
 # ------------------------------------------------------------------------------------- utilities
@@ -215,51 +286,93 @@ def _summary_dict(s: Any) -> dict[str, Any]:
     }
 
 
-def _frame_metrics(pred: torch.Tensor, target: torch.Tensor, metrics: Sequence[str], lpips_model) -> dict:
-    # pred, target [B, K, 3, H, W] float -> metric -> [B, K] float64 (same conventions as best_of_n)
-    from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, psnr, ssim
+def _step_metrics(samples: torch.Tensor, target: torch.Tensor, metrics: Sequence[str], lpips_model) -> dict:
+    """Per-step metrics of ``samples`` ``[B, k, K, 3, H, W]`` against ``target`` ``[B, K, 3, H, W]``
+    -> metric -> ``[B, k, K]`` float64 on the CPU (the conventions of :func:`best_of_n`)."""
+    from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, _finite_or_raise, to_float_image
+    from evf_rl.evaluation.video import _per_step_metrics
 
+    b, k = samples.shape[:2]
+    expected = (b, k, *target.shape[1:])
+    if not isinstance(samples, torch.Tensor) or tuple(samples.shape) != expected:
+        got = tuple(samples.shape) if isinstance(samples, torch.Tensor) else type(samples).__name__
+        raise ValueError(f"predictions must be [B, k, K, 3, H, W] = {expected}, got {got}")
+    samples = to_float_image(samples.detach(), name="predictions")
+    values = _per_step_metrics(samples, to_float_image(target, name="target").to(samples.device), metrics,
+                               lpips_model=lpips_model, psnr_max_db=DEFAULT_PSNR_MAX_DB, metric_chunk=256)
     out = {}
-    for m in metrics:
-        if m == "psnr":
-            v = psnr(pred, target, max_db=DEFAULT_PSNR_MAX_DB)
-        elif m == "ssim":
-            v = ssim(pred, target)
-        else:
-            v = lpips_model(pred, target)
-        out[m] = v.detach().to(torch.float64).cpu()
+    for m, v in values.items():
+        v = v.detach().to(torch.float64).cpu()
+        _finite_or_raise(v, name=f"{m} of the predictions")
+        out[m] = v
     return out
 
 
 class _Sampler:
-    """``sample_fn(k, generator=)`` for :func:`best_of_n` that also keeps, per clip, the best-PSNR
-    sample (for the GIF) and the first sample's metrics (the single-sample, non-oracle numbers)."""
+    """Draws the ``N`` prior samples of one batch ``chunk`` at a time and scores each once.
 
-    def __init__(self, draw, target: torch.Tensor, metrics: Sequence[str], lpips_model) -> None:
-        self.draw, self.target, self.metrics, self.lpips_model = draw, target, metrics, lpips_model
-        b = target.shape[0]
-        self.best_psnr = torch.full((b,), -math.inf, dtype=torch.float64)
-        self.best_frames = torch.zeros(target.shape, dtype=torch.uint8)
+    Keeps, per clip and metric, the first sample's per-step values (single sample), the sum over
+    samples (mean over N) and, for every horizon, the best-of-N choice on that horizon's frames
+    (the rule of :func:`~evf_rl.evaluation.best_of_n`: best time average, strictly better replaces,
+    so ties keep the lowest index); also the frames of the best-PSNR sample on all ``K`` frames.
+    """
+
+    def __init__(self, draw: Callable, target: torch.Tensor, metrics: Sequence[str], lpips_model,
+                 horizons: Sequence[int]) -> None:
+        from evf_rl.evaluation.video import METRIC_MODES
+
+        self.draw, self.target, self.metrics, self.lpips_model = draw, target, tuple(metrics), lpips_model
+        self.horizons = tuple(horizons)
+        b, K = target.shape[:2]
+        self.sign = {m: 1.0 if METRIC_MODES[m] == "max" else -1.0 for m in self.metrics}
         self.single: dict[str, torch.Tensor] | None = None
+        self.total = {m: torch.zeros(b, K, dtype=torch.float64) for m in self.metrics}
+        self.best_score = {(h, m): torch.full((b,), -math.inf, dtype=torch.float64)
+                           for h in self.horizons for m in self.metrics}
+        self.best_index = {(h, m): torch.zeros(b, dtype=torch.int64) for h in self.horizons for m in self.metrics}
+        self.best_steps = {(h, m): torch.zeros(b, h, dtype=torch.float64) for h in self.horizons for m in self.metrics}
+        self.best_frames = torch.zeros(target.shape, dtype=torch.uint8)
+        self._frames_score = torch.full((b,), -math.inf, dtype=torch.float64)
         self.done = 0
 
-    def __call__(self, k: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, psnr
+    def run(self, num_samples: int, *, chunk: int, generator: torch.Generator | None) -> None:
+        while self.done < num_samples:
+            self.step(min(chunk, num_samples - self.done), generator)
 
-        s = self.draw(k, generator)  # [B, k, K, 3, H, W] in [0, 1]
-        t = self.target.to(s.device)
+    def step(self, k: int, generator: torch.Generator | None = None) -> None:
+        with torch.no_grad():
+            s = self.draw(k, generator)  # [B, k, K, 3, H, W] in [0, 1]
+            values = _step_metrics(s, self.target, self.metrics, self.lpips_model)  # metric -> [B, k, K]
+        b = s.shape[0]
         if self.single is None:
-            self.single = _frame_metrics(s[:, 0], t, self.metrics, self.lpips_model)
-        score = psnr(s, t[:, None].expand_as(s), max_db=DEFAULT_PSNR_MAX_DB).to(torch.float64).mean(-1).cpu()
-        best, arg = score.max(dim=1)  # first maximum, as best_of_n
-        better = best > self.best_psnr
-        if better.any():
-            idx = better.nonzero().flatten()
-            frames = s[idx.to(s.device), arg[idx].to(s.device)]
-            self.best_frames[idx] = (frames.clamp(0, 1) * 255).round().to(torch.uint8).cpu()
-            self.best_psnr[idx] = best[idx]
+            self.single = {m: v[:, 0].clone() for m, v in values.items()}
+        for m, v in values.items():
+            self.total[m] += v.sum(1)
+            for h in self.horizons:
+                score = self.sign[m] * v[..., :h].mean(-1)  # [B, k]
+                chunk_best, arg = score.max(dim=1)  # first maximum within the chunk
+                better = chunk_best > self.best_score[h, m]
+                self.best_score[h, m] = torch.where(better, chunk_best, self.best_score[h, m])
+                self.best_index[h, m] = torch.where(better, arg + self.done, self.best_index[h, m])
+                picked = v[..., :h].gather(1, arg.view(b, 1, 1).expand(b, 1, h)).squeeze(1)
+                self.best_steps[h, m] = torch.where(better[:, None], picked, self.best_steps[h, m])
+        if "psnr" in values:  # frames of the best sample on all K frames, for the GIF
+            score, arg = values["psnr"].mean(-1).max(dim=1)
+            better = score > self._frames_score
+            if better.any():
+                idx = better.nonzero().flatten()
+                frames = s[idx.to(s.device), arg[idx].to(s.device)]
+                self.best_frames[idx] = (frames.clamp(0, 1) * 255).round().to(torch.uint8).cpu()
+                self._frames_score[idx] = score[idx]
         self.done += k
-        return s
+
+    def values(self, variant: str, metric: str, horizon: int) -> torch.Tensor:
+        """``[B, horizon]`` per-step values of one variant (``"single"``, ``"mean_over_n"``, ``"best"``)."""
+        if variant == "best":
+            return self.best_steps[horizon, metric]
+        if variant == "single":
+            return self.single[metric][:, :horizon]
+        return (self.total[metric] / self.done)[:, :horizon]
 
 
 def _spec_labels(dataset: Any, oid: int) -> dict[str, Any]:
@@ -293,6 +406,17 @@ def _spec_labels(dataset: Any, oid: int) -> dict[str, Any]:
     return out
 
 
+def _horizons(horizon: int | Sequence[int]) -> tuple[int, ...]:
+    hs = [horizon] if isinstance(horizon, (int, np.integer)) and not isinstance(horizon, bool) else list(horizon)
+    if not hs or any(not isinstance(h, (int, np.integer)) or isinstance(h, bool) or h < 1 for h in hs):
+        raise ValueError(f"horizon must be a positive int or a non-empty list of them, got {horizon!r}")
+    return tuple(sorted({int(h) for h in hs}))
+
+
+def _atomic_json(path: Path, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2))
+
+
 # ------------------------------------------------------------------------------------ evaluation
 
 
@@ -303,7 +427,7 @@ def evaluate_prediction(
     out: str | os.PathLike,
     split: str = "unseen",
     samples: int = 100,
-    horizon: int = 20,
+    horizon: int | Sequence[int] = _DEFAULT_HORIZONS,
     clips_per_object: int = 4,
     support_size: int = 5,
     support_length: int | None = None,
@@ -318,58 +442,72 @@ def evaluate_prediction(
     chunk: int = 20,
     gif_clips: int = 4,
     max_objects: int | None = None,
+    swap: bool | None = None,
+    bootstrap_resamples: int = 10000,
+    confidence: float = 0.95,
 ) -> dict[str, Any]:
-    """Evaluates EVF / SAVP / SAVP-F / SAVP-MAML / copy-last-frame on identical clips (module docstring).
+    """Evaluates EVF / oracle / SAVP / SAVP-F / SAVP-MAML / copy-last-frame on identical clips (module docstring).
 
     Args:
         data: dataset directory (``evf-rl generate --out``).
         runs: run directories (``evf-rl train --out``); may be empty (copy-last-frame only).
         out: output directory (created).
         split: ``"unseen"``, ``"seen"`` or ``"all"`` objects.
-        samples: ``N``, prior samples per clip for best-of-N (100 in the paper).
-        horizon: ``K``, predicted frames after the context frames.
-        clips_per_object: query clips per object (fewer if the object has no room).
+        samples: ``N``, prior samples per clip for best-of-N and mean-over-N (100 in the paper).
+        horizon: predicted frames after the context frames: one ``K`` or several horizons, each
+            scored on the first frames of the same predictions of the longest one (default 10 and
+            20: the paper's 2 + 10 frames, and a longer rollout).
+        clips_per_object: query clips per object (fewer if the object has no room; noted).
         support_size: ``M``, support clips per object (EVF context, SAVP-F finetuning data).
         support_length: ``T_s``; default: the runs' training ``support_length`` (the max if they differ).
         finetune_steps: Adam steps of SAVP-F / SAVP-MAML adaptation (paper: 50).
         finetune_lr: their learning rate (paper: 5e-4).
         retrieval_sets: disjoint support sets per object for the t-SNE and retrieval (EVF only).
         methods: evaluate only these labels (base names such as ``"SAVP-F"`` or full labels).
-        seed: seeds the clip choice, the prior samples and the finetuning.
+        seed: seeds the clip choice, the prior samples, the finetuning, the swap partners and the
+            bootstrap.
         device: torch device (default: CUDA when available).
         progress: tqdm bar over clips (``None``: only on a TTY).
         lpips_weights: LPIPS weights path (see :func:`~evf_rl.evaluation.resolve_lpips_weights`).
         chunk: prior samples per ``imagine`` call (bounds memory).
         gif_clips: clips shown in ``predictions.gif`` (the first clip of the first objects).
         max_objects: evaluate only the first N objects of the split (by id; None: all).
+        swap: run the support-swap test (None: when an EVF or oracle method is evaluated).
+        bootstrap_resamples: resamples of the paired-bootstrap intervals.
+        confidence: their nominal coverage.
 
     Returns:
         The ``results.json`` content: ``"protocol"``, ``"clips"``, ``"support"``, ``"methods"``
-        (label -> metrics, single-sample metrics, per-clip values, wall time), ``"retrieval"``,
+        (label -> best-of-N ``metrics``, ``single_sample``, ``mean_over_n`` summaries at the longest
+        horizon, ``per_clip`` values, ``horizons`` (the same per horizon), wall time), ``"paired"``
+        (differences to SAVP, share of the oracle's gain), ``"swap"``, ``"retrieval"``,
         ``"notes"``, ``"files"``, ``"wall_time_s"``.
 
     Raises:
-        ValueError: mismatched runs (context frames, image size), an unknown method name, or no
-            object with room for a support set and a query clip.
+        ValueError: mismatched runs (context frames, image size), an unknown method name, an oracle
+            run on a dataset without hidden properties, or no object with room for a support set
+            and a query clip.
 
     Examples:
         >>> res = evaluate_prediction("data/demo", ["runs/evf", "runs/savp"], out="eval")  # doctest: +SKIP
-        >>> res["methods"]["EVF"]["metrics"]["psnr"]["mean"]  # doctest: +SKIP
+        >>> res["paired"]["horizons"]["10"]["single"]["psnr"]["EVF - SAVP"]["mean"]  # doctest: +SKIP
     """
     from evf_rl.data import EpisodicDataset
     from evf_rl.evaluation.lpips import load_lpips
-    from evf_rl.evaluation.plots import per_step_curves, tsne_plot, video_grid_gif
-    from evf_rl.evaluation.retrieval import retrieval_scores
-    from evf_rl.evaluation.video import best_of_n, summarize
+    from evf_rl.evaluation.video import summarize
     from evf_rl.training import resolve_device
 
     t_total = time.perf_counter()
-    for name, v in (("samples", samples), ("horizon", horizon), ("clips_per_object", clips_per_object),
-                    ("support_size", support_size), ("chunk", chunk)):
+    horizons = _horizons(horizon)
+    for name, v in (("samples", samples), ("clips_per_object", clips_per_object),
+                    ("support_size", support_size), ("chunk", chunk), ("bootstrap_resamples", bootstrap_resamples)):
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"{name} must be a positive int, got {v!r}")
     if finetune_steps < 0 or retrieval_sets < 0:
         raise ValueError(f"finetune_steps and retrieval_sets must be >= 0, got {finetune_steps}, {retrieval_sets}")
+    if not 0.0 < float(confidence) < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    K = horizons[-1]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     dev = resolve_device(device)
@@ -390,7 +528,7 @@ def evaluate_prediction(
     if len(contexts) > 1:
         raise ValueError(f"runs disagree on context_frames {sorted(contexts)}: evaluate them separately")
     C = contexts.pop() if contexts else _DEFAULT_CONTEXT
-    L = C + horizon
+    L = C + K
     if support_length is None:
         lengths = {int((m.config.get("data") or {}).get("support_length", _DEFAULT_SUPPORT_LENGTH)) for m in models}
         support_length = max(lengths) if lengths else _DEFAULT_SUPPORT_LENGTH
@@ -410,6 +548,9 @@ def evaluate_prediction(
                 f"{m.run}: model expects {m.model.image_size}px frames and {m.model.action_dim}-d actions, "
                 f"dataset {data} has {dataset.image_size}px and {dataset.action_dim}-d"
             )
+        if _model_kind(m.model) == "oracle" and not getattr(dataset, "properties_dim", 0):
+            raise ValueError(f"{m.run}: an oracle run needs a dataset whose objects record hidden properties; "
+                             f"{data} has none")
     metrics = _METRICS if dataset.image_size >= 32 else ("psnr", "ssim")
     if "lpips" not in metrics:
         notes.append(f"LPIPS skipped: {dataset.image_size}px frames are below AlexNet's 31px minimum")
@@ -425,6 +566,10 @@ def evaluate_prediction(
     if not objects:
         raise ValueError(f"{data}: no {split!r} object has room for {support_size} support clips of "
                          f"{support_length} frames and one {L}-frame query clip; lower support_size or horizon")
+    short = {o: len(queries[o]) for o in objects if len(queries[o]) < clips_per_object}
+    if short:
+        notes.append(f"{len(short)} of {len(objects)} objects have fewer than {clips_per_object} query clips "
+                     f"of {L} frames (object: clips) {short}")
     clip_list = [{"object_id": int(o), "start": int(s), "length": L} for o in objects for s in queries[o]]
     gif_objects = objects[: max(int(gif_clips), 0)]
 
@@ -432,6 +577,7 @@ def evaluate_prediction(
                                clip_length=L, support_length=support_length) for o in objects}
 
     method_results: dict[str, Any] = {}
+    per_clip_values: dict[str, dict[tuple[int, str, str], np.ndarray]] = {}
     gif_rows: dict[str, torch.Tensor] = {
         "ground truth": torch.stack([batches[o]["query", "pixels"][0] for o in gif_objects])
     } if gif_objects else {}
@@ -441,9 +587,9 @@ def evaluate_prediction(
         for meth in all_methods:
             t0 = time.perf_counter()
             finetune_s = 0.0
-            best_vals: dict[str, list[torch.Tensor]] = {k: [] for k in metrics}
-            single_vals: dict[str, list[torch.Tensor]] = {k: [] for k in metrics}
-            best_idx: dict[str, list[torch.Tensor]] = {k: [] for k in metrics}
+            vals: dict[tuple[int, str, str], list[torch.Tensor]] = {
+                (h, v, k): [] for h in horizons for v in _VARIANTS for k in metrics}
+            idx: dict[tuple[int, str], list[torch.Tensor]] = {(h, k): [] for h in horizons for k in metrics}
             gif_frames = []
             n = 1 if meth.model is None else samples
             for o in objects:
@@ -462,42 +608,43 @@ def evaluate_prediction(
                                      generator=gen_ft, progress=False)
                     finetune_s += time.perf_counter() - tf
                 target = td["query", "pixels"][:, C:]
-                draw = _make_draw(model, td, C)
-                sampler = _Sampler(draw, target, metrics, lpips_model)
+                sampler = _Sampler(_make_draw(model, td, C), target, metrics, lpips_model, horizons)
                 gen = torch.Generator(device=dev).manual_seed(_derive_seed(seed, o, 1))
-                with torch.inference_mode():
-                    res = best_of_n(sampler, target, num_samples=n, metrics=metrics, chunk=chunk,
-                                    lpips_model=lpips_model, generator=gen, progress=False)
-                for k in metrics:
-                    best_vals[k].append(res.values[k])
-                    single_vals[k].append(sampler.single[k])
-                    best_idx[k].append(res.indices[k])
+                sampler.run(n, chunk=chunk, generator=gen)
+                for h in horizons:
+                    for k in metrics:
+                        for v in _VARIANTS:
+                            vals[h, v, k].append(sampler.values(v, k, h))
+                        idx[h, k].append(sampler.best_index[h, k])
                 if o in gif_objects:
                     gif_frames.append(torch.cat([td["query", "pixels"][0, :C].cpu(), sampler.best_frames[0]]))
                 bar.update(len(queries[o]))
                 del model
             wall = time.perf_counter() - t0
+            cat = {key: torch.cat(v) for key, v in vals.items()}
+            per_clip_values[meth.label] = {key: v.mean(1).numpy() for key, v in cat.items()}
+
+            def block(h: int) -> dict[str, Any]:
+                return {
+                    "metrics": {k: _summary_dict(summarize(cat[h, "best", k])) for k in metrics},
+                    "single_sample": {k: _summary_dict(summarize(cat[h, "single", k])) for k in metrics},
+                    "mean_over_n": {k: _summary_dict(summarize(cat[h, "mean_over_n", k])) for k in metrics},
+                    "per_clip": {k: {"best": [_num(x) for x in cat[h, "best", k].mean(1).tolist()],
+                                     "single": [_num(x) for x in cat[h, "single", k].mean(1).tolist()],
+                                     "mean_over_n": [_num(x) for x in cat[h, "mean_over_n", k].mean(1).tolist()],
+                                     "best_index": torch.cat(idx[h, k]).tolist()} for k in metrics},
+                }
+
             entry: dict[str, Any] = {
                 "base": meth.base,
                 "run": str(meth.run) if meth.run is not None else None,
                 "num_samples": n,
                 "finetuned": meth.adapts,
-                "metrics": {},
-                "single_sample": {},
-                "per_clip": {},
+                **block(K),
+                "horizons": {str(h): block(h) for h in horizons},
                 "wall_time_s": wall,
                 "finetune_time_s": finetune_s,
             }
-            for k in metrics:
-                best = torch.cat(best_vals[k])
-                single = torch.cat(single_vals[k])
-                entry["metrics"][k] = _summary_dict(summarize(best))
-                entry["single_sample"][k] = _summary_dict(summarize(single))
-                entry["per_clip"][k] = {
-                    "best": [_num(v) for v in best.mean(1).tolist()],
-                    "single": [_num(v) for v in single.mean(1).tolist()],
-                    "best_index": torch.cat(best_idx[k]).tolist(),
-                }
             method_results[meth.label] = entry
             if gif_frames:
                 gif_rows[meth.label] = torch.stack(gif_frames)
@@ -505,28 +652,34 @@ def evaluate_prediction(
     finally:
         bar.close()
 
-    files: dict[str, str] = {}
-    curves = {lbl: {k: (torch.tensor([np.nan if v is None else v for v in e["metrics"][k]["per_step_mean"]]),
-                        torch.tensor([np.nan if v is None else v for v in e["metrics"][k]["per_step_se"]]))
-                    for k in metrics} for lbl, e in method_results.items()}
-    files["curves"] = str(per_step_curves(curves, out / "curves.png", metrics=list(metrics), first_step=C + 1,
-                                          train_length=max(train_lengths) if train_lengths else None,
-                                          title=f"best of {samples}, {split} objects"))
-    if gif_rows:
-        files["predictions"] = str(video_grid_gif(gif_rows, out / "predictions.gif", fps=4))
+    boot = dict(num_resamples=bootstrap_resamples, confidence=float(confidence), seed=seed)
+    paired = _paired_differences(all_methods, per_clip_values, horizons=horizons, metrics=metrics, notes=notes,
+                                 **boot)
 
-    retrieval, tsne_files = _context_embeddings(
+    swap_methods = [m for m in all_methods if m.base in ("EVF", "oracle")]
+    do_swap = bool(swap_methods) if swap is None else bool(swap)
+    if do_swap:
+        controls = [m for m in all_methods if m.base == "SAVP"]
+        swap_results = _support_swap(
+            swap_methods + controls, dataset, objects, batches, queries, support_size=support_size,
+            support_length=support_length, C=C, horizons=horizons, metrics=metrics, lpips_model=lpips_model,
+            seed=seed, device=dev, notes=notes, boot=boot,
+        )
+    else:
+        swap_results = {"note": "not run" + (" (no EVF or oracle method)" if not swap_methods else " (swap=False)")}
+
+    retrieval, tsne_jobs = _context_embeddings(
         [m for m in all_methods if m.base == "EVF"], dataset, objects, out=out, device=dev,
         support_size=support_size, support_length=support_length, retrieval_sets=retrieval_sets, seed=seed,
-        notes=notes, tsne_plot=tsne_plot, retrieval_scores=retrieval_scores,
+        notes=notes,
     )
-    files.update(tsne_files)
 
     results: dict[str, Any] = {
         "protocol": {
             "split": split,
             "num_samples": samples,
-            "horizon": horizon,
+            "horizon": K,
+            "horizons": list(horizons),
             "context_frames": C,
             "clip_length": L,
             "train_clip_length": max(train_lengths) if train_lengths else None,
@@ -540,6 +693,12 @@ def evaluate_prediction(
             "seed": seed,
             "metrics": list(metrics),
             "best_of_n": "per clip and per metric, the sample with the best time-averaged value (SAVP)",
+            "single_sample": "the first seeded prior sample of each clip (no selection)",
+            "mean_over_n": "per clip, the mean over the N samples of the time-averaged value",
+            "per_clip": "time averages over the horizon's predicted frames, in the order of 'clips'",
+            "paired": "per-clip differences to SAVP on the same clips; mean and percentile-bootstrap interval",
+            "bootstrap": {"num_resamples": bootstrap_resamples, "confidence": float(confidence), "seed": seed},
+            "swap": do_swap,
             "psnr": "whole-frame, clamped at 100 dB",
             "lpips": "AlexNet v0.1 distance, lower is better",
             "device": str(dev),
@@ -547,20 +706,72 @@ def evaluate_prediction(
         "clips": clip_list,
         "support": {str(o): support[o].tolist() for o in objects},
         "methods": method_results,
+        "paired": paired,
+        "swap": swap_results,
         "retrieval": retrieval,
         "notes": notes,
-        "files": files,
+        "files": {"results": str(out / "results.json"), "table": str(out / "results.md")},
     }
+    # Results before pictures: the numbers are on disk before any plot is attempted.
     results["wall_time_s"] = time.perf_counter() - t_total
-    results["files"]["results"] = str(out / "results.json")
-    results["files"]["table"] = str(out / "results.md")
-    atomic_write_text(out / "results.md", _markdown(results))
-    atomic_write_text(out / "results.json", json.dumps(results, indent=2))
+    _write_results(out, results)
+
+    files = _draw_plots(results, method_results, gif_rows, tsne_jobs, out=out, metrics=metrics, C=C,
+                        train_lengths=train_lengths, samples=samples, split=split, seed=seed, notes=notes)
+    results["files"].update(files)
+    results["wall_time_s"] = time.perf_counter() - t_total
+    _write_results(out, results)
     return results
 
 
+def _write_results(out: Path, results: dict[str, Any]) -> None:
+    atomic_write_text(out / "results.md", _markdown(results))
+    _atomic_json(out / "results.json", results)
+
+
+def _try_plot(name: str, notes: list[str], fn: Callable[..., Any], *args: Any, **kwargs: Any) -> str | None:
+    """Runs one plot; a failure is logged as a warning (plot name and reason) and noted, not raised."""
+    try:
+        return str(fn(*args, **kwargs))
+    except Exception as err:  # noqa: BLE001 -- a picture must never cost the results
+        reason = f"{type(err).__name__}: {err}"
+        logger.warning("plot %s failed (%s); the results are kept", name, reason)
+        notes.append(f"plot {name} failed: {reason}")
+        return None
+
+
+def _draw_plots(results, method_results, gif_rows, tsne_jobs, *, out, metrics, C, train_lengths, samples, split,
+                seed, notes) -> dict[str, str]:
+    from evf_rl.evaluation import plots
+
+    files: dict[str, str] = {}
+    curves = {lbl: {k: (torch.tensor([np.nan if v is None else v for v in e["metrics"][k]["per_step_mean"]]),
+                        torch.tensor([np.nan if v is None else v for v in e["metrics"][k]["per_step_se"]]))
+                    for k in metrics} for lbl, e in method_results.items()}
+    path = _try_plot("curves.png", notes, plots.per_step_curves, curves, out / "curves.png", metrics=list(metrics),
+                     first_step=C + 1, train_length=max(train_lengths) if train_lengths else None,
+                     title=f"best of {samples}, {split} objects")
+    if path:
+        files["curves"] = path
+    if gif_rows:
+        path = _try_plot("predictions.gif", notes, plots.video_grid_gif, gif_rows, out / "predictions.gif", fps=4)
+        if path:
+            files["predictions"] = path
+    for key, emb, colour, target in tsne_jobs:
+        path = _try_plot(target.name, notes, plots.tsne_plot, emb, colour, target, seed=seed)
+        if path:
+            files[key] = path
+    return files
+
+
 def _make_draw(model: torch.nn.Module | None, td: TensorDict, context_frames: int):
-    """``draw(k, generator) -> [B, k, K, 3, H, W]`` float in [0, 1]; models see only the context frames."""
+    """``draw(k, generator) -> [B, k, K, 3, H, W]`` float in [0, 1]; models see only the context frames.
+
+    Every model gets the query's ``C`` context frames, all its actions and the support set; an
+    oracle (``hparams["kind"] == "oracle"``) also gets ``"object_properties"`` and the object pose
+    of the context frames, ``("query", "object_pose")[:, :C]`` (its yaw at frame 0 turns the
+    properties into the image frame). The learned models never see the hidden properties.
+    """
     C = context_frames
     pixels = td["query", "pixels"]
     if model is None:  # copy-last-frame
@@ -575,7 +786,11 @@ def _make_draw(model: torch.nn.Module | None, td: TensorDict, context_frames: in
     keys = {name: getattr(model, name, default) for name, default in (
         ("pixels_key", ("query", "pixels")), ("action_key", ("query", "action")),
         ("support_pixels_key", ("support", "pixels")), ("support_action_key", ("support", "action")),
-        ("pred_pixels_key", ("query", "pred_pixels")))}
+        ("pred_pixels_key", ("query", "pred_pixels")), ("properties_key", "object_properties"),
+        ("object_pose_key", ("query", "object_pose")))}
+    oracle = _model_kind(model) == "oracle"
+    if oracle and "object_properties" not in td.keys():
+        raise ValueError("the oracle needs 'object_properties' in the batch (a dataset with hidden properties)")
 
     def imagine(k: int, generator: torch.Generator | None = None) -> torch.Tensor:
         inp = TensorDict(batch_size=td.batch_size, device=td.device)
@@ -583,27 +798,167 @@ def _make_draw(model: torch.nn.Module | None, td: TensorDict, context_frames: in
         inp.set(keys["action_key"], td["query", "action"])
         inp.set(keys["support_pixels_key"], td["support", "pixels"])
         inp.set(keys["support_action_key"], td["support", "action"])
+        if oracle:
+            inp.set(keys["properties_key"], td["object_properties"])
+            inp.set(keys["object_pose_key"], td["query", "object_pose"][:, :C])
         pred = model.imagine(inp, num_samples=k, generator=generator).get(keys["pred_pixels_key"])
         return pred[:, :, C - 1:].clamp(0, 1)  # predictions of frames C..L-1
 
     return imagine
 
 
+# ---------------------------------------------------------------------------- paired statistics
+
+
+def _stats_or_note(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> dict[str, Any]:
+    try:
+        return {k: (_num(v) if isinstance(v, float) else v) for k, v in fn(*args, **kwargs).to_dict().items()}
+    except ValueError as err:
+        return {"note": str(err)}
+
+
+def _paired_differences(all_methods, per_clip_values, *, horizons, metrics, notes, num_resamples, confidence,
+                        seed) -> dict[str, Any]:
+    """Every method minus SAVP (paired over clips) and EVF's share of the oracle's gain."""
+    from evf_rl.evaluation.statistics import paired_bootstrap_ci, share_of_gain
+
+    labels = [m.label for m in all_methods]
+    ref = "SAVP" if "SAVP" in labels else next((m.label for m in all_methods if m.base == "SAVP"), None)
+    out: dict[str, Any] = {"reference": ref, "num_resamples": num_resamples, "confidence": confidence, "seed": seed,
+                           "difference": "method - reference, per clip; LPIPS: negative is better"}
+    if ref is None:
+        out["note"] = "no SAVP method evaluated: paired differences skipped"
+        notes.append(out["note"])
+        return out
+    boot = dict(num_resamples=num_resamples, confidence=confidence, seed=seed)
+    evfs = [m.label for m in all_methods if m.base == "EVF"]
+    oracles = [m.label for m in all_methods if m.base == "oracle"]
+    out["horizons"], out["share_of_oracle_gain"] = {}, {}
+    for h in horizons:
+        diffs: dict[str, Any] = {}
+        shares: dict[str, Any] = {}
+        for v in _VARIANTS:
+            diffs[v] = {k: {f"{lbl} - {ref}": _stats_or_note(paired_bootstrap_ci, per_clip_values[lbl][h, v, k],
+                                                              per_clip_values[ref][h, v, k], **boot)
+                            for lbl in labels if lbl != ref} for k in metrics}
+            shares[v] = {k: {f"{e} / {o}": _stats_or_note(share_of_gain, per_clip_values[e][h, v, k],
+                                                          per_clip_values[ref][h, v, k],
+                                                          per_clip_values[o][h, v, k], **boot)
+                             for e in evfs for o in oracles} for k in metrics}
+        out["horizons"][str(h)] = diffs
+        if evfs and oracles:
+            out["share_of_oracle_gain"][str(h)] = shares
+    if not (evfs and oracles):
+        out["share_of_oracle_gain"] = {"note": "needs an EVF and an oracle run"}
+    return out
+
+
+# ---------------------------------------------------------------------------------- support swap
+
+
+def _with_context_of(td: TensorDict, other: TensorDict, props: torch.Tensor | None) -> TensorDict:
+    """``td`` with its support set replaced by ``other``'s ``[1]`` and (if given) its object properties."""
+    B = td.batch_size[0]
+    swapped = td.clone()
+    for key in td["support"].keys(include_nested=True, leaves_only=True):
+        v = other["support"].get(key)
+        swapped.set(("support", *((key,) if isinstance(key, str) else key)),
+                    v.expand(B, *v.shape[1:]).to(td.device).clone())
+    if props is not None and "object_properties" in td.keys():
+        swapped.set("object_properties", props.to(td.device).expand(B, -1).clone())
+    return swapped
+
+
+def _support_swap(swap_methods, dataset, objects, batches, queries, *, support_size, support_length, C, horizons,
+                  metrics, lpips_model, seed, device, notes, boot) -> dict[str, Any]:
+    """The support-swap test (module docstring): own / twin / random context, one seeded sample each."""
+    from evf_rl.evaluation.statistics import paired_bootstrap_ci
+
+    twin_of, random_of = _swap_partners(dataset, support_size=support_size, support_length=support_length,
+                                        seed=seed, objects=objects)
+    no_twin = [o for o in objects if twin_of[o] is None]
+    if no_twin:
+        notes.append(f"support swap: {len(no_twin)} of {len(objects)} objects have no look-alike twin in the "
+                     f"split with room for a support set ({no_twin})")
+    if any(random_of[o] is None for o in objects):
+        notes.append("support swap: some objects have no other (non-twin) object to borrow a support set from")
+    partners = sorted({p for o in objects for p in (twin_of[o], random_of[o]) if p is not None})
+    has_props = bool(getattr(dataset, "properties_dim", 0))
+    other_td = {}
+    for p in partners:
+        s = _support_starts(dataset, p, support_size, support_length)
+        other_td[p] = dataset.load([p], [int(s[0])], [s], clip_length=support_length, support_length=support_length)
+    other_props = {p: torch.as_tensor(dataset.object_properties(p))[None] if has_props else None for p in partners}
+
+    n_clips = sum(len(queries[o]) for o in objects)
+    offsets, i = {}, 0
+    for o in objects:
+        offsets[o], i = i, i + len(queries[o])
+    result: dict[str, Any] = {
+        "twin_of": {str(o): twin_of[o] for o in objects},
+        "random_of": {str(o): random_of[o] for o in objects},
+        "drop": "own - swapped, per clip (PSNR/SSIM: positive means the own context helps; LPIPS: negative)",
+        "methods": {},
+    }
+    for meth in swap_methods:
+        values = {(h, v, k): [None] * n_clips for h in horizons for v in _SWAP_VARIANTS for k in metrics}
+        for o in objects:
+            td = batches[o].to(device)
+            target = td["query", "pixels"][:, C:]
+            variants = {"own": td}
+            for name, p in (("twin", twin_of[o]), ("random", random_of[o])):
+                if p is not None:
+                    variants[name] = _with_context_of(td, other_td[p], other_props[p])
+            for name, tdv in variants.items():
+                gen = torch.Generator(device=device).manual_seed(_derive_seed(seed, o, 3))  # same draws each
+                with torch.no_grad():
+                    s = _make_draw(meth.model, tdv, C)(1, gen)
+                    per_step = _step_metrics(s, target, metrics, lpips_model)
+                for k in metrics:
+                    for h in horizons:
+                        clip_means = per_step[k][:, 0, :h].mean(-1).tolist()
+                        for j, x in enumerate(clip_means):
+                            values[h, name, k][offsets[o] + j] = float(x)
+        entry: dict[str, Any] = {"base": meth.base, "control": meth.base == "SAVP", "horizons": {}}
+        for h in horizons:
+            diffs: dict[str, Any] = {}
+            for name in ("twin", "random"):
+                diffs[f"own - {name}"] = {}
+                for k in metrics:
+                    pairs = [(a, b) for a, b in zip(values[h, "own", k], values[h, name, k]) if b is not None]
+                    diffs[f"own - {name}"][k] = _stats_or_note(
+                        paired_bootstrap_ci, [a for a, _ in pairs], [b for _, b in pairs], **boot)
+            entry["horizons"][str(h)] = {
+                "differences": diffs,
+                "per_clip": {v: {k: [None if x is None else _num(x) for x in values[h, v, k]] for k in metrics}
+                             for v in _SWAP_VARIANTS},
+            }
+        result["methods"][meth.label] = entry
+    return result
+
+
+# --------------------------------------------------------------------------- context embeddings
+
+
 def _context_embeddings(evf_methods, dataset, objects, *, out, device, support_size, support_length,
-                        retrieval_sets, seed, notes, tsne_plot, retrieval_scores):
+                        retrieval_sets, seed, notes):
+    """Retrieval scores of E(c|S) (into the results) and the t-SNE jobs ``(key, emb, colour, path)``
+    (drawn later, after the results are written)."""
+    from evf_rl.evaluation.retrieval import retrieval_scores
+
     if not evf_methods:
         note = "no EVF run given (or selected): context t-SNE and retrieval skipped"
         notes.append(note)
-        return {"note": note}, {}
+        return {"note": note}, []
     if retrieval_sets < 1:
         notes.append("retrieval_sets=0: context t-SNE and retrieval skipped")
-        return {"note": "retrieval_sets=0: skipped"}, {}
+        return {"note": "retrieval_sets=0: skipped"}, []
     sets = {o: _retrieval_sets(dataset, o, size=support_size, length=support_length, num_sets=retrieval_sets,
                                seed=seed) for o in objects}
     sets = {o: s for o, s in sets.items() if len(s)}
     labels_of = {o: _spec_labels(dataset, o) for o in sets}
     retrieval: dict[str, Any] = {}
-    files: dict[str, str] = {}
+    jobs: list[tuple[str, torch.Tensor, dict, Path]] = []
     for i, meth in enumerate(evf_methods):
         embs, oids = [], []
         with torch.inference_mode():
@@ -627,7 +982,10 @@ def _context_embeddings(evf_methods, dataset, objects, *, out, device, support_s
             entry["note"] = f"retrieval skipped: {err}"
             notes.append(f"{meth.label}: retrieval skipped ({err})")
         retrieval[meth.label] = entry
-        if len(oids) >= 4:
+        if len(oids) >= 4 and float(emb.std(0).max()) == 0.0:
+            notes.append(f"{meth.label}: t-SNE skipped (all {len(oids)} context embeddings are identical: "
+                         "the experience encoder's output does not depend on the support set)")
+        elif len(oids) >= 4:
             colour = {"family": fams, "object": [str(o) for o in oids]}
             for name in ("centre-of-mass offset (mm)", "extra mass (kg)", "gain", "mass (kg)", "friction"):
                 vals = [labels_of[o].get(name) for o in oids]
@@ -635,14 +993,38 @@ def _context_embeddings(evf_methods, dataset, objects, *, out, device, support_s
                 if all(v is not None for v in vals) and len(set(vals)) > 1 and not dup:
                     colour[name] = np.asarray(vals, np.float64)
             slug = "" if i == 0 else "_" + re.sub(r"[^A-Za-z0-9]+", "-", meth.label).strip("-")
-            files[f"tsne{slug}"] = str(tsne_plot(emb, colour, out / f"tsne{slug}.png", seed=seed))
+            jobs.append((f"tsne{slug}", emb, colour, out / f"tsne{slug}.png"))
         else:
             notes.append(f"{meth.label}: t-SNE skipped ({len(oids)} embeddings, need 4)")
-    return retrieval, files
+    return retrieval, jobs
+
+
+# -------------------------------------------------------------------------------------- Markdown
+
+
+_DIGITS = {"psnr": 2, "ssim": 3, "lpips": 3}
+_NAMES = {"psnr": "PSNR", "ssim": "SSIM", "lpips": "LPIPS"}
+
+
+def _ci_cell(d: dict | None, digits: int) -> str:
+    if not d or d.get("mean") is None:
+        return "n/a"
+    lo, hi = d.get("ci_low"), d.get("ci_high")
+    if lo is None or hi is None:
+        return f"{d['mean']:+.{digits}f}"
+    return f"{d['mean']:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
+
+
+def _share_cell(s: dict) -> str:
+    if s.get("share") is None:
+        return "n/a"
+    ci = "" if s.get("ci_low") is None or s.get("ci_high") is None else f" [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
+    return f"{s['share']:.2f}{ci}" + ("" if s.get("stable") else " (oracle gain unresolved)")
 
 
 def _markdown(results: dict[str, Any]) -> str:
     p = results["protocol"]
+    metrics = p.get("metrics", list(_METRICS))
 
     def cell(d: dict, key: str, digits: int) -> str:
         v, se = d.get(key), d.get(f"{key}_se")
@@ -664,10 +1046,71 @@ def _markdown(results: dict[str, Any]) -> str:
     ]
     for label, e in results["methods"].items():
         row = [label]
-        for k, digits in (("psnr", 2), ("ssim", 3), ("lpips", 3)):
+        for k, digits in _DIGITS.items():
             d = e["metrics"].get(k, {})
             row += [cell(d, "mean", digits), cell(d, "last", digits)]
         lines.append("| " + " | ".join(row) + " |")
+
+    horizons = [str(h) for h in p.get("horizons", [p["horizon"]])]
+    lines += ["", "## Without selection by the ground truth", "",
+              f"Single sample (the first seeded prior sample) and mean over the {p['num_samples']} samples, "
+              "mean over predicted frames ± s.e. over clips.", "",
+              "| method | frames | " + " | ".join(f"{_NAMES[k]} single | {_NAMES[k]} mean over N" for k in metrics)
+              + " |", "|---|---|" + "---|---|" * len(metrics)]
+    for label, e in results["methods"].items():
+        for h in horizons:
+            b = e.get("horizons", {}).get(h, e)
+            row = [label, f"{p['context_frames']} + {h}"]
+            for k in metrics:
+                row += [cell(b["single_sample"].get(k, {}), "mean", _DIGITS[k]),
+                        cell(b["mean_over_n"].get(k, {}), "mean", _DIGITS[k])]
+            lines.append("| " + " | ".join(row) + " |")
+
+    paired = results.get("paired") or {}
+    if paired.get("horizons"):
+        ref = paired["reference"]
+        pct = round(100 * paired["confidence"])
+        for variant, title in (("single", "single sample"), ("mean_over_n", "mean over N")):
+            lines += ["", f"## Paired differences to {ref} ({title})", "",
+                      f"Per-clip differences of the mean over predicted frames on the same clips: mean and {pct} % "
+                      f"paired percentile-bootstrap interval over clips ({paired['num_resamples']} resamples). "
+                      "PSNR in dB; LPIPS: negative is better.", "",
+                      "| comparison | frames | clips | " + " | ".join(_NAMES[k] for k in metrics) + " |",
+                      "|---|---|---|" + "---|" * len(metrics)]
+            for h in horizons:
+                block = paired["horizons"].get(h, {}).get(variant, {})
+                comparisons = list(next(iter(block.values()), {}))
+                for cmp in comparisons:
+                    n = block[metrics[0]][cmp].get("n", "n/a")
+                    lines.append("| " + " | ".join([cmp, f"{p['context_frames']} + {h}", str(n)]
+                                                   + [_ci_cell(block[k][cmp], _DIGITS[k]) for k in metrics]) + " |")
+                shares = (paired.get("share_of_oracle_gain") or {}).get(h, {})
+                shares = shares.get(variant, {}) if isinstance(shares, dict) else {}
+                for cmp in (next(iter(shares.values()), {}) if shares else []):
+                    e, o = cmp.split(" / ", 1)
+                    n = shares[metrics[0]][cmp].get("n", "n/a")
+                    lines.append("| " + " | ".join([f"share of the oracle's gain: ({e} - {ref}) / ({o} - {ref})",
+                                                    f"{p['context_frames']} + {h}", str(n)]
+                                                   + [_share_cell(shares[k][cmp]) for k in metrics]) + " |")
+
+    swap = results.get("swap") or {}
+    if swap.get("methods"):
+        pct = round(100 * p.get("bootstrap", {}).get("confidence", 0.95))
+        lines += ["", "## Support swap", "",
+                  "One seeded sample per clip, the same random draws for every context: the object's own support "
+                  "set, its look-alike twin's, a random other object's (for the oracle: their hidden properties). "
+                  f"Drop = own - swapped, mean over predicted frames and {pct} % paired bootstrap interval; "
+                  "PSNR/SSIM: positive means the own context helps (LPIPS: negative). SAVP is a control (exactly 0).",
+                  "", "| method | frames | drop | clips | " + " | ".join(_NAMES[k] for k in metrics) + " |",
+                  "|---|---|---|---|" + "---|" * len(metrics)]
+        for label, e in swap["methods"].items():
+            for h in horizons:
+                diffs = e["horizons"].get(h, {}).get("differences", {})
+                for name, d in diffs.items():
+                    n = d[metrics[0]].get("n", "n/a")
+                    lines.append("| " + " | ".join([label, f"{p['context_frames']} + {h}", name, str(n)]
+                                                   + [_ci_cell(d[k], _DIGITS[k]) for k in metrics]) + " |")
+
     for label, r in (results.get("retrieval") or {}).items():
         if isinstance(r, dict) and "same_object" in r:
             lines += ["", f"Retrieval ({label}, {r['num_queries']} queries): same object {r['same_object']:.2f} "
@@ -685,12 +1128,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Adds the ``evaluate`` options to ``parser`` (used by ``evf-rl evaluate``)."""
     parser.add_argument("--data", required=True, type=Path, help="dataset directory (evf-rl generate --out)")
     parser.add_argument("--runs", nargs="*", default=[], type=Path,
-                        help="run directories (evf-rl train --out): EVF, SAVP (-> SAVP, SAVP-F), SAVP-MAML")
+                        help="run directories (evf-rl train --out): EVF, oracle, SAVP (-> SAVP, SAVP-F), SAVP-MAML")
     parser.add_argument("--split", choices=("seen", "unseen", "all"), default="unseen", help="objects to evaluate on")
     parser.add_argument("--out", required=True, type=Path, help="output directory")
-    parser.add_argument("--samples", type=int, default=100, help="prior samples per clip (best of N)")
-    parser.add_argument("--horizon", type=int, default=20, help="predicted frames after the context frames")
-    parser.add_argument("--clips-per-object", type=int, default=4, help="query clips per object")
+    parser.add_argument("--samples", type=int, default=100, help="prior samples per clip (best of N, mean over N)")
+    parser.add_argument("--horizon", type=int, nargs="+", default=list(_DEFAULT_HORIZONS), metavar="K",
+                        help="predicted frames after the context frames; several values score the first K frames "
+                             "of the longest rollout (default: 10 20)")
+    parser.add_argument("--clips-per-object", type=int, default=4,
+                        help="query clips per object (as many as fit, up to this); every object of the split is "
+                             "evaluated unless --max-objects")
     parser.add_argument("--support-size", type=int, default=5, help="support videos per object")
     parser.add_argument("--support-length", type=int, default=None,
                         help="frames per support video (default: the runs' training value)")
@@ -699,7 +1146,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--retrieval-sets", type=int, default=4, help="disjoint support sets per object (t-SNE)")
     parser.add_argument("--methods", nargs="+", default=None, choices=None,
                         help=f"evaluate only these methods (from {', '.join(METHOD_NAMES)} or full labels)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of clips, samples and finetuning")
+    parser.add_argument("--swap", action=argparse.BooleanOptionalAction, default=None,
+                        help="support-swap test: own / look-alike twin's / random object's support set "
+                             "(default: on when an EVF or oracle run is evaluated)")
+    parser.add_argument("--bootstrap-resamples", type=int, default=10000,
+                        help="resamples of the paired-bootstrap intervals")
+    parser.add_argument("--seed", type=int, default=0, help="seed of clips, samples, finetuning and bootstrap")
     parser.add_argument("--device", default=None, help="cpu, cuda, ... (default: CUDA when available)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--chunk", type=int, default=20, help="prior samples per model call")
@@ -713,13 +1165,16 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
     """Runs :func:`evaluate_prediction` from parsed :func:`add_arguments` options; returns its results."""
     if getattr(args, "threads", None) is not None:
         torch.set_num_threads(args.threads)
+    horizon = args.horizon
     results = evaluate_prediction(
-        args.data, args.runs, out=args.out, split=args.split, samples=args.samples, horizon=args.horizon,
+        args.data, args.runs, out=args.out, split=args.split, samples=args.samples,
+        horizon=horizon if isinstance(horizon, int) else list(horizon),
         clips_per_object=args.clips_per_object, support_size=args.support_size,
         support_length=args.support_length, finetune_steps=args.finetune_steps, finetune_lr=args.finetune_lr,
         retrieval_sets=args.retrieval_sets, methods=args.methods, seed=args.seed, device=args.device,
         progress=False if args.no_progress else None, lpips_weights=args.lpips_weights, chunk=args.chunk,
-        max_objects=args.max_objects,
+        max_objects=args.max_objects, swap=getattr(args, "swap", None),
+        bootstrap_resamples=getattr(args, "bootstrap_resamples", 10000),
     )
     logger.info("wrote %s", results["files"]["table"])
     return results
