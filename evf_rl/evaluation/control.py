@@ -30,7 +30,12 @@ Methods (the model is the only thing that differs):
   the push does. EVF first gets a support set of the object's earlier pushes: clips of that object
   from the dataset (``data``) when given (the same generator and push statistics as in training),
   otherwise ``support_size`` random pushes recorded by ``PushingEnv`` from the view centre before
-  the start pose is set (not part of the task).
+  the start pose is set (not part of the task). An EVF model whose encoder reads the query's
+  context frames (``context_query``) re-encodes its support set with the current context frames at
+  every replan.
+* ``"oracle"``: a model trained with the true hidden properties as its context; it gets them from
+  the object's spec (privileged, the upper bound of any context), turned into the image frame by
+  the object's current yaw when it was trained so.
 * ``"simulator"``: :class:`~evf_rl.envs.simulator_model_env.SimulatorModelEnv`, the physics itself as the planner's model: the same
   CEM over the same push actions, each candidate simulated from an exact copy of the current
   physics state and scored with the same masked pixel L2 on its rendered final frame (the ceiling).
@@ -83,7 +88,7 @@ logger = logging.getLogger(__name__)
 CONTROL_TASKS = ("reposition", "track")
 """Task names of :func:`run_control`."""
 
-CONTROL_METHODS = ("no-motion", "SAVP", "EVF", "simulator")
+CONTROL_METHODS = ("no-motion", "SAVP", "EVF", "oracle", "simulator")
 """Method names, in table order (SAVP/EVF come from run directories)."""
 
 
@@ -202,9 +207,9 @@ def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.devic
         run = Path(run)
         state = load_checkpoint(run, map_location="cpu")
         kind = state["model_hparams"].get("kind")
-        if kind not in ("evf", "savp"):
-            raise ValueError(f"{run}: cannot plan with model kind {kind!r} (expected 'evf' or 'savp')")
-        base = "EVF" if kind == "evf" else "SAVP"
+        if kind not in ("evf", "savp", "oracle"):
+            raise ValueError(f"{run}: cannot plan with model kind {kind!r} (expected 'evf', 'savp' or 'oracle')")
+        base = {"evf": "EVF", "savp": "SAVP", "oracle": "oracle"}[kind]
         out.append(_Method(label=base, base=base, run=run, model=load_world_model(run, device=device),
                            config=state.get("config") or {}))
     counts: dict[str, int] = {}
@@ -358,15 +363,31 @@ class _Controller:
         self.planner.set_seed(seed)
         if self.sim is not None:
             self.sim.set_object(self.env.object_spec)
-        self.context = None
+        self.context = self.support = None
         wm = self.method.model
-        if wm is not None and wm.context_dim > 0:
+        if wm is not None and wm.context_dim > 0 and wm.kind == "evf":
             if episode.support is None:
                 raise ValueError(f"{self.method.label}: an EVF model needs a support set")
             pixels, action = episode.support
             extra = action[None].to(self.device) if getattr(wm, "support_action", False) else None
+            self.support = (pixels[None].to(self.device), extra)
             with torch.no_grad():
-                self.context = wm.encode_context(pixels[None].to(self.device), extra)[0][0]
+                self.context = wm.encode_context(*self.support)[0][0]
+
+    def _context_now(self, frames: torch.Tensor) -> torch.Tensor | None:
+        """c for a replan from the current context frames ``[Tc, 3, S, S]`` (``None`` without a context)."""
+        wm = self.method.model
+        if wm is None or wm.context_dim == 0:
+            return None
+        with torch.no_grad():
+            if wm.kind == "oracle":  # privileged: the spec's true properties at the current yaw
+                props = torch.as_tensor(self.env.object_spec.hidden_properties(), device=self.device)[None]
+                pose = torch.as_tensor(self.env.object_pose(), dtype=torch.float32, device=self.device)
+                td = TensorDict({wm.properties_key: props, wm.object_pose_key: pose[None, None]}, [1])
+                return wm.oracle_context(td)[0]
+            if getattr(wm, "context_query", False):
+                return wm.encode_context(*self.support, frames[None].to(self.device))[0][0]
+        return self.context
 
     def still_reward(self, reset_td: TensorDictBase, observed: TensorDictBase, goal: torch.Tensor) -> float:
         """The model's reward of not pushing for one push duration (the no-op MPC compares against).
@@ -416,8 +437,9 @@ class _Controller:
             td = TensorDict({"context_pixels": frames[-tc:], "context_action": actions[-tc:], "goal_pixels": goal,
                              "goal_mask": goal_mask,
                              "push_centre": torch.as_tensor(self.env.object_pose()[:2], dtype=torch.float32)}, [])
-            if self.context is not None:
-                td["context"] = self.context
+            context = self._context_now(frames[-tc:])
+            if context is not None:
+                td["context"] = context
             td = td.to(self.device)
         reset_td = td
         td = self.model_env.reset(reset_td)

@@ -170,3 +170,42 @@ def test_reposition_stops_when_no_push_helps(tmp_path):
     (ep,) = res["methods"]["simulator"]["episodes"]
     assert ep["stopped_at"] == 0 and ep["pushes"] == 0 and ep["final_mm"] == pytest.approx(0.0, abs=1e-6)
     assert len(ep["errors_mm"]) == 3
+
+
+def test_oracle_and_query_conditioned_evf_plan_with_their_own_context(tmp_path, monkeypatch):
+    """The oracle takes c from the object's spec at the current yaw; a query-conditioned EVF re-encodes."""
+    from evf_rl.config import preset
+    from evf_rl.data.generate import generate_dataset
+    from evf_rl.envs.objects import catalogue
+    from evf_rl.evaluation import control
+    from evf_rl.training import train
+
+    cat = catalogue()
+    ids = [cat.split("seen")[0], cat.split("unseen")[0]]
+    data = tmp_path / "data"
+    generate_dataset(data, objects=ids, pushes_per_object=3, workers=1, seed=0, image_size=S)
+    runs = []
+    for kind in ("oracle", "evf"):
+        cfg = preset("debug", model=kind)
+        cfg.model.conditioning, cfg.model.context_query = "film", True
+        cfg.log.gif_every = 10**6
+        train(cfg, data=data, out=tmp_path / kind, steps=1, progress=False)
+        runs.append(tmp_path / kind)
+    seen_context: dict[str, list] = {"oracle": [], "EVF": []}
+    original = control._Controller._context_now
+
+    def spy(self, frames):
+        c = original(self, frames)
+        seen_context[self.method.label].append((c.clone(), self.env.object_spec, self.env.object_pose().copy()))
+        return c
+
+    monkeypatch.setattr(control._Controller, "_context_now", spy)
+    res = run_control(runs=runs, task="reposition", split="unseen", seeds=1, out=tmp_path / "out",
+                      methods=("oracle", "EVF"), data=data, quick=True, progress=False, stop_early=False)
+    assert res["methods"]["oracle"]["episodes"][0]["replans"] >= 1
+    for c, spec, pose in seen_context["oracle"]:
+        props = spec.hidden_properties()
+        cos, sin = math.cos(pose[2]), math.sin(pose[2])
+        expected = [cos * props[0] - sin * props[1], sin * props[0] + cos * props[1], *props[2:]]
+        np.testing.assert_allclose(c.cpu().numpy(), expected, rtol=1e-5, atol=1e-6)
+    assert len(seen_context["EVF"]) >= 2 and all(c is not None for c, _, _ in seen_context["EVF"])
