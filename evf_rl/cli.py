@@ -1,4 +1,4 @@
-"""``evf-rl`` console entry point: ``generate`` · ``train`` · ``evaluate`` · ``plan`` · ``demo``.
+"""``evf-rl`` console entry point: ``generate`` · ``train`` · ``evaluate`` · ``plan`` · ``report`` · ``demo``.
 
 Each sub-command parses its arguments here and hands keyword arguments to library functions; nothing
 below this file reads configuration. Heavy imports (MuJoCo, torch models) happen inside the command.
@@ -37,7 +37,14 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train an EVF or SAVP world model with the set-level ELBO")
     p.add_argument("--data", required=True, type=Path, help="dataset directory (evf-rl generate --out)")
-    p.add_argument("--model", choices=("evf", "savp"), default="evf", help="world model kind")
+    p.add_argument("--model", choices=("evf", "savp", "oracle"), default="evf",
+                   help="world model kind (oracle: c = the true hidden properties, the upper bound)")
+    p.add_argument("--conditioning", choices=("concat", "film"), default=None,
+                   help="how the generator takes [a, z, c] (default: the preset's)")
+    p.add_argument("--context-query", action=argparse.BooleanOptionalAction, default=None,
+                   help="EVF: the experience encoder also reads the query's context frames")
+    p.add_argument("--oracle-frame", choices=("image", "object"), default=None,
+                   help="oracle: centre-of-mass offset in the image frame or the object frame")
     p.add_argument("--preset", choices=("debug", "cpu", "paper"), default="cpu", help="named configuration")
     p.add_argument("--out", required=True, type=Path, help="run directory (checkpoint, logs, GIFs)")
     p.add_argument("--steps", type=int, default=None, help="total optimisation steps (default: the preset's)")
@@ -48,12 +55,15 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--logger", choices=("csv", "tensorboard"), default=None, help="TorchRL logger backend")
     p.add_argument("--meta", choices=("none", "maml", "fomaml"), default="none",
                    help="meta-train with MAML (second order) or first-order MAML: the SAVP-MAML baseline")
-    p.add_argument("--inner-steps", type=int, default=None, help="MAML inner adaptation steps")
-    p.add_argument("--inner-lr", type=float, default=None, help="MAML inner learning rate")
+    p.add_argument("--inner-steps", type=int, default=None,
+                   help="MAML inner Adam steps, the test-time adaptation rule (default 50; fewer on a CPU: "
+                        "evaluate reads the rule from the checkpoint)")
+    p.add_argument("--inner-lr", type=float, default=None, help="MAML inner Adam learning rate (default 5e-4)")
     p.add_argument("--objects-per-batch", type=int, default=None,
                    help="objects (tasks) per batch (default: the preset's 1; MAML defaults to 4)")
     p.add_argument("--init-from", type=Path, default=None,
-                   help="start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP)")
+                   help="start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; "
+                        "without it, training and meta-training start from scratch)")
     p.set_defaults(func=_cmd_train)
 
 
@@ -62,6 +72,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from evf_rl.training import NonFiniteLossError, train
 
     cfg = preset(args.preset, model=args.model)
+    for name in ("conditioning", "context_query", "oracle_frame"):
+        if getattr(args, name) is not None:
+            setattr(cfg.model, name, getattr(args, name))
     if args.seed is not None:
         cfg.seed = args.seed
     if args.device is not None:
@@ -92,6 +105,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     print(f"trained {args.model} ({args.preset}) for {result.steps} steps in {result.wall_time_s:.1f}s "
           f"({result.sequences_per_s:.2f} seq/s): {metrics}")
     print(f"checkpoint: {result.checkpoint}")
+    if cfg.meta.algorithm != "none":
+        print(f"inner rule (also the test-time adaptation, read by evf-rl evaluate): {cfg.meta.inner_optimizer}, "
+              f"{cfg.meta.inner_steps} steps at lr {cfg.meta.inner_lr:g}")
     return 0
 
 
@@ -100,12 +116,85 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     from evf_rl.evaluation.prediction import add_arguments
 
     add_arguments(p)
-    p.set_defaults(func=_cmd_evaluate)
+    # SAVP-MAML runs are adapted with the inner rule they were meta-trained with (read from their
+    # checkpoints, see _resolve_adaptation_rule); unset flags mean "that rule, else 50 steps at 5e-4".
+    p.set_defaults(func=_cmd_evaluate, finetune_steps=None, finetune_lr=None)
+
+
+_PAPER_FINETUNE = {"steps": 50, "lr": 5e-4}  # SAVP-F: 5 support videos, 50 Adam steps at 5e-4
+
+
+def _resolve_adaptation_rule(args: argparse.Namespace) -> list[str]:
+    """Set ``args.finetune_steps`` / ``args.finetune_lr`` so SAVP-MAML runs adapt as they were meta-trained.
+
+    A SAVP-MAML run's inner loop is :func:`evf_rl.adaptation.finetune`'s rule; its steps and lr are
+    read from the run's checkpoint (:func:`evf_rl.adaptation.maml.finetune_rule`). Flags left unset
+    take that rule (SAVP-F runs, which share the flags, then need the same rule or a separate call),
+    else the paper's 50 steps at 5e-4. Explicit flags are kept.
+
+    Returns:
+        Warnings to print (an explicit flag or an old SGD-meta-trained run that breaks the match).
+
+    Raises:
+        ValueError: SAVP-MAML runs with different rules, or a SAVP-MAML rule that differs from the
+            paper's while plain SAVP runs (SAVP-F) are evaluated in the same call.
+    """
+    from evf_rl.adaptation.maml import finetune_rule
+    from evf_rl.training import load_checkpoint
+
+    warnings: list[str] = []
+    rules: dict[str, dict] = {}
+    plain_savp = []
+    for run in getattr(args, "runs", None) or []:
+        state = load_checkpoint(run, map_location="cpu")
+        meta = (state.get("config") or {}).get("meta") or {}
+        if meta.get("algorithm", "none") in ("maml", "fomaml"):
+            rule = finetune_rule(meta)
+            if rule is None:
+                warnings.append(f"{run}: meta-trained with an SGD inner loop ({meta.get('inner_steps')} steps at lr "
+                                f"{meta.get('inner_lr')}); evaluation adapts with Adam, so its SAVP-MAML is not "
+                                f"adapted as it was meta-trained (re-train it)")
+            else:
+                rules[str(run)] = rule
+        elif state.get("model_hparams", {}).get("kind") == "savp":
+            plain_savp.append(str(run))
+    explicit = {"steps": args.finetune_steps, "lr": args.finetune_lr}
+    distinct = {(r["steps"], r["lr"]) for r in rules.values()}
+    if len(distinct) > 1 and None in explicit.values():
+        raise ValueError(f"SAVP-MAML runs meta-trained with different inner rules {rules}: evaluate them separately "
+                         f"(or pass --finetune-steps and --finetune-lr)")
+    resolved = dict(_PAPER_FINETUNE)
+    if distinct:
+        steps, lr = next(iter(distinct))
+        resolved = {"steps": steps, "lr": lr}
+        if plain_savp and resolved != _PAPER_FINETUNE and None in explicit.values():
+            raise ValueError(
+                f"SAVP-MAML runs {sorted(rules)} adapt with {steps} Adam steps at lr {lr:g} (their inner rule), while "
+                f"SAVP-F ({', '.join(plain_savp)}) uses the paper's {_PAPER_FINETUNE['steps']} at "
+                f"{_PAPER_FINETUNE['lr']:g}: evaluate them in separate calls (or pass both flags)"
+            )
+    for name, value in explicit.items():
+        if value is None:
+            value = resolved[name]
+        setattr(args, f"finetune_{name}", value)
+    final = {"steps": args.finetune_steps, "lr": args.finetune_lr}
+    for run, rule in rules.items():
+        if rule != final:
+            warnings.append(f"{run}: meta-trained with {rule['steps']} Adam steps at lr {rule['lr']:g}, but adapted "
+                            f"with {final['steps']} at {final['lr']:g} (--finetune-steps/--finetune-lr)")
+    return warnings
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from evf_rl.evaluation.prediction import main as evaluate_main
 
+    try:
+        warnings = _resolve_adaptation_rule(args)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for line in warnings:
+        print(f"warning: {line}", file=sys.stderr)
     results = evaluate_main(args)
     print((Path(args.out) / "results.md").read_text())
     print(f"wrote {args.out} in {results['wall_time_s']:.1f}s")
@@ -126,6 +215,29 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     results = plan_main(args)
     print((Path(args.out) / "results.md").read_text())
     print(f"wrote {args.out}: {', '.join(sorted(results.get('summary', {})))}")
+    return 0
+
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="gather training runs and result files into one results/README.md")
+    p.add_argument("--out", required=True, type=Path, help="results directory (README.md is written there)")
+    p.add_argument("--runs", nargs="*", default=[], type=Path, help="training run directories for the run table")
+    p.add_argument("--section", nargs=2, action="append", default=[], metavar=("TITLE", "PATH"),
+                   help="a section: a Markdown/text file, or a directory with results.md (repeatable)")
+    p.add_argument("--command", default=None, help="the command that regenerates the directory")
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from evf_rl.evaluation.report import write_report
+
+    try:
+        index = write_report(args.out, runs=args.runs, sections=[tuple(s) for s in args.section],
+                             command=args.command)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {index}")
     return 0
 
 
@@ -153,6 +265,7 @@ _COMMANDS = {
     "train": _add_train,
     "evaluate": _add_evaluate,
     "plan": _add_plan,
+    "report": _add_report,
     "demo": _add_demo,
 }
 

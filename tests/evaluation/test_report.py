@@ -1,0 +1,52 @@
+"""The results index: training table, sections included as written, missing files named."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from evf_rl.cli import main as cli_main
+from evf_rl.evaluation.report import training_table, write_report
+
+
+def _run(path, kind, **model):
+    path.mkdir(parents=True)
+    (path / "summary.json").write_text(json.dumps({
+        "steps": 40, "wall_time_s": 120.0, "sequences_per_s": 2.5, "parameters": 1234, "model": kind,
+        "meta": "none", "final_metrics": {"kl_context_raw": 1.5}}))
+    (path / "config.json").write_text(json.dumps({"model": {"kind": kind, **model}}))
+    return path
+
+
+def test_training_table_lists_kind_options_and_speed(tmp_path):
+    evf = _run(tmp_path / "evf", "evf", conditioning="film", context_query=True)
+    oracle = _run(tmp_path / "oracle", "oracle", conditioning="concat", oracle_frame="object")
+    table = training_table([evf, oracle])
+    lines = table.splitlines()
+    assert len(lines) == 4
+    assert "| `evf` | evf | conditioning=film, context_query=True | 40 | 1,234 | 2.0 min | 2.50 | 1.50 |" == lines[2]
+    assert "oracle_frame=object" in lines[3] and lines[3].endswith("| – |")  # no KL(c) for the oracle
+    with pytest.raises(FileNotFoundError, match="summary.json"):
+        training_table([tmp_path / "nope"])
+
+
+def test_report_includes_sections_verbatim_and_links_pictures(tmp_path):
+    run = _run(tmp_path / "runs" / "savp", "savp")
+    pred = tmp_path / "results" / "prediction"
+    pred.mkdir(parents=True)
+    (pred / "results.md").write_text("| method | PSNR |\n|---|---|\n| SAVP | 30.1 |\n")
+    (pred / "curves.png").write_bytes(b"png")
+    signal = tmp_path / "results" / "signal.txt"
+    signal.write_text("twin_psnr32=29.01 frac_ge1px=0.907\n")
+    rc = cli_main(["report", "--out", str(tmp_path / "results"), "--runs", str(run),
+                   "--section", "Signal", str(signal), "--section", "Prediction", str(pred),
+                   "--command", "make results"])
+    assert rc == 0
+    text = (tmp_path / "results" / "README.md").read_text()
+    assert "`make results`" in text and "| SAVP | 30.1 |" in text
+    assert "```\ntwin_psnr32=29.01 frac_ge1px=0.907\n```" in text
+    assert "[curves.png](prediction/curves.png)" in text
+    assert text.index("## Signal") < text.index("## Prediction")
+    with pytest.raises(FileNotFoundError, match="missing for section 'Gone'"):
+        write_report(tmp_path / "results", sections=[("Gone", tmp_path / "none.md")])
