@@ -44,7 +44,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--context-query", action=argparse.BooleanOptionalAction, default=None,
                    help="EVF: the experience encoder also reads the query's context frames")
     p.add_argument("--oracle-frame", choices=("image", "object"), default=None,
-                   help="oracle: centre-of-mass offset in the image frame or the object frame")
+                   help="oracle (and the teacher head's target): centre-of-mass offset in the image or object frame")
+    p.add_argument("--property-weight", type=float, default=None,
+                   help="EVF teacher-student option: weight of regressing the true hidden properties from c")
     p.add_argument("--preset", choices=("debug", "cpu", "paper"), default="cpu", help="named configuration")
     p.add_argument("--out", required=True, type=Path, help="run directory (checkpoint, logs, GIFs)")
     p.add_argument("--steps", type=int, default=None, help="total optimisation steps (default: the preset's)")
@@ -75,6 +77,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     for name in ("conditioning", "context_query", "oracle_frame"):
         if getattr(args, name) is not None:
             setattr(cfg.model, name, getattr(args, name))
+    if args.property_weight is not None:
+        cfg.loss.property_weight = args.property_weight
     if args.seed is not None:
         cfg.seed = args.seed
     if args.device is not None:

@@ -125,6 +125,9 @@ class LossConfig:
     """Step at which the β warm-up starts (β = 0 before it, full β at start + beta_warmup_steps)."""
     motion_weight: float = 0.0
     """Extra reconstruction weight w on moving, non-pusher pixels (error × (1 + w) there; 0 = plain loss)."""
+    property_weight: float = 0.0
+    """EVF teacher-student option: weight of the MSE of a head regressing the true hidden properties
+    from c during training (0 = off; > 0 gives the model that head). Never used at test time."""
 
 
 @dataclass

@@ -335,12 +335,17 @@ def train(
 
     torch.manual_seed(config.seed)
     factory = make_model or make_world_model
-    model = factory(**config.model.world_model_kwargs(
-        action_dim=dataset.action_dim, properties_dim=dataset.properties_dim)).to(device)
+    model_kwargs = config.model.world_model_kwargs(action_dim=dataset.action_dim, properties_dim=dataset.properties_dim)
+    if config.loss.property_weight > 0:  # the teacher head regresses the dataset's hidden properties
+        if dataset.properties_dim < 1:
+            raise ValueError(f"property_weight > 0: the dataset {data} records no hidden properties")
+        model_kwargs["property_dim"] = dataset.properties_dim
+        model_kwargs.setdefault("oracle_frame", config.model.oracle_frame)
+    model = factory(**model_kwargs).to(device)
     loss_fn = SetELBOLoss(
         model, beta=config.loss.beta, gamma=config.loss.gamma,
         beta_warmup_steps=config.loss.beta_warmup_steps, beta_warmup_start=config.loss.beta_warmup_start,
-        motion_weight=config.loss.motion_weight,
+        motion_weight=config.loss.motion_weight, property_weight=config.loss.property_weight,
     )
     optimizer = torch.optim.Adam(model.parameters(), lr=config.optim.lr)
 

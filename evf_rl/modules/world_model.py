@@ -24,6 +24,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+from torch import nn
 
 from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
 from evf_rl.modules.video_predictor import VideoPredictor
@@ -87,6 +88,11 @@ class EVFWorldModel(TensorDictModuleBase):
             ``object_pose_key`` at frame 0) or ``"object"`` (as stored).
         context_query: E_φ also reads the query's ``context_frames`` context frames, so that c can be
             expressed in the query's frame (see :class:`~evf_rl.modules.encoders.ExperienceEncoder`).
+        property_dim: EVF only, a teacher-student option (as in Rapid Motor Adaptation; off with 0): a
+            linear head regresses the batch's true hidden properties (``properties_key``, turned into
+            the frame of ``oracle_frame``) from c's loc during training; :meth:`observe` writes
+            ``("context", "property_pred")`` and ``("context", "property_target")`` for the loss's
+            ``property_weight``. Never used at test time.
         pixels_key, action_key, support_pixels_key, support_action_key: input keys.
         properties_key, object_pose_key: the oracle's input keys.
         context_loc_key, context_scale_key, context_sample_key, pred_pixels_key, z_loc_key, z_scale_key:
@@ -133,6 +139,7 @@ class EVFWorldModel(TensorDictModuleBase):
         context_source: Literal["encoder", "oracle"] = "encoder",
         oracle_frame: Literal["image", "object"] = "image",
         context_query: bool = False,
+        property_dim: int = 0,
         pixels_key: NestedKey = ("query", "pixels"),
         action_key: NestedKey = ("query", "action"),
         support_pixels_key: NestedKey = ("support", "pixels"),
@@ -182,7 +189,7 @@ class EVFWorldModel(TensorDictModuleBase):
             "num_cdna_kernels": num_cdna_kernels, "cdna_kernel_size": cdna_kernel_size,
             "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode,
             "conditioning": conditioning, "context_source": context_source, "oracle_frame": oracle_frame,
-            "context_query": context_query, **keys,
+            "context_query": context_query, "property_dim": property_dim, **keys,
         }  # fmt: skip
         self.action_dim, self.image_size, self.channels = action_dim, image_size, channels
         self.z_dim, self.context_dim, self.context_frames = z_dim, context_dim, context_frames
@@ -208,6 +215,13 @@ class EVFWorldModel(TensorDictModuleBase):
             if context_dim > 0 and context_source == "encoder"
             else None
         )
+        if property_dim < 0:
+            raise ValueError(f"property_dim must be >= 0, got {property_dim}")
+        if property_dim > 0 and self.experience_encoder is None:
+            raise ValueError(f"property_dim: the teacher head needs an experience encoder (kind 'evf'), got {self.kind!r}")
+        if property_dim > 0 and oracle_frame == "image" and property_dim < 2:
+            raise ValueError(f"property_dim: expected >= 2 with oracle_frame='image', got {property_dim}")
+        self.property_head = nn.Linear(context_dim, property_dim) if property_dim > 0 else None
         k = self
         if self.experience_encoder is not None:
             context_in = [k.support_pixels_key] + ([k.support_action_key] if support_action else [])
@@ -323,7 +337,11 @@ class EVFWorldModel(TensorDictModuleBase):
         """
         if self.context_source != "oracle":
             raise ValueError(f"oracle_context: this is a {self.kind} model, its c does not come from the batch")
-        props = self._get(tensordict, self.properties_key, (None, self.context_dim), "B, Dc", pixels=False)
+        return self.true_properties(tensordict, self.context_dim)
+
+    def true_properties(self, tensordict: TensorDictBase, dim: int) -> torch.Tensor:
+        """The batch's ``properties_key`` ``[B, dim]``, turned into the image frame when ``oracle_frame="image"``."""
+        props = self._get(tensordict, self.properties_key, (None, dim), "B, P", pixels=False)
         if self.oracle_frame == "object":
             return props
         pose = self._get(tensordict, self.object_pose_key, (props.shape[0], None, 3), "B, T, 3", pixels=False)
@@ -394,6 +412,10 @@ class EVFWorldModel(TensorDictModuleBase):
             tensordict.set(self.context_loc_key, c_loc)
             tensordict.set(self.context_scale_key, c_scale)
             tensordict.set(self.context_sample_key, context)
+            if self.property_head is not None:  # teacher-student: regress the true properties from c
+                target = self.true_properties(tensordict, self.property_head.out_features).to(c_loc.dtype)
+                tensordict.set(("context", "property_pred"), self.property_head(c_loc))
+                tensordict.set(("context", "property_target"), target)
         elif self.context_dim > 0:  # the oracle
             context = self.oracle_context(tensordict).to(pixels.dtype)
             tensordict.set(self.context_sample_key, context)

@@ -86,15 +86,20 @@ class SetELBOLoss(LossModule):
             by ``1 + w`` where the ground truth moves (``max_c |I_{t+1} - I_t| > 0.02``) outside the
             pusher mask of frame t+1 (when ``pusher_mask`` is in the batch), by 1 elsewhere; still a
             mean over all pixels. 0 (default): the plain reconstruction.
+        property_weight: teacher-student option (Rapid Motor Adaptation): weight of
+            ``loss_property``, the MSE between the model's ``property_pred`` (a head on c) and the true
+            hidden properties ``property_target``; needs a model built with ``property_dim > 0``.
+            0 (default): off.
 
     Returns (forward):
         TensorDict with ``loss_reconstruction``, ``loss_kl_z``, ``loss_kl_context`` (exactly 0 for
-        SAVP) and detached diagnostics ``psnr`` (posterior reconstruction, max 1), ``kl_z_raw``,
+        SAVP), ``loss_property`` and ``property_mse`` (only with ``property_weight > 0``) and detached diagnostics ``psnr`` (posterior reconstruction, max 1), ``kl_z_raw``,
         ``kl_context_raw``, ``beta`` (the current β).
 
     Keys (``_AcceptedKeys``): ``pixels``, ``pred_pixels``, ``z_loc``, ``z_scale``, ``context_loc``,
     ``context_scale``, ``dataset_size`` (``[B]``, read only when the model has a context and γ > 0),
-    ``pusher_mask`` (``[B, T, 1, H, W]`` bool, optional, read only with ``motion_weight > 0``).
+    ``pusher_mask`` (``[B, T, 1, H, W]`` bool, optional, read only with ``motion_weight > 0``),
+    ``property_pred`` / ``property_target`` (read only with ``property_weight > 0``).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -124,6 +129,8 @@ class SetELBOLoss(LossModule):
             dataset_size: ``|D|`` per batch item ``[B]``.
             pusher_mask: pixels covered by the pusher ``[B, T, 1, H, W]`` bool (optional; only the
                 motion-weighted reconstruction reads it, to leave the robot's own motion unweighted).
+            property_pred, property_target: the teacher head's regression of the true hidden
+                properties from c and its target ``[B, P]`` (read only with ``property_weight > 0``).
         """
 
         pixels: NestedKey = ("query", "pixels")
@@ -134,6 +141,8 @@ class SetELBOLoss(LossModule):
         context_scale: NestedKey = ("context", "scale")
         dataset_size: NestedKey = "dataset_size"
         pusher_mask: NestedKey = ("query", "pusher_mask")
+        property_pred: NestedKey = ("context", "property_pred")
+        property_target: NestedKey = ("context", "property_target")
 
     default_keys = _AcceptedKeys
     _WM_KEY_ATTRS = {
@@ -151,8 +160,14 @@ class SetELBOLoss(LossModule):
         beta_warmup_start: int = 0,
         reconstruction: Literal["l1", "l2"] = "l1",
         motion_weight: float = 0.0,
+        property_weight: float = 0.0,
     ) -> None:
         super().__init__()
+        if property_weight < 0:
+            raise ValueError(f"property_weight must be >= 0, got {property_weight}")
+        if property_weight > 0 and getattr(world_model, "property_head", None) is None:
+            raise ValueError("property_weight > 0 needs a world model built with property_dim > 0 (a teacher head)")
+        self.property_weight = float(property_weight)
         if reconstruction not in ("l1", "l2"):
             raise ValueError(f"reconstruction: expected 'l1' or 'l2', got {reconstruction!r}")
         if beta < 0 or gamma < 0 or beta_warmup_steps < 0 or motion_weight < 0:
@@ -250,11 +265,17 @@ class SetELBOLoss(LossModule):
             loss_kl_c = torch.zeros((), device=pred.device, dtype=pred.dtype)
             kl_c_raw = loss_kl_c
 
+        extra = {}
+        if self.property_weight > 0:  # teacher-student: c must predict the true hidden properties
+            regression = (self._read(td, "property_pred") - self._read(td, "property_target")).pow(2).mean()
+            extra = {"loss_property": self.property_weight * regression, "property_mse": regression.detach()}
+
         with torch.no_grad():
             mse = err.pow(2).mean(dim=(-3, -2, -1)).clamp_min(1e-10)  # [B, T-1]
             psnr = (-10.0 * torch.log10(mse)).mean()
         return TensorDict(
             {
+                **extra,
                 "loss_reconstruction": rec,
                 "loss_kl_z": beta * kl_z,
                 "loss_kl_context": loss_kl_c,

@@ -304,3 +304,25 @@ def test_query_conditioned_encoder_reads_the_query_context_frames():
     torch.testing.assert_close(wm.encode_context(sup)[0], wm.encode_context(sup, None, sup[:, 0])[0])
     plain = _model("evf")
     assert plain.experience_encoder.query_head is None
+
+
+def test_teacher_head_regresses_the_true_properties_in_the_image_frame():
+    from evf_rl.objectives import SetELBOLoss
+
+    wm = _model("evf", property_dim=4)
+    td = _oracle_batch()
+    out = wm(td.clone())
+    target = out["context", "property_target"]
+    oracle = _model("oracle", context_dim=4)
+    torch.testing.assert_close(target, oracle.oracle_context(td))  # the same frame as the oracle's c
+    torch.testing.assert_close(out["context", "property_pred"], wm.property_head(out["context", "loc"]))
+    loss = SetELBOLoss(wm, property_weight=0.5)(td.clone())
+    expected = 0.5 * (out["context", "property_pred"] - target).pow(2).mean()
+    torch.testing.assert_close(loss["loss_property"], expected)
+    loss["loss_property"].backward()
+    assert wm.experience_encoder.loc.weight.grad.abs().sum() > 0  # the teacher signal reaches E
+    assert "loss_property" not in SetELBOLoss(wm)(td.clone()).keys()  # off by default
+    with pytest.raises(ValueError, match="property_dim"):
+        SetELBOLoss(_model("evf"), property_weight=1.0)
+    with pytest.raises(ValueError, match="experience encoder"):
+        _model("savp", property_dim=4)
