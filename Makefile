@@ -11,7 +11,18 @@ export MUJOCO_GL ?= egl
 export RL_WARNINGS ?= 0
 export MPLBACKEND ?= Agg
 
-.PHONY: demo test test-slow install clean
+# `make results`: every README table and figure, regenerated from the trained runs in $(RUNS)
+# (train them first with the commands in README "Results"). Writes $(RESULTS)/README.md and beside it
+# the signal benchmark, the prediction evaluation and the control runs, each with its pictures.
+RUNS      ?= runs
+DATA      ?= data/omnipush-sim
+RESULTS   ?= results
+EVAL_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu $(RUNS)/evf-teacher-cpu
+SAMPLES   ?= 20
+PLAN_ARGS ?= --task reposition --split unseen --seeds 5 --objects-per-seed 1 --num-candidates 64 --top-k 6 \
+             --optim-steps 2 --max-pushes 4
+
+.PHONY: demo test test-slow install clean results
 
 install: $(STAMP)
 
@@ -33,6 +44,18 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)
+
+results: $(STAMP)
+	mkdir -p $(RESULTS)
+	$(PY) benchmarks/bench_adaptation_signal.py > $(RESULTS)/.signal.txt
+	mv $(RESULTS)/.signal.txt $(RESULTS)/adaptation_signal.txt
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(EVAL_RUNS) --split unseen --samples $(SAMPLES) \
+	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(EVAL_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
+	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) --command "make results" \
+	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
+	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
+	    --section "Visual MPC on unseen objects (evf-rl plan)" $(RESULTS)/control
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info .pytest_cache
