@@ -68,3 +68,13 @@ def test_bench_adaptation_signal_prints_the_twin_figures_last(tmp_path):
     psnr, frac = float(fields["twin_psnr32"]), float(fields["frac_ge1px"])
     assert 0.0 < psnr <= 60.0 and 0.0 <= frac <= 1.0  # finite: identical frames are capped at 60 dB
     assert lines[0].startswith("2 look-alike pairs x 2 pushes") and "chained, end of push 2" in out
+
+
+def test_oracle_bound_example_runs(tmp_path):
+    out = _run([str(ROOT / "examples" / "oracle_bound.py"), "--steps", "2", "--pairs", "1", "--pushes", "4",
+                "--data", "data", "--out", "runs/ob"], cwd=tmp_path, timeout=600)
+    assert "SAVP: trained 2 steps" in out and "oracle: trained 2 steps" in out
+    lines = out.strip().splitlines()
+    assert lines[-2].startswith("oracle - SAVP: ") and lines[-1].startswith("oracle: own - twin's: ")
+    assert "over 8 clips" in lines[-1]  # 2 unseen objects x 4 clips
+    assert (tmp_path / "runs" / "ob").is_dir()
