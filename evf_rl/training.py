@@ -25,6 +25,7 @@ Reference: paper §Stochastic Lower Bound (the objective), notes/reference-code.
 from __future__ import annotations
 
 import functools
+import inspect
 import json
 import logging
 import math
@@ -254,6 +255,13 @@ class ELBOUpdate:
         return out
 
 
+def _with_defaults(saved: dict[str, Any], model: torch.nn.Module) -> dict[str, Any]:
+    """A checkpoint's model hparams with the constructor defaults of options added after it was written."""
+    params = inspect.signature(type(model).__init__).parameters
+    defaults = {k: p.default for k, p in params.items() if p.default is not inspect.Parameter.empty}
+    return {**{k: v for k, v in defaults.items() if k in model.hparams and k not in saved}, **saved}
+
+
 def train(
     config: TrainConfig,
     *,
@@ -353,7 +361,7 @@ def train(
     restored_metrics: dict[str, float] = {}
     if resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, map_location=device)
-        if state["model_hparams"] != dict(model.hparams):
+        if _with_defaults(state["model_hparams"], model) != dict(model.hparams):
             raise ValueError(
                 f"{ckpt_path}: checkpoint model {state['model_hparams']} differs from the config's "
                 f"{dict(model.hparams)}"
@@ -369,7 +377,7 @@ def train(
         log.info("resumed %s at step %d", ckpt_path, start_step)
     elif init_from is not None:
         source = load_checkpoint(init_from, map_location=device)
-        if source["model_hparams"] != dict(model.hparams):
+        if _with_defaults(source["model_hparams"], model) != dict(model.hparams):
             raise ValueError(
                 f"{init_from}: its model {source['model_hparams']} differs from the config's {dict(model.hparams)}"
             )

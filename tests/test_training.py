@@ -108,3 +108,19 @@ def test_cli_train_debug_end_to_end(tiny_dataset, tmp_path):
     assert (run / CHECKPOINT_NAME).is_file() and (run / "summary.json").is_file()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert again.returncode == 2 and "--resume" in again.stderr
+
+
+def test_runs_saved_before_an_option_existed_still_resume_and_initialise(tiny_dataset, tmp_path):
+    """A checkpoint without a later option's key means that option's default; any other change refuses."""
+    train(_debug(steps=2), data=tiny_dataset, out=tmp_path / "old", progress=False)
+    state = load_checkpoint(tmp_path / "old")
+    del state["model_hparams"]["property_dim"]  # as written before the teacher head existed
+    torch.save(state, tmp_path / "old" / CHECKPOINT_NAME)
+    assert train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "old", resume=True, progress=False).steps == 4
+    assert train(_debug(steps=1), data=tiny_dataset, out=tmp_path / "new", init_from=tmp_path / "old",
+                 progress=False).steps == 1
+    changed = _debug(steps=1)
+    changed.loss.property_weight = 1.0  # the saved run has no teacher head: a different model
+    changed.model.oracle_frame = "object"  # the synthetic squares have one hidden property
+    with pytest.raises(ValueError, match="differs"):
+        train(changed, data=tiny_dataset, out=tmp_path / "other", init_from=tmp_path / "old", progress=False)
