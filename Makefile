@@ -18,7 +18,8 @@ RUNS      ?= runs
 DATA      ?= data/omnipush-sim
 RESULTS   ?= results
 EVAL_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu $(RUNS)/evf-teacher-cpu
-SAMPLES   ?= 20
+MAML_RUN  ?= $(RUNS)/savp-maml-cpu
+SAMPLES   ?= 10
 PLAN_ARGS ?= --task reposition --split unseen --seeds 5 --objects-per-seed 1 --num-candidates 64 --top-k 6 \
              --optim-steps 2 --max-pushes 4
 
@@ -51,10 +52,15 @@ results: $(STAMP)
 	mv $(RESULTS)/.signal.txt $(RESULTS)/adaptation_signal.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(EVAL_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction
+	# SAVP-MAML adapts with the rule it was meta-trained with (5 Adam steps at 5e-4); SAVP-F gets the same rule
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(MAML_RUN) --split unseen \
+	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 1 --no-swap \
+	    --finetune-steps 5 --finetune-lr 5e-4 --out $(RESULTS)/prediction-maml
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(EVAL_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
-	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) --command "make results" \
+	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
+	    --section "SAVP-F and SAVP-MAML with SAVP-MAML's inner rule (evf-rl evaluate)" $(RESULTS)/prediction-maml \
 	    --section "Visual MPC on unseen objects (evf-rl plan)" $(RESULTS)/control
 
 clean:
