@@ -12,7 +12,7 @@ Presets (``preset(name, model=...)``):
   batch of 8 from one object, Adam 1e-3, SAVP widths ngf=32, z 8, context 5, β = γ = 1e-3 with the
   KL warm-up of the reference code).
 
-Reference: paper §Omnipush Dataset and §Model Architectures; notes/reference-code.md §1.5.
+Reference: paper §Omnipush Dataset and §Model Architectures; the authors' released settings.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ The loop owns the run directory::
       previews/         GIFs of imagined (prior) predictions vs ground truth on unseen objects
       summary.json      final metrics, wall time, throughput
 
-Reliability (DESIGN.md §7):
+Reliability:
 
 - Resuming (``resume=True``) restores weights, Adam moments, the step and the torch RNG; batches are
   drawn with a generator seeded by ``(seed, step)``, so a resumed run ends with exactly the weights of an
@@ -19,7 +19,7 @@ Reliability (DESIGN.md §7):
   last checkpoint on disk is the last good state.
 - Checkpoints load with ``torch.load(weights_only=True)``.
 
-Reference: paper §Stochastic Lower Bound (the objective), notes/reference-code.md §1.5 (settings).
+Reference: paper §Stochastic Lower Bound (the objective); the authors' released training settings.
 """
 
 from __future__ import annotations

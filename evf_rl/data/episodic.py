@@ -4,7 +4,7 @@ One batch item is a *query* clip to predict and a *support set* of M other clips
 object (the "experiences" of the paper, from which the context c is inferred). Dimensions:
 B batch, M support clips, T query length, T_s support length, H = W image size, A = 4 action dim.
 
-Batch layout (DESIGN.md §3), a TensorDict of batch size ``[B]``:
+Batch layout, a TensorDict of batch size ``[B]``:
 
 =================================  ==============================  =========================================
 key                                shape / dtype                   meaning
@@ -34,7 +34,7 @@ Sampling rules:
   Omnipush loader does). The B queries are drawn independently (they may overlap each other).
 - Each item's support set is drawn uniformly among all sets of M pairwise non-overlapping clips
   that share no frame with that item's query window ("without replacement", paper §3, and
-  disjoint from the query, unlike the released code, reference-code.md §1.3 / pitfall 18).
+  disjoint from the query, unlike the authors' released loader).
 - ``objects_per_batch=1`` (default; the paper's batches of 8 from one object) draws all B items from
   one object; ``K > 1`` draws K distinct objects and splits B among them as evenly as possible
   (items grouped by object).
@@ -52,12 +52,12 @@ other datasets (the synthetic squares store their hidden gain there). Only the o
 ``make_world_model("oracle", ...)`` reads them; the learned models never see them.
 
 TorchRL's replay buffers are not used here: no sampler groups slices by object, and support sets
-must exclude the query window (notes/torchrl.md §5.5). Arrays stay memory-mapped; a batch copies
+must exclude the query window. Arrays stay memory-mapped; a batch copies
 only the sampled crops. Memory maps are opened lazily in
 each process (DataLoader workers reopen them, and they are never pickled).
 
 Reference: paper §3 (set-level objective, support sets of M ≤ 5 trajectories), §4 (Omnipush,
-batches of one object); reference-code.md §1.3, §5, pitfall 18; DESIGN.md §3.
+batches of one object).
 """
 
 from __future__ import annotations

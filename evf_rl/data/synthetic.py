@@ -9,7 +9,7 @@ The files follow the shard format of :mod:`evf_rl.data.shards` exactly (12 frame
 4-d per-frame action of :mod:`evf_rl.envs.pushing`), so everything downstream (``EpisodicDataset``,
 training, evaluation) runs on it unchanged. Tests and the CLI smoke tests use it to stay fast.
 
-Reference: DESIGN.md §3 and §4 (hidden properties that no single frame shows).
+Reference: ``docs/benchmark.md`` (hidden properties that no single frame shows).
 """
 
 from __future__ import annotations

@@ -140,7 +140,7 @@ class ObjectSpec:
     @functools.cached_property
     def footprint_radius(self) -> float:
         """Radius of the smallest origin-centred circle containing the footprint (metres)."""
-        return float(max(np.linalg.norm(p, axis=1).max() for p in self.parts))
+        return _radius(self.parts)
 
     @property
     def area(self) -> float:
@@ -156,8 +156,7 @@ class ObjectSpec:
         """Centre of mass in the object frame (metres); the body's own centroid is the origin."""
         if not self.weights:
             return (0.0, 0.0)
-        w = np.asarray(self.weights)
-        com = (w[:, :2] * w[:, 2:]).sum(0) / self.total_mass
+        com = _com(self.weights, self.mass)
         return (float(com[0]), float(com[1]))
 
     def hidden_properties(self) -> np.ndarray:
@@ -185,6 +184,17 @@ class ObjectSpec:
 
 
 # -------------------------------------------------------------------- geometry
+def _radius(parts: list[np.ndarray]) -> float:
+    """Radius of the smallest origin-centred circle containing the parts."""
+    return float(max(np.linalg.norm(q, axis=1).max() for q in parts))
+
+
+def _com(weights, mass: float) -> np.ndarray:
+    """Centre of mass ``[2]`` of a body of ``mass`` centred at the origin carrying ``(x, y, m)`` weights."""
+    w = np.asarray(weights, dtype=float)
+    return (w[:, :2] * w[:, 2:]).sum(0) / (mass + w[:, 2].sum())
+
+
 def _polygon_area(p: np.ndarray) -> float:
     x, y = p[:, 0], p[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
@@ -393,11 +403,6 @@ def _rotational_symmetries(family: str, parts: list[np.ndarray]) -> list[float] 
     return angles
 
 
-def _com(weights: list[tuple[float, float, float]], mass: float) -> np.ndarray:
-    w = np.asarray(weights, dtype=float)
-    return (w[:, :2] * w[:, 2:]).sum(0) / (mass + w[:, 2].sum())
-
-
 def _distinct(com_a: np.ndarray, com_b: np.ndarray, symmetries: list[float] | None) -> bool:
     """Whether no rotational symmetry of the shape turns one centre-of-mass offset into the other."""
     scale = max(np.linalg.norm(com_a), np.linalg.norm(com_b))
@@ -412,7 +417,7 @@ def _distinct(com_a: np.ndarray, com_b: np.ndarray, symmetries: list[float] | No
 
 def _weights(parts: list[np.ndarray], mass: float, rng: np.random.RandomState) -> list[tuple[float, float, float]]:
     """One or two hidden weights of 1.5-4x the shell's mass at >= 0.55 R, moving the CoM >= 0.3 R."""
-    radius = max(float(np.linalg.norm(q, axis=1).max()) for q in parts)
+    radius = _radius(parts)
     lo, hi = np.min([q.min(0) for q in parts], 0), np.max([q.max(0) for q in parts], 0)
     while True:
         ratio = float(rng.uniform(1.5, _MAX_WEIGHT_RATIO))

@@ -3,7 +3,7 @@
 Scene: a flat table, one object (convex mesh prisms, hidden extra weights) and a cylindrical pusher
 on two slide joints driven by ``intvelocity`` servos (the action is the pusher velocity, m/s), seen by
 a fixed top-down orthographic camera ``"top"`` covering ``VIEW_SIZE`` metres. Physics follows the
-measured settings of ``notes/simulation.md``: elliptic friction cones, Newton, ``implicitfast``,
+measured settings (``docs/benchmark.md``, "Physics"): elliptic friction cones, Newton, ``implicitfast``,
 dt = 5 ms, condim 3, contact bitmasks so that the pusher touches only the object.
 
 The Omnipush push primitive (:func:`sample_push`, :meth:`PushingPhysics.push_start`): a random
@@ -18,7 +18,7 @@ radius it is re-centred (teleported to the view centre, yaw kept) and a new segm
 
 Coordinates: world x right, y up, the view centre is (0, 0); image row 0 is +y, column 0 is -x.
 
-Reference: paper §4.1 (Omnipush: random direction, 5 cm straight push in 1 s); DESIGN.md §4.
+Reference: paper §4.1 (Omnipush: random direction, 5 cm straight push in 1 s).
 """
 
 from __future__ import annotations

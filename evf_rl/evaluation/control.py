@@ -49,7 +49,7 @@ prediction of the push it chose).
 Dimension legend: ``N`` candidates, ``S`` image size, ``K`` pushes per episode, ``M`` support
 clips, ``T_s`` frames per support clip, ``Tc`` context frames.
 
-Reference: EVF paper §Real World Pushing and Table 1; DESIGN.md §5; notes/simulation.md §4.
+Reference: EVF paper §Real World Pushing and Table 1.
 """
 
 from __future__ import annotations

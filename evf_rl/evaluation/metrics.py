@@ -3,7 +3,7 @@
 Dimension legend: ``...`` arbitrary leading dims (e.g. ``B, T`` or ``B, N, T``), ``C`` channels
 (3 for RGB), ``H, W`` height and width.
 
-Conventions (see ``notes/metrics.md`` §2):
+Conventions (those of SAVP/EVF and SVG, so that numbers compare with the papers):
 
 - **PSNR** is computed over the *whole frame* (all channels and pixels at once),
   ``10 * log10(data_range**2 / mse)``, like ``tf.image.psnr`` used by SAVP/EVF. SVG's ``finn_psnr``

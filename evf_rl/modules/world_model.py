@@ -17,7 +17,6 @@ and §Model Architectures; SAVP for the prior/posterior use of z at test time.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Literal
 
 import torch
@@ -60,7 +59,7 @@ class EVFWorldModel(TensorDictModuleBase):
 
     ``forward`` is :meth:`observe` (training pass: c from the support set, z from the posterior).
     :meth:`imagine` predicts with prior z's (evaluation, planning). Outputs are written beside the
-    inputs under the configured keys (DESIGN.md §3). Pixels may be ``uint8`` (converted to float in
+    inputs under the configured keys (the batch layout of :mod:`evf_rl.data.episodic`). Pixels may be ``uint8`` (converted to float in
     [0, 1] here, once) or float in [0, 1].
 
     Args:

@@ -295,7 +295,7 @@ class VisualCEMPlanner(CEMPlanner):
         >>> planner.last_plan.shape
         torch.Size([3, 2])
 
-    Reference: EVF §Real World Pushing; notes/torchrl.md §1.5; iCEM (Pinneri et al. 2020).
+    Reference: EVF §Real World Pushing; TorchRL ``CEMPlanner``; iCEM (Pinneri et al. 2020).
     """
 
     def __init__(
