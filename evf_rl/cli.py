@@ -37,8 +37,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train an EVF or SAVP world model with the set-level ELBO")
     p.add_argument("--data", required=True, type=Path, help="dataset directory (evf-rl generate --out)")
-    p.add_argument("--model", choices=("evf", "savp", "oracle"), default="evf",
-                   help="world model kind (oracle: c = the true hidden properties, the upper bound)")
+    p.add_argument("--model", choices=("evf", "savp", "oracle"), default=None,
+                   help="world model kind (default evf; oracle: c = the true hidden properties, the upper bound)")
     p.add_argument("--conditioning", choices=("concat", "film"), default=None,
                    help="how the generator takes [a, z, c] (default: the preset's)")
     p.add_argument("--context-query", action=argparse.BooleanOptionalAction, default=None,
@@ -47,15 +47,17 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                    help="oracle (and the teacher head's target): centre-of-mass offset in the image or object frame")
     p.add_argument("--property-weight", type=float, default=None,
                    help="EVF teacher-student option: weight of regressing the true hidden properties from c")
-    p.add_argument("--preset", choices=("debug", "cpu", "paper"), default="cpu", help="named configuration")
+    p.add_argument("--preset", choices=("debug", "cpu", "paper"), default=None,
+                   help="named configuration (default cpu; with --resume: the run's saved config.json)")
     p.add_argument("--out", required=True, type=Path, help="run directory (checkpoint, logs, GIFs)")
     p.add_argument("--steps", type=int, default=None, help="total optimisation steps (default: the preset's)")
-    p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoint.pt")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from RUN/checkpoint.pt with RUN/config.json (flags given override it)")
     p.add_argument("--seed", type=int, default=None, help="override the preset's seed")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--logger", choices=("csv", "tensorboard"), default=None, help="TorchRL logger backend")
-    p.add_argument("--meta", choices=("none", "maml", "fomaml"), default="none",
+    p.add_argument("--meta", choices=("none", "maml", "fomaml"), default=None,
                    help="meta-train with MAML (second order) or first-order MAML: the SAVP-MAML baseline")
     p.add_argument("--inner-steps", type=int, default=None,
                    help="MAML inner Adam steps, the test-time adaptation rule (default 50; fewer on a CPU: "
@@ -70,10 +72,21 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from evf_rl.config import preset
+    import json
+
+    from evf_rl.config import config_from_dict, preset
     from evf_rl.training import NonFiniteLossError, train
 
-    cfg = preset(args.preset, model=args.model)
+    saved = args.out / "config.json"
+    if args.resume and saved.exists():
+        cfg = config_from_dict(json.loads(saved.read_text()))
+        for flag, given, saved_value in (("--preset", args.preset, cfg.preset), ("--model", args.model, cfg.model.kind)):
+            if given is not None and given != saved_value:
+                print(f"error: {flag} {given} differs from the run's {saved} ({saved_value}); "
+                      f"drop {flag} to resume the saved run", file=sys.stderr)
+                return 2
+    else:
+        cfg = preset(args.preset or "cpu", model=args.model or "evf")
     for name in ("conditioning", "context_query", "oracle_frame"):
         if getattr(args, name) is not None:
             setattr(cfg.model, name, getattr(args, name))
@@ -87,10 +100,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         cfg.threads = args.threads
     if args.logger is not None:
         cfg.log.logger = args.logger
-    cfg.meta.algorithm = args.meta
+    if args.meta is not None:
+        cfg.meta.algorithm = args.meta
     if args.objects_per_batch is not None:
         cfg.data.objects_per_batch = args.objects_per_batch
-    elif args.meta != "none":
+    elif args.meta not in (None, "none") and not (args.resume and saved.exists()):
         cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
     if args.inner_steps is not None:
         cfg.meta.inner_steps = args.inner_steps
@@ -106,7 +120,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     metrics = ", ".join(f"{k}={v:.4g}" for k, v in sorted(result.final_metrics.items()))
-    print(f"trained {args.model} ({args.preset}) for {result.steps} steps in {result.wall_time_s:.1f}s "
+    print(f"trained {cfg.model.kind} ({cfg.preset}) for {result.steps} steps in {result.wall_time_s:.1f}s "
           f"({result.sequences_per_s:.2f} seq/s): {metrics}")
     print(f"checkpoint: {result.checkpoint}")
     if cfg.meta.algorithm != "none":
