@@ -40,7 +40,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 
 from evf_rl.envs.objects import FAMILIES, catalogue  # noqa: E402
-from evf_rl.envs.pushing import PUSH_DISTANCE, VIEW_SIZE, recentre_radius  # noqa: E402
+from evf_rl.envs.pushing import MAX_PUSH_OFFSET, PUSH_DISTANCE, VIEW_SIZE, recentre_radius  # noqa: E402
 
 # torch, tensordict and the env are imported in main(): ``--help`` stays instant.
 
@@ -50,16 +50,18 @@ _START_SPREAD = 0.02  # start positions uniform in +-2 cm around the view centre
 
 
 def draw_action(physics, rng: np.random.Generator, *, max_tries: int = 64) -> tuple[float, float]:
-    """(direction, offset as a fraction of the footprint radius) valid for ``physics``' object.
+    """(direction in radians, lateral offset in metres) valid for ``physics``' object.
 
-    As the generator draws pushes: the centre ray must hit at the drawn offset and the nominal end
-    stays within the re-centre radius; else a centre-line push toward the view centre.
+    As the generator draws pushes (an offset of up to 0.7 of the footprint radius, here capped at
+    the push action's ``MAX_PUSH_OFFSET``): the centre ray must hit at the drawn offset and the
+    nominal end stays within the re-centre radius; else a centre-line push toward the view centre.
     """
     pose, radius, limit = physics.object_pose(), physics.spec.footprint_radius, recentre_radius(physics.spec)
     for _ in range(max_tries):
-        direction, offset = float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(-0.7, 0.7))
+        direction = float(rng.uniform(-math.pi, math.pi))
+        offset = float(np.clip(rng.uniform(-0.7, 0.7) * radius, -MAX_PUSH_OFFSET, MAX_PUSH_OFFSET))
         end = pose[:2] + PUSH_DISTANCE * np.array([math.cos(direction), math.sin(direction)])
-        if np.hypot(*end) <= limit and physics.push_start(direction, offset * radius) is not None:
+        if np.hypot(*end) <= limit and physics.push_start(direction, offset) is not None:
             return direction, offset
     return math.atan2(-pose[1], -pose[0]), 0.0
 
@@ -120,7 +122,6 @@ def main() -> None:
     bar = tqdm(total=len(pairs) * args.pushes, desc="twin pushes", unit="seq")
     for a, b in pairs:
         spec = cat.objects[a]
-        radius = spec.footprint_radius
         assert cat.objects[b].appearance() == spec.appearance(), (a, b)
         for _ in range(args.pushes):
             pose = np.array([*rng.uniform(-_START_SPREAD, _START_SPREAD, 2), rng.uniform(-math.pi, math.pi)])
@@ -130,9 +131,9 @@ def main() -> None:
                 direction, offset = draw_action(env_a.physics, rng)
                 if k == 0:  # same state, same shape: the same contact
                     assert np.allclose(env_a.push_start(direction, offset), env_b.push_start(direction, offset))
-                elif env_b.physics.push_start(direction, offset * radius) is None:
+                elif env_b.physics.push_start(direction, offset) is None:
                     shrunk += 1
-                action = torch.tensor([direction, offset], dtype=torch.float32)
+                action = torch.tensor([direction / math.pi, offset / MAX_PUSH_OFFSET], dtype=torch.float32)
                 before = env_a.object_pose()[:2].copy()
                 tds = [env.step(td.set("action", action))["next"] for env, td in zip((env_a, env_b), tds)]
                 still += int(np.hypot(*(env_a.object_pose()[:2] - before)) < 1e-3)

@@ -20,14 +20,14 @@ import importlib
 
 _EXPORTS = {
     "objects": ("FAMILIES", "Catalogue", "ObjectSpec", "catalogue", "catalogue_names", "footprint_parts"),
-    "pushing": ("ACTION_DIM", "FRAMES_PER_PUSH", "FRAME_DT", "PUSHER_RADIUS", "PUSH_SPEED", "VIEW_SIZE",
-                "PushTask", "PushingPhysics", "make_environment", "push_actions", "pusher_mask_from_xy", "pusher_mask_np",
-                "sample_push"),
+    "pushing": ("ACTION_DIM", "FRAMES_PER_PUSH", "FRAME_DT", "MAX_PUSH_OFFSET", "PUSHER_RADIUS", "PUSH_SPEED",
+                "VIEW_SIZE", "PushTask", "PushingPhysics", "make_environment", "push_action_to_metres", "push_actions",
+                "pusher_mask_from_xy", "pusher_mask_np", "ray_push_start", "sample_push"),
     "rendering": ("RasterRenderer", "TiledRenderer", "shaded_rgb"),
     "pushing_env": ("PushingEnv",),
     "video_model_env": ("VideoModelEnv", "circle_push_start", "masked_l2_reward", "physics_push_start_fn",
                         "push_frame_actions"),
-    "simulator_model_env": ("SimulatorModelEnv", "ray_push_start"),
+    "simulator_model_env": ("SimulatorModelEnv",),
     "toy": ("QuadraticToyEnv", "ToyVideoPredictor", "ToyVideoWorldModel"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}

@@ -461,18 +461,21 @@ def _pusher_frictions(rng: np.random.RandomState) -> tuple[float, float]:
     return round(a, 3), round(float(rng.uniform(lo, hi)), 3)
 
 
-def _omnipush_sim() -> Catalogue:
-    """50 seen objects (25 shapes, each as two twins) and 20 unseen (10 shapes, each as two twins).
+def _omnipush_sim(size: int = 70) -> Catalogue:
+    """``size`` objects: 5/7 of the shapes seen, 2/7 unseen (70: 50 seen, 20 unseen), each as two twins.
 
     Unseen shapes never share a shape key with a seen one. Twins share everything visible and differ
     in the placement of their hidden weights and in pusher friction (>= 0.4 apart); see the module
-    docstring for the ranges.
+    docstring for the ranges. The first shapes of each split are drawn in the same order for every
+    size, so ``omnipush-sim`` is ``omnipush-sim:70``.
     """
+    shapes = size // 2
+    seen_shapes = round(shapes * 5 / 7)
     rng = np.random.RandomState(20191030)
     used: set[str] = set()
     objects: list[ObjectSpec] = []
     splits: dict[str, list[int]] = {"seen": [], "unseen": []}
-    for split, n_shapes in (("seen", 25), ("unseen", 10)):
+    for split, n_shapes in (("seen", seen_shapes), ("unseen", shapes - seen_shapes)):
         for k in range(n_shapes):
             family = FAMILIES[k % len(FAMILIES)]
             twin = None
@@ -496,7 +499,8 @@ def _omnipush_sim() -> Catalogue:
                 objects.append(ObjectSpec(name=f"{split}-{family}-{k:02d}{'ab'[v]}", **look, mass=mass,
                                           friction=round(float(rng.uniform(0.2, 0.6)), 3), weights=w,
                                           pusher_friction=mu_p))
-    return Catalogue("omnipush-sim", tuple(objects), {s: tuple(ids) for s, ids in splits.items()})
+    name = "omnipush-sim" if size == 70 else f"omnipush-sim:{size}"
+    return Catalogue(name, tuple(objects), {s: tuple(ids) for s, ids in splits.items()})
 
 
 _CATALOGUES: dict[str, Callable[[], Catalogue]] = {"omnipush-sim": _omnipush_sim}
@@ -512,7 +516,9 @@ def catalogue(name: str = "omnipush-sim") -> Catalogue:
     """Returns a named, deterministic catalogue of objects.
 
     Args:
-        name: catalogue name; ``"omnipush-sim"`` (70 objects: ``seen`` 50, ``unseen`` 20).
+        name: catalogue name; ``"omnipush-sim"`` (70 objects: ``seen`` 50, ``unseen`` 20), or
+            ``"omnipush-sim:N"`` for ``N`` objects (even, >= 14) with the same split rule (5/7 of the
+            shapes seen), e.g. ``"omnipush-sim:250"`` for the paper's 250 objects.
 
     Returns:
         the :class:`Catalogue` (built once per process, then cached).
@@ -522,8 +528,14 @@ def catalogue(name: str = "omnipush-sim") -> Catalogue:
         >>> cat.objects[0].family, len(cat.look_alike_pairs()) > 0
         ('box', True)
     """
-    if name not in _CATALOGUES:
-        raise ValueError(f"unknown catalogue {name!r}; available: {catalogue_names()}")
+    base, _, size = name.partition(":")
+    if base not in _CATALOGUES:
+        raise ValueError(f"unknown catalogue {name!r}; available: {catalogue_names()} (optionally ':N' objects)")
+    if size:
+        if not size.isdigit() or int(size) < 14 or int(size) % 2:
+            raise ValueError(f"catalogue {name!r}: the object count after ':' must be an even integer >= 14")
+        if int(size) == 70:
+            name = base
     if name not in _CACHE:
-        _CACHE[name] = _CATALOGUES[name]()
+        _CACHE[name] = _CATALOGUES[base](int(size)) if size and name != base else _CATALOGUES[base]()
     return _CACHE[name]

@@ -46,6 +46,7 @@ __all__ = [
     "FRAMES_PER_PUSH",
     "FRAME_DT",
     "FRAME_SUBSTEPS",
+    "MAX_PUSH_OFFSET",
     "PHYSICS_DT",
     "PUSHER_RADIUS",
     "PUSH_DISTANCE",
@@ -60,6 +61,8 @@ __all__ = [
     "push_actions",
     "pusher_mask_from_xy",
     "pusher_mask_np",
+    "push_action_to_metres",
+    "ray_push_start",
     "recentre_radius",
     "sample_push",
 ]
@@ -76,6 +79,13 @@ VIEW_SIZE = 0.30
 PUSHER_RADIUS = 0.01
 PUSHER_HALF_HEIGHT = 0.02
 ACTION_DIM = 4
+MAX_PUSH_OFFSET = 0.03
+"""Lateral push offset (metres) at push action ``a[1] = ±1``.
+
+A *push action*, the one unit every push-level env and planner of the library takes, is 2-d in
+``[-1, 1]``: ``[direction / pi, lateral_offset / MAX_PUSH_OFFSET]`` (direction in the world frame,
+0 is +x, counter-clockwise; the offset is to the left of the push direction).
+"""
 _RAYS = 9  # rays across the pusher width
 _RAY_OFFSETS = np.linspace(-PUSHER_RADIUS, PUSHER_RADIUS, _RAYS)  # lateral offset of each ray
 _RAY_GROUPS = np.array([1, 1, 1, 0, 1, 1], dtype=np.uint8)  # geom groups rays see: 3 holds the hidden weights
@@ -94,6 +104,38 @@ EMISSION = 0.3  # objects and pusher; the floor has none
 
 def _fmt(values) -> str:
     return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
+
+
+def push_action_to_metres(action) -> tuple[float, float]:
+    """A push action ``[direction / pi, offset / MAX_PUSH_OFFSET]`` -> ``(direction rad, offset m)``.
+
+    Raises:
+        ValueError: the action is not 2 finite numbers (out-of-range entries are clipped to [-1, 1]).
+    """
+    a = np.asarray(action, dtype=float).reshape(-1)
+    if a.shape != (2,) or not np.isfinite(a).all():
+        raise ValueError(f"push action: expected 2 finite numbers [direction/pi, offset/{MAX_PUSH_OFFSET} m], got {a}")
+    a = np.clip(a, -1.0, 1.0)
+    return float(a[0] * math.pi), float(a[1] * MAX_PUSH_OFFSET)
+
+
+def ray_push_start(physics: PushingPhysics, direction: float, offset: float, *, shrink_steps: int = 11
+                   ) -> np.ndarray | None:
+    """Ray-cast push start at lateral ``offset`` (metres), shrunk toward 0 until the centre ray hits.
+
+    The offset is first clipped to the footprint radius; then ``shrink_steps`` offsets from it down
+    to 0 are tried in turn (so every push action becomes a real push).
+
+    Returns:
+        the start ``(x, y)`` in metres, or None when no ray hits (the object left the view).
+    """
+    radius = physics.spec.footprint_radius
+    offset = float(np.clip(offset, -radius, radius))
+    for scale in np.linspace(1.0, 0.0, shrink_steps):
+        start = physics.push_start(float(direction), offset * scale)
+        if start is not None:
+            return start
+    return None
 
 
 def recentre_radius(spec: ObjectSpec) -> float:

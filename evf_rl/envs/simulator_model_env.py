@@ -21,30 +21,12 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
 from evf_rl.data.episodic import downsample_pixels
+from evf_rl.envs.pushing import MAX_PUSH_OFFSET, ray_push_start
 
-__all__ = ["MAX_OFFSET", "SimulatorModelEnv", "offset_fraction", "ray_push_start"]
+__all__ = ["MAX_OFFSET", "SimulatorModelEnv", "ray_push_start"]
 
-MAX_OFFSET = 0.03
-"""Lateral push offset (metres) at action ``a[1] = ±1`` (``VideoModelEnv``'s ``max_offset``)."""
-
-
-def offset_fraction(offset_m: float, radius: float) -> float:
-    """Metres of lateral offset -> PushingEnv's fraction of the footprint radius, clipped."""
-    return float(np.clip(offset_m / max(radius, 1e-6), -1.0, 1.0))
-
-
-def ray_push_start(physics: Any, direction: float, fraction: float) -> np.ndarray | None:
-    """PushingEnv's push start: ray cast at ``fraction`` of the footprint radius, shrunk to hit.
-
-    Mirrors :meth:`PushingEnv.push_start` on a bare :class:`PushingPhysics` (same shrink schedule).
-    """
-    radius = physics.spec.footprint_radius
-    for scale in np.linspace(1.0, 0.0, 11):
-        start = physics.push_start(float(direction), float(fraction) * radius * scale)
-        if start is not None:
-            return start
-    return None
-
+MAX_OFFSET = MAX_PUSH_OFFSET
+"""Lateral push offset (metres) at action ``a[1] = ±1`` (the library's push-action unit)."""
 
 
 class _SimulateStep(TensorDictModuleBase):
@@ -158,7 +140,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
             p.set_state(np.asarray(state, dtype=np.float64))
         if pushed:
             p.advance((0.0, 0.0))
-        start = ray_push_start(p, direction, offset_fraction(offset, p.spec.footprint_radius))
+        start = ray_push_start(p, direction, offset)
         if start is not None:  # an object out of reach stays put (the pusher is parked)
             p.set_pusher(start)
             velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])

@@ -13,6 +13,7 @@ from torchrl.envs.utils import check_env_specs
 from evf_rl.envs.objects import catalogue
 from evf_rl.envs.pushing import FRAMES_PER_PUSH, VIEW_SIZE, push_actions
 from evf_rl.envs.pushing_env import PushingEnv
+from evf_rl.envs.video_model_env import masked_l2_reward
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +54,7 @@ def test_reset_to_object_and_pose_then_push(env):
     direction = math.pi  # push toward -x, through the centre
     start = env.push_start(direction, 0.0)
     assert start[0] > pose[0]  # starts on the +x side
-    out = env.step(td.set("action", torch.tensor([direction, 0.0])))["next"]
+    out = env.step(td.set("action", torch.tensor([direction / math.pi, 0.0])))["next"]
     push = out["push"]
     assert push["pixels"].shape == (FRAMES_PER_PUSH, 3, 32, 32)
     assert torch.equal(push["pixels"][-1], out["pixels"])
@@ -65,7 +66,10 @@ def test_reset_to_object_and_pose_then_push(env):
     x, y = out["pusher_pos"].tolist()
     r, c = int((0.5 - y / VIEW_SIZE) * 32), int((x / VIEW_SIZE + 0.5) * 32)
     assert out["pusher_mask"][0, r, c]
-    assert out["reward"].item() == pytest.approx(-float(out["object_pose"][:2].norm()), abs=1e-6)
+    # reward: the masked pixel L2 to the goal image (default goal: the view centre); distance beside it
+    expected = masked_l2_reward(out["pixels"].float() / 255, out["goal_pixels"].float() / 255, out["pusher_mask"])
+    assert out["reward"].item() == pytest.approx(expected.item(), abs=1e-7) and out["reward"].item() < 0
+    assert out["goal_distance"].item() == pytest.approx(1e3 * float(out["object_pose"][:2].norm()), abs=1e-3)
 
 
 def test_render_goal_is_the_frame_without_pusher(env):
@@ -80,7 +84,7 @@ def test_render_goal_is_the_frame_without_pusher(env):
 
 
 def test_rollouts_are_reproducible():
-    actions = torch.tensor([[0.3, 0.2], [2.5, -0.5], [-1.5, 0.0]])
+    actions = torch.tensor([[0.1, 0.2], [0.8, -0.5], [-0.5, 0.0]])
     runs = []
     for _ in range(2):
         e = PushingEnv(object_id=12, image_size=16, seed=3)
@@ -90,5 +94,47 @@ def test_rollouts_are_reproducible():
             td = e.step(td.set("action", a))["next"]
             frames.append(td["pixels"])
         runs.append(torch.stack(frames))
+        e.close()
+    assert torch.equal(runs[0], runs[1])
+
+
+def test_goal_through_the_reset_tensordict(env):
+    goal = torch.tensor([0.04, -0.02, 0.3])
+    td = env.reset(TensorDict({"init_object_pose": torch.tensor([0.0, 0.0, 0.0]), "goal_pose": goal}, []))
+    torch.testing.assert_close(td["goal_pixels"], env.render_goal(goal.numpy()))
+    assert td["goal_distance"].item() == pytest.approx(1e3 * float(goal[:2].norm()), abs=1e-3)
+    np.testing.assert_allclose(env.goal_pose, goal.numpy(), atol=1e-6)
+    # the object at the goal pose scores the best reward (0 outside the pusher)
+    td = env.reset(TensorDict({"init_object_pose": goal, "goal_pose": goal}, []))
+    out = env.step(td.set("action", torch.tensor([0.0, 0.0])))["next"]
+    assert out["reward"].item() < 0  # pushed away from it
+
+
+def test_random_goals_at_the_given_radius_differ_between_resets():
+    e = PushingEnv(image_size=16, seed=0, goal_radius=0.09)
+    goals = []
+    for _ in range(3):
+        td = e.reset()
+        goals.append(e.goal_pose)
+        assert td["goal_distance"].item() == pytest.approx(90.0, abs=0.5)
+    assert not np.allclose(goals[0], goals[1])
+    with pytest.raises(ValueError, match="goal_radius"):
+        PushingEnv(image_size=16, goal_radius=-1.0)
+    e.close()
+
+
+@pytest.mark.parametrize("bad", [[float("nan"), 0.0], [0.0, float("inf")], [0.1]])
+def test_non_finite_or_misshapen_actions_are_refused(env, bad):
+    td = env.reset()
+    with pytest.raises(ValueError, match="push action"):
+        env.step(td.set("action", torch.tensor(bad)))
+
+
+def test_out_of_range_actions_are_clipped():
+    runs = []
+    for a in ([1.0, 1.0], [3.0, 7.0]):
+        e = PushingEnv(object_id=5, image_size=16, seed=1)
+        td = e.reset()
+        runs.append(e.step(td.set("action", torch.tensor(a)))["next", "pixels"])
         e.close()
     assert torch.equal(runs[0], runs[1])
