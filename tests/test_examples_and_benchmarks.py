@@ -78,3 +78,16 @@ def test_oracle_bound_example_runs(tmp_path):
     assert lines[-2].startswith("oracle - SAVP: ") and lines[-1].startswith("oracle: own - twin's: ")
     assert "over 8 clips" in lines[-1]  # 2 unseen objects x 4 clips
     assert (tmp_path / "runs" / "ob").is_dir()
+
+
+def test_visual_mpc_example_runs(tmp_path):
+    import re
+
+    out = _run([str(ROOT / "examples" / "visual_mpc.py"), "--episodes", "2", "--candidates", "16", "--top-k", "4",
+                "--iterations", "1", "--pushes", "3"], cwd=tmp_path, timeout=600)
+    lines = [ln for ln in out.strip().splitlines() if ln.startswith("episode ")]
+    assert len(lines) == 2
+    for line in lines:
+        start, model, simulator = (float(x) for x in re.findall(r"([\d.]+) mm", line))
+        assert start == 50.0 and model >= 0
+        assert simulator < start  # the ceiling moves the object toward its goal (seeded)

@@ -1,4 +1,4 @@
-"""Planners for visual model-predictive control.
+"""Planners for visual model-predictive control, and visual MPC as a TensorDict policy.
 
 Reference: EVF paper §Real World Pushing (CEM, 200 candidates, refit to the 10 best).
 """
@@ -6,5 +6,7 @@ Reference: EVF paper §Real World Pushing (CEM, 200 candidates, refit to the 10 
 from __future__ import annotations
 
 from evf_rl.modules.planners.cem import CEMResult, VisualCEMPlanner, cem_optimize, colored_noise
+from evf_rl.modules.planners.mpc import MaskPushStart, VisualMPCPolicy, mask_centroid, object_mask
 
-__all__ = ["CEMResult", "VisualCEMPlanner", "cem_optimize", "colored_noise"]
+__all__ = ["CEMResult", "MaskPushStart", "VisualCEMPlanner", "VisualMPCPolicy", "cem_optimize", "colored_noise",
+           "mask_centroid", "object_mask"]

@@ -1,0 +1,524 @@
+"""Visual model-predictive control as a TensorDict policy: ``PushingEnv.rollout(n, VisualMPCPolicy(...))``.
+
+:class:`VisualMPCPolicy` turns one observation of the real env (:class:`~evf_rl.envs.PushingEnv`, or
+anything with its keys) into one push action, from images alone:
+
+1. it finds the object in the observed frame (:func:`object_mask`: pixels that differ from the
+   table, the robot's own pusher masked out) and its centroid (:func:`mask_centroid`);
+2. it builds the world model's state: the context window from ``("push", "pixels")`` /
+   ``("push", "action")``, c from the support set (given at construction, set with
+   :meth:`~VisualMPCPolicy.set_support`, or grown online from the episode's own pushes), and the goal
+   image ``"goal_pixels"``;
+3. it runs :class:`~evf_rl.modules.planners.cem.VisualCEMPlanner` through a
+   :class:`~evf_rl.envs.video_model_env.VideoModelEnv` whose pushes start where a pusher disc
+   would first touch the object's pixel mask (:class:`MaskPushStart`, a ray cast in the image);
+4. it writes the first push of the plan, in the library's push-action unit
+   (``[direction / pi, offset / MAX_PUSH_OFFSET]``, the env's own), under ``"action"``.
+
+The warm start (the shifted previous plan) and the online support reset at an episode start, read
+from ``"is_init"`` (TorchRL's :class:`~torchrl.envs.transforms.InitTracker`), so the policy runs
+unchanged in ``env.rollout`` and in a TorchRL ``Collector``. A batched observation (``SerialEnv`` /
+``ParallelEnv``) is planned element by element, each with its own warm start and support set.
+
+Nothing here reads simulator state, with two labelled exceptions, both upper bounds: the **oracle**
+world model's c is the object's true hidden properties by definition, read from the privileged
+observations ``"object_properties"`` and ``"object_pose"``; and :meth:`VisualMPCPolicy.simulator_ceiling`
+plans with the simulator itself (:class:`~evf_rl.envs.simulator_model_env.SimulatorModelEnv`) from
+the privileged ``"sim_state"`` / ``"sim_pushed"`` / ``"object_id"``.
+
+Reference: EVF paper §Real World Pushing (visual MPC with CEM: 200 samples refit to the best 10,
+pixel-wise L2 to the goal with the arm masked, replanning after every push).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Literal
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import step_mdp
+
+from evf_rl.data.episodic import downsample_pixels
+from evf_rl.envs.pushing import CONTACT_GAP, MAX_PUSH_OFFSET, PUSHER_RADIUS, VIEW_SIZE
+from evf_rl.envs.video_model_env import VideoModelEnv
+from evf_rl.modules.planners.cem import VisualCEMPlanner
+
+__all__ = ["MaskPushStart", "VisualMPCPolicy", "mask_centroid", "object_mask"]
+
+
+def object_mask(pixels: torch.Tensor, pusher_mask: torch.Tensor | None = None, *, threshold: float = 0.08,
+                pusher_margin: int = 1) -> torch.Tensor:
+    """Pixels that show the object: where the frame differs from the table, outside the pusher.
+
+    The table colour is the per-channel median of the frame's border (the object is kept inside
+    the view), so no scene constant is needed.
+
+    Args:
+        pixels: ``[..., 3, H, W]`` uint8, or float in [0, 1].
+        pusher_mask: ``[..., 1, H, W]`` bool, True on the robot's pusher (its own, known position).
+        threshold: largest per-channel difference to the table colour that still counts as table.
+        pusher_margin: pixels by which the pusher mask is grown before it is removed.
+
+    Returns:
+        bool ``[..., 1, H, W]``.
+
+    Examples:
+        >>> frame = torch.full((3, 8, 8), 0.5)
+        >>> frame[:, 3:5, 2:4] = 0.9
+        >>> int(object_mask(frame).sum())
+        4
+    """
+    x = pixels.float() / 255.0 if pixels.dtype == torch.uint8 else pixels.float()
+    if x.ndim < 3 or x.shape[-3] != 3:
+        raise ValueError(f"object_mask: pixels must be [..., 3, H, W], got {list(x.shape)}")
+    border = torch.cat([x[..., 0, :], x[..., -1, :], x[..., :, 0], x[..., :, -1]], dim=-1)  # [..., 3, 4W]
+    table = border.median(dim=-1).values[..., None, None]  # [..., 3, 1, 1]
+    mask = ((x - table).abs().amax(dim=-3, keepdim=True) > threshold)
+    if pusher_mask is not None:
+        grown = pusher_mask.bool().float()
+        if pusher_margin > 0:
+            lead = grown.shape[:-3]
+            k = 2 * pusher_margin + 1
+            grown = torch.nn.functional.max_pool2d(grown.reshape(-1, 1, *grown.shape[-2:]), k, 1, pusher_margin)
+            grown = grown.reshape(*lead, 1, *grown.shape[-2:])
+        mask = mask & ~grown.bool()
+    return mask
+
+
+def _pixel_centres(size: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """World ``x`` of each column and ``y`` of each row (metres; rows run from +y down)."""
+    px = VIEW_SIZE / size
+    centres = (torch.arange(size, device=device, dtype=torch.float32) + 0.5) * px - VIEW_SIZE / 2
+    return centres, -centres
+
+
+def mask_centroid(mask: torch.Tensor) -> torch.Tensor:
+    """Centroid ``(x, y)`` in metres of a bool mask ``[1, H, W]`` of the top-down view.
+
+    Raises:
+        ValueError: the mask is empty (no object in view).
+    """
+    m = mask.reshape(mask.shape[-2], mask.shape[-1]).float()
+    total = m.sum()
+    if float(total) == 0:
+        raise ValueError("mask_centroid: the object mask is empty (is the object in view?)")
+    xs, ys = _pixel_centres(m.shape[-1], m.device)
+    return torch.stack([(m.sum(0) * xs).sum() / total, (m.sum(1) * ys).sum() / total])
+
+
+class MaskPushStart:
+    """A ``start_fn`` for :class:`VideoModelEnv` that ray-casts push starts on an object mask.
+
+    For a push along ``u`` with lateral offset ``o`` (metres, + left), rays parallel to ``u`` across
+    the pusher disc's width, shifted ``o`` from the line through the mask's centroid, march in from
+    beyond the object; the disc's centre starts ``CONTACT_GAP`` before its first contact with a mask
+    pixel. As in the simulator's push primitive, the offset is clipped to the object's radius (from
+    the mask) and shrunk toward 0 until the centre ray hits. Call :meth:`observe` with each new mask.
+
+    Args:
+        rays: rays across the pusher width.
+        shrink_steps: offsets tried from ``o`` down to 0.
+        step_px: march step in pixels.
+    """
+
+    def __init__(self, *, rays: int = 5, shrink_steps: int = 11, step_px: float = 0.25) -> None:
+        self.rays, self.shrink_steps, self.step_px = rays, shrink_steps, step_px
+        self.mask: torch.Tensor | None = None
+        self.centre: torch.Tensor | None = None
+        self.radius = 0.0
+
+    def observe(self, mask: torch.Tensor) -> torch.Tensor:
+        """Sets the object mask ``[1, H, W]`` and returns its centroid ``(x, y)`` (metres)."""
+        self.mask = mask.reshape(mask.shape[-2], mask.shape[-1]).bool()
+        self.centre = mask_centroid(self.mask[None])
+        xs, ys = _pixel_centres(self.mask.shape[-1], self.mask.device)
+        yy, xx = torch.meshgrid(ys, xs, indexing="ij")
+        d = torch.hypot(xx - self.centre[0], yy - self.centre[1])[self.mask]
+        self.radius = float(d.max()) + 0.5 * VIEW_SIZE / self.mask.shape[-1]
+        return self.centre
+
+    def __call__(self, direction: torch.Tensor, offset: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+        if self.mask is None:
+            raise RuntimeError("MaskPushStart: call observe(mask) before planning")
+        mask, c, dev = self.mask, self.centre.to(direction.device), direction.device
+        S = mask.shape[-1]
+        px = VIEW_SIZE / S
+        n = direction.shape[0]
+        u = torch.stack([torch.cos(direction), torch.sin(direction)], -1)  # [n, 2]
+        perp = torch.stack([-u[:, 1], u[:, 0]], -1)
+        reach = self.radius + PUSHER_RADIUS + 0.02
+        offset = offset.clamp(-self.radius, self.radius)
+        scales = torch.linspace(1.0, 0.0, self.shrink_steps, device=dev)  # [K]
+        lateral = torch.linspace(-PUSHER_RADIUS, PUSHER_RADIUS, self.rays, device=dev)  # [R]
+        s = torch.arange(0.0, 2 * reach, self.step_px * px, device=dev)  # [L] distance marched
+        # ray origins [n, K, R, 2]: beyond the object, shifted by the (shrunk) offset and the ray's lateral
+        shift = offset[:, None, None] * scales[None, :, None] + lateral[None, None, :]
+        origin = c - reach * u[:, None, None] + shift[..., None] * perp[:, None, None]
+        points = origin[..., None, :] + s[:, None] * u[:, None, None, None]  # [n, K, R, L, 2]
+        col = ((points[..., 0] + VIEW_SIZE / 2) / px).floor().long()
+        row = ((VIEW_SIZE / 2 - points[..., 1]) / px).floor().long()
+        inside = (col >= 0) & (col < S) & (row >= 0) & (row < S)
+        hit = mask[row.clamp(0, S - 1), col.clamp(0, S - 1)] & inside  # [n, K, R, L]
+        any_hit = hit.any(-1)  # [n, K, R]
+        first = torch.where(any_hit, hit.float().argmax(-1), torch.full_like(any_hit, len(s) - 1, dtype=torch.long))
+        dist = s[first]  # [n, K, R] distance of the first mask pixel along each ray
+        # a disc of radius r touches a point at lateral l when its centre is sqrt(r^2 - l^2) before it
+        contact = dist - torch.sqrt((PUSHER_RADIUS**2 - lateral**2).clamp_min(0.0))
+        contact = torch.where(any_hit, contact, torch.full_like(contact, math.inf)).amin(-1)  # [n, K]
+        centre_hit = any_hit[..., self.rays // 2]  # [n, K] (rays is odd: the middle one is the centre ray)
+        k = torch.where(centre_hit.any(-1), centre_hit.float().argmax(-1), torch.full((n,), self.shrink_steps - 1,
+                                                                                        device=dev, dtype=torch.long))
+        along = contact.gather(1, k[:, None])[:, 0] - CONTACT_GAP
+        along = torch.where(torch.isfinite(along), along, torch.full_like(along, reach - self.radius))
+        o = offset * scales[k]
+        return c - reach * u + o[:, None] * perp + along[:, None] * u
+
+
+class VisualMPCPolicy(TensorDictModuleBase):
+    """Visual MPC with a learned world model, as a TensorDict policy for :class:`~evf_rl.envs.PushingEnv`.
+
+    Args:
+        world_model: an ``EVFWorldModel`` (EVF, SAVP or the oracle); ``None`` with ``simulator``.
+        support: EVF's support set: ``pixels [M, T_s, 3, S', S']`` (uint8 or float; ``S'`` a multiple
+            of the model's size), or ``(pixels, actions [M, T_s, 4])`` for a model that reads support
+            actions. ``None``: no support (c = 0, the prior's mean) until :meth:`set_support` or online
+            experience gives one.
+        online_support: grow the support set with the episode's own executed pushes (the last
+            ``support_length`` frames of each; the set restarts at every episode start).
+        max_support: keep at most this many videos (the most recent; None: all).
+        support_length: frames per online support video (default: the model's training support
+            length is unknown to the policy, so 10, the ``cpu`` preset's).
+        planning_horizon, num_candidates, top_k, optim_steps: CEM settings (paper: 200 samples, top 10).
+        noise_beta, keep_elites_frac, momentum: iCEM options (see :class:`VisualCEMPlanner`).
+        noop_check: also score not pushing (the model imagining a still pusher for one push; the
+            simulator: the observed frame) and write ``stop_key`` True where the chosen push is
+            predicted to end farther from the goal than staying put (e.g. to end an episode: every
+            action is a ~5 cm push).
+        execute: ``"mean"`` runs the elite mean's first push (as TorchRL's CEM), ``"best"`` the best
+            sampled plan's, ``"better"`` (default) whichever of the two the model scores higher (the
+            elite mean of candidates that straddle the direction's wrap at ±pi points elsewhere).
+        z_mode: the latent during imagination (``"zero"``: the prior mean).
+        seed: seeds the planner's samples (re-seeded with ``seed + episode`` at each episode start).
+        device: where the model runs (default: the model's device).
+        push_key, pixels_key, pusher_mask_key, pusher_pos_key, goal_key, is_init_key, action_key,
+        stop_key: observation and output keys.
+        properties_key, object_pose_key: the oracle's privileged observations.
+        simulator: a :class:`~evf_rl.envs.simulator_model_env.SimulatorModelEnv` to plan with instead of
+            a world model (privileged; see :meth:`simulator_ceiling`).
+        catalogue: the catalogue whose ``object_id`` the simulator reads (simulator only).
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv, InitTracker
+        >>> from evf_rl.envs import PushingEnv
+        >>> from evf_rl.modules import make_world_model
+        >>> env = TransformedEnv(PushingEnv(image_size=32, seed=0), InitTracker())
+        >>> wm = make_world_model("savp", action_dim=4, image_size=32, ngf=4, z_dim=2, nef=8)
+        >>> policy = VisualMPCPolicy(wm, planning_horizon=1, num_candidates=8, top_k=2, optim_steps=1)
+        >>> env.rollout(2, policy)["action"].shape
+        torch.Size([2, 2])
+    """
+
+    def __init__(
+        self,
+        world_model: torch.nn.Module | None = None,
+        *,
+        support: torch.Tensor | tuple[torch.Tensor, torch.Tensor | None] | None = None,
+        online_support: bool = False,
+        max_support: int | None = None,
+        support_length: int = 10,
+        planning_horizon: int = 2,
+        num_candidates: int = 200,
+        top_k: int = 10,
+        optim_steps: int = 3,
+        noise_beta: float = 0.0,
+        keep_elites_frac: float = 0.0,
+        momentum: float = 0.0,
+        execute: Literal["mean", "best", "better"] = "better",
+        noop_check: bool = False,
+        z_mode: Literal["zero", "sample"] = "zero",
+        seed: int = 0,
+        device: torch.device | str | None = None,
+        push_key: NestedKey = "push",
+        pixels_key: NestedKey = "pixels",
+        pusher_mask_key: NestedKey = "pusher_mask",
+        pusher_pos_key: NestedKey = "pusher_pos",
+        stop_key: NestedKey = "mpc_stop",
+        goal_key: NestedKey = "goal_pixels",
+        is_init_key: NestedKey = "is_init",
+        action_key: NestedKey = "action",
+        properties_key: NestedKey = "object_properties",
+        object_pose_key: NestedKey = "object_pose",
+        simulator: EnvBase | None = None,
+        catalogue: str = "omnipush-sim",
+    ) -> None:
+        super().__init__()
+        if (world_model is None) == (simulator is None):
+            raise ValueError("VisualMPCPolicy: pass exactly one of world_model and simulator")
+        if execute not in ("mean", "best", "better"):
+            raise ValueError(f"execute: expected 'mean', 'best' or 'better', got {execute!r}")
+        if max_support is not None and max_support < 1:
+            raise ValueError(f"max_support must be None or >= 1, got {max_support}")
+        if support_length < 2:
+            raise ValueError(f"support_length must be >= 2, got {support_length}")
+        self.wm, self.simulator, self.catalogue = world_model, simulator, catalogue
+        if simulator is not None:
+            self.device = torch.device("cpu")
+            self.kind, self.image_size = "simulator", simulator.image_size
+        else:
+            self.device = torch.device(device) if device is not None else next(world_model.parameters()).device
+            self.kind = getattr(world_model, "kind", "evf" if world_model.context_dim > 0 else "savp")
+            self.image_size = world_model.image_size
+        self.execute, self.seed, self.noop_check = execute, seed, noop_check
+        self.choices = {"elite_mean": 0, "best_sample": 0}  # which plan was executed, over all calls
+        self.online_support, self.max_support, self.support_length = online_support, max_support, support_length
+        self.keys = {"push": push_key, "pixels": pixels_key, "pusher_mask": pusher_mask_key, "goal": goal_key,
+                     "is_init": is_init_key, "action": action_key, "properties": properties_key,
+                     "object_pose": object_pose_key, "pusher_pos": pusher_pos_key, "stop": stop_key}
+        self.in_keys = [unravel_key((push_key, pixels_key)), unravel_key((push_key, "action")),
+                        unravel_key(pixels_key), unravel_key(goal_key)]
+        self.out_keys = [action_key] + ([stop_key] if noop_check else [])
+        self.start_fn = MaskPushStart()
+        self.still_env = None
+        if simulator is not None:
+            self.model_env = simulator
+            self._sim_object: int | None = None
+        else:
+            self.model_env = VideoModelEnv(world_model, start_fn=self.start_fn, max_offset=MAX_PUSH_OFFSET,
+                                           z_mode=z_mode, device=self.device,
+                                           generator=torch.Generator(device=self.device).manual_seed(seed))
+            if noop_check:  # the same model imagining a still pusher: its own cost of not pushing
+                self.still_env = VideoModelEnv(world_model, action_mode="frame", z_mode="zero", device=self.device)
+        self._last_reset: TensorDict | None = None
+        self.planner = VisualCEMPlanner(self.model_env, planning_horizon=planning_horizon, optim_steps=optim_steps,
+                                        num_candidates=num_candidates, top_k=top_k, noise_beta=noise_beta,
+                                        keep_elites_frac=keep_elites_frac, momentum=momentum, seed=seed)
+        self._given_support = self._as_support(support)
+        self._state: dict[int, dict] = {}  # per batch element: warm start, online support, episode count
+        self.last_imagined: torch.Tensor | None = None  # float [*B, 3, S, S]: the chosen push's imagined last frame
+        self.last_imagined_reward: torch.Tensor | None = None
+
+    @classmethod
+    def simulator_ceiling(cls, *, catalogue: str = "omnipush-sim", image_size: int = 32,
+                          render_size: int | None = None, **kwargs) -> VisualMPCPolicy:
+        """The simulator-as-model ceiling: the same MPC loop, planning with the simulator itself.
+
+        Privileged: each candidate push is simulated from the real env's physics state
+        (``"sim_state"``, ``"sim_pushed"``, the object from ``"object_id"``), so only the model differs
+        from visual MPC with a learned model.
+
+        Args:
+            catalogue: the catalogue of the env's ``object_id``.
+            image_size: size of the frames scored against the goal.
+            render_size: rendering size (a multiple of ``image_size``; default ``image_size``).
+            **kwargs: the planner settings of the constructor.
+        """
+        from evf_rl.envs.objects import catalogue as get_catalogue
+        from evf_rl.envs.simulator_model_env import SimulatorModelEnv
+
+        spec = get_catalogue(catalogue).objects[0]
+        sim = SimulatorModelEnv(spec, image_size=image_size, render_size=render_size)
+        return cls(None, simulator=sim, catalogue=catalogue, **kwargs)
+
+    # ------------------------------------------------------------------ support set
+    def _as_support(self, support) -> tuple[torch.Tensor, torch.Tensor | None] | None:
+        if support is None:
+            return None
+        pixels, action = support if isinstance(support, (tuple, list)) else (support, None)
+        if pixels.ndim != 5 or pixels.shape[-3] != 3:
+            raise ValueError(f"support pixels: expected [M, T_s, 3, S, S], got {list(pixels.shape)}")
+        pixels = self._resize(pixels)
+        if self.wm is None:
+            raise ValueError("support: the simulator ceiling takes no support set")
+        if getattr(self.wm, "support_action", False) and action is None:
+            raise ValueError("support: this model reads support actions; pass (pixels, actions [M, T_s, 4])")
+        return pixels, None if action is None else action.float()
+
+    def set_support(self, support) -> None:
+        """Replaces the support set given at construction (``pixels`` or ``(pixels, actions)``)."""
+        self._given_support = self._as_support(support)
+
+    def reset(self) -> None:
+        """Forgets every episode's warm start and online support (``is_init`` does it per episode)."""
+        self._state.clear()
+        self.planner.reset_plan()
+
+    def support_size(self, index: int = 0) -> int:
+        """Videos in batch element ``index``'s support set now."""
+        support = self._support(self._state.get(index, {}))
+        return 0 if support is None else int(support[0].shape[0])
+
+    def _support(self, state: dict) -> tuple[torch.Tensor, torch.Tensor | None] | None:
+        online = state.get("online", [])
+        given = self._given_support
+        if not online:
+            return given
+        pixels = torch.stack([p for p, _ in online])
+        action = torch.stack([a for _, a in online])
+        if given is not None:
+            pixels = torch.cat([given[0], pixels])
+            action = None if given[1] is None else torch.cat([given[1], action])
+        elif not getattr(self.wm, "support_action", False):
+            action = None
+        if self.max_support is not None:
+            pixels = pixels[-self.max_support:]
+            action = None if action is None else action[-self.max_support:]
+        return pixels, action
+
+    # ------------------------------------------------------------------ helpers
+    def _resize(self, pixels: torch.Tensor) -> torch.Tensor:
+        size = pixels.shape[-1]
+        if size % self.image_size != 0:
+            raise ValueError(f"frames of {size} px cannot be area-downsampled to the model's {self.image_size} px")
+        if pixels.dtype != torch.uint8:
+            pixels = (pixels.float().clamp(0, 1) * 255).round().to(torch.uint8)
+        return downsample_pixels(pixels, size // self.image_size)
+
+    def _context(self, td: TensorDictBase, state: dict, frames: torch.Tensor) -> torch.Tensor | None:
+        wm = self.wm
+        if wm is None or wm.context_dim == 0:
+            return None
+        if getattr(wm, "context_source", "encoder") == "oracle":  # privileged by definition
+            k = self.keys
+            missing = [key for key in (k["properties"], k["object_pose"]) if key not in td.keys(True, True)]
+            if missing:
+                raise KeyError(f"VisualMPCPolicy: the oracle's c needs the privileged observations {missing}")
+            batch = TensorDict({wm.properties_key: td.get(k["properties"]).float().reshape(1, -1),
+                                wm.object_pose_key: td.get(k["object_pose"]).float().reshape(1, 1, 3)}, [1])
+            return wm.oracle_context(batch.to(self.device))[0]
+        support = self._support(state)
+        if support is None:
+            return torch.zeros(wm.context_dim, device=self.device)  # no experience: the prior's mean
+        query = frames[None].to(self.device) if getattr(wm, "context_query", False) else None
+        if query is None and state.get("context") is not None and state.get("context_n") == support[0].shape[0]:
+            return state["context"]
+        pixels, action = support
+        action = None if not getattr(wm, "support_action", False) else action[None].to(self.device)
+        c = wm.encode_context(pixels[None].to(self.device), action, query)[0][0]
+        state["context"], state["context_n"] = c, support[0].shape[0]
+        return c
+
+    def _record(self, state: dict, push: TensorDictBase) -> None:
+        """Adds the executed push (the observation's ``push`` entry) to the online support set."""
+        frames, actions = push.get(self.keys["pixels"]), push.get("action")
+        T = self.support_length
+        if frames.shape[0] < T:
+            return
+        state.setdefault("online", []).append((self._resize(frames[-T:]).cpu(), actions[-T:].float().cpu()))
+
+    # ------------------------------------------------------------------ planning
+    @torch.no_grad()
+    def _plan_one(self, td: TensorDictBase, index: int
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        k = self.keys
+        _check_keys(td, self.in_keys)
+        init = td.get(k["is_init"], None)
+        state = self._state.get(index)
+        if state is None or (init is not None and bool(init.reshape(-1)[0])):
+            episodes = 0 if state is None else state["episodes"] + 1
+            state = self._state[index] = {"episodes": episodes, "prev_mean": None, "online": []}
+            self.planner.set_seed(self.seed + 1000 * index + episodes)
+        elif self.online_support:
+            self._record(state, td.get(k["push"]))
+        if self.simulator is not None:
+            start = self._simulator_start(td)
+        else:
+            start = self._model_start(td, state)
+        self.planner._prev_mean = state["prev_mean"]
+        self.planner(start)
+        state["prev_mean"] = self.planner._prev_mean
+        plans = torch.stack([self.planner.last_plan, self.planner.last_best_plan])  # [2, T, 2]
+        roll = self.planner.imagine(start.exclude("action").expand(2).clone(), plans)
+        returns = roll["next", "reward"].reshape(2, -1).sum(-1)
+        choice = {"mean": 0, "best": 1, "better": int(returns.argmax())}[self.execute]
+        self.choices["elite_mean" if choice == 0 else "best_sample"] += 1
+        reward = roll["next", "reward"][choice, 0]
+        stop = None
+        if self.noop_check:
+            stop = torch.tensor([float(reward.sum()) < self._still_reward(td)])
+        return plans[choice, 0], roll["next", "pixels"][choice, 0].float(), reward, stop
+
+    def _still_reward(self, td: TensorDictBase) -> float:
+        """The predicted reward of not pushing for one push (the simulator: the observed frame's)."""
+        from evf_rl.data.episodic import downsample_mask
+        from evf_rl.envs.pushing import FRAMES_PER_PUSH
+        from evf_rl.envs.video_model_env import masked_l2_reward
+
+        k = self.keys
+        if self.still_env is None:  # the simulator: the scene stays as observed
+            frame = self._resize(td.get(k["pixels"])).float() / 255.0
+            goal = self._resize(td.get(k["goal"])).float() / 255.0
+            mask = td.get(k["pusher_mask"])
+            mask = downsample_mask(mask, mask.shape[-1] // self.image_size)
+            return float(masked_l2_reward(frame, goal, mask.bool()).sum())
+        env = self.still_env
+        cur = env.reset(self._last_reset)
+        xy = td.get(k["pusher_pos"]).float().reshape(2).to(self.device) / (VIEW_SIZE / 2)
+        still = torch.cat([xy.clamp(-1, 1), torch.zeros(2, device=self.device)])
+        reward = 0.0
+        for _ in range(FRAMES_PER_PUSH):
+            cur.set("action", still)
+            cur = env.step(cur)
+            reward = float(cur.get(("next", "reward")).sum())
+            cur = step_mdp(cur, keep_other=True)
+        return reward
+
+    def _simulator_start(self, td: TensorDictBase) -> TensorDictBase:
+        from evf_rl.envs.objects import catalogue as get_catalogue
+
+        missing = [key for key in ("sim_state", "sim_pushed", "object_id") if key not in td.keys()]
+        if missing:
+            raise KeyError(f"VisualMPCPolicy.simulator_ceiling: needs the privileged observations {missing}")
+        oid = int(td.get("object_id"))
+        if oid != self._sim_object:
+            self.simulator.set_object(get_catalogue(self.catalogue).objects[oid])
+            self._sim_object = oid
+        goal = self._resize(td.get(self.keys["goal"]))
+        return self.simulator.reset(TensorDict({"sim_state": td.get("sim_state"), "sim_pushed": td.get("sim_pushed"),
+                                                "goal_pixels": goal}, []))
+
+    def _model_start(self, td: TensorDictBase, state: dict) -> TensorDictBase:
+        k = self.keys
+        push = td.get(k["push"])
+        tc = self.wm.context_frames
+        frames, actions = push.get(k["pixels"]), push.get("action")
+        if frames.shape[0] < tc:  # pad with the first frame (a still start)
+            frames = torch.cat([frames[:1].expand(tc - frames.shape[0], *frames.shape[1:]), frames])
+            actions = torch.cat([actions[:1].expand(tc - actions.shape[0], -1), actions])
+        frames, actions = self._resize(frames[-tc:]), actions[-tc:].float()
+        centre = self.start_fn.observe(object_mask(td.get(k["pixels"]), td.get(k["pusher_mask"], None)))
+        goal = self._resize(td.get(k["goal"]))
+        reset = TensorDict({"context_pixels": frames, "context_action": actions, "goal_pixels": goal,
+                            "push_centre": centre.float()}, []).to(self.device)
+        context = self._context(td, state, frames)
+        if context is not None:
+            reset["context"] = context
+        self._last_reset = reset
+        return self.model_env.reset(reset)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Plans one push for every batch element of ``tensordict`` and writes ``action_key``."""
+        bs = tensordict.batch_size
+        flat = tensordict.reshape(-1) if len(bs) else tensordict.unsqueeze(0)
+        actions, frames, rewards, stops = [], [], [], []
+        for i in range(flat.shape[0]):
+            a, f, r, stop = self._plan_one(flat[i], i)
+            actions.append(a), frames.append(f), rewards.append(r), stops.append(stop)
+        out_device = tensordict.device if tensordict.device is not None else torch.device("cpu")
+        action = torch.stack(actions).to(out_device).reshape(*bs, -1)
+        self.last_imagined = torch.stack(frames).cpu().reshape(*bs, *frames[0].shape)
+        self.last_imagined_reward = torch.stack(rewards).cpu().reshape(*bs, -1)
+        tensordict.set(self.keys["action"], action)
+        if self.noop_check:
+            tensordict.set(self.keys["stop"], torch.stack(stops).reshape(*bs, 1).to(out_device))
+        return tensordict
+
+
+def _check_keys(td: TensorDictBase, keys: Sequence[NestedKey]) -> None:
+    missing = [k for k in keys if k not in td.keys(True, True)]
+    if missing:
+        raise KeyError(f"VisualMPCPolicy: missing observation keys {missing} (an env with PushingEnv's "
+                       f"observations is needed; got {sorted(map(str, td.keys(True, True)))})")

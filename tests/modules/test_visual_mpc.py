@@ -1,0 +1,178 @@
+"""VisualMPCPolicy: visual MPC as a TensorDict policy on PushingEnv, from images alone."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.envs import InitTracker, SerialEnv, StepCounter, TransformedEnv
+
+from evf_rl.envs.pushing import MAX_PUSH_OFFSET, ray_push_start
+from evf_rl.envs.pushing_env import PushingEnv
+from evf_rl.modules import make_world_model
+from evf_rl.modules.planners import MaskPushStart, VisualMPCPolicy, mask_centroid, object_mask
+
+PRIVILEGED = ["object_pose", "object_properties", "object_id", "sim_state", "sim_pushed", "goal_distance",
+              ("push", "object_pose")]
+SMALL = dict(planning_horizon=1, num_candidates=8, top_k=2, optim_steps=1)
+
+
+def _tiny(kind: str = "savp", **kwargs):
+    torch.manual_seed(0)
+    return make_world_model(kind, action_dim=4, image_size=32, ngf=4, z_dim=2, nef=4, **kwargs).eval()
+
+
+@pytest.fixture()
+def env():
+    e = PushingEnv(image_size=64, object_id=4, seed=0)
+    yield e
+    e.close()
+
+
+@pytest.mark.parametrize("pose", [(0.0, 0.0, 0.3), (0.04, -0.03, 2.0), (-0.05, 0.02, -1.2)])
+def test_the_object_is_found_in_the_frame(env, pose):
+    td = env.reset(TensorDict({"init_object_pose": torch.tensor(pose)}, []))
+    mask = object_mask(td["pixels"], td["pusher_mask"])
+    assert not (mask & td["pusher_mask"]).any()
+    xy = mask_centroid(mask)
+    # the footprint's area centroid is the body origin: within a pixel (4.7 mm at 64 px)
+    assert float(torch.linalg.norm(xy - torch.tensor(pose[:2]))) < 0.3 / 64
+    with pytest.raises(ValueError, match="empty"):
+        mask_centroid(torch.zeros(1, 8, 8, dtype=torch.bool))
+
+
+def test_push_starts_from_the_mask_match_the_simulators_ray_cast(env):
+    td = env.reset(TensorDict({"init_object_pose": torch.tensor([0.02, 0.01, 0.7])}, []))
+    starts = MaskPushStart()
+    starts.observe(object_mask(td["pixels"], td["pusher_mask"]))
+    directions = torch.linspace(-math.pi, math.pi, 9)[:-1]
+    for offset in (0.0, 0.01, -0.015):
+        got = starts(directions, torch.full_like(directions, offset), torch.zeros(8, 2))
+        for d, g in zip(directions.tolist(), got):
+            want = ray_push_start(env.physics, d, offset)
+            # the mask is pixel-quantised: within 1.5 px of the exact ray cast
+            assert float(np.linalg.norm(g.numpy() - want)) < 1.5 * 0.3 / 64, (d, offset)
+
+
+def test_rollout_with_the_simulator_ceiling_reduces_the_goal_distance():
+    env = TransformedEnv(PushingEnv(image_size=64, object_id=52, seed=0), InitTracker())
+    policy = VisualMPCPolicy.simulator_ceiling(image_size=32, render_size=64, planning_horizon=1,
+                                               num_candidates=24, top_k=4, optim_steps=2)
+    goal = torch.tensor([0.04, 0.0, 0.0])
+    td = env.reset(TensorDict({"init_object_pose": torch.tensor([-0.01, 0.0, 0.0]), "goal_pose": goal}, []))
+    start_mm = td["goal_distance"].item()
+    roll = env.rollout(3, policy, auto_reset=False, tensordict=td)
+    final_mm = roll["next", "goal_distance"][-1].item()
+    assert start_mm == pytest.approx(50.0, abs=0.5)
+    assert final_mm < 0.6 * start_mm, (start_mm, roll["next", "goal_distance"].flatten().tolist())
+    env.close()
+
+
+def test_rollout_with_a_learned_model_and_every_kind():
+    env = TransformedEnv(PushingEnv(image_size=64, seed=0, goal_radius=0.05), InitTracker())
+    for kind, extra in (("savp", {}), ("evf", {}), ("oracle", {"context_dim": 4})):
+        wm = _tiny(kind, **extra)
+        policy = VisualMPCPolicy(wm, **SMALL)
+        roll = env.rollout(2, policy)
+        assert roll["action"].shape == (2, 2) and roll["action"].abs().max() <= 1
+        assert policy.last_imagined.shape == (3, 32, 32)
+    env.close()
+
+
+def test_nothing_in_the_policy_reads_simulator_state():
+    env = TransformedEnv(PushingEnv(image_size=64, seed=1, goal_radius=0.05), InitTracker())
+    td = env.reset()
+    wm = _tiny("evf")
+    support = torch.randint(0, 255, (2, 10, 3, 64, 64), dtype=torch.uint8)
+    actions = []
+    for obs in (td, td.exclude(*PRIVILEGED)):
+        policy = VisualMPCPolicy(wm, support=support, **SMALL)
+        actions.append(policy(obs.clone())["action"])
+    torch.testing.assert_close(actions[0], actions[1], rtol=0, atol=0)
+    # the oracle is the labelled exception: it needs the privileged properties
+    oracle = VisualMPCPolicy(_tiny("oracle", context_dim=4), **SMALL)
+    with pytest.raises(KeyError, match="privileged"):
+        oracle(td.exclude("object_properties"))
+    env.close()
+
+
+def test_the_warm_start_resets_at_each_episode_start(monkeypatch):
+    env = TransformedEnv(PushingEnv(image_size=64, seed=0, goal_radius=0.05), InitTracker())
+    policy = VisualMPCPolicy(_tiny(), planning_horizon=2, num_candidates=8, top_k=2, optim_steps=1)
+    warm = []
+    original = policy.planner._initial_mean
+
+    def spy(shape, centre):
+        warm.append(policy.planner._prev_mean is not None)
+        return original(shape, centre)
+
+    monkeypatch.setattr(policy.planner, "_initial_mean", spy)
+    env.rollout(3, policy)  # episode 1: cold, warm, warm
+    env.rollout(2, policy)  # episode 2 starts cold again (is_init), then warm
+    assert warm == [False, True, True, False, True]
+    env.close()
+
+
+def test_a_collector_runs_episodes_with_different_goals():
+    def make_env():
+        return TransformedEnv(PushingEnv(image_size=32, seed=0, goal_radius=0.05), InitTracker(),
+                              ).append_transform(StepCounter(max_steps=2))
+
+    policy = VisualMPCPolicy(_tiny(), **SMALL)
+    collector = Collector(make_env, policy, frames_per_batch=4, total_frames=4)
+    batch = next(iter(collector))
+    collector.shutdown()
+    assert batch["is_init"].flatten().tolist() == [True, False, True, False]
+    goals = batch["goal_pixels"]
+    assert torch.equal(goals[0], goals[1]) and not torch.equal(goals[0], goals[2])
+
+
+def test_batched_envs_plan_each_element_with_its_own_goal():
+    env = SerialEnv(2, lambda: TransformedEnv(PushingEnv(image_size=32, object_id=3, seed=0), InitTracker()))
+    goals = torch.tensor([[0.04, 0.0, 0.0], [-0.04, 0.0, 0.0]])
+    td = env.reset(TensorDict({"goal_pose": goals}, [2]))
+    assert not torch.equal(td["goal_pixels"][0], td["goal_pixels"][1])
+    policy = VisualMPCPolicy(_tiny(), **SMALL)
+    out = policy(td)
+    assert out["action"].shape == (2, 2) and set(policy._state) == {0, 1}
+    env.close()
+
+
+def test_online_support_grows_with_the_executed_pushes_and_restarts():
+    env = TransformedEnv(PushingEnv(image_size=64, seed=0, goal_radius=0.05), InitTracker())
+    policy = VisualMPCPolicy(_tiny("evf"), online_support=True, max_support=2, **SMALL)
+    sizes = []
+    td = env.reset()
+    for _ in range(4):
+        td = policy(td)
+        sizes.append(policy.support_size())
+        td = env.step(td)["next"]
+    assert sizes == [0, 1, 2, 2]  # nothing at the start, one video per executed push, capped
+    env.rollout(1, policy)
+    assert policy.support_size() == 0
+    env.close()
+
+
+def test_bad_settings_and_inputs_are_refused():
+    wm = _tiny()
+    with pytest.raises(ValueError, match="exactly one"):
+        VisualMPCPolicy()
+    with pytest.raises(ValueError, match="execute"):
+        VisualMPCPolicy(wm, execute="median")
+    with pytest.raises(ValueError, match="support pixels"):
+        VisualMPCPolicy(_tiny("evf"), support=torch.zeros(3, 32, 32))
+    with pytest.raises(KeyError, match="missing observation keys"):
+        VisualMPCPolicy(wm, **SMALL)(TensorDict({"pixels": torch.zeros(3, 32, 32, dtype=torch.uint8)}, []))
+
+
+def test_the_push_action_unit_is_shared():
+    env = PushingEnv(image_size=32, seed=0)
+    assert env.action_spec.space.low.tolist() == [-1.0, -1.0] and env.action_spec.space.high.tolist() == [1.0, 1.0]
+    policy = VisualMPCPolicy(_tiny(), **SMALL)
+    assert policy.model_env.cfg["max_offset"] == MAX_PUSH_OFFSET
+    assert torch.equal(policy.model_env.action_spec.space.low, env.action_spec.space.low)
+    env.close()
