@@ -1,12 +1,12 @@
 """Visual-MPC control tasks (paper Table 1): re-positioning and trajectory tracking.
 
 An episode puts one object of the split in :class:`~evf_rl.envs.pushing_env.PushingEnv` at a start
-pose and gives the planner goal images rendered with :meth:`PushingEnv.render_goal` (pusher hidden).
-At every replan :class:`~evf_rl.modules.planners.VisualCEMPlanner` optimises push-level actions
-``[direction / pi, lateral offset / max_offset]`` against the masked pixel L2 between the model's
-last predicted frame of each push and the goal; the first push of the plan is executed in the
-simulator (``direction = a[0] * pi``, offset ``a[1] * 0.03`` m as a fraction of the object's
-footprint radius, as ``PushingEnv`` takes it), and the planner replans from the new frames (MPC).
+pose with a goal pose (its goal image, pusher hidden, is the env's ``"goal_pixels"`` observation).
+Every method is a :class:`~evf_rl.modules.planners.VisualMPCPolicy` that sees the env's observation:
+at every replan it finds the object in the frame, optimises push actions
+``[direction / pi, lateral offset / 0.03 m]`` (the env's own action unit) with CEM against the
+masked pixel L2 between the model's last predicted frame of each push and the goal, and the env
+executes the first push of the plan; then it replans from the new frames (MPC).
 Two protocol details the paper leaves open: the executed plan is the better (by the model's own
 imagined reward) of CEM's elite mean and its best sample, because the mean of elites on both sides
 of the direction's wrap at ±pi points the wrong way; and a re-positioning episode ends early when
@@ -25,20 +25,21 @@ Methods (the model is the only thing that differs):
 
 * ``"no-motion"``: no push; the error of doing nothing (the initial distance).
 * ``"SAVP"`` / ``"EVF"``: a trained world model (from a run directory, by checkpoint kind) in
-  :class:`~evf_rl.envs.video_model_env.VideoModelEnv`. Push starts come from the simulator's ray
-  cast at the current state (the same as the push executed), so the model only has to predict what
-  the push does. EVF first gets a support set of the object's earlier pushes: clips of that object
+  :class:`~evf_rl.envs.video_model_env.VideoModelEnv`. Push starts come from the image: a ray cast
+  on the object's pixel mask (:class:`~evf_rl.modules.planners.MaskPushStart`), not from simulator
+  state. EVF first gets a support set of the object's earlier pushes: clips of that object
   from the dataset (``data``) when given (the same generator and push statistics as in training),
   otherwise ``support_size`` random pushes recorded by ``PushingEnv`` from the view centre before
   the start pose is set (not part of the task). An EVF model whose encoder reads the query's
   context frames (``context_query``) re-encodes its support set with the current context frames at
   every replan.
-* ``"oracle"``: a model trained with the true hidden properties as its context; it gets them from
-  the object's spec (privileged, the upper bound of any context), turned into the image frame by
-  the object's current yaw when it was trained so.
-* ``"simulator"``: :class:`~evf_rl.envs.simulator_model_env.SimulatorModelEnv`, the physics itself as the planner's model: the same
-  CEM over the same push actions, each candidate simulated from an exact copy of the current
-  physics state and scored with the same masked pixel L2 on its rendered final frame (the ceiling).
+* ``"oracle"``: a model trained with the true hidden properties as its context; it reads them from
+  the env's privileged ``"object_properties"`` observation (the upper bound of any context), turned
+  into the image frame by the object's current yaw (``"object_pose"``) when it was trained so.
+* ``"simulator"``: :meth:`VisualMPCPolicy.simulator_ceiling`, the physics itself as the planner's
+  model (privileged: the env's ``"sim_state"``): the same CEM over the same push actions, each
+  candidate simulated from an exact copy of the current physics state and scored with the same
+  masked pixel L2 on its rendered final frame (the ceiling).
 
 Outputs (``out/``): ``results.json`` (per task, split and method: the episodes, mean/median mm, the
 seeds, the planner settings, ms per replan, wall time; runs into the same ``out`` with another split
@@ -71,8 +72,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from evf_rl._atomic import atomic_write_text
-from evf_rl.data.episodic import downsample_mask, downsample_pixels
-from evf_rl.envs.simulator_model_env import MAX_OFFSET, SimulatorModelEnv, offset_fraction, ray_push_start
+from evf_rl.data.episodic import downsample_pixels
 
 __all__ = [
     "CONTROL_METHODS",
@@ -112,14 +112,20 @@ class ControlSettings:
     """Replans (executed pushes) per re-positioning episode."""
     objects_per_seed: int = 4
     """Objects of the split drawn per seed."""
-    goal_distance: float = 0.05
-    """Re-positioning: metres between the start and the goal position."""
+    goal_distance: float = 0.09
+    """Re-positioning: metres between the start and the goal position (the paper's scale: its
+    no-motion error is ~90 mm)."""
     goal_pushes: int = 0
-    """Re-positioning: 0 puts the goal ``goal_distance`` away in a random direction; ``n > 0`` puts
-    it where ``n`` random pushes from the start take the object (reachable goals, the pose's yaw
-    included)."""
+    """Re-positioning: 0 puts start and goal ``goal_distance`` apart along a random direction; ``n > 0``
+    puts the goal where ``n`` random pushes from the start take the object (reachable goals, the
+    pose's yaw included)."""
+    support_modes: tuple[str, ...] = ("dataset",)
+    """EVF's support set, one method row per mode: ``"dataset"`` (clips of the object from the data,
+    or recorded env pushes), ``"online"`` (starts empty and grows with the episode's own executed
+    pushes) and ``"none"`` (c = 0, the prior's mean)."""
     start_radius: float = 0.02
-    """Start positions are drawn uniformly within this radius (m) of the view centre."""
+    """Re-positioning: the midpoint of start and goal (tracking: the start) is drawn uniformly within
+    this radius (m) of the view centre."""
     track_pushes: int = 10
     """Tracking: pushes of the reference video (the paper's 10 s video at 1 push per second)."""
     stop_early: bool = True
@@ -144,35 +150,13 @@ class ControlSettings:
 _QUICK = {"num_candidates": 16, "top_k": 4, "optim_steps": 1, "max_pushes": 2, "objects_per_seed": 1,
           "track_pushes": 2}
 _DEFAULTS = ControlSettings()
-_PROTOCOL = ("CEM over push actions [direction/pi, offset/0.03 m]; cost = masked pixel L2 of the last predicted frame "
-             "of each push to the pusher-free goal image; executed plan = the better of the elite mean and the best "
-             "sample (by the model's imagined reward); first push executed, then replan")
+_PROTOCOL = ("VisualMPCPolicy: CEM over push actions [direction/pi, offset/0.03 m], push starts ray-cast on the "
+             "object's pixel mask; cost = masked pixel L2 of the last predicted frame of each push to the pusher-free "
+             "goal image; executed plan = the better of the elite mean and the best sample (by the model's imagined "
+             "reward); first push executed, then replan")
 
 
 # ------------------------------------------------------------------------------------ helpers
-
-
-def _physics_of(env: Any) -> Any:
-    physics = getattr(env, "physics", None)
-    if physics is None:
-        raise AttributeError(f"{type(env).__name__} exposes no `physics` (a PushingEnv does)")
-    return physics
-
-
-def _env_action(action: torch.Tensor, radius: float) -> torch.Tensor:
-    """Planner action ``[dir/pi, offset/MAX_OFFSET]`` -> PushingEnv action ``[dir, fraction]``."""
-    a = action.detach().cpu().double().reshape(2)
-    return torch.tensor([float(a[0]) * math.pi, offset_fraction(float(a[1]) * MAX_OFFSET, radius)],
-                        dtype=torch.float32)
-
-
-def _view(td: TensorDictBase, k: int) -> TensorDict:
-    """The model-size view of a PushingEnv observation (frames area-downsampled by ``k``)."""
-    return TensorDict({
-        "pixels": downsample_pixels(td["pixels"], k), "pusher_mask": downsample_mask(td["pusher_mask"], k),
-        "push": TensorDict({"pixels": downsample_pixels(td["push", "pixels"], k), "action": td["push", "action"]},
-                           []),
-    }, [])
 
 
 def _wrap(angle: float) -> float:
@@ -197,6 +181,7 @@ class _Method:
     run: Path | None = None
     model: torch.nn.Module | None = None
     config: dict = field(default_factory=dict)
+    support_mode: str = "dataset"  # EVF: "dataset" (given clips), "online" (its own pushes) or "none"
 
 
 def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.device) -> list[_Method]:
@@ -230,7 +215,7 @@ class _Episode:
     object_id: int
     start_pose: np.ndarray
     goal_poses: np.ndarray  # [K, 3] (re-positioning: the same goal K = max_pushes times)
-    goal_images: torch.Tensor  # uint8 [K, 3, S, S]
+    goal_images: torch.Tensor  # uint8 [K, 3, R, R] at the env's (render) size
     support: tuple[torch.Tensor, torch.Tensor] | None = None  # uint8 [M, T_s, 3, S, S], float [M, T_s, 4]
 
 
@@ -246,7 +231,7 @@ def _record_support(env: Any, *, size: int, length: int, rng: np.random.Generato
     for _ in range(num_pushes):
         pose = env.object_pose()
         direction = _inward_direction(pose, rng)
-        td["action"] = torch.tensor([direction, 0.0])
+        td["action"] = torch.tensor([direction / math.pi, 0.0])
         td = env.step(td)
         pixels.append(downsample_pixels(td["next", "push", "pixels"], k)), actions.append(td["next", "push", "action"])
         td = td["next"]
@@ -278,29 +263,35 @@ def _make_episode(env: Any, *, task: str, seed: int, oid: int, settings: Control
     r = settings.start_radius * math.sqrt(rng.uniform())
     phi = rng.uniform(-math.pi, math.pi)
     start = np.array([r * math.cos(phi), r * math.sin(phi), rng.uniform(-math.pi, math.pi)])
+    if task == "reposition" and settings.goal_pushes == 0:
+        # start and goal goal_distance apart, on either side of a point near the view centre (so a
+        # 9 cm goal, the paper's scale, keeps both in view), same yaw
+        d = rng.uniform(-math.pi, math.pi)
+        half = 0.5 * settings.goal_distance * np.array([math.cos(d), math.sin(d)])
+        centre = start[:2].copy()
+        start[:2] = centre - half
     if task == "reposition":
         goal = start.copy()
         if settings.goal_pushes > 0:  # a reachable goal: where random pushes take the object
             td = env.reset(TensorDict({"object_id": torch.tensor(oid), "init_object_pose": torch.as_tensor(start)}, []))
             for _ in range(settings.goal_pushes):
-                td["action"] = torch.tensor([_inward_direction(env.object_pose(), rng), 0.0])
+                td["action"] = torch.tensor([_inward_direction(env.object_pose(), rng) / math.pi, 0.0])
                 td = env.step(td)["next"]
             goal = env.object_pose().copy()
         else:
-            d = rng.uniform(-math.pi, math.pi)
-            goal[:2] += settings.goal_distance * np.array([math.cos(d), math.sin(d)])
+            goal[:2] = centre + half
         goals = np.repeat(goal[None], settings.max_pushes, axis=0)
-        img = downsample_pixels(env.render_goal(goal).cpu(), k)
+        img = env.render_goal(goal).cpu()
         images = img[None].expand(settings.max_pushes, *img.shape).clone()
     else:  # record the reference video with the simulator
         td = env.reset(TensorDict({"object_id": torch.tensor(oid), "init_object_pose": torch.as_tensor(start)}, []))
         poses = []
         for _ in range(settings.track_pushes):
-            td["action"] = torch.tensor([_inward_direction(env.object_pose(), rng), 0.0])
+            td["action"] = torch.tensor([_inward_direction(env.object_pose(), rng) / math.pi, 0.0])
             td = env.step(td)["next"]
             poses.append(env.object_pose())
         goals = np.stack(poses)
-        images = downsample_pixels(torch.stack([env.render_goal(p).cpu() for p in goals]), k)
+        images = torch.stack([env.render_goal(p).cpu() for p in goals])
     return _Episode(seed=seed, object_id=oid, start_pose=start, goal_poses=goals, goal_images=images)
 
 
@@ -313,193 +304,63 @@ def _choose_objects(ids: Sequence[int], *, seed: int, split: str, count: int) ->
 # ------------------------------------------------------------------------------------ MPC loop
 
 
-class _Controller:
-    """Builds the planner of one method and plans one push from the real env's state."""
+def _policy(method: _Method, *, settings: ControlSettings, image_size: int, device: torch.device,
+            support_length: int = 10) -> Any:
+    """The method's :class:`~evf_rl.modules.planners.VisualMPCPolicy` (None for no-motion)."""
+    from evf_rl.modules.planners import VisualMPCPolicy
 
-    def __init__(self, method: _Method, *, env: Any, settings: ControlSettings, image_size: int,
-                 device: torch.device, seed: int) -> None:
-        from evf_rl.modules.planners.cem import VisualCEMPlanner
-
-        self.method, self.env, self.settings, self.device = method, env, settings, device
-        self.planner = None
-        self.sim = None
-        self.context: torch.Tensor | None = None
-        self.choices = [0, 0]  # replans that executed the elite mean / the best sample
-        if method.base == "no-motion":
-            return
-        if method.base == "simulator":
-            self.model_env = self.sim = SimulatorModelEnv(env.object_spec, image_size=image_size,
-                                                          render_size=settings.render_size)
-        else:
-            from evf_rl.envs.video_model_env import VideoModelEnv
-
-            self.model_env = VideoModelEnv(method.model, start_fn=self._start_fn, max_offset=MAX_OFFSET,
-                                           z_mode=settings.z_mode, device=device,
-                                           generator=torch.Generator(device=device).manual_seed(seed))
-            # the same model imagining a still pusher: the model's own cost of not pushing
-            self.still_env = VideoModelEnv(method.model, action_mode="frame", z_mode="zero", device=device)
-        self.planner = VisualCEMPlanner(self.model_env, planning_horizon=settings.planning_horizon,
-                                        optim_steps=settings.optim_steps, num_candidates=settings.num_candidates,
-                                        top_k=settings.top_k, seed=seed)
-
-    def _start_fn(self, direction: torch.Tensor, offset: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
-        # the executed push's start: PushingEnv's ray cast at the current state
-        from evf_rl.envs.video_model_env import circle_push_start
-
-        out = circle_push_start(direction, offset, centre)
-        physics = _physics_of(self.env)
-        radius = physics.spec.footprint_radius
-        for i, (d, o) in enumerate(zip(direction.tolist(), offset.tolist())):
-            start = ray_push_start(physics, d, offset_fraction(o, radius))
-            if start is not None:
-                out[i] = torch.as_tensor(start, dtype=out.dtype, device=out.device)
-        return out
-
-    def start_episode(self, episode: _Episode, seed: int) -> None:
-        self.choices = [0, 0]
-        if self.planner is None:
-            return
-        self.planner.reset_plan()
-        self.planner.set_seed(seed)
-        if self.sim is not None:
-            self.sim.set_object(self.env.object_spec)
-        self.context = self.support = None
-        wm = self.method.model
-        if wm is not None and wm.context_dim > 0 and wm.kind == "evf":
-            if episode.support is None:
-                raise ValueError(f"{self.method.label}: an EVF model needs a support set")
-            pixels, action = episode.support
-            extra = action[None].to(self.device) if getattr(wm, "support_action", False) else None
-            self.support = (pixels[None].to(self.device), extra)
-            with torch.no_grad():
-                self.context = wm.encode_context(*self.support)[0][0]
-
-    def _context_now(self, frames: torch.Tensor) -> torch.Tensor | None:
-        """c for a replan from the current context frames ``[Tc, 3, S, S]`` (``None`` without a context)."""
-        wm = self.method.model
-        if wm is None or wm.context_dim == 0:
-            return None
-        with torch.no_grad():
-            if wm.kind == "oracle":  # privileged: the spec's true properties at the current yaw
-                props = torch.as_tensor(self.env.object_spec.hidden_properties(), device=self.device)[None]
-                pose = torch.as_tensor(self.env.object_pose(), dtype=torch.float32, device=self.device)
-                td = TensorDict({wm.properties_key: props, wm.object_pose_key: pose[None, None]}, [1])
-                return wm.oracle_context(td)[0]
-            if getattr(wm, "context_query", False):
-                return wm.encode_context(*self.support, frames[None].to(self.device))[0][0]
-        return self.context
-
-    def still_reward(self, reset_td: TensorDictBase, observed: TensorDictBase, goal: torch.Tensor) -> float:
-        """The model's reward of not pushing for one push duration (the no-op MPC compares against).
-
-        A learned model imagines ``FRAMES_PER_PUSH`` frames with the pusher held still (so its
-        prediction is as blurry as that of a push); the simulator's is the observed frame.
-        """
-        from evf_rl.envs.pushing import FRAMES_PER_PUSH, VIEW_SIZE
-        from evf_rl.envs.video_model_env import masked_l2_reward
-        from torchrl.envs.utils import step_mdp
-
-        if self.sim is not None:
-            frame = observed["pixels"].float() / 255.0
-            return float(masked_l2_reward(frame, goal.float() / 255.0, observed["pusher_mask"].bool()).sum())
-        env = self.still_env
-        td = env.reset(reset_td)
-        xy = torch.as_tensor(self.env.pusher_pos(), dtype=torch.float32) / (VIEW_SIZE / 2)
-        still = torch.cat([xy.clamp(-1, 1), torch.zeros(2)]).to(self.device)
-        with torch.no_grad():
-            for _ in range(FRAMES_PER_PUSH):
-                td["action"] = still
-                td = env.step(td)
-                reward = float(td["next", "reward"].sum())
-                td = step_mdp(td, keep_other=True)
-        return reward
-
-    def plan(self, push: TensorDictBase, goal: torch.Tensor, pushed: bool, observed: TensorDictBase | None = None
-             ) -> tuple[torch.Tensor, torch.Tensor, float, float | None]:
-        """Plans one push from the real env's current state.
-
-        Returns:
-            ``(action [2], imagined last frame of its push float [3, S, S], its imagined reward,
-            the imagined reward of not pushing or None when ``observed`` is None)``.
-        """
-        S = goal.shape[-1]
-        goal_mask = torch.ones(1, S, S, dtype=torch.bool)
-        if self.sim is not None:
-            td = TensorDict({"sim_state": torch.as_tensor(_physics_of(self.env).get_state().copy()),
-                             "sim_pushed": torch.tensor([pushed]), "goal_pixels": goal, "goal_mask": goal_mask}, [])
-        else:
-            wm = self.method.model
-            tc = wm.context_frames
-            frames, actions = push["pixels"], push["action"]
-            if frames.shape[0] < tc:  # pad with the first frame (a still start)
-                frames = torch.cat([frames[:1].expand(tc - frames.shape[0], *frames.shape[1:]), frames])
-                actions = torch.cat([actions[:1].expand(tc - actions.shape[0], -1), actions])
-            td = TensorDict({"context_pixels": frames[-tc:], "context_action": actions[-tc:], "goal_pixels": goal,
-                             "goal_mask": goal_mask,
-                             "push_centre": torch.as_tensor(self.env.object_pose()[:2], dtype=torch.float32)}, [])
-            context = self._context_now(frames[-tc:])
-            if context is not None:
-                td["context"] = context
-            td = td.to(self.device)
-        reset_td = td
-        td = self.model_env.reset(reset_td)
-        td = self.planner(td)
-        # CEM's elite mean is a poor plan where the elites straddle the direction's wrap at ±pi
-        # (their mean points the other way), so the better of the mean and the best sample is run
-        plans = torch.stack([self.planner.last_plan, self.planner.last_best_plan])  # [2, T, 2]
-        roll = self.planner.imagine(td.exclude("action").expand(2).clone(), plans)
-        returns = roll["next", "reward"].reshape(2, -1).sum(-1)
-        best = int(returns.argmax())
-        self.choices[best] += 1
-        action = plans[best, 0].detach().cpu()
-        imagined = roll["next", "pixels"][best, 0].detach().float().cpu()
-        still = None if observed is None else self.still_reward(reset_td, observed, goal)
-        return action, imagined, float(roll["next", "reward"][best, 0].sum()), still
-
-    def close(self) -> None:
-        if self.sim is not None:
-            self.sim.close()
+    if method.base == "no-motion":
+        return None
+    budget = dict(planning_horizon=settings.planning_horizon, optim_steps=settings.optim_steps,
+                  num_candidates=settings.num_candidates, top_k=settings.top_k, noop_check=settings.stop_early)
+    if method.base == "simulator":
+        return VisualMPCPolicy.simulator_ceiling(image_size=image_size, render_size=settings.render_size, **budget)
+    return VisualMPCPolicy(method.model, z_mode=settings.z_mode, device=device,
+                           online_support=method.support_mode == "online", support_length=support_length, **budget)
 
 
-def _run_episode(controller: _Controller, episode: _Episode, *, env: Any, task: str, seed: int,
-                 stop_early: bool, shrink: int = 1) -> dict[str, Any]:
+def _run_episode(policy: Any, episode: _Episode, *, env: Any, task: str, seed: int, stop_early: bool,
+                 shrink: int = 1) -> dict[str, Any]:
+    """One episode: the policy sees the env's observation (images, its own pusher) and pushes."""
     t0 = time.perf_counter()
     stopped_at = None
     executed_pushes = 0
+    goal = episode.goal_poses
     td = env.reset(TensorDict({"object_id": torch.tensor(episode.object_id),
-                               "init_object_pose": torch.as_tensor(episode.start_pose)}, []))
-    controller.start_episode(episode, seed)
-    obs = _view(td, shrink)
-    push = obs["push"]
-    executed = [obs["pixels"].clone()]
-    imagined = [obs["pixels"].float() / 255.0]
-    poses = [env.object_pose()]
+                               "init_object_pose": torch.as_tensor(episode.start_pose, dtype=torch.float32),
+                               "goal_pose": torch.as_tensor(goal[-1], dtype=torch.float32)}, []))
+    if policy is not None:
+        policy.reset()
+        policy.seed = seed
+        policy.choices = {"elite_mean": 0, "best_sample": 0}
+        if episode.support is not None:
+            policy.set_support(episode.support)
+    frame = downsample_pixels(td["pixels"], shrink)
+    executed, imagined, poses = [frame.clone()], [frame.float() / 255.0], [env.object_pose()]
     replan_ms = []
-    num_steps = len(episode.goal_poses)
-    for k in range(num_steps):
-        if controller.planner is None:  # no-motion: the object stays where it is
+    td["is_init"] = torch.ones(1, dtype=torch.bool)
+    for k in range(len(goal)):
+        if policy is None:  # no-motion: the object stays where it is
             executed.append(executed[-1]), imagined.append(imagined[-1]), poses.append(poses[-1])
             continue
+        td["goal_pixels"] = episode.goal_images[k]  # tracking: reference image k; re-positioning: the goal
         t = time.perf_counter()
-        action, frame, reward, still = controller.plan(push, episode.goal_images[k], pushed=k > 0,
-                                                       observed=obs if stop_early else None)
+        td = policy(td)
         replan_ms.append(1e3 * (time.perf_counter() - t))
-        if stop_early and reward < still:
+        if stop_early and bool(td["mpc_stop"].any()):
             # the model predicts that its best push makes things worse than staying put: the episode
             # ends (MPC's no-op). A tie (pixel L2 is flat while the object and the goal do not overlap)
             # keeps pushing.
             stopped_at = k
             break
-        td["action"] = _env_action(action, env.object_spec.footprint_radius)
         td = env.step(td)["next"]
+        td["is_init"] = torch.zeros(1, dtype=torch.bool)
         executed_pushes += 1
-        obs = _view(td, shrink)
-        push = obs["push"]
-        executed.append(obs["pixels"].clone()), imagined.append(frame), poses.append(env.object_pose())
-    for _ in range(len(poses) - 1, num_steps):  # stopped early: the object stays
+        executed.append(downsample_pixels(td["pixels"], shrink)), imagined.append(policy.last_imagined)
+        poses.append(env.object_pose())
+    for _ in range(len(poses) - 1, len(goal)):  # stopped early: the object stays
         executed.append(executed[-1]), imagined.append(imagined[-1]), poses.append(poses[-1])
     poses_np = np.stack(poses)
-    goal = episode.goal_poses
     if task == "reposition":
         dist = np.linalg.norm(poses_np[:, :2] - goal[-1, :2], axis=-1) * 1e3  # every step vs the goal
         errors = {"final_mm": float(dist[-1]), "initial_mm": float(dist[0]), "min_mm": float(dist.min()),
@@ -508,16 +369,17 @@ def _run_episode(controller: _Controller, episode: _Episode, *, env: Any, task: 
         dist = np.linalg.norm(poses_np[1:, :2] - goal[:, :2], axis=-1) * 1e3  # after push k vs reference k
         errors = {"mean_mm": float(dist.mean()), "final_mm": float(dist[-1]), "errors_mm": dist.tolist(),
                   "yaw_deg": abs(math.degrees(_wrap(poses_np[-1, 2] - goal[-1, 2])))}
+    goal_video = downsample_pixels(episode.goal_images, shrink)
     return {
         "seed": seed, "object_id": episode.object_id, "start_pose": episode.start_pose.tolist(),
         "goal_pose": goal[-1].tolist(), "final_pose": poses_np[-1].tolist(), **errors,
         "pushes": executed_pushes, "stopped_at": stopped_at,
         "replans": len(replan_ms),
-        "executed_plan": {"elite_mean": controller.choices[0], "best_sample": controller.choices[1]},
+        "executed_plan": dict(policy.choices) if policy is not None else {"elite_mean": 0, "best_sample": 0},
         "ms_per_replan": float(np.mean(replan_ms)) if replan_ms else 0.0,
         "wall_s": time.perf_counter() - t0,
         "_video": {"executed": torch.stack(executed), "imagined": torch.stack(imagined),
-                   "goal": torch.cat([episode.goal_images[:1], episode.goal_images])},
+                   "goal": torch.cat([goal_video[:1], goal_video])},
     }
 
 
@@ -525,8 +387,17 @@ def _run_episode(controller: _Controller, episode: _Episode, *, env: Any, task: 
 
 
 def _aggregate(task: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    from evf_rl.evaluation.statistics import bootstrap_ci
+
     final = np.array([e["final_mm"] for e in episodes], dtype=float)
     out: dict[str, Any] = {"episodes": episodes, "num_episodes": len(episodes)}
+    if len(final) >= 2:
+        key = final if task == "reposition" else np.array([e["mean_mm"] for e in episodes], dtype=float)
+        out["mean_ci"] = list(bootstrap_ci(key)[1:])
+        out["median_ci"] = list(bootstrap_ci(key, statistic="median")[1:])
+    # the error after each push (re-positioning: index 0 is the start), for the curve over pushes
+    per_push = np.array([e["errors_mm"] for e in episodes], dtype=float)
+    out["mean_mm_per_push"] = per_push.mean(axis=0).tolist()
     if task == "reposition":
         out.update(mean_mm=float(final.mean()), median_mm=float(np.median(final)))
         out["mean_yaw_deg"] = float(np.mean([e["yaw_deg"] for e in episodes]))
@@ -558,9 +429,32 @@ def _markdown(results: dict[str, Any]) -> str:
                 cells = []
                 for split in ("seen", "unseen"):
                     entry = block.get(split, {}).get("methods", {}).get(label)
-                    cells.append("–" if entry is None else f"{entry[key]:.1f}")
+                    ci = None if entry is None else entry.get({"mean": "mean_ci", "median": "median_ci"}.get(name, ""))
+                    cells.append("–" if entry is None else f"{entry[key]:.1f}"
+                                 + (f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else ""))
                 lines.append(f"| {label} | {name} | {cells[0]} | {cells[1]} |")
         lines.append("")
+        lines.append("Brackets: 95 % bootstrap interval over episodes.")
+        lines.append("")
+        for split, entry in sorted(block.items()):
+            comp = entry.get("comparisons") or {}
+            ref = comp.get("reference")
+            rows = [(label, c) for label, c in comp.items() if label != "reference"]
+            if rows:
+                lines += [f"*{title}, {split}: each method against {ref} on the same episodes* (paired 95 % "
+                          "bootstrap intervals; a ratio below 1 is a smaller final error)", "",
+                          f"| Method | mean final error / {ref}'s | difference (mm) |", "|---|---|---|"]
+                lines += [f"| {label} | {c['ratio']:.2f} [{c['ratio_ci'][0]:.2f}, {c['ratio_ci'][1]:.2f}] | "
+                          f"{c['diff_mm']:+.1f} [{c['diff_ci'][0]:+.1f}, {c['diff_ci'][1]:+.1f}] |" for label, c in rows]
+                lines.append("")
+            curves = {m: v["mean_mm_per_push"] for m, v in entry["methods"].items() if v.get("mean_mm_per_push")}
+            if curves and task == "reposition":
+                n = max(len(c) for c in curves.values())
+                lines += [f"*{title}, {split}: mean distance to the goal (mm) after each push*", "",
+                          "| Method | " + " | ".join("start" if i == 0 else str(i) for i in range(n)) + " |",
+                          "|---|" + "---|" * n]
+                lines += [f"| {m} | " + " | ".join(f"{x:.1f}" for x in c) + " |" for m, c in curves.items()]
+                lines.append("")
         for split, entry in sorted(block.items()):
             s = entry["settings"]
             n = {m: v["num_episodes"] for m, v in entry["methods"].items()}
@@ -601,8 +495,9 @@ def run_control(
     max_pushes: int = 5,
     planning_horizon: int = 1,
     objects_per_seed: int = 4,
-    goal_distance: float = 0.05,
+    goal_distance: float = 0.09,
     goal_pushes: int = 0,
+    support_modes: Sequence[str] = ("dataset",),
     track_pushes: int = 10,
     stop_early: bool = True,
     support_size: int | None = None,
@@ -640,6 +535,8 @@ def run_control(
         objects_per_seed: objects drawn per seed.
         goal_distance: re-positioning goal distance (m).
         goal_pushes: ``n > 0``: the goal is where ``n`` random pushes take the object instead.
+        support_modes: EVF support sets, one method row each (see :class:`ControlSettings`):
+            ``"dataset"``, ``"online"``, ``"none"``.
         track_pushes: pushes of the tracking reference video.
         stop_early: re-positioning episodes end once the model predicts that its best push is worse
             than not pushing.
@@ -677,6 +574,9 @@ def run_control(
         raise ValueError(f"split: expected 'seen' or 'unseen', got {split!r}")
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
+    bad = [m for m in support_modes if m not in ("dataset", "online", "none")]
+    if bad or not support_modes:
+        raise ValueError(f"support_modes: expected a non-empty subset of 'dataset', 'online', 'none', got {list(support_modes)}")
     t_all = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -685,12 +585,13 @@ def run_control(
                                planning_horizon=planning_horizon, max_pushes=max_pushes,
                                objects_per_seed=objects_per_seed, goal_distance=goal_distance, goal_pushes=goal_pushes,
                                track_pushes=track_pushes, stop_early=stop_early, support_size=support_size,
-                               support_length=support_length, render_size=render_size, quick=quick)
+                               support_length=support_length, render_size=render_size, quick=quick,
+                               support_modes=tuple(support_modes))
     if quick:
         left = {k: v for k, v in _QUICK.items() if getattr(settings, k) == getattr(_DEFAULTS, k)}
         settings = replace(settings, **left)
 
-    all_methods = _select_methods(runs, methods, device=dev)
+    all_methods = _with_support_modes(_select_methods(runs, methods, device=dev), settings.support_modes)
     model_sizes = {m.model.image_size for m in all_methods if m.model is not None}
     if len(model_sizes) > 1:
         raise ValueError(f"the runs' models have different image sizes {sorted(model_sizes)}")
@@ -707,12 +608,15 @@ def run_control(
         ids = [i for i in ids if i in set(dataset.object_ids)]
         if not ids:
             raise ValueError(f"{data}: holds none of the {split!r} objects of {catalogue!r}")
-    evf = [m for m in all_methods if m.model is not None and m.model.context_dim > 0]
+    evf = [m for m in all_methods if m.model is not None and m.model.kind == "evf"]
     sup_size = {m.label: settings.support_size or int(m.config.get("data", {}).get("support_size", 5)) for m in evf}
     sup_len = {m.label: settings.support_length or int(m.config.get("data", {}).get("support_length", 12)) for m in evf}
     support_source = "no support"
     if evf:
-        support_source = "support: dataset clips" if dataset is not None else "support: env pushes"
+        given = "dataset clips" if dataset is not None else "env pushes"
+        support_source = "EVF support: " + ", ".join(
+            {"dataset": given, "online": "online (the episode's own pushes)", "none": "none (c = 0)"}[mode]
+            for mode in settings.support_modes)
 
     if settings.render_size is None:  # the default dataset is rendered at 64 px (smaller models downsample it)
         settings = replace(settings, render_size=64 if S < 64 and 64 % S == 0 else S)
@@ -724,14 +628,14 @@ def run_control(
     seed_list = [seed + i for i in range(seeds)]
     plan = [(s, oid) for s in seed_list for oid in _choose_objects(ids, seed=s, split=split,
                                                                    count=settings.objects_per_seed)]
-    controllers: dict[str, _Controller] = {}
+    policies: dict[str, Any] = {}
     episodes: dict[str, list[dict[str, Any]]] = {m.label: [] for m in all_methods}
     videos: dict[str, dict[str, torch.Tensor]] = {}
     try:
         env.set_object(plan[0][1])
         for m in all_methods:
-            controllers[m.label] = _Controller(m, env=env, settings=settings, image_size=S, device=dev,
-                                               seed=_seed(seed, 3))
+            policies[m.label] = _policy(m, settings=settings, image_size=S, device=dev,
+                                        support_length=sup_len.get(m.label, 10))
         bar = tqdm(total=len(plan) * len(all_methods), desc=f"plan {task}/{split}", unit="episode",
                    disable=False if progress else None if progress is None else True)
         for s, oid in plan:
@@ -739,7 +643,7 @@ def run_control(
             base = _make_episode(env, task=task, seed=s, oid=oid, settings=settings, k=k)
             for m in all_methods:
                 episode = base
-                if m.label in sup_size:
+                if m.label in sup_size and m.support_mode == "dataset":
                     rng = np.random.default_rng(_seed(s, oid, 4))
                     if dataset is not None:
                         support = _dataset_support(dataset, oid, size=sup_size[m.label], length=sup_len[m.label],
@@ -748,7 +652,7 @@ def run_control(
                         support = _record_support(env, size=sup_size[m.label], length=sup_len[m.label], rng=rng,
                                                   k=k)
                     episode = replace(base, support=support)
-                result = _run_episode(controllers[m.label], episode, env=env, task=task, seed=_seed(s, oid, 5),
+                result = _run_episode(policies[m.label], episode, env=env, task=task, seed=_seed(s, oid, 5),
                                       stop_early=settings.stop_early and task == "reposition", shrink=k)
                 video = result.pop("_video")
                 videos.setdefault(m.label, video)
@@ -757,8 +661,9 @@ def run_control(
                 bar.set_postfix(method=m.label, final_mm=f"{result['final_mm']:.1f}")
         bar.close()
     finally:
-        for c in controllers.values():
-            c.close()
+        for policy in policies.values():
+            if policy is not None and policy.simulator is not None:
+                policy.simulator.close()
         env.close()
 
     entry = {"task": task, "split": split, "seeds": seed_list, "settings": asdict(settings),
@@ -770,7 +675,39 @@ def run_control(
                                    "run": str(m.run) if m.run is not None else None, "base": m.base}
                          for m in all_methods},
              "wall_s": time.perf_counter() - t_all}
+    entry["comparisons"] = _comparisons(entry["methods"])
     return _write_results(out, entry, videos)
+
+
+def _with_support_modes(methods: list[_Method], modes: Sequence[str]) -> list[_Method]:
+    """Each EVF method once per support mode (labels ``EVF``, ``EVF (online)``, ``EVF (no support)``)."""
+    suffix = {"dataset": "", "online": " (online)", "none": " (no support)"}
+    out = []
+    for m in methods:
+        if m.model is not None and m.model.kind == "evf":
+            out += [replace(m, label=m.label + suffix[mode], support_mode=mode) for mode in modes]
+        else:
+            out.append(m)
+    return out
+
+
+def _comparisons(methods: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Every method against SAVP on the same episodes: mean-error ratio and difference, paired CIs."""
+    from evf_rl.evaluation.statistics import paired_bootstrap_ci, paired_ratio_ci
+
+    base = next((label for label, v in methods.items() if v.get("base") == "SAVP"), None)
+    if base is None:
+        return {}
+    ref = [e["final_mm"] for e in methods[base]["episodes"]]
+    out: dict[str, Any] = {"reference": base}
+    for label, v in methods.items():
+        final = [e["final_mm"] for e in v["episodes"]]
+        if label == base or len(final) != len(ref) or len(ref) < 2:
+            continue
+        ratio, lo, hi = paired_ratio_ci(final, ref) if sum(ref) > 0 else (math.nan, math.nan, math.nan)
+        diff = paired_bootstrap_ci(final, ref)
+        out[label] = {"ratio": ratio, "ratio_ci": [lo, hi], "diff_mm": diff.mean, "diff_ci": [diff.ci_low, diff.ci_high]}
+    return out
 
 
 def _select_methods(runs: Sequence[str | os.PathLike], methods: Sequence[str] | None, *, device: torch.device
@@ -810,11 +747,11 @@ def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str,
 
     task, split = entry["task"], entry["split"]
     files: dict[str, str] = {}
-    for label, video in videos.items():
-        path = out / f"{task}_{split}_{_slug(label)}.gif"
-        video_grid_gif({"executed": video["executed"], "imagined": video["imagined"], "goal": video["goal"]},
-                       path, fps=2.0)
-        files[f"gif:{label}"] = str(path)
+    gifs = {label: out / f"{task}_{split}_{_slug(label)}.gif" for label in videos}
+    curve = out / f"{task}_{split}_per_push.png"
+    files.update({f"gif:{label}": str(path) for label, path in gifs.items()})
+    if task == "reposition":
+        files["curve"] = str(curve)
     json_path, md_path = out / "results.json", out / "results.md"
     merged: dict[str, Any] = {"results": {}}
     if json_path.is_file():
@@ -827,10 +764,45 @@ def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str,
                for label, v in entry["methods"].items()}
     files.update(results=str(json_path), table=str(md_path))
     result = {**entry, "summary": summary, "files": files, "results": merged["results"]}
-    atomic_write_text(json_path, json.dumps(result, indent=2))
+    atomic_write_text(json_path, json.dumps(result, indent=2))  # the numbers first, then the pictures
     atomic_write_text(md_path, _markdown(result))
     logger.info("control %s/%s: %s", task, split, summary)
+    for label, video in videos.items():
+        try:
+            video_grid_gif({"executed": video["executed"], "imagined": video["imagined"], "goal": video["goal"]},
+                           gifs[label], fps=2.0)
+        except Exception as err:  # noqa: BLE001 - a picture never costs the results
+            logger.warning("control GIF %s not written: %s", gifs[label], err)
+    if task == "reposition":
+        try:
+            _plot_per_push(entry, curve)
+        except Exception as err:  # noqa: BLE001
+            logger.warning("control curve %s not written: %s", curve, err)
     return result
+
+
+def _plot_per_push(entry: dict[str, Any], path: Path) -> None:
+    """The mean distance to the goal after each push, one line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for label, v in entry["methods"].items():
+        curve = v.get("mean_mm_per_push")
+        if curve:
+            ax.plot(range(len(curve)), curve, marker="o", label=f"{label} (n={v['num_episodes']})")
+    ax.set_xlabel("pushes executed")
+    ax.set_ylabel("mean distance to the goal (mm)")
+    ax.set_title(f"re-positioning, {entry['split']} objects")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -858,6 +830,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--goal-pushes", type=int, default=d.goal_pushes,
                         help="re-positioning: goal where this many random pushes take the object (0: --goal-distance)")
     parser.add_argument("--track-pushes", type=int, default=d.track_pushes, help="pushes of the tracking video")
+    parser.add_argument("--support", nargs="+", choices=("dataset", "online", "none"), default=list(d.support_modes),
+                        help="EVF support sets, one row each: dataset clips, online (its own pushes), none")
     parser.add_argument("--no-stop-early", action="store_true",
                         help="re-positioning: always execute --max-pushes pushes")
     parser.add_argument("--support-size", type=int, default=None, help="EVF support clips (default: run's)")
@@ -880,7 +854,7 @@ def main(args: argparse.Namespace) -> dict[str, Any]:
         data=args.data, quick=args.quick, seed=args.seed, num_candidates=args.num_candidates, top_k=args.top_k,
         optim_steps=args.optim_steps, max_pushes=args.max_pushes, planning_horizon=args.horizon,
         objects_per_seed=args.objects_per_seed, goal_distance=args.goal_distance,
-        goal_pushes=args.goal_pushes, track_pushes=args.track_pushes,
+        goal_pushes=args.goal_pushes, track_pushes=args.track_pushes, support_modes=tuple(args.support),
         stop_early=not args.no_stop_early, support_size=args.support_size, support_length=args.support_length,
         image_size=args.image_size, render_size=args.render_size,
         device=args.device, progress=False if args.no_progress else None,

@@ -25,7 +25,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["GainShare", "PairedDifference", "paired_bootstrap_ci", "share_of_gain"]
+__all__ = ["GainShare", "PairedDifference", "bootstrap_ci", "paired_bootstrap_ci", "paired_ratio_ci", "share_of_gain"]
 
 _BLOCK = 2**22  # index entries per resampling block (32 MiB of int64)
 
@@ -225,3 +225,63 @@ def share_of_gain(
         oracle_gain_ci_low=d_lo, oracle_gain_ci_high=d_hi, stable=bool(d_lo > 0.0 or d_hi < 0.0), n=int(n),
         confidence=float(confidence), num_resamples=int(num_resamples),
     )
+
+
+def bootstrap_ci(
+    values: Sequence[float] | np.ndarray,
+    *,
+    statistic: str = "mean",
+    num_resamples: int = 10000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """``(estimate, ci_low, ci_high)`` of the mean or median of ``values``, percentile bootstrap.
+
+    Resamples as :func:`paired_bootstrap_ci` (same ``seed`` and ``n``: the same resampled episodes).
+
+    Raises:
+        ValueError: ``statistic`` not ``"mean"``/``"median"``, or as :func:`paired_bootstrap_ci`.
+
+    Examples:
+        >>> bootstrap_ci([2.0, 2.0, 2.0])
+        (2.0, 2.0, 2.0)
+    """
+    if statistic not in ("mean", "median"):
+        raise ValueError(f"statistic: expected 'mean' or 'median', got {statistic!r}")
+    (v,) = _check({"values": values}, num_resamples=num_resamples, confidence=confidence)
+    n = v.shape[0]
+    rng = np.random.default_rng(seed)
+    rows = max(1, _BLOCK // n)
+    stats = []
+    for start in range(0, int(num_resamples), rows):
+        idx = rng.integers(0, n, size=(min(rows, int(num_resamples) - start), n))
+        sample = v[idx]
+        stats.append(sample.mean(axis=1) if statistic == "mean" else np.median(sample, axis=1))
+    lo, hi = _bounds(np.concatenate(stats), confidence)
+    est = float(v.mean() if statistic == "mean" else np.median(v))
+    return est, lo, hi
+
+
+def paired_ratio_ci(
+    a: Sequence[float] | np.ndarray,
+    b: Sequence[float] | np.ndarray,
+    *,
+    num_resamples: int = 10000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """``(mean(a) / mean(b), ci_low, ci_high)`` over paired episodes (e.g. EVF's error / SAVP's).
+
+    The same resampled episodes for numerator and denominator; resamples with ``mean(b) = 0`` are
+    dropped (NaN bounds when more than half are).
+
+    Examples:
+        >>> paired_ratio_ci([1.0, 2.0, 3.0], [2.0, 4.0, 6.0])
+        (0.5, 0.5, 0.5)
+    """
+    va, vb = _check({"a": a, "b": b}, num_resamples=num_resamples, confidence=confidence)
+    m_a, m_b = _resampled_means([va, vb], int(num_resamples), seed)
+    defined = m_b != 0.0
+    ratios = m_a[defined] / m_b[defined]
+    lo, hi = _bounds(ratios, confidence) if defined.mean() >= 0.5 else (math.nan, math.nan)
+    return (float(va.mean() / vb.mean()) if vb.mean() != 0 else math.nan), lo, hi

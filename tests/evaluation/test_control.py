@@ -62,9 +62,7 @@ def test_simulator_model_predicts_the_executed_push(render_size):
             cand = sim.reset(start).expand(3).clone()
             cand["action"] = torch.tensor([action, [0.9, 0.0], action])
             pred = sim.step(cand)["next"]
-            radius = real.object_spec.footprint_radius
-            td["action"] = torch.tensor([action[0] * math.pi, np.clip(action[1] * 0.03 / radius, -1, 1)],
-                                        dtype=torch.float32)
+            td["action"] = torch.tensor(action, dtype=torch.float32)  # the same push-action unit
             td = real.step(td)["next"]
             executed = torch.nn.functional.avg_pool2d(td["pixels"].float()[None], k)[0] / 255.0
             # the candidate with the executed action predicts the executed frame; another does not
@@ -114,7 +112,7 @@ def test_learned_models_reposition_and_track(tmp_path, runs):
     res = run_control(runs=[runs["evf"], runs["savp"]], task="reposition", split="seen", seeds=1, out=out,
                       methods=("EVF", "SAVP"), quick=True, seed=0, progress=False, stop_early=False)
     assert res["settings"]["num_candidates"] == 16 and res["settings"]["quick"]
-    assert res["support_source"] == "support: env pushes"
+    assert res["support_source"] == "EVF support: env pushes"
     for label in ("EVF", "SAVP"):
         (ep,) = res["methods"][label]["episodes"]
         assert ep["pushes"] == 2 and ep["replans"] == 2 and ep["ms_per_replan"] > 0
@@ -156,7 +154,7 @@ def test_evf_support_from_a_dataset_of_the_catalogue(tmp_path, runs):
     res = run_control(runs=[runs["evf"]], task="reposition", split="unseen", seeds=1, out=tmp_path / "out",
                       methods=("EVF",), data=data, quick=True, progress=False)
     # objects are restricted to the split's objects the dataset holds, support clips come from it
-    assert res["objects"] == [oid] and res["support_source"] == "support: dataset clips"
+    assert res["objects"] == [oid] and res["support_source"] == "EVF support: dataset clips"
     assert res["settings"]["render_size"] == S  # rendered as the dataset was
     assert res["support"]["size"]["EVF"] == 2 and res["support"]["length"]["EVF"] == 5  # the run's values
     assert res["methods"]["EVF"]["episodes"][0]["replans"] >= 1
@@ -191,15 +189,17 @@ def test_oracle_and_query_conditioned_evf_plan_with_their_own_context(tmp_path, 
         cfg.log.gif_every = 10**6
         train(cfg, data=data, out=tmp_path / kind, steps=1, progress=False)
         runs.append(tmp_path / kind)
-    seen_context: dict[str, list] = {"oracle": [], "EVF": []}
-    original = control._Controller._context_now
+    from evf_rl.modules.planners import VisualMPCPolicy
 
-    def spy(self, frames):
-        c = original(self, frames)
-        seen_context[self.method.label].append((c.clone(), self.env.object_spec, self.env.object_pose().copy()))
+    seen_context: dict[str, list] = {"oracle": [], "evf": []}
+    original = VisualMPCPolicy._context
+
+    def spy(self, td, state, frames):
+        c = original(self, td, state, frames)
+        seen_context[self.kind].append((c.clone(), cat.objects[int(td["object_id"])], td["object_pose"].numpy().copy()))
         return c
 
-    monkeypatch.setattr(control._Controller, "_context_now", spy)
+    monkeypatch.setattr(VisualMPCPolicy, "_context", spy)
     res = run_control(runs=runs, task="reposition", split="unseen", seeds=1, out=tmp_path / "out",
                       methods=("oracle", "EVF"), data=data, quick=True, progress=False, stop_early=False)
     assert res["methods"]["oracle"]["episodes"][0]["replans"] >= 1
@@ -208,4 +208,28 @@ def test_oracle_and_query_conditioned_evf_plan_with_their_own_context(tmp_path, 
         cos, sin = math.cos(pose[2]), math.sin(pose[2])
         expected = [cos * props[0] - sin * props[1], sin * props[0] + cos * props[1], *props[2:]]
         np.testing.assert_allclose(c.cpu().numpy(), expected, rtol=1e-5, atol=1e-6)
-    assert len(seen_context["EVF"]) >= 2 and all(c is not None for c, _, _ in seen_context["EVF"])
+    assert len(seen_context["evf"]) >= 2 and all(c is not None for c, _, _ in seen_context["evf"])
+
+
+def test_support_modes_paired_comparisons_and_the_curve_over_pushes(tmp_path, runs):
+    out = tmp_path / "control"
+    res = run_control(runs=[runs["evf"], runs["savp"]], task="reposition", split="seen", seeds=2, out=out,
+                      methods=("no-motion", "EVF", "SAVP"), quick=True, seed=0, progress=False, stop_early=False,
+                      support_modes=("dataset", "online", "none"))
+    methods = res["methods"]
+    assert {"EVF", "EVF (online)", "EVF (no support)", "SAVP", "no-motion"} <= set(methods)
+    # the paper's scale: start and goal 9 cm apart, so doing nothing scores 90 mm
+    assert methods["no-motion"]["mean_mm"] == pytest.approx(90.0, abs=0.5)
+    for label in ("EVF", "EVF (online)", "EVF (no support)"):
+        assert methods[label]["num_episodes"] == 2 and len(methods[label]["mean_mm_per_push"]) == 3
+        lo, hi = methods[label]["mean_ci"]
+        assert lo <= methods[label]["mean_mm"] <= hi
+    comp = res["comparisons"]
+    assert comp["reference"] == "SAVP" and "no-motion" in comp
+    finals = {m: np.array([e["final_mm"] for e in methods[m]["episodes"]]) for m in ("no-motion", "SAVP")}
+    assert comp["no-motion"]["ratio"] == pytest.approx(finals["no-motion"].mean() / finals["SAVP"].mean())
+    table = (out / "results.md").read_text()
+    assert "against SAVP on the same episodes" in table and "after each push" in table
+    assert (out / "reposition_seen_per_push.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match="support_modes"):
+        run_control(runs=[runs["evf"]], out=out, support_modes=("telepathy",), quick=True)
