@@ -142,6 +142,9 @@ class ExperienceEncoder(nn.Module):
         feature_dim: per-frame feature size fed to the LSTM.
         hidden_dim: LSTM size.
         query_frames: query context frames read beside the support set (0: the paper's encoder).
+        motion_input: the per-frame net also reads the frame difference ``I_t − I_{t−1}`` (zero at a
+            video's first frame) beside ``I_t`` (an option beyond the paper: the hidden properties
+            show only in motion, which a single-frame net must otherwise recover through the LSTM).
 
     Examples:
         >>> enc = ExperienceEncoder(context_dim=3, image_size=16, conv_channels=(4, 4, 4, 4), feature_dim=8, hidden_dim=8)
@@ -163,6 +166,7 @@ class ExperienceEncoder(nn.Module):
         feature_dim: int = 128,
         hidden_dim: int = 128,
         query_frames: int = 0,
+        motion_input: bool = False,
     ) -> None:
         super().__init__()
         if query_frames < 0:
@@ -172,7 +176,8 @@ class ExperienceEncoder(nn.Module):
         if len(conv_channels) != 4:
             raise ValueError(f"conv_channels must have 4 entries, got {conv_channels}")
         self.context_dim, self.image_size, self.channels, self.action_dim = context_dim, image_size, channels, action_dim
-        layers, c_in = [], channels
+        self.motion_input = bool(motion_input)
+        layers, c_in = [], channels * (2 if motion_input else 1)
         for i, c in enumerate(conv_channels):
             k = 5 if i == 0 else 3
             layers += [nn.Conv2d(c_in, c, k, stride=2, padding=k // 2, bias=False), nn.GroupNorm(1, c), nn.ReLU()]
@@ -187,9 +192,14 @@ class ExperienceEncoder(nn.Module):
         self.loc = nn.Linear(hidden_dim, context_dim)
         self.logvar = nn.Linear(hidden_dim, context_dim)
 
-    def _frame_features(self, frames: torch.Tensor) -> torch.Tensor:
-        """``[N, C, H, W]`` -> ``[N, feature_dim]``."""
-        return F.relu(self.features(self.convs(frames).flatten(1)))
+    def _frame_features(self, videos: torch.Tensor) -> torch.Tensor:
+        """``[N, T, C, H, W]`` -> ``[N, T, feature_dim]``."""
+        N, T = videos.shape[:2]
+        x = videos
+        if self.motion_input:
+            prev = torch.cat([videos[:, :1], videos[:, :-1]], dim=1)
+            x = torch.cat([videos, videos - prev], dim=2)  # [N, T, 2C, H, W]
+        return F.relu(self.features(self.convs(x.flatten(0, 1)).flatten(1))).view(N, T, -1)
 
     def forward(
         self,
@@ -221,12 +231,12 @@ class ExperienceEncoder(nn.Module):
                 f"support_action: expected {'None' if self.action_dim == 0 else f'[B, M, T_s, {self.action_dim}]'}, "
                 f"got {None if support_action is None else tuple(support_action.shape)}"
             )
-        x = self._frame_features(support_pixels.reshape(B * M * T, C, H, W)).view(B * M, T, -1)  # [BM, T, F]
+        x = self._frame_features(support_pixels.reshape(B * M, T, C, H, W))  # [BM, T, F]
         if support_action is not None:
             x = torch.cat([x, support_action.reshape(B * M, T, -1)], dim=-1)
         _, (h, _) = self.lstm(x)  # h: [1, BM, hidden]
         h = h[-1].view(B, M, -1).mean(dim=1)  # [B, hidden], the sample mean over the M videos
         if self.query_head is not None:
-            q = self._frame_features(query_pixels[:, :Q].reshape(B * Q, C, H, W)).view(B, -1)  # [B, Q*F]
+            q = self._frame_features(query_pixels[:, :Q]).reshape(B, -1)  # [B, Q*F]
             h = F.relu(self.query_head(torch.cat([h, q], dim=-1)))  # [B, hidden]
         return _normal_params(self.loc(h), self.logvar(h))

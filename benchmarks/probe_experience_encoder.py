@@ -1,0 +1,134 @@
+"""Can the experience encoder read the hidden properties from a support set at all?
+
+EVF's c must carry the object's hidden properties (centre-of-mass offset, weight ratio, pusher
+friction) to help the generator. This probe removes the generator from the question: it trains the
+experience encoder alone, with a linear head, to regress the normalised true properties
+(``object_properties``, the oracle's c in the object frame) from the support set, on the seen
+objects, and reports the R² (1 − MSE / variance of the property, per property) on the unseen
+objects, and on fresh support sets of the seen ones (memorising the training objects shows as a high
+seen R² beside an unseen R² near 0). An encoder that cannot beat predicting the mean (R² ≈ 0) with direct supervision
+cannot give the generator a useful c through the ELBO either: the bottleneck is perception, not the
+generator or the objective.
+
+Variants, all at the ``cpu`` preset's widths and support set (3 videos × 10 frames at 32 px):
+
+* ``paper``: the paper's encoder (per-frame convs, an LSTM over time, mean over the videos);
+* ``actions``: the same, reading the support actions beside the frame features;
+* ``motion``: the per-frame net also sees the frame difference ``I_t − I_{t−1}`` (``motion_input``);
+* ``motion+actions``: both.
+
+Usage: ``python benchmarks/probe_experience_encoder.py [--data data/omnipush-sim --steps 1500]``.
+The last line is ``probe_r2=<best variant's mean R²> paper_r2=<paper encoder's mean R²>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from evf_rl.config import preset
+from evf_rl.data import EpisodicDataset
+from evf_rl.modules import ExperienceEncoder
+
+VARIANTS = {
+    "paper": dict(actions=False, motion_input=False),
+    "actions": dict(actions=True, motion_input=False),
+    "motion": dict(actions=False, motion_input=True),
+    "motion+actions": dict(actions=True, motion_input=True),
+}
+
+
+def _float(pixels: torch.Tensor) -> torch.Tensor:
+    return pixels.float() / 255.0 if pixels.dtype == torch.uint8 else pixels
+
+
+def _batch(ds: EpisodicDataset, rng: np.random.Generator, batch_size: int):
+    td = ds.sample(batch_size, generator=rng)
+    return _float(td["support", "pixels"]), td["support", "action"], td["object_properties"].float()
+
+
+def _r2(encoder, head, ds, args, use_actions: bool) -> np.ndarray:
+    """Per-property R² on fixed draws from ``ds``."""
+    rng = np.random.default_rng(args.seed + 1)
+    preds, targets = [], []
+    with torch.no_grad():
+        for _ in range(args.eval_batches):
+            pixels, action, target = _batch(ds, rng, args.batch_size)
+            loc, _ = encoder(pixels, action if use_actions else None)
+            preds.append(head(loc))
+            targets.append(target)
+    pred, target = torch.cat(preds).numpy(), torch.cat(targets).numpy()
+    return 1.0 - ((pred - target) ** 2).mean(axis=0) / np.maximum(target.var(axis=0), 1e-12)
+
+
+def run_variant(name: str, args, train_ds, test_ds, widths: dict) -> tuple[np.ndarray, np.ndarray]:
+    opts = VARIANTS[name]
+    torch.manual_seed(args.seed)
+    encoder = ExperienceEncoder(
+        context_dim=args.context_dim, image_size=args.image_size, channels=3,
+        action_dim=train_ds.action_dim if opts["actions"] else 0, motion_input=opts["motion_input"], **widths,
+    )
+    head = nn.Linear(args.context_dim, train_ds.properties_dim)
+    params = list(encoder.parameters()) + list(head.parameters())
+    optim = torch.optim.Adam(params, lr=args.lr)
+    rng = np.random.default_rng(args.seed)
+    for _ in tqdm(range(args.steps), desc=f"probe {name}", leave=False):
+        pixels, action, target = _batch(train_ds, rng, args.batch_size)
+        loc, _ = encoder(pixels, action if opts["actions"] else None)
+        loss = ((head(loc) - target) ** 2).mean()
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    encoder.eval()
+    # support sets drawn afresh: seen objects (the training objects, new draws) and unseen objects
+    return _r2(encoder, head, train_ds, args, opts["actions"]), _r2(encoder, head, test_ds, args, opts["actions"])
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default="data/omnipush-sim")
+    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--eval-batches", type=int, default=40)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cfg = preset("cpu", model="evf")
+    extra = cfg.model.extra
+    widths = dict(conv_channels=tuple(extra["encoder_conv_channels"]), feature_dim=extra["encoder_feature_dim"],
+                  hidden_dim=extra["encoder_hidden_dim"])
+    args.image_size, args.context_dim = cfg.model.image_size, cfg.model.context_dim
+    kwargs = dict(clip_length=cfg.data.clip_length, support_size=cfg.data.support_size,
+                  support_length=cfg.data.support_length, with_actions=True, seed=args.seed,
+                  objects_per_batch=args.batch_size,  # one clip per object: every batch mixes objects
+                  image_size=args.image_size)
+    train_ds = EpisodicDataset(args.data, split="seen", **kwargs)
+    test_ds = EpisodicDataset(args.data, split="unseen", **kwargs)
+    if train_ds.properties_dim < 1:
+        raise SystemExit(f"{args.data} records no hidden properties (object_properties)")
+    names = ["com_x/R", "com_y/R", "weight ratio/4", "pusher friction"][: train_ds.properties_dim]
+    print(f"{args.data}: {train_ds.num_objects} seen / {test_ds.num_objects} unseen objects; support "
+          f"{cfg.data.support_size} x {cfg.data.support_length} frames at {args.image_size} px; {args.steps} steps")
+    print("R² (1 - MSE / variance; 0 = predicting the mean) on unseen objects, and its mean on seen objects")
+    print(f"{'variant':16s} " + " ".join(f"{n:>16s}" for n in names) + f" {'mean':>8s} {'seen':>8s} {'s':>6s}")
+    results = {}
+    for name in args.variants:
+        t0 = time.perf_counter()
+        seen, r2 = run_variant(name, args, train_ds, test_ds, widths)
+        results[name] = float(r2.mean())
+        print(f"{name:16s} " + " ".join(f"{v:16.3f}" for v in r2) + f" {r2.mean():8.3f} {seen.mean():8.3f} "
+              f"{time.perf_counter() - t0:6.0f}", flush=True)
+    best = max(results, key=results.get)
+    print(f"probe_r2={results[best]:.3f} best={best} paper_r2={results.get('paper', float('nan')):.3f}")
+
+
+if __name__ == "__main__":
+    main()
