@@ -124,3 +124,19 @@ def test_runs_saved_before_an_option_existed_still_resume_and_initialise(tiny_da
     changed.model.oracle_frame = "object"  # the synthetic squares have one hidden property
     with pytest.raises(ValueError, match="differs"):
         train(changed, data=tiny_dataset, out=tmp_path / "other", init_from=tmp_path / "old", progress=False)
+
+
+def test_cli_resume_reads_the_runs_saved_config(tiny_dataset, tmp_path, capsys):
+    """`train --resume --out RUN` needs no model flags: an oracle run resumes as an oracle."""
+    from evf_rl.cli import main
+    from evf_rl.training import load_checkpoint
+
+    run = tmp_path / "oracle"
+    common = ["train", "--data", str(tiny_dataset), "--out", str(run), "--threads", "1"]
+    assert main([*common, "--model", "oracle", "--preset", "debug", "--oracle-frame", "object", "--steps", "2"]) == 0
+    assert main([*common, "--resume", "--steps", "3"]) == 0
+    assert "trained oracle (debug) for 3 steps" in capsys.readouterr().out
+    state = load_checkpoint(run)
+    assert state["step"] == 3 and state["config"]["model"]["oracle_frame"] == "object"
+    assert main([*common, "--resume", "--model", "savp", "--steps", "4"]) == 2
+    assert "--model savp differs" in capsys.readouterr().err

@@ -136,3 +136,16 @@ def test_unseen_shapes_do_not_occur_among_seen():
                 assert s.params != u.params
                 if u.family == "omni":
                     assert s.params["sides"] != u.params["sides"]
+
+
+def test_larger_catalogues_keep_the_split_rule_and_the_default_prefix():
+    small, big = catalogue("omnipush-sim"), catalogue("omnipush-sim:250")
+    assert catalogue("omnipush-sim:70") is small and big.name == "omnipush-sim:250"
+    assert len(big) == 250 and len(big.split("seen")) == 178 and len(big.split("unseen")) == 72
+    assert big.objects[:50] == small.objects[:50]  # the same seen shapes first
+    seen_keys = {(o.family, json.dumps(o.params, sort_keys=True)) for o in (big.objects[i] for i in big.split("seen"))}
+    assert not any((o.family, json.dumps(o.params, sort_keys=True)) in seen_keys
+                   for o in (big.objects[i] for i in big.split("unseen")))
+    for bad in ("omnipush-sim:13", "omnipush-sim:8", "omnipush-sim:lots", "nope:70"):
+        with pytest.raises(ValueError):
+            catalogue(bad)

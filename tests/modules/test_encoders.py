@@ -80,3 +80,21 @@ def test_experience_encoder_with_actions():
         _exp_encoder()(s, a)
     with pytest.raises(ValueError, match="image_size"):
         ExperienceEncoder(image_size=24)
+
+
+def test_experience_encoder_motion_input_sees_frame_differences():
+    torch.manual_seed(0)
+    kw = dict(context_dim=3, image_size=16, conv_channels=(4, 4, 4, 4), feature_dim=8, hidden_dim=8)
+    with_motion, without = ExperienceEncoder(**kw, motion_input=True), ExperienceEncoder(**kw)
+    assert with_motion.convs[0].in_channels == 6 and without.convs[0].in_channels == 3
+    a, b, c = torch.rand(3, 1, 3, 16, 16)
+    # the features of frame b depend on the frame before it only with motion_input
+    f1, f2 = (with_motion._frame_features(torch.stack([x, b], 1)) for x in (a, c))
+    assert not torch.allclose(f1[:, 1], f2[:, 1])
+    g1, g2 = (without._frame_features(torch.stack([x, b], 1)) for x in (a, c))
+    torch.testing.assert_close(g1[:, 1], g2[:, 1])
+    # a video's first frame has no predecessor: its difference is zero
+    h = with_motion._frame_features(torch.stack([b, a], 1))[:, 0]
+    torch.testing.assert_close(h, with_motion._frame_features(torch.stack([b, b], 1))[:, 0])
+    q = ExperienceEncoder(**kw, motion_input=True, query_frames=2)
+    assert q(torch.rand(1, 2, 5, 3, 16, 16), query_pixels=torch.rand(1, 2, 3, 16, 16))[0].shape == (1, 3)
