@@ -7,14 +7,22 @@ subprocess (``--rounds`` times), two replans, peak RSS (``ru_maxrss``) minus the
 first replan (on CUDA: ``torch.cuda.max_memory_allocated`` minus the memory allocated before).
 Time: one subprocess alternates the two planners (one warm-up replan each, then ``--repeats``
 timed ones), so both see the same interference, and compares the median process CPU time per
-replan (one thread; on CUDA, synchronised wall time). The last line printed is
-``time_ratio=<visual/stock> memory_ratio=<visual/stock>``.
+replan (one thread; on CUDA, synchronised wall time). The ratio line is
+``time_ratio=<visual/stock> memory_ratio=<visual/stock> mode=<action mode>``.
+
+With ``--icem``, a last line compares sample efficiency on the same env and start state: the mean
+final cost (minus the imagined return of the final plan, over ``--icem-seeds`` seeds) of plain CEM
+with ``--candidates`` samples, and of iCEM (colored noise beta 2, 30 % of the elites kept, momentum
+0.1) with 1/8, 1/6, 1/4, 1/3, 1/2 and all of them (elites scaled to the same share, at least 2);
+``icem_sample_ratio=<the smallest share whose iCEM cost is at most CEM's>`` (1.0 if none is; ``>1``
+printed as ``inf``).
 
 Examples (a shared 2-core CPU: use one thread and a small model)::
 
     python benchmarks/bench_planner.py                       # EVF model, 32 px, ngf 4, 200 candidates
     python benchmarks/bench_planner.py --model toy --image-size 64
     python benchmarks/bench_planner.py --device cuda --image-size 64 --ngf 8 --action-mode push
+    python benchmarks/bench_planner.py --action-mode push --horizon 2 --candidate-batch 50 --icem
 
 Reference: EVF §Real World Pushing (200 candidates, 10 elites); STYLE.md §Conventions 11.
 """
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import resource
 import statistics
@@ -131,6 +140,37 @@ def worker(args) -> dict:
     return {"peak_mb": max(peak, 0) / 2**20}
 
 
+def icem_sample_ratio(args) -> tuple[float, dict]:
+    """Samples iCEM needs for CEM's final cost, as a share of CEM's (see the module docstring)."""
+    import torch
+
+    from evf_rl.modules.planners import VisualCEMPlanner
+
+    torch.set_num_threads(args.threads)
+    env, td = _build(args)
+
+    def cost(n: int, **icem) -> float:
+        costs = []
+        for seed in range(args.icem_seeds):
+            k = max(2, round(n * args.top_k / args.candidates))
+            planner = VisualCEMPlanner(env, planning_horizon=args.horizon, optim_steps=args.iters, num_candidates=n,
+                                       top_k=k, seed=seed, candidate_batch=args.candidate_batch, **icem)
+            planner(td.clone())
+            roll = planner.imagine(td.clone(), planner.last_plan)
+            costs.append(-float(roll["next", "reward"].sum()))
+        return statistics.mean(costs)
+
+    table = {"cem": cost(args.candidates)}
+    ratio = math.inf
+    for share in (1 / 8, 1 / 6, 1 / 4, 1 / 3, 1 / 2, 1.0):
+        n = max(4, round(share * args.candidates))
+        table[f"icem_{n}"] = cost(n, noise_beta=2.0, keep_elites_frac=0.3, momentum=0.1)
+        if table[f"icem_{n}"] <= table["cem"]:
+            ratio = n / args.candidates
+            break
+    return ratio, table
+
+
 def _run(args_list: list[str]) -> dict:
     out = subprocess.run([sys.executable, os.path.abspath(__file__), *args_list], check=True, capture_output=True,
                          text=True)  # fmt: skip
@@ -152,6 +192,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rounds", type=int, default=1, help="fresh-subprocess memory measurements per planner")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads in each subprocess")
     p.add_argument("--device", default="cpu", help="torch device")
+    p.add_argument("--icem", action="store_true", help="also measure iCEM's sample efficiency (last line)")
+    p.add_argument("--icem-seeds", type=int, default=8, help="planner seeds per cost in the iCEM comparison")
     p.add_argument("--worker", choices=["visual", "stock", "time"], default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker is not None:
@@ -181,7 +223,12 @@ def main(argv: list[str] | None = None) -> None:
         f"visual: {ms['visual']:.1f} ms/replan ({metric}, median), {mb['visual']:.1f} MB peak; "
         f"stock: {ms['stock']:.1f} ms/replan, {mb['stock']:.1f} MB peak"
     )
-    print(f"time_ratio={ms['visual'] / ms['stock']:.3f} memory_ratio={mb['visual'] / mb['stock']:.3f}")
+    print(f"time_ratio={ms['visual'] / ms['stock']:.3f} memory_ratio={mb['visual'] / mb['stock']:.3f} "
+          f"mode={args.action_mode}", flush=True)
+    if args.icem:
+        ratio, table = icem_sample_ratio(args)
+        print("final cost (mean over seeds): " + ", ".join(f"{k} {v:.5f}" for k, v in table.items()))
+        print(f"icem_sample_ratio={ratio:.3f} mode={args.action_mode} (N_cem={args.candidates})")
 
 
 if __name__ == "__main__":

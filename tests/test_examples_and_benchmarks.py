@@ -91,3 +91,14 @@ def test_visual_mpc_example_runs(tmp_path):
         start, model, simulator = (float(x) for x in re.findall(r"([\d.]+) mm", line))
         assert start == 50.0 and model >= 0
         assert simulator < start  # the ceiling moves the object toward its goal (seeded)
+
+
+def test_bench_planner_prints_the_ratios_and_the_icem_line_last(tmp_path):
+    out = _run([str(ROOT / "benchmarks" / "bench_planner.py"), "--candidates", "16", "--top-k", "4", "--horizon", "1",
+                "--iters", "1", "--repeats", "1", "--image-size", "16", "--action-mode", "push", "--icem",
+                "--icem-seeds", "1"], cwd=tmp_path, timeout=600)
+    lines = out.strip().splitlines()
+    assert lines[-3].startswith("time_ratio=") and "memory_ratio=" in lines[-3] and lines[-3].endswith("mode=push")
+    assert lines[-2].startswith("final cost") and "cem " in lines[-2]
+    ratio = float(lines[-1].split()[0].split("=")[1])
+    assert lines[-1].startswith("icem_sample_ratio=") and (0 < ratio <= 1 or ratio == float("inf"))

@@ -155,3 +155,52 @@ def test_colored_noise_statistics():
         return ((x[:, 1:] * x[:, :-1]).mean() / x.var()).item()
 
     assert abs(lag1(white)) < 0.1 and lag1(red) > 0.5
+
+
+def _recording(target):
+    calls = []
+
+    def f(a):
+        r = -((a - target) ** 2).sum((-2, -1))
+        calls.append((a.clone(), r.clone()))
+        return r
+
+    return f, calls
+
+
+def test_icem_keep_elites_carries_the_previous_best_sequences():
+    f, calls = _recording(torch.tensor([0.3, -0.2]))
+    cem_optimize(f, torch.zeros(4, 2), torch.ones(4, 2), num_candidates=50, top_k=10, iterations=3, low=-1.0,
+                 high=1.0, keep_elites=3, generator=torch.Generator().manual_seed(0))
+    for (prev_a, prev_r), (a, _) in zip(calls, calls[1:]):
+        best = prev_a[prev_r.topk(3).indices]
+        torch.testing.assert_close(a[-3:], best)  # the last samples are last round's 3 best
+    f0, calls0 = _recording(torch.tensor([0.3, -0.2]))
+    cem_optimize(f0, torch.zeros(4, 2), torch.ones(4, 2), num_candidates=50, top_k=10, iterations=2, low=-1.0,
+                 high=1.0, generator=torch.Generator().manual_seed(0))
+    best0 = calls0[0][0][calls0[0][1].topk(3).indices]
+    assert not torch.allclose(calls0[1][0][-3:], best0)  # plain CEM draws them afresh
+
+
+def test_icem_colored_noise_makes_sampled_sequences_smooth_in_time():
+    def lag1(beta):
+        f, calls = _recording(torch.zeros(2))
+        cem_optimize(f, torch.zeros(32, 2), torch.full((32, 2), 0.3), num_candidates=400, top_k=10, iterations=1,
+                     noise_beta=beta, generator=torch.Generator().manual_seed(0))
+        x = calls[0][0]  # [N, T, A]
+        x = x - x.mean(1, keepdim=True)
+        return float((x[:, 1:] * x[:, :-1]).sum() / (x * x).sum())
+
+    assert abs(lag1(0.0)) < 0.1 and lag1(2.0) > 0.5
+
+
+def test_icem_momentum_blends_the_refit_with_the_old_mean():
+    mean0 = torch.full((3, 2), 0.5)
+    frozen = cem_optimize(lambda a: -(a**2).sum((-2, -1)), mean0, torch.ones(3, 2), num_candidates=50, top_k=5,
+                          iterations=3, momentum=1.0, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(frozen.mean, mean0)  # momentum 1: the mean never moves
+    f, calls = _recording(torch.zeros(2))
+    half = cem_optimize(f, mean0, torch.ones(3, 2), num_candidates=50, top_k=5, iterations=1, momentum=0.5,
+                        generator=torch.Generator().manual_seed(0))
+    a, r = calls[0]
+    torch.testing.assert_close(half.mean, 0.5 * mean0 + 0.5 * a[r.topk(5).indices].mean(0))
