@@ -357,7 +357,9 @@ def tsne_plot(
         dpi: resolution.
 
     Returns:
-        The written path.
+        The written path. Constant or duplicate embeddings (a collapsed encoder) are jittered with
+        Gaussian noise of ``1e-3`` times their largest per-dimension std (``1e-6`` of their magnitude
+        when that is 0), and each panel's title says so.
     """
     from sklearn.manifold import TSNE
 
@@ -381,6 +383,14 @@ def tsne_plot(
         raise ValueError(f"perplexity must be in (0, N={n}), got {perplexity}")
     if method == "auto":
         method = "exact" if n <= 1000 else "barnes_hut"
+    note = ""
+    spread = float(x.std(axis=0).max())
+    if len(np.unique(x.round(9), axis=0)) < n or spread < 1e-9:
+        # constant or duplicate rows (e.g. a collapsed encoder) break t-SNE's PCA init and distances:
+        # jitter, and say so on the figure
+        scale = 1e-3 * max(spread, 1e-6 * max(1.0, float(np.abs(x).max())))
+        x = x + np.random.default_rng(seed).normal(scale=scale, size=x.shape)
+        note = f" (duplicate embeddings: jittered by N(0, {scale:.1e}))"
     tsne = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed, method=method)
     xy = tsne.fit_transform(x)
     forced = set(continuous or ())
@@ -402,7 +412,7 @@ def tsne_plot(
                 )
             if len(cats) <= 20:
                 ax.legend(fontsize="x-small", markerscale=0.8, loc="best")
-        ax.set_title(name)
+        ax.set_title(name + note, fontsize="small" if note else None)
         ax.set_xticks([])
         ax.set_yticks([])
     return _save_figure(fig, path, dpi=dpi)

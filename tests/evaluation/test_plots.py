@@ -217,3 +217,12 @@ def test_import_does_not_touch_home_config(tmp_path):
     assert (tmp_path / "c.png").stat().st_size > 0
     assert not (tmp_path / ".config").exists() and not (tmp_path / ".cache").exists()
     assert "evf-rl-mpl-" in out.stdout
+
+
+@pytest.mark.parametrize("kind", ["constant", "duplicates"])
+def test_tsne_survives_degenerate_embeddings(tmp_path, kind):
+    from evf_rl.evaluation.plots import tsne_plot
+
+    x = np.ones((8, 5)) if kind == "constant" else np.repeat(np.random.default_rng(0).normal(size=(2, 5)), 4, axis=0)
+    path = tsne_plot(x, {"object": [i // 2 for i in range(8)]}, tmp_path / "t.png")
+    assert path.stat().st_size > 1000
