@@ -1,6 +1,6 @@
 """Atomic file writes: a temporary file in the target's folder, fsync, then ``os.replace``.
 
-A reader sees either the old file or the complete new one, never a partial write (DESIGN.md §7).
+A reader sees either the old file or the complete new one, never a partial write.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 :mod:`evf_rl.data.shards` is imported eagerly (it needs only numpy, so generator worker processes
 stay light); :class:`EpisodicDataset` (torch, tensordict) is imported on first access.
 
-Reference: paper §4 (Omnipush data; support sets of the same object); DESIGN.md §3, §7.
+Reference: paper §4 (Omnipush data; support sets of the same object).
 """
 
 from __future__ import annotations

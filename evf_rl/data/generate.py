@@ -17,7 +17,7 @@ stepping the same task frame by frame): frames are filled as 2-D polygons withou
 top-down orthographic view of flat-lit prisms: the GL renderer's frames up to edge pixels), many
 per call, so the run is physics-bound: ``mj_step`` takes about 80 % of the CPU.
 
-Reference: paper §4.1 (Omnipush: random 5 cm pushes, stitched per object); DESIGN.md §4, §7.
+Reference: paper §4.1 (Omnipush: random 5 cm pushes, stitched per object).
 """
 
 from __future__ import annotations

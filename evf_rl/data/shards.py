@@ -16,7 +16,7 @@ A dataset directory ``DIR`` holds::
 
 Dimensions: N frames of one object (pushes stitched one after another), H = W image size.
 
-Reliability (DESIGN.md §7): a shard is written into a sibling temporary directory
+Reliability: a shard is written into a sibling temporary directory
 ``shards/.tmp-<object_id:04d>-<pid>``, every file is fsynced, and the directory is moved onto its final
 name with :func:`os.replace`, so a reader sees either a complete shard or none. Readers ignore
 temporary directories; writers remove the ones left behind by dead processes. Every ``.npy`` file's
@@ -29,7 +29,7 @@ without reading it); ``verify=True`` also recomputes the checksums. Every proble
 Arrays are returned memory-mapped (``np.load(mmap_mode="r")``): nothing is read into RAM until a
 caller indexes it.
 
-Reference: paper §4 (Omnipush: stitched pushes of one object, 12 frames per push); DESIGN.md §3, §7.
+Reference: paper §4 (Omnipush: stitched pushes of one object, 12 frames per push).
 """
 
 from __future__ import annotations
@@ -369,7 +369,6 @@ def write_shard(
         >>> info.num_frames, len(open_shard(root, 3, verify=True))
         (24, 24)
 
-    Reference: DESIGN.md §7 (atomic writes, checksums).
     """
     object_id = _check_object_id(object_id)
     meta = dict(meta)
@@ -527,7 +526,6 @@ def open_shard(root: str | os.PathLike, object_id: int, *, verify: bool = False)
     Raises:
         ShardError: anything is missing or wrong; the message starts with the offending path.
 
-    Reference: DESIGN.md §7 (validated reads).
     """
     path = shard_dir(root, object_id)
     if not path.is_dir():

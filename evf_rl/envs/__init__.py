@@ -11,7 +11,6 @@ Names are imported lazily (MuJoCo, GL and TorchRL start only when a name that ne
 - :mod:`~evf_rl.envs.simulator_model_env`: ``SimulatorModelEnv`` (the simulator as the planner's model).
 - :mod:`~evf_rl.envs.toy`: small mock envs and a toy world model for tests and docs.
 
-Reference: DESIGN.md §2, §4.
 """
 
 from __future__ import annotations

@@ -24,8 +24,6 @@ pusher positions, and return uint8
 
 Dimension legend: K arenas (frames), S image size.
 
-Reference: DESIGN.md §4 (the generator and the env share one renderer and one physics definition);
-notes/simulation.md §2 (render costs, the 2-D rasteriser alternative).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ masked-L2 reward of :class:`~evf_rl.envs.video_model_env.VideoModelEnv`, but eac
 simulated (from an exact copy of the physics state) and rendered instead of imagined, so a planner
 driving it differs from visual MPC with a learned model only in the model.
 
-Reference: EVF paper §Real World Pushing; notes/simulation.md §4 (simulator-as-model reference).
+Reference: EVF paper §Real World Pushing.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         torch.Size([1])
         >>> sim.close(); real.close()
 
-    Reference: notes/simulation.md §4 (the simulator-as-model ceiling); EVF §Real World Pushing.
+    Reference: EVF §Real World Pushing.
     """
 
     def __init__(self, spec: Any, *, image_size: int = 64, render_size: int | None = None,

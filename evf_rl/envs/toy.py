@@ -11,7 +11,7 @@
 Dimension legend: ``N`` batch (all leading dims flattened), ``D`` toy state dims, ``A`` action dims,
 ``F`` hidden channels, ``H, W`` image size, ``Dz`` latent dims, ``Dc`` context dims.
 
-Reference: EVF paper §Real World Pushing (visual MPC); /tmp/evf_contracts.md (step-wise API).
+Reference: EVF paper §Real World Pushing (visual MPC).
 """
 
 from __future__ import annotations
@@ -126,7 +126,6 @@ class ToyVideoPredictor(nn.Module):
         >>> y.shape, sorted(state)
         (torch.Size([2, 3, 16, 16]), ['c', 'h'])
 
-    Reference: /tmp/evf_contracts.md (wm.predictor step-wise API).
     """
 
     def __init__(
@@ -196,7 +195,6 @@ class ToyVideoWorldModel(nn.Module):
         >>> loc.shape
         torch.Size([2, 3])
 
-    Reference: /tmp/evf_contracts.md (world model attributes and step-wise API).
     """
 
     def __init__(

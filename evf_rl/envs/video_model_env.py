@@ -27,8 +27,7 @@ Action parametrisations (``action_mode``):
 Dimension legend: ``b`` the td's batch (e.g. ``[N]`` candidates), ``n = prod(b)``, ``Tc`` context
 frames, ``K`` frames per env step, ``H = W`` image size, ``Dz``, ``Dc`` latent and context dims.
 
-Reference: EVF paper §Real World Pushing (pixel-wise L2 to the goal, robot arm masked);
-notes/torchrl.md §2; /tmp/evf_contracts.md (per-frame action, step-wise world-model API).
+Reference: EVF paper §Real World Pushing (pixel-wise L2 to the goal, robot arm masked).
 """
 
 from __future__ import annotations
@@ -89,7 +88,6 @@ def push_frame_actions(
         >>> a.shape, a[0, 0].tolist(), a[0, -1, 2:].tolist()
         (torch.Size([1, 12, 4]), [0.0, 0.0, 0.0, 0.0], [1.0, 0.0])
 
-    Reference: /tmp/evf_contracts.md (per-frame action).
     """
     half = view_size / 2.0
     u = torch.stack([torch.cos(direction), torch.sin(direction)], dim=-1)  # [n, 2]
@@ -302,7 +300,7 @@ class VideoModelEnv(ModelBasedEnvBase):
         >>> env.step(td)["next", "reward"].shape
         torch.Size([1])
 
-    Reference: EVF §Real World Pushing; DESIGN.md §5; notes/torchrl.md §0.3 and §2.
+    Reference: EVF §Real World Pushing.
     """
 
     def __init__(

@@ -1,4 +1,4 @@
-"""Shard format: atomic writes, checksums, validated memory-mapped reads, manifest (DESIGN.md §7)."""
+"""Shard format: atomic writes, checksums, validated memory-mapped reads, manifest."""
 
 from __future__ import annotations
 
