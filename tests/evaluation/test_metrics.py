@@ -13,7 +13,7 @@ from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, psnr, ssim, to_float_
 
 
 def sine_pair() -> tuple[torch.Tensor, torch.Tensor]:
-    """The LPIPS regression pair: two fixed 64x64 images built in float64, cast to float32."""
+    """The regression pair: two fixed 64x64 sine images built in float64, cast to float32."""
     t = torch.arange(64, dtype=torch.float64)
     y, x = torch.meshgrid(t, t, indexing="ij")
     c = torch.arange(3, dtype=torch.float64).view(3, 1, 1)
