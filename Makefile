@@ -19,9 +19,13 @@ DATA      ?= data/omnipush-sim
 RESULTS   ?= results
 EVAL_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu $(RUNS)/evf-teacher-cpu
 MAML_RUN  ?= $(RUNS)/savp-maml-cpu
+LONG_RUNS ?= $(RUNS)/savp-cpu-8k $(RUNS)/oracle-cpu-8k
+PLAN_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu
 SAMPLES   ?= 10
-PLAN_ARGS ?= --task reposition --split unseen --seeds 5 --objects-per-seed 1 --num-candidates 64 --top-k 6 \
-             --optim-steps 2 --max-pushes 4
+# every unseen object once (20 episodes per method), goals 9 cm away, a reduced CEM budget (a CPU
+# replans a learned model in ~10 s at 64 x 2 samples; the paper's 200 x 3 would take ~4 h here)
+PLAN_ARGS ?= --task reposition --split unseen --seeds 1 --objects-per-seed 20 --num-candidates 64 --top-k 6 \
+             --optim-steps 2 --max-pushes 4 --support dataset online
 
 .PHONY: demo test test-slow install clean results
 
@@ -56,11 +60,19 @@ results: $(STAMP)
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(MAML_RUN) --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 1 --no-swap \
 	    --finetune-steps 5 --finetune-lr 5e-4 --out $(RESULTS)/prediction-maml
-	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(EVAL_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
-	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) --command "make results" \
+	# the budget lever: SAVP and the oracle trained on to 8000 steps (evf-rl train --resume --steps 8000)
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(LONG_RUNS) --split unseen --samples $(SAMPLES) \
+	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-8k
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 > $(RESULTS)/.probe.txt
+	mv $(RESULTS)/.probe.txt $(RESULTS)/encoder_probe.txt
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
+	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
 	    --section "SAVP-F and SAVP-MAML with SAVP-MAML's inner rule (evf-rl evaluate)" $(RESULTS)/prediction-maml \
+	    --section "SAVP and the oracle at 8000 steps (evf-rl evaluate)" $(RESULTS)/prediction-8k \
+	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
+	        $(RESULTS)/encoder_probe.txt \
 	    --section "Visual MPC on unseen objects (evf-rl plan)" $(RESULTS)/control
 
 clean:

@@ -48,7 +48,7 @@ from evf_rl.data.shards import (
 )
 from evf_rl.envs.objects import ObjectSpec, catalogue as get_catalogue
 
-__all__ = ["add_arguments", "generate_dataset", "main", "simulate_objects"]
+__all__ = ["add_arguments", "generate_dataset", "main", "merge_datasets", "simulate_objects"]
 
 logger = logging.getLogger(__name__)
 
@@ -208,7 +208,7 @@ def _valid_existing(out: Path, oid: int, spec: ObjectSpec, expect: dict[str, Any
 def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
                      split: str = "all", objects: int | Sequence[int] | None = None,
                      pushes_per_object: int = 100, workers: int = 1, seed: int = 0,
-                     image_size: int = 64, progress: bool = True) -> dict:
+                     image_size: int = 64, progress: bool = True, num_shards: int = 1, shard_index: int = 0) -> dict:
     """Generates (or completes) a pushing dataset in ``out``.
 
     Args:
@@ -221,6 +221,10 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
         seed: dataset seed.
         image_size: S (frames are ``[3, S, S]`` uint8).
         progress: show a tqdm bar (objects done).
+        num_shards, shard_index: generate only every ``num_shards``-th of the selected objects,
+            starting at ``shard_index`` (one part of a job array across machines; each object's
+            shard depends only on the seed and the object, so :func:`merge_datasets` of the parts
+            equals a single run, checksums included).
 
     Returns:
         the manifest (also written to ``out/manifest.json``).
@@ -248,6 +252,10 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
         if unknown:
             raise ValueError(f"generate_dataset: object ids {unknown} are not in split {split!r} of {catalogue!r}")
         ids = sorted(set(int(o) for o in objects))
+    if num_shards < 1 or not 0 <= shard_index < num_shards:
+        raise ValueError(f"generate_dataset: need num_shards >= 1 and 0 <= shard_index < num_shards, got "
+                         f"num_shards={num_shards}, shard_index={shard_index}")
+    ids = list(ids)[shard_index::num_shards]
     if pushes_per_object < 1 or workers < 1 or image_size < 8:
         raise ValueError(f"generate_dataset: need pushes_per_object >= 1, workers >= 1, image_size >= 8; got "
                          f"{pushes_per_object}, {workers}, {image_size}")
@@ -299,6 +307,77 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
     return manifest
 
 
+def merge_datasets(out: str | os.PathLike, sources: Sequence[str | os.PathLike], *, verify: bool = True) -> dict:
+    """Merges datasets generated in parts (``num_shards`` / ``shard_index``) into one in ``out``.
+
+    Every source must have been generated with the same settings (catalogue, split, seed, image
+    size, pushes); an object present in several sources must have identical checksums. Shards are
+    copied into a temporary directory inside ``out`` and renamed into place (atomic per shard);
+    the manifest is written last. Rerunning after a kill completes the merge.
+
+    Args:
+        out: the merged dataset directory (may be one of the sources' parent, not a source).
+        sources: dataset directories (``evf-rl generate --out``).
+        verify: check every copied shard's checksums.
+
+    Returns:
+        the merged manifest.
+
+    Raises:
+        ValueError: no sources, ``out`` among them, settings that differ, or an object whose
+            shards differ between sources.
+    """
+    import shutil
+
+    out = Path(out)
+    sources = [Path(src) for src in sources]
+    if not sources:
+        raise ValueError("merge_datasets: give at least one source dataset")
+    if any(src.resolve() == out.resolve() for src in sources):
+        raise ValueError(f"merge_datasets: the output {out} must not be one of the sources")
+    manifests = [read_manifest(src) for src in sources]
+    first = manifests[0]
+    for src, m in zip(sources[1:], manifests[1:]):
+        clash = {k: (first.get(k), m.get(k)) for k in _COMPAT_KEYS if m.get(k) != first.get(k)}
+        if clash:
+            raise ValueError(f"merge_datasets: {src} was generated with other settings than {sources[0]} "
+                             f"(key: (first, this)) {clash}")
+    if (out / "manifest.json").exists():
+        existing = read_manifest(out)
+        clash = {k: (existing.get(k), first.get(k)) for k in _COMPAT_KEYS if existing.get(k) != first.get(k)}
+        if clash:
+            raise ValueError(f"merge_datasets: {out} holds a dataset made with other settings {clash}")
+    merged = {k: first[k] for k in (*_COMPAT_KEYS, "format", "format_version") if k in first}
+    merged.update(versions=first.get("versions", {}), shards={}, object_ids=[])
+    origin: dict[str, Path] = {}
+    for src, m in zip(sources, manifests):
+        for key, entry in m["shards"].items():
+            if key in merged["shards"] and merged["shards"][key]["sha256"] != entry["sha256"]:
+                raise ValueError(f"merge_datasets: object {key} differs between {origin[key]} and {src}")
+            merged["shards"][key], origin[key] = entry, src
+        merged["object_ids"] = sorted(set(merged["object_ids"]) | set(m.get("object_ids", [])))
+    clean_stale_tmp(out)
+    for key, src in sorted(origin.items()):
+        oid = int(key)
+        dst = shard_dir(out, oid)
+        if dst.exists():  # a resumed merge: keep a shard that is already complete and identical
+            try:
+                if dict(open_shard(out, oid, verify=True).meta["sha256"]) == merged["shards"][key]["sha256"]:
+                    continue
+            except ShardError:
+                pass
+        tmp = dst.with_name(f".tmp-{oid}-{os.getpid()}")  # the shard writer's temp name: cleaned if we die
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(shard_dir(src, oid), tmp)
+        if dst.exists():
+            shutil.rmtree(dst)
+        os.replace(tmp, dst)
+        if verify:
+            open_shard(out, oid, verify=True)
+    write_manifest(out, merged)
+    return merged
+
+
 def _record(out: Path, manifest: dict, object_id: int, entry: dict, bar) -> None:
     manifest["shards"][f"{object_id:04d}"] = entry
     write_manifest(out, manifest)
@@ -316,15 +395,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=2, help="worker processes (results do not depend on it)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed")
     parser.add_argument("--image-size", type=int, default=64, help="frame size in pixels")
+    parser.add_argument("--num-shards", type=int, default=1,
+                        help="split the objects into this many parts (one per machine or job-array task)")
+    parser.add_argument("--shard-index", type=int, default=0, help="which part this run generates (0-based)")
+    parser.add_argument("--merge", nargs="+", default=None, metavar="DIR",
+                        help="merge these part datasets into --out instead of generating")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
 
 def main(args: argparse.Namespace) -> dict:
-    """Runs :func:`generate_dataset` from parsed :func:`add_arguments` options."""
+    """Runs :func:`generate_dataset` (or :func:`merge_datasets`) from parsed :func:`add_arguments` options."""
+    if getattr(args, "merge", None):
+        manifest = merge_datasets(args.out, args.merge)
+        logger.info("merged %d shards from %d datasets into %s", len(manifest["shards"]), len(args.merge), args.out)
+        return manifest
     manifest = generate_dataset(args.out, catalogue=args.catalogue, split=args.split, objects=args.objects,
                                 pushes_per_object=args.pushes_per_object, workers=args.workers, seed=args.seed,
-                                image_size=args.image_size, progress=not args.no_progress)
+                                image_size=args.image_size, progress=not args.no_progress,
+                                num_shards=args.num_shards, shard_index=args.shard_index)
     total = sum(e["bytes"] for e in manifest["shards"].values())
     logger.info("wrote %d shards (%.1f MB) to %s", len(manifest["shards"]), total / 1e6, args.out)
     return manifest

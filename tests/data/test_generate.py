@@ -129,3 +129,28 @@ def test_jobs_are_handed_out_most_expensive_first():
     ordered = [costs[o] for o in order]
     assert ordered == sorted(ordered, reverse=True) and cat.objects[order[0]].family == "omni"
     assert _schedule([], []) == []
+
+
+def test_parts_generated_apart_merge_into_the_single_run(baseline, tmp_path):
+    from evf_rl.cli import main as cli_main
+    from evf_rl.data.generate import merge_datasets
+
+    root, data = baseline
+    parts = [tmp_path / f"part{i}" for i in range(2)]
+    for i, part in enumerate(parts):
+        generate_dataset(part, workers=1, num_shards=2, shard_index=i, **KW)
+        assert len(read_manifest(part)["shards"]) == 1  # disjoint halves of the 2 objects
+    assert set(read_manifest(parts[0])["shards"]).isdisjoint(read_manifest(parts[1])["shards"])
+    rc = cli_main(["generate", "--out", str(tmp_path / "merged"), "--merge", *map(str, parts)])
+    assert rc == 0
+    merged, single = read_manifest(tmp_path / "merged"), read_manifest(root)
+    assert {k: e["sha256"] for k, e in merged["shards"].items()} == {k: e["sha256"] for k, e in single["shards"].items()}
+    assert merged["object_ids"] == single["object_ids"]
+    assert_same(data, load(tmp_path / "merged"))
+    merge_datasets(tmp_path / "merged", parts)  # a rerun (e.g. after a kill) keeps the complete shards
+    other = tmp_path / "other-seed"
+    generate_dataset(other, workers=1, **{**KW, "seed": 6, "objects": 1})
+    with pytest.raises(ValueError, match="other settings"):
+        merge_datasets(tmp_path / "bad", [parts[0], other])
+    with pytest.raises(ValueError, match="shard_index"):
+        generate_dataset(tmp_path / "x", num_shards=2, shard_index=2, **KW)
