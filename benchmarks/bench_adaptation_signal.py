@@ -75,7 +75,7 @@ def corners(spec, pose) -> np.ndarray:
 
 def measure(push_a, push_b, spec, factor: int) -> tuple[float, float]:
     """(MSE at 32 px over the frames after the first, largest vertex displacement in 32 px pixels)."""
-    from evf_rl.data.episodic import downsample_pixels
+    from evf_rl.pixels import downsample_pixels
 
     fa = downsample_pixels(push_a["pixels"][1:], factor).double() / 255.0
     fb = downsample_pixels(push_b["pixels"][1:], factor).double() / 255.0

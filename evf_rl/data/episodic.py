@@ -79,6 +79,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
 from evf_rl.envs.objects import FAMILIES, ObjectSpec
+from evf_rl.pixels import downsample_mask, downsample_pixels  # re-exported: the dataset's downsampling
 
 __all__ = ["EpisodicDataset", "SPLITS", "downsample_mask", "downsample_pixels"]
 
@@ -652,28 +653,6 @@ def _spec_properties(spec: dict) -> np.ndarray | None:
     if spec.get("family") in FAMILIES and "params" in spec:
         return ObjectSpec.from_dict(spec).hidden_properties()
     return None  # not an object of the pushing benchmark: no properties, no "object_properties" key
-
-
-def downsample_pixels(pixels: torch.Tensor, factor: int) -> torch.Tensor:
-    """Area-average uint8 frames ``[..., 3, S, S]`` by an integer ``factor`` (1: unchanged).
-
-    How the dataset serves frames smaller than stored, and how evaluation/control feed models
-    rendered frames, so every model sees frames made the same way.
-    """
-    if factor == 1 or pixels.numel() == 0:
-        return pixels
-    lead = pixels.shape[:-3]
-    x = torch.nn.functional.avg_pool2d(pixels.reshape(-1, *pixels.shape[-3:]).float(), factor)
-    return x.round_().clamp_(0, 255).to(torch.uint8).reshape(*lead, *x.shape[-3:])
-
-
-def downsample_mask(mask: torch.Tensor, factor: int) -> torch.Tensor:
-    """Max-pool bool masks ``[..., 1, S, S]``: a coarse pixel is covered when any source pixel is."""
-    if factor == 1 or mask.numel() == 0:
-        return mask
-    lead = mask.shape[:-3]
-    x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), factor)
-    return x.bool().reshape(*lead, *x.shape[-3:])
 
 
 def _identity(batch: TensorDict) -> TensorDict:

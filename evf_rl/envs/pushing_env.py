@@ -66,6 +66,7 @@ from evf_rl.envs.pushing import (  # noqa: E402
     ray_push_start,
 )
 from evf_rl.envs.rendering import RasterRenderer  # noqa: E402
+from evf_rl.pixels import to_float_pixels  # noqa: E402
 
 __all__ = ["PushingEnv"]
 
@@ -291,8 +292,8 @@ class PushingEnv(EnvBase):
     def _reward(self, frame: torch.Tensor, pusher_mask: torch.Tensor) -> torch.Tensor:
         from evf_rl.envs.video_model_env import masked_l2_reward
 
-        goal = torch.from_numpy(self._goal_frame).float() / 255.0
-        return masked_l2_reward(frame.float() / 255.0, goal, pusher_mask).float()
+        goal = to_float_pixels(torch.from_numpy(self._goal_frame))
+        return masked_l2_reward(to_float_pixels(frame), goal, pusher_mask).float()
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         """Resets to ``tensordict[object_id_key]`` (optional) at ``tensordict[init_pose_key]``.

@@ -20,7 +20,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-from evf_rl.data.episodic import downsample_pixels
+from evf_rl.pixels import downsample_pixels, to_float_pixels
 from evf_rl.envs.pushing import MAX_PUSH_OFFSET, ray_push_start
 
 __all__ = ["MAX_OFFSET", "SimulatorModelEnv", "ray_push_start"]
@@ -166,7 +166,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
             new_states.append(s), poses.append(pose), pusher.append(xy)
         poses_np, pusher_np = np.stack(poses), np.stack(pusher)
         frames = self._renderer.render(poses_np, pusher_np)
-        frame = downsample_pixels(torch.from_numpy(frames), self._k).float() / 255.0  # [n, 3, S, S]
+        frame = to_float_pixels(downsample_pixels(torch.from_numpy(frames), self._k))  # [n, 3, S, S]
         mask = pusher_mask_from_xy(torch.as_tensor(pusher_np, dtype=torch.float32), S).reshape(n, 1, S, S)
         goal = td.get(k["goal"]).reshape(n, 3, S, S).float()
         goal_mask = td.get(k["goal_mask"], None)
@@ -191,7 +191,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         if k["goal"] not in tensordict.keys(True, True):
             raise KeyError(f"SimulatorModelEnv.reset: missing {k['goal']!r} (goal image [3, {S}, {S}]).")
         goal = tensordict.get(k["goal"])
-        goal = goal.float() / 255.0 if goal.dtype == torch.uint8 else goal.float()
+        goal = to_float_pixels(goal).float()
         state = tensordict.get(k["state"]).double()
         with self._physics.reset_context():
             self._physics.set_state(state.reshape(-1, state.shape[-1])[0].cpu().numpy())
@@ -204,7 +204,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         if goal_mask is None:
             goal_mask = torch.ones(*bs, 1, S, S, dtype=torch.bool)
         return TensorDict({
-            k["pixels"]: (torch.from_numpy(frame).float() / 255.0).expand(*bs, 3, S, S).clone(),
+            k["pixels"]: to_float_pixels(torch.from_numpy(frame)).expand(*bs, 3, S, S).clone(),
             k["state"]: state, k["pushed"]: pushed.reshape(*bs, 1).bool(),
             k["goal"]: goal.reshape(*bs, 3, S, S), k["goal_mask"]: goal_mask.reshape(*bs, 1, S, S).bool(),
         }, batch_size=bs)

@@ -43,6 +43,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
 from evf_rl.envs.pushing import FRAME_DT, FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, pusher_mask_from_xy
+from evf_rl.pixels import to_float_pixels
 
 __all__ = [
     "PUSH_TRAVEL",
@@ -175,7 +176,7 @@ def masked_l2_reward(
 
 
 def _to_float_pixels(x: torch.Tensor) -> torch.Tensor:
-    return x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
+    return to_float_pixels(x).float()
 
 
 class _ImagineStep(TensorDictModuleBase):

@@ -72,7 +72,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from evf_rl._atomic import atomic_write_text
-from evf_rl.data.episodic import downsample_pixels
+from evf_rl.pixels import downsample_pixels
 
 __all__ = [
     "CONTROL_METHODS",

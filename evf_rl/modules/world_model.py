@@ -27,6 +27,7 @@ from torch import nn
 
 from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
 from evf_rl.modules.video_predictor import VideoPredictor
+from evf_rl.pixels import to_float_pixels
 
 __all__ = ["EVFWorldModel", "make_world_model"]
 
@@ -50,8 +51,7 @@ def _as_key(key: Any) -> NestedKey:
     return tuple(key) if isinstance(key, list) else key  # JSON round trips turn tuples into lists
 
 
-def _to_float_pixels(x: torch.Tensor) -> torch.Tensor:
-    return x.float().div(255.0) if x.dtype == torch.uint8 else x
+_to_float_pixels = to_float_pixels
 
 
 class EVFWorldModel(TensorDictModuleBase):

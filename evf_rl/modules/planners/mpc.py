@@ -42,7 +42,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import step_mdp
 
-from evf_rl.data.episodic import downsample_pixels
+from evf_rl.pixels import downsample_mask, downsample_pixels, to_float_pixels
 from evf_rl.envs.pushing import CONTACT_GAP, MAX_PUSH_OFFSET, PUSHER_RADIUS, VIEW_SIZE
 from evf_rl.envs.video_model_env import VideoModelEnv
 from evf_rl.modules.planners.cem import VisualCEMPlanner
@@ -72,7 +72,7 @@ def object_mask(pixels: torch.Tensor, pusher_mask: torch.Tensor | None = None, *
         >>> int(object_mask(frame).sum())
         4
     """
-    x = pixels.float() / 255.0 if pixels.dtype == torch.uint8 else pixels.float()
+    x = to_float_pixels(pixels).float()
     if x.ndim < 3 or x.shape[-3] != 3:
         raise ValueError(f"object_mask: pixels must be [..., 3, H, W], got {list(x.shape)}")
     border = torch.cat([x[..., 0, :], x[..., -1, :], x[..., :, 0], x[..., :, -1]], dim=-1)  # [..., 3, 4W]
@@ -443,14 +443,13 @@ class VisualMPCPolicy(TensorDictModuleBase):
 
     def _still_reward(self, td: TensorDictBase) -> float:
         """The predicted reward of not pushing for one push (the simulator: the observed frame's)."""
-        from evf_rl.data.episodic import downsample_mask
         from evf_rl.envs.pushing import FRAMES_PER_PUSH
         from evf_rl.envs.video_model_env import masked_l2_reward
 
         k = self.keys
         if self.still_env is None:  # the simulator: the scene stays as observed
-            frame = self._resize(td.get(k["pixels"])).float() / 255.0
-            goal = self._resize(td.get(k["goal"])).float() / 255.0
+            frame = to_float_pixels(self._resize(td.get(k["pixels"])))
+            goal = to_float_pixels(self._resize(td.get(k["goal"])))
             mask = td.get(k["pusher_mask"])
             mask = downsample_mask(mask, mask.shape[-1] // self.image_size)
             return float(masked_l2_reward(frame, goal, mask.bool()).sum())

@@ -1,0 +1,47 @@
+"""Pixel conventions shared by every layer: uint8 frames, float frames in [0, 1], integer downsampling.
+
+Frames are stored and passed around as uint8 ``[..., 3, S, S]``; models and metrics take float
+frames in [0, 1]. Smaller views of a frame are area averages (masks: max-pools), the same
+operation wherever a frame is made smaller (the dataset serving 32 px from 64 px shards, the envs,
+evaluation and the planner), so every model sees frames made the same way.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["downsample_mask", "downsample_pixels", "to_float_pixels"]
+
+
+def to_float_pixels(x: torch.Tensor) -> torch.Tensor:
+    """uint8 ``[0, 255]`` -> float32 ``[0, 1]``; a floating-point tensor is returned unchanged.
+
+    Examples:
+        >>> to_float_pixels(torch.tensor([0, 255], dtype=torch.uint8)).tolist()
+        [0.0, 1.0]
+    """
+    return x.float().div(255.0) if x.dtype == torch.uint8 else x
+
+
+def downsample_pixels(pixels: torch.Tensor, factor: int) -> torch.Tensor:
+    """Area-average uint8 frames ``[..., 3, S, S]`` by an integer ``factor`` (1: unchanged).
+
+    Examples:
+        >>> x = torch.tensor([[0, 255], [255, 255]], dtype=torch.uint8).expand(3, 2, 2)
+        >>> downsample_pixels(x, 2)[:, 0, 0].tolist()
+        [191, 191, 191]
+    """
+    if factor == 1 or pixels.numel() == 0:
+        return pixels
+    lead = pixels.shape[:-3]
+    x = torch.nn.functional.avg_pool2d(pixels.reshape(-1, *pixels.shape[-3:]).float(), factor)
+    return x.round_().clamp_(0, 255).to(torch.uint8).reshape(*lead, *x.shape[-3:])
+
+
+def downsample_mask(mask: torch.Tensor, factor: int) -> torch.Tensor:
+    """Max-pool bool masks ``[..., 1, S, S]``: a coarse pixel is covered when any source pixel is."""
+    if factor == 1 or mask.numel() == 0:
+        return mask
+    lead = mask.shape[:-3]
+    x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), factor)
+    return x.bool().reshape(*lead, *x.shape[-3:])
