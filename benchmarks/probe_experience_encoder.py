@@ -15,10 +15,16 @@ Variants, all at the ``cpu`` preset's widths and support set (3 videos × 10 fra
 * ``paper``: the paper's encoder (per-frame convs, an LSTM over time, mean over the videos);
 * ``actions``: the same, reading the support actions beside the frame features;
 * ``motion``: the per-frame net also sees the frame difference ``I_t − I_{t−1}`` (``motion_input``);
-* ``motion+actions``: both.
+* ``motion+actions``: both;
+* ``state`` (privileged, the information bound): no pixels, an LSTM over the support videos'
+  object poses, pose changes and actions (``[x, y, cos yaw, sin yaw]``, their differences, the
+  4-d action per frame), the same pooling and head. If this cannot read the properties either,
+  three short support videos do not carry them in a form a network learns at this budget; if it
+  can, the visual encoder is the bottleneck.
 
 Usage: ``python benchmarks/probe_experience_encoder.py [--data data/omnipush-sim --steps 1500]``.
-The last line is ``probe_r2=<best variant's mean R²> paper_r2=<paper encoder's mean R²>``.
+The last line is ``probe_r2=<best visual variant's mean R²> best=<its name> paper_r2=<paper encoder's>
+state_r2=<the privileged state probe's>``.
 """
 
 from __future__ import annotations
@@ -40,7 +46,25 @@ VARIANTS = {
     "actions": dict(actions=True, motion_input=False),
     "motion": dict(actions=False, motion_input=True),
     "motion+actions": dict(actions=True, motion_input=True),
+    "state": dict(actions=True, motion_input=False, state=True),
 }
+
+
+class StateEncoder(nn.Module):
+    """The privileged probe: an LSTM over pose, pose change and action per frame, mean over videos."""
+
+    def __init__(self, context_dim: int, hidden_dim: int) -> None:
+        super().__init__()
+        self.lstm = nn.LSTM(12, hidden_dim, batch_first=True)
+        self.loc = nn.Linear(hidden_dim, context_dim)
+
+    def forward(self, pose: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, None]:
+        B, M, T = pose.shape[:3]
+        feat = torch.cat([pose[..., :2] / 0.15, torch.cos(pose[..., 2:]), torch.sin(pose[..., 2:])], -1)
+        delta = torch.diff(feat, dim=2, prepend=feat[:, :, :1]) * 10.0
+        x = torch.cat([feat, delta, action], -1).reshape(B * M, T, -1)
+        _, (h, _) = self.lstm(x)
+        return self.loc(h[-1].view(B, M, -1).mean(1)), None
 
 
 def _float(pixels: torch.Tensor) -> torch.Tensor:
@@ -49,7 +73,15 @@ def _float(pixels: torch.Tensor) -> torch.Tensor:
 
 def _batch(ds: EpisodicDataset, rng: np.random.Generator, batch_size: int):
     td = ds.sample(batch_size, generator=rng)
-    return _float(td["support", "pixels"]), td["support", "action"], td["object_properties"].float()
+    pixels = _float(td["support", "pixels"])
+    return pixels, (td["support", "action"], td["support", "object_pose"]), td["object_properties"].float()
+
+
+def _encode(encoder, pixels, extra, use_actions: bool):
+    action, pose = extra
+    if isinstance(encoder, StateEncoder):
+        return encoder(pose, action)
+    return encoder(pixels, action if use_actions else None)
 
 
 def _r2(encoder, head, ds, args, use_actions: bool) -> np.ndarray:
@@ -58,8 +90,8 @@ def _r2(encoder, head, ds, args, use_actions: bool) -> np.ndarray:
     preds, targets = [], []
     with torch.no_grad():
         for _ in range(args.eval_batches):
-            pixels, action, target = _batch(ds, rng, args.batch_size)
-            loc, _ = encoder(pixels, action if use_actions else None)
+            pixels, extra, target = _batch(ds, rng, args.batch_size)
+            loc, _ = _encode(encoder, pixels, extra, use_actions)
             preds.append(head(loc))
             targets.append(target)
     pred, target = torch.cat(preds).numpy(), torch.cat(targets).numpy()
@@ -69,17 +101,20 @@ def _r2(encoder, head, ds, args, use_actions: bool) -> np.ndarray:
 def run_variant(name: str, args, train_ds, test_ds, widths: dict) -> tuple[np.ndarray, np.ndarray]:
     opts = VARIANTS[name]
     torch.manual_seed(args.seed)
-    encoder = ExperienceEncoder(
-        context_dim=args.context_dim, image_size=args.image_size, channels=3,
-        action_dim=train_ds.action_dim if opts["actions"] else 0, motion_input=opts["motion_input"], **widths,
-    )
+    if opts.get("state"):
+        encoder = StateEncoder(args.context_dim, widths["hidden_dim"])
+    else:
+        encoder = ExperienceEncoder(
+            context_dim=args.context_dim, image_size=args.image_size, channels=3,
+            action_dim=train_ds.action_dim if opts["actions"] else 0, motion_input=opts["motion_input"], **widths,
+        )
     head = nn.Linear(args.context_dim, train_ds.properties_dim)
     params = list(encoder.parameters()) + list(head.parameters())
     optim = torch.optim.Adam(params, lr=args.lr)
     rng = np.random.default_rng(args.seed)
     for _ in tqdm(range(args.steps), desc=f"probe {name}", leave=False):
-        pixels, action, target = _batch(train_ds, rng, args.batch_size)
-        loc, _ = encoder(pixels, action if opts["actions"] else None)
+        pixels, extra, target = _batch(train_ds, rng, args.batch_size)
+        loc, _ = _encode(encoder, pixels, extra, opts["actions"])
         loss = ((head(loc) - target) ** 2).mean()
         optim.zero_grad()
         loss.backward()
@@ -107,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
                   hidden_dim=extra["encoder_hidden_dim"])
     args.image_size, args.context_dim = cfg.model.image_size, cfg.model.context_dim
     kwargs = dict(clip_length=cfg.data.clip_length, support_size=cfg.data.support_size,
-                  support_length=cfg.data.support_length, with_actions=True, seed=args.seed,
+                  support_length=cfg.data.support_length, with_actions=True, with_support_pose=True, seed=args.seed,
                   objects_per_batch=args.batch_size,  # one clip per object: every batch mixes objects
                   image_size=args.image_size)
     train_ds = EpisodicDataset(args.data, split="seen", **kwargs)
@@ -126,8 +161,10 @@ def main(argv: list[str] | None = None) -> None:
         results[name] = float(r2.mean())
         print(f"{name:16s} " + " ".join(f"{v:16.3f}" for v in r2) + f" {r2.mean():8.3f} {seen.mean():8.3f} "
               f"{time.perf_counter() - t0:6.0f}", flush=True)
-    best = max(results, key=results.get)
-    print(f"probe_r2={results[best]:.3f} best={best} paper_r2={results.get('paper', float('nan')):.3f}")
+    visual = {k: v for k, v in results.items() if k != "state"}
+    best = max(visual, key=visual.get) if visual else "none"
+    print(f"probe_r2={visual.get(best, float('nan')):.3f} best={best} paper_r2={results.get('paper', float('nan')):.3f} "
+          f"state_r2={results.get('state', float('nan')):.3f}")
 
 
 if __name__ == "__main__":

@@ -102,3 +102,18 @@ def test_bench_planner_prints_the_ratios_and_the_icem_line_last(tmp_path):
     assert lines[-2].startswith("final cost") and "cem " in lines[-2]
     ratio = float(lines[-1].split()[0].split("=")[1])
     assert lines[-1].startswith("icem_sample_ratio=") and (0 < ratio <= 1 or ratio == float("inf"))
+
+
+def test_probe_experience_encoder_prints_the_r2_line_last(tmp_path):
+    from evf_rl.data.generate import generate_dataset
+    from evf_rl.envs import catalogue
+
+    cat = catalogue()
+    ids = [*cat.split("seen")[:2], *cat.split("unseen")[:2]]
+    generate_dataset(tmp_path / "data", objects=ids, pushes_per_object=8, workers=1, seed=0, image_size=32,
+                     progress=False)
+    out = _run([str(ROOT / "benchmarks" / "probe_experience_encoder.py"), "--data", "data", "--steps", "2",
+                "--eval-batches", "1", "--batch-size", "2", "--variants", "paper", "state"], cwd=tmp_path, timeout=600)
+    lines = out.strip().splitlines()
+    assert lines[-1].startswith("probe_r2=") and "state_r2=" in lines[-1] and "best=paper" in lines[-1]
+    assert any(line.startswith("state ") for line in lines) and any(line.startswith("paper ") for line in lines)
