@@ -304,7 +304,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")
-    return int(args.func(args) or 0)
+    from evf_rl.data.shards import ShardError
+
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, KeyError, FileNotFoundError, FileExistsError, ShardError) as err:
+        # bad input: one line naming what was wrong, not a traceback (--verbose shows it)
+        if args.verbose:
+            raise
+        print(f"error: evf-rl {args.command}: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

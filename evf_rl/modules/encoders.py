@@ -218,7 +218,12 @@ class ExperienceEncoder(nn.Module):
         Returns:
             ``(loc, scale)``, each ``[B, Dc]``.
         """
+        if support_pixels.ndim != 6:
+            raise ValueError(f"support_pixels: expected [B, M, T_s, C, H, W], got {tuple(support_pixels.shape)}")
         B, M, T, C, H, W = support_pixels.shape
+        if M < 1 or T < 1:
+            raise ValueError(f"support_pixels: the support set is empty (M={M} videos of T_s={T} frames); "
+                             "E(c|S) needs at least one frame of one video")
         Q = self.query_frames
         if Q > 0 and (query_pixels is None or query_pixels.ndim != 5 or query_pixels.shape[0] != B
                       or query_pixels.shape[1] < Q or tuple(query_pixels.shape[2:]) != (C, H, W)):
