@@ -237,7 +237,7 @@ def finetune(
     Reference: EVF §Experiments (SAVP-F: 5 support videos, lr 5e-4, 50 steps); notes/reference-code.md §3.
     """
     from evf_rl.objectives import SetELBOLoss
-    from evf_rl.training import NonFiniteLossError
+    from evf_rl.checkpoints import NonFiniteLossError
 
     steps = int(steps)
     if steps < 0:

@@ -185,7 +185,7 @@ class _Method:
 
 
 def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.device) -> list[_Method]:
-    from evf_rl.training import load_checkpoint, load_world_model
+    from evf_rl.checkpoints import load_checkpoint, load_world_model
 
     out = []
     for run in runs:
@@ -566,7 +566,7 @@ def run_control(
 
     from evf_rl.envs.objects import catalogue as get_catalogue
     from evf_rl.envs.pushing_env import PushingEnv
-    from evf_rl.training import resolve_device
+    from evf_rl.checkpoints import resolve_device
 
     if task not in CONTROL_TASKS:
         raise ValueError(f"task: expected one of {CONTROL_TASKS}, got {task!r}")

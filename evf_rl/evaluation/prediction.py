@@ -217,7 +217,7 @@ class _Method:
 
 
 def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.device) -> list[_Method]:
-    from evf_rl.training import load_checkpoint, load_world_model
+    from evf_rl.checkpoints import load_checkpoint, load_world_model
 
     methods: list[_Method] = []
     for run in runs:
@@ -495,7 +495,7 @@ def evaluate_prediction(
     from evf_rl.data import EpisodicDataset
     from evf_rl.evaluation.lpips import load_lpips
     from evf_rl.evaluation.video import summarize
-    from evf_rl.training import resolve_device
+    from evf_rl.checkpoints import resolve_device
 
     t_total = time.perf_counter()
     horizons = _horizons(horizon)

@@ -1,0 +1,113 @@
+"""Checkpoints and devices: what training writes and what evaluation, planning and adaptation read.
+
+A run directory holds ``checkpoint.pt``: tensors and plain containers only (it loads with
+``torch.load(weights_only=True)``), written atomically. This module sits below training,
+adaptation and evaluation, so none of them needs another to load a model.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from evf_rl._atomic import atomic_torch_save
+from evf_rl.config import TrainConfig
+
+__all__ = ["CHECKPOINT_NAME", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
+           "save_checkpoint"]
+
+CHECKPOINT_NAME = "checkpoint.pt"
+_CHECKPOINT_FORMAT = "evf-rl-checkpoint"
+_CHECKPOINT_VERSION = 1
+
+
+class NonFiniteLossError(RuntimeError):
+    """Raised when a loss term becomes NaN/inf; the last checkpoint on disk is left intact."""
+
+
+def resolve_device(device: str | torch.device | None) -> torch.device:
+    """``None`` → CUDA when available, else CPU."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def save_checkpoint(
+    path: str | Path,
+    *,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer | None,
+    step: int,
+    config: TrainConfig,
+    elapsed_s: float = 0.0,
+    metrics: dict[str, float] | None = None,
+) -> Path:
+    """Write a checkpoint atomically (temporary file, fsync, ``os.replace``).
+
+    The file holds only tensors and plain Python containers, so it loads with
+    ``torch.load(weights_only=True)``.
+    """
+    path = Path(path)
+    state = {
+        "format": _CHECKPOINT_FORMAT,
+        "version": _CHECKPOINT_VERSION,
+        "step": int(step),
+        "model": model.state_dict(),
+        "model_hparams": dict(model.hparams),
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "config": config.to_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "elapsed_s": float(elapsed_s),
+        "metrics": {k: float(v) for k, v in (metrics or {}).items()},
+    }
+    atomic_torch_save(state, path)
+    return path
+
+
+def load_checkpoint(path: str | Path, *, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load and validate a checkpoint written by :func:`save_checkpoint` (``weights_only=True``).
+
+    Args:
+        path: a checkpoint file, or a run directory holding ``checkpoint.pt``.
+
+    Raises:
+        FileNotFoundError: no checkpoint at ``path``.
+        ValueError: the file is not an evf-rl checkpoint or is unreadable (names the file).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint (train a model first with `evf-rl train`)")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # truncated / corrupt files surface as various pickle/zip errors
+        raise ValueError(f"{path}: unreadable checkpoint ({type(err).__name__}: {err})") from err
+    if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an evf-rl checkpoint")
+    if state.get("version") != _CHECKPOINT_VERSION:
+        raise ValueError(
+            f"{path}: checkpoint version {state.get('version')} is not supported "
+            f"(expected {_CHECKPOINT_VERSION})"
+        )
+    return state
+
+
+def load_world_model(path: str | Path, *, device: str | torch.device | None = None) -> torch.nn.Module:
+    """Rebuild a trained world model (EVF or SAVP) from a run directory or checkpoint, in eval mode."""
+    from evf_rl.modules import make_world_model
+
+    device = resolve_device(device)
+    state = load_checkpoint(path, map_location=device)
+    model = make_world_model(**state["model_hparams"])
+    model.load_state_dict(state["model"])
+    return model.to(device).eval()
+
+

@@ -1,0 +1,71 @@
+"""The package's layers import one way: no cycle between its modules' packages, at any depth.
+
+Every ``from evf_rl.X ... import`` (at module level or inside a function) is an edge from the
+importing unit to ``X`` (a unit is a top-level module or subpackage of ``evf_rl``). The graph must
+be acyclic, so each layer can be read, tested and replaced without the ones above it.
+"""
+
+from __future__ import annotations
+
+import ast
+import collections
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1] / "evf_rl"
+
+
+def _graph() -> dict[str, set[str]]:
+    edges: dict[str, set[str]] = collections.defaultdict(set)
+    for f in ROOT.rglob("*.py"):
+        unit = f.relative_to(ROOT).with_suffix("").parts[0]
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("evf_rl."):
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names if a.name.startswith("evf_rl.")]
+            for name in names:
+                target = name.split(".")[1]
+                if target != unit:
+                    edges[unit].add(target)
+    return edges
+
+
+def _find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}  # 1 visiting, 2 done
+    stack: list[str] = []
+
+    def visit(u: str) -> list[str] | None:
+        state[u] = 1
+        stack.append(u)
+        for v in sorted(edges.get(u, ())):
+            if state.get(v) == 1:
+                return stack[stack.index(v):] + [v]
+            if v not in state and (found := visit(v)):
+                return found
+        stack.pop()
+        state[u] = 2
+        return None
+
+    for u in sorted(edges):
+        if u not in state and (found := visit(u)):
+            return found
+    return None
+
+
+def test_no_import_cycles_between_layers():
+    cycle = _find_cycle(_graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_cycle_finder_finds_cycles():
+    assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _find_cycle({"a": {"b"}, "b": {"c"}}) is None
+
+
+def test_the_low_layers_stay_low():
+    edges = _graph()
+    for low in ("pixels", "_atomic", "config", "checkpoints"):
+        above = {"training", "evaluation", "adaptation", "cli", "demo"} & edges.get(low, set())
+        assert not above, f"evf_rl.{low} imports {sorted(above)}"
+    assert not {"data", "training", "evaluation"} & edges.get("envs", set()), edges.get("envs")
