@@ -65,6 +65,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inner-lr", type=float, default=None, help="MAML inner Adam learning rate (default 5e-4)")
     p.add_argument("--objects-per-batch", type=int, default=None,
                    help="objects (tasks) per batch (default: the preset's 1; MAML defaults to 4)")
+    p.add_argument("--grad-accumulation", type=int, default=None,
+                   help="micro-batches per step (the same global batch in less memory); under torchrun the "
+                        "batch is split over the processes instead (torchrun --nproc_per_node N -m evf_rl train ...)")
     p.add_argument("--init-from", type=Path, default=None,
                    help="start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; "
                         "without it, training and meta-training start from scratch)")
@@ -106,6 +109,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         cfg.data.objects_per_batch = args.objects_per_batch
     elif args.meta not in (None, "none") and not (args.resume and saved.exists()):
         cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
+    if args.grad_accumulation is not None:
+        if args.grad_accumulation < 1:
+            print(f"error: --grad-accumulation must be >= 1, got {args.grad_accumulation}", file=sys.stderr)
+            return 2
+        cfg.optim.grad_accumulation = args.grad_accumulation
     if args.inner_steps is not None:
         cfg.meta.inner_steps = args.inner_steps
     if args.inner_lr is not None:

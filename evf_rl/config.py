@@ -166,6 +166,11 @@ class OptimConfig:
     """Total optimisation steps."""
     grad_clip: float | None = 10.0
     """Global gradient-norm clip (None disables)."""
+    grad_accumulation: int = 1
+    """Micro-batches per step (gradients summed, then one Adam step): the same global batch in less
+    memory. With more than one micro-batch (or under ``torchrun``), each micro-batch's latent noise
+    is seeded by ``(seed, step, micro-batch)``, so a run with ``N`` processes equals a one-process
+    run with ``grad_accumulation=N``."""
 
 
 @dataclass

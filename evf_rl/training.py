@@ -147,27 +147,105 @@ class ELBOUpdate:
     """
 
     def __init__(self, loss_fn: torch.nn.Module, optimizer: torch.optim.Optimizer, *,
-                 grad_clip: float | None = None) -> None:
+                 grad_clip: float | None = None, micro_batches: int = 1, world_size: int = 1, rank: int = 0,
+                 seed: int = 0) -> None:
+        if micro_batches < 1 or world_size < 1 or not 0 <= rank < world_size:
+            raise ValueError(f"ELBOUpdate: need micro_batches >= 1 and 0 <= rank < world_size, got "
+                             f"{micro_batches}, rank {rank} of {world_size}")
         self.loss_fn = loss_fn
         self.optimizer = optimizer
         self.grad_clip = grad_clip
         self.params = [p for g in optimizer.param_groups for p in g["params"]]
+        self.micro_batches, self.world_size, self.rank, self.seed = micro_batches, world_size, rank, seed
 
     def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
         self.loss_fn.set_step(step)
-        loss_td = self.loss_fn(batch)
+        if self.micro_batches == 1 and self.world_size == 1:  # the plain step (the global torch RNG stream)
+            loss_td = self.loss_fn(batch)
+            total = self._checked_total(loss_td, step)
+            self.optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            return self._step(loss_td, total)
+        # the global batch in world_size x micro_batches equal chunks; this rank takes its own
+        chunks = self.world_size * self.micro_batches
+        B = batch.batch_size[0]
+        if B % chunks:
+            raise ValueError(f"batch_size {B} must be divisible by world_size x grad_accumulation = {chunks}")
+        size = B // chunks
+        self.optimizer.zero_grad(set_to_none=True)
+        parts = []
+        for j in range(self.micro_batches):
+            c = self.rank * self.micro_batches + j
+            torch.manual_seed(int(np.random.SeedSequence([self.seed, step, c]).generate_state(1)[0]))
+            loss_td = self.loss_fn(batch[c * size:(c + 1) * size])
+            total = self._checked_total(loss_td, step)
+            (total / self.micro_batches).backward()
+            out = loss_td.detach()
+            out["loss"] = total.detach()
+            parts.append(out)
+        mean = parts[0].clone()
+        for key in mean.keys(True, True):
+            if mean.get(key).is_floating_point():
+                mean.set(key, torch.stack([part.get(key) for part in parts]).mean(0))
+        if self.world_size > 1:
+            import torch.distributed as dist
+
+            for p in self.params:  # average the gradients over the ranks, as DistributedDataParallel does
+                if p.grad is None:
+                    p.grad = torch.zeros_like(p)
+                dist.all_reduce(p.grad)
+                p.grad.div_(self.world_size)
+            mean = mean.apply(lambda x: _all_mean(x) if x.is_floating_point() else x)
+        return self._step(mean, None)
+
+    def _checked_total(self, loss_td: TensorDictBase, step: int) -> torch.Tensor:
         total = sum(v for k, v in loss_td.items() if k.startswith("loss_"))
-        if not torch.isfinite(total):
+        finite = bool(torch.isfinite(total))
+        if self.world_size > 1:  # every rank stops together (else the others would wait forever)
+            import torch.distributed as dist
+
+            flag = torch.tensor([0.0 if finite else 1.0], device=total.device)
+            dist.all_reduce(flag)
+            finite = bool(flag.item() == 0)
+        if not finite:
             bad = {k: float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
             raise NonFiniteLossError(f"non-finite loss at step {step}: {bad}")
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
+        return total
+
+    def _step(self, loss_td: TensorDictBase, total: torch.Tensor | None) -> TensorDictBase:
         if self.grad_clip is not None:
             torch.nn.utils.clip_grad_norm_(self.params, self.grad_clip)
         self.optimizer.step()
         out = loss_td.detach()
-        out["loss"] = total.detach()
+        if total is not None:
+            out["loss"] = total.detach()
         return out
+
+
+def _all_mean(x: torch.Tensor) -> torch.Tensor:
+    import torch.distributed as dist
+
+    x = x.clone()
+    dist.all_reduce(x)
+    return x / dist.get_world_size()
+
+
+def _distributed() -> tuple[int, int]:
+    """``(world_size, rank)``: from torchrun's environment (``WORLD_SIZE``, ``RANK``), else ``(1, 0)``.
+
+    Under torchrun the default process group is initialised here if it is not already: gloo on
+    CPU, nccl on CUDA.
+    """
+    import os
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 1, 0
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_world_size(), dist.get_rank()
 
 
 def _with_defaults(saved: dict[str, Any], model: torch.nn.Module) -> dict[str, Any]:
@@ -222,6 +300,11 @@ def train(
 
     out = Path(out)
     ckpt_path = out / CHECKPOINT_NAME
+    world_size, rank = _distributed()
+    lead = rank == 0  # only rank 0 writes checkpoints, logs, previews and summaries
+    if world_size > 1 and config.meta.algorithm != "none":
+        raise ValueError(f"meta-training ({config.meta.algorithm}) does not run under torchrun; "
+                         "run SAVP-MAML in one process")
     total_steps = int(steps if steps is not None else config.optim.steps)
     if total_steps < 0:
         raise ValueError(f"steps must be >= 0, got {total_steps}")
@@ -230,6 +313,10 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
 
     device = resolve_device(config.device)
+    if world_size > 1 and device.type == "cuda":
+        import os
+
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", rank)) % torch.cuda.device_count())
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     dc = config.data
@@ -288,7 +375,8 @@ def train(
             torch.cuda.set_rng_state_all(state["cuda_rng"])
         start_step, elapsed_before = state["step"], state["elapsed_s"]
         restored_metrics = dict(state.get("metrics", {}))
-        _truncate_csv_logs(out / "logs", start_step)
+        if lead:
+            _truncate_csv_logs(out / "logs", start_step)
         log.info("resumed %s at step %d", ckpt_path, start_step)
     elif init_from is not None:
         source = load_checkpoint(init_from, map_location=device)
@@ -298,12 +386,20 @@ def train(
             )
         model.load_state_dict(source["model"])
         log.info("initialised from %s (step %d)", init_from, source["step"])
-    atomic_write_text(out / "config.json", json.dumps(config.to_dict(), indent=2))
+    if lead:
+        atomic_write_text(out / "config.json", json.dumps(config.to_dict(), indent=2))
 
-    logger = _make_logger(config.log.logger, out)
-    preview = _Preview(config, data, out, device) if config.log.gif_every > 0 else None
+    logger = _make_logger(config.log.logger, out) if lead else None
+    preview = _Preview(config, data, out, device) if config.log.gif_every > 0 and lead else None
 
-    update = (make_update or ELBOUpdate)(loss_fn, optimizer, grad_clip=config.optim.grad_clip)
+    if make_update is None:
+        update = ELBOUpdate(loss_fn, optimizer, grad_clip=config.optim.grad_clip,
+                            micro_batches=config.optim.grad_accumulation, world_size=world_size, rank=rank,
+                            seed=config.seed)
+    else:
+        if config.optim.grad_accumulation != 1:
+            raise ValueError("grad_accumulation > 1 needs the default ELBO update (not MAML)")
+        update = make_update(loss_fn, optimizer, grad_clip=config.optim.grad_clip)
 
     model.train()
     window: dict[str, list[float]] = {}
@@ -311,7 +407,8 @@ def train(
     seen_sequences = 0
     t0 = time.perf_counter()
     bar = tqdm(range(start_step, total_steps), initial=start_step, total=total_steps,
-               disable=(None if progress is None else not progress), desc=f"train {config.model.kind}",
+               disable=(None if progress is None else not progress) if lead else True,
+               desc=f"train {config.model.kind}",
                dynamic_ncols=True)
     step = start_step
     for step in bar:
@@ -330,10 +427,11 @@ def train(
         if done % config.log.log_every == 0 or done == total_steps:
             final = {k: float(np.mean(v)) for k, v in window.items()}
             for k, v in final.items():
-                logger.log_scalar(f"train/{k}", v, step=done)
+                if logger is not None:
+                    logger.log_scalar(f"train/{k}", v, step=done)
             window = {}
             bar.set_postfix(loss=f"{final['loss']:.4f}", psnr=f"{final.get('psnr', math.nan):.2f}")
-        if done % config.log.checkpoint_every == 0 or done == total_steps:
+        if lead and (done % config.log.checkpoint_every == 0 or done == total_steps):
             save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=done, config=config,
                             elapsed_s=elapsed_before + time.perf_counter() - t0, metrics=final)
         if preview is not None and (done % config.log.gif_every == 0 or done == total_steps):
@@ -342,8 +440,12 @@ def train(
     wall = time.perf_counter() - t0
     if not final and window:
         final = {k: float(np.mean(v)) for k, v in window.items()}
-    if total_steps == start_step and not ckpt_path.exists():
+    if lead and total_steps == start_step and not ckpt_path.exists():
         save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=start_step, config=config)
+    if world_size > 1:
+        import torch.distributed as dist
+
+        dist.barrier()  # every rank returns after rank 0's last checkpoint is on disk
     result = TrainResult(
         run_dir=out,
         steps=max(total_steps, start_step),
@@ -364,8 +466,11 @@ def train(
         "parameters": sum(p.numel() for p in model.parameters()),
         "meta": config.meta.algorithm,
         "init_from": str(init_from) if init_from is not None else None,
+        "world_size": world_size,
+        "grad_accumulation": config.optim.grad_accumulation,
     }
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    if lead:
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return result
 
 
