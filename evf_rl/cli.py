@@ -65,6 +65,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inner-lr", type=float, default=None, help="MAML inner Adam learning rate (default 5e-4)")
     p.add_argument("--objects-per-batch", type=int, default=None,
                    help="objects (tasks) per batch (default: the preset's 1; MAML defaults to 4)")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default=None,
+                   help="bf16: the forward pass under torch.autocast (default fp32)")
     p.add_argument("--grad-accumulation", type=int, default=None,
                    help="micro-batches per step (the same global batch in less memory); under torchrun the "
                         "batch is split over the processes instead (torchrun --nproc_per_node N -m evf_rl train ...)")
@@ -109,6 +111,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         cfg.data.objects_per_batch = args.objects_per_batch
     elif args.meta not in (None, "none") and not (args.resume and saved.exists()):
         cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
+    if args.precision is not None:
+        cfg.precision = args.precision
     if args.grad_accumulation is not None:
         if args.grad_accumulation < 1:
             print(f"error: --grad-accumulation must be >= 1, got {args.grad_accumulation}", file=sys.stderr)

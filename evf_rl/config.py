@@ -205,6 +205,9 @@ class TrainConfig:
     """``"cpu"``, ``"cuda"``, ... (None: CUDA when available, else CPU)."""
     threads: int | None = None
     """``torch.set_num_threads`` for CPU training (None leaves torch's default)."""
+    precision: str = "fp32"
+    """``"fp32"``, or ``"bf16"``: the forward pass under ``torch.autocast(dtype=torch.bfloat16)``
+    (weights, gradients and Adam stay float32). Off by default until measured on the target GPU."""
     preset: str = "custom"
     """Name of the preset this config came from (informational)."""
 

@@ -148,7 +148,7 @@ class ELBOUpdate:
 
     def __init__(self, loss_fn: torch.nn.Module, optimizer: torch.optim.Optimizer, *,
                  grad_clip: float | None = None, micro_batches: int = 1, world_size: int = 1, rank: int = 0,
-                 seed: int = 0) -> None:
+                 seed: int = 0, autocast_dtype: torch.dtype | None = None) -> None:
         if micro_batches < 1 or world_size < 1 or not 0 <= rank < world_size:
             raise ValueError(f"ELBOUpdate: need micro_batches >= 1 and 0 <= rank < world_size, got "
                              f"{micro_batches}, rank {rank} of {world_size}")
@@ -157,11 +157,20 @@ class ELBOUpdate:
         self.grad_clip = grad_clip
         self.params = [p for g in optimizer.param_groups for p in g["params"]]
         self.micro_batches, self.world_size, self.rank, self.seed = micro_batches, world_size, rank, seed
+        self.autocast_dtype = autocast_dtype
+
+    def _loss(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.autocast_dtype is None:
+            return self.loss_fn(batch)
+        device = batch.device if batch.device is not None else next(iter(self.params)).device
+        with torch.autocast(device_type=torch.device(device).type, dtype=self.autocast_dtype):
+            out = self.loss_fn(batch)
+        return out.apply(lambda x: x.float() if x.is_floating_point() else x)
 
     def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
         self.loss_fn.set_step(step)
         if self.micro_batches == 1 and self.world_size == 1:  # the plain step (the global torch RNG stream)
-            loss_td = self.loss_fn(batch)
+            loss_td = self._loss(batch)
             total = self._checked_total(loss_td, step)
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
@@ -177,7 +186,7 @@ class ELBOUpdate:
         for j in range(self.micro_batches):
             c = self.rank * self.micro_batches + j
             torch.manual_seed(int(np.random.SeedSequence([self.seed, step, c]).generate_state(1)[0]))
-            loss_td = self.loss_fn(batch[c * size:(c + 1) * size])
+            loss_td = self._loss(batch[c * size:(c + 1) * size])
             total = self._checked_total(loss_td, step)
             (total / self.micro_batches).backward()
             out = loss_td.detach()
@@ -393,9 +402,12 @@ def train(
     preview = _Preview(config, data, out, device) if config.log.gif_every > 0 and lead else None
 
     if make_update is None:
+        if config.precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision: expected 'fp32' or 'bf16', got {config.precision!r}")
         update = ELBOUpdate(loss_fn, optimizer, grad_clip=config.optim.grad_clip,
                             micro_batches=config.optim.grad_accumulation, world_size=world_size, rank=rank,
-                            seed=config.seed)
+                            seed=config.seed, autocast_dtype=torch.bfloat16 if config.precision == "bf16" else None)
+
     else:
         if config.optim.grad_accumulation != 1:
             raise ValueError("grad_accumulation > 1 needs the default ELBO update (not MAML)")

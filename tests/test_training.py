@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -140,3 +141,21 @@ def test_cli_resume_reads_the_runs_saved_config(tiny_dataset, tmp_path, capsys):
     assert state["step"] == 3 and state["config"]["model"]["oracle_frame"] == "object"
     assert main([*common, "--resume", "--model", "savp", "--steps", "4"]) == 2
     assert "--model savp differs" in capsys.readouterr().err
+
+
+def test_bf16_autocast_trains_finite_with_float32_weights(tiny_dataset, tmp_path):
+    from evf_rl.config import preset
+    from evf_rl.training import load_checkpoint, train
+
+    cfg = preset("debug", model="evf")
+    cfg.log.gif_every = 0
+    cfg.precision = "bf16"
+    result = train(cfg, data=tiny_dataset, out=tmp_path / "bf16", steps=2, progress=False)
+    assert np.isfinite(result.final_metrics["loss"])
+    state = load_checkpoint(tmp_path / "bf16")
+    assert all(v.dtype == torch.float32 for v in state["model"].values() if v.is_floating_point())
+    assert state["config"]["precision"] == "bf16"
+    bad = preset("debug", model="evf")
+    bad.precision = "fp8"
+    with pytest.raises(ValueError, match="precision"):
+        train(bad, data=tiny_dataset, out=tmp_path / "bad", steps=1, progress=False)
