@@ -63,9 +63,13 @@ results: $(STAMP)
 	# the budget lever: SAVP and the oracle trained on to 8000 steps (evf-rl train --resume --steps 8000)
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(LONG_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-8k
-	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 > $(RESULTS)/.probe.txt
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --variants paper motion+actions state \
+	    > $(RESULTS)/.probe.txt
 	mv $(RESULTS)/.probe.txt $(RESULTS)/encoder_probe.txt
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
+	# EVF with no support at all (c = 0), the third row of the curve over pushes
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/evf-cpu --methods EVF $(PLAN_ARGS) --support none \
+	    --threads 2 --out $(RESULTS)/control-nosupport
 	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -73,7 +77,8 @@ results: $(STAMP)
 	    --section "SAVP and the oracle at 8000 steps (evf-rl evaluate)" $(RESULTS)/prediction-8k \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \
-	    --section "Visual MPC on unseen objects (evf-rl plan)" $(RESULTS)/control
+	    --section "Visual MPC on unseen objects (evf-rl plan)" $(RESULTS)/control \
+	    --section "Visual MPC: EVF without a support set (evf-rl plan --support none)" $(RESULTS)/control-nosupport
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info .pytest_cache
