@@ -67,6 +67,10 @@ results: $(STAMP)
 	    > $(RESULTS)/.probe.txt
 	mv $(RESULTS)/.probe.txt $(RESULTS)/encoder_probe.txt
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
+	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) --task track --split unseen --seeds 4 \
+	    --objects-per-seed 1 --track-pushes 10 --num-candidates 64 --top-k 6 --optim-steps 2 --threads 2 \
+	    --out $(RESULTS)/control
 	# EVF with no support at all (c = 0), the third row of the curve over pushes
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/evf-cpu --methods EVF $(PLAN_ARGS) --support none \
 	    --threads 2 --out $(RESULTS)/control-nosupport

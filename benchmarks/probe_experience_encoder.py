@@ -134,13 +134,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--image-size", type=int, default=None,
+                   help="frame size the encoder sees (default: the cpu preset's 32; 64: the stored frames)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = preset("cpu", model="evf")
     extra = cfg.model.extra
     widths = dict(conv_channels=tuple(extra["encoder_conv_channels"]), feature_dim=extra["encoder_feature_dim"],
                   hidden_dim=extra["encoder_hidden_dim"])
-    args.image_size, args.context_dim = cfg.model.image_size, cfg.model.context_dim
+    args.image_size = args.image_size or cfg.model.image_size
+    args.context_dim = cfg.model.context_dim
     kwargs = dict(clip_length=cfg.data.clip_length, support_size=cfg.data.support_size,
                   support_length=cfg.data.support_length, with_actions=True, with_support_pose=True, seed=args.seed,
                   objects_per_batch=args.batch_size,  # one clip per object: every batch mixes objects
