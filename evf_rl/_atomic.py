@@ -5,13 +5,74 @@ A reader sees either the old file or the complete new one, never a partial write
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import inspect
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_torch_save"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_torch_save", "directory_lock", "locked_output"]
+
+LOCK_NAME = ".lock"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def directory_lock(root: str | os.PathLike, *, purpose: str) -> Iterator[Path]:
+    """Holds ``root/.lock`` (the holder's pid) while a command writes ``root``.
+
+    A second writer refuses with a ``FileExistsError`` that names the holder. A lock left by a
+    process that no longer runs (``kill -9``) is taken over, and the temporary files of that dead
+    writer (``root/.*.tmp``, from :func:`atomic_write`) are removed.
+
+    Args:
+        root: the output directory (created if missing).
+        purpose: what is writing, for the message (e.g. ``"evf-rl train"``).
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    lock = root / LOCK_NAME
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                holder = int(lock.read_text().split()[0])
+            except (OSError, ValueError, IndexError):
+                holder = None
+            if holder is not None and holder != os.getpid() and _pid_alive(holder):
+                raise FileExistsError(
+                    f"{root} is being written by process {holder} (lock {lock}); wait for it to finish or "
+                    f"use another output directory ({purpose})") from None
+            lock.unlink(missing_ok=True)  # stale: its process is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{os.getpid()} {purpose}\n")
+        break
+    else:
+        raise FileExistsError(f"{lock}: could not take the lock ({purpose})")
+    for tmp in root.glob(".*.tmp"):  # a dead writer's partial files; no live writer can own them now
+        tmp.unlink(missing_ok=True)
+    try:
+        yield root
+    finally:
+        try:
+            if lock.read_text().split()[0] == str(os.getpid()):
+                lock.unlink()
+        except (OSError, IndexError):
+            pass
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[Any]], None], *, binary: bool = False) -> Path:
@@ -47,3 +108,23 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
     import torch
 
     return atomic_write(path, lambda f: torch.save(obj, f), binary=True)
+
+
+
+def locked_output(purpose: str, arg: str = "out") -> Callable:
+    """Decorator: the function holds :func:`directory_lock` on its ``arg`` directory while it runs."""
+
+    def decorate(fn: Callable) -> Callable:
+        signature = inspect.signature(fn)
+
+        @functools.wraps(fn)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            out = signature.bind_partial(*args, **kwargs).arguments.get(arg)
+            if out is None:
+                return fn(*args, **kwargs)
+            with directory_lock(out, purpose=purpose):
+                return fn(*args, **kwargs)
+
+        return wrapper
+
+    return decorate

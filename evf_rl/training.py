@@ -264,7 +264,7 @@ def _with_defaults(saved: dict[str, Any], model: torch.nn.Module) -> dict[str, A
     return {**{k: v for k, v in defaults.items() if k in model.hparams and k not in saved}, **saved}
 
 
-def train(
+def _train(
     config: TrainConfig,
     *,
     data: str | Path,
@@ -484,6 +484,23 @@ def train(
     if lead:
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return result
+
+
+def train(config: TrainConfig, *, data: str | Path, out: str | Path, **kwargs: Any) -> TrainResult:
+    from evf_rl._atomic import directory_lock
+
+    world_size, rank = _distributed()
+    if rank != 0:  # under torchrun only rank 0 writes, so only rank 0 holds the lock
+        return _train(config, data=data, out=out, **kwargs)
+    with directory_lock(out, purpose="evf-rl train"):
+        return _train(config, data=data, out=out, **kwargs)
+
+
+train.__doc__ = (_train.__doc__ or "") + """
+    While it writes, ``out/.lock`` holds this process's pid: a second process training into the same
+    ``out`` refuses (``FileExistsError`` naming the holder); a lock left by a killed process is
+    taken over, and that process's temporary files are removed.
+    """
 
 
 class _Preview:

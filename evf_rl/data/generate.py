@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from evf_rl._atomic import locked_output
 from evf_rl.data.shards import (
     ShardError,
     clean_stale_tmp,
@@ -205,6 +206,7 @@ def _valid_existing(out: Path, oid: int, spec: ObjectSpec, expect: dict[str, Any
     return {"object_id": oid, "num_frames": len(shard), "bytes": size, "sha256": dict(shard.meta["sha256"])}
 
 
+@locked_output("evf-rl generate")
 def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
                      split: str = "all", objects: int | Sequence[int] | None = None,
                      pushes_per_object: int = 100, workers: int = 1, seed: int = 0,
@@ -307,6 +309,7 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
     return manifest
 
 
+@locked_output("evf-rl generate --merge")
 def merge_datasets(out: str | os.PathLike, sources: Sequence[str | os.PathLike], *, verify: bool = True) -> dict:
     """Merges datasets generated in parts (``num_shards`` / ``shard_index``) into one in ``out``.
 

@@ -71,7 +71,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl._atomic import atomic_write_text, locked_output
 from evf_rl.pixels import downsample_pixels
 
 __all__ = [
@@ -478,6 +478,7 @@ def _markdown(results: dict[str, Any]) -> str:
 # ------------------------------------------------------------------------------------ entry point
 
 
+@locked_output("evf-rl plan")
 def run_control(
     *,
     runs: Sequence[str | os.PathLike] = (),

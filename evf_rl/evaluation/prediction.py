@@ -76,7 +76,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl._atomic import atomic_write_text, locked_output
 
 __all__ = ["METHOD_NAMES", "add_arguments", "evaluate_prediction", "main", "select_clips"]
 
@@ -420,6 +420,7 @@ def _atomic_json(path: Path, obj: Any) -> None:
 # ------------------------------------------------------------------------------------ evaluation
 
 
+@locked_output("evf-rl evaluate")
 def evaluate_prediction(
     data: str | os.PathLike,
     runs: Sequence[str | os.PathLike],
