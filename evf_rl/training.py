@@ -424,7 +424,9 @@ def _train(
                dynamic_ncols=True)
     step = start_step
     for step in bar:
-        batch = dataset.sample(dc.batch_size, generator=_batch_rng(config.seed, step)).to(device)
+        batch = dataset.sample(dc.batch_size, generator=_batch_rng(config.seed, step))
+        # pinned host memory and a non-blocking copy on CUDA (the next sample overlaps the transfer)
+        batch = batch.pin_memory().to(device, non_blocking=True) if device.type == "cuda" else batch.to(device)
         try:
             loss_td = update(batch, step)
         except NonFiniteLossError as err:

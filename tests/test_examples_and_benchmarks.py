@@ -117,3 +117,11 @@ def test_probe_experience_encoder_prints_the_r2_line_last(tmp_path):
     lines = out.strip().splitlines()
     assert lines[-1].startswith("probe_r2=") and "state_r2=" in lines[-1] and "best=paper" in lines[-1]
     assert any(line.startswith("state ") for line in lines) and any(line.startswith("paper ") for line in lines)
+
+
+def test_bench_soak_prints_the_rss_growth_last(tmp_path):
+    out = _run([str(ROOT / "benchmarks" / "bench_soak.py"), "--replans", "2", "--steps", "2", "--warmup", "1",
+                "--candidates", "8"], cwd=tmp_path, timeout=600)
+    last = out.strip().splitlines()[-1]
+    planner, training = (float(x) for x in last.split("=")[1].split(","))
+    assert last.startswith("rss_growth_mb=") and abs(planner) < 1e4 and abs(training) < 1e4
