@@ -204,3 +204,31 @@ def test_icem_momentum_blends_the_refit_with_the_old_mean():
                         generator=torch.Generator().manual_seed(0))
     a, r = calls[0]
     torch.testing.assert_close(half.mean, 0.5 * mean0 + 0.5 * a[r.topk(5).indices].mean(0))
+
+
+def test_agrees_with_torchrl_cem_planner_on_a_shared_problem():
+    """Drop-in: on the same env and budget both planners find the same optimum (up to sampling)."""
+    env = QuadraticToyEnv(target=TARGET)
+    stock = CEMPlanner(env, planning_horizon=3, optim_steps=8, num_candidates=200, top_k=10)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        a_stock = stock(env.reset())["action"]
+    a_visual = _planner(env)(env.reset())["action"]
+    torch.testing.assert_close(a_stock, torch.tensor(TARGET), atol=0.05, rtol=0)
+    torch.testing.assert_close(a_visual, a_stock, atol=0.05, rtol=0)
+
+
+def test_video_model_env_reset_names_bad_shapes():
+    from evf_rl.envs.toy import ToyVideoWorldModel
+    from evf_rl.envs.video_model_env import VideoModelEnv
+
+    env = VideoModelEnv(ToyVideoWorldModel(image_size=16, context_dim=3, hidden=4))
+    good = {"context_pixels": torch.rand(2, 3, 16, 16), "context_action": torch.zeros(2, 4),
+            "context": torch.zeros(3), "goal_pixels": torch.rand(3, 16, 16)}
+    env.reset(TensorDict(good, []))
+    with pytest.raises(ValueError, match="context_pixels"):
+        env.reset(TensorDict({**good, "context_pixels": torch.rand(2, 3, 8, 8)}, []))
+    with pytest.raises(KeyError, match="goal_pixels"):
+        env.reset(TensorDict({k: v for k, v in good.items() if k != "goal_pixels"}, []))
+    with pytest.raises(KeyError, match="context"):
+        env.reset(TensorDict({k: v for k, v in good.items() if k != "context"}, []))
