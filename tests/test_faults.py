@@ -145,3 +145,33 @@ def test_evaluate_killed_then_rerun_equals_uninterrupted(tiny_dataset, tmp_path)
     b = json.loads((killed / "results.json").read_text())
     assert a["methods"] and _without_times(a["methods"]) == _without_times(b["methods"])
     assert _leftovers(killed) == []
+
+
+def test_a_manifest_that_lists_a_missing_shard_names_the_file(tiny_dataset, tmp_path):
+    import shutil
+
+    from evf_rl.data import EpisodicDataset
+    from evf_rl.data.shards import ShardError
+
+    copy = tmp_path / "data"
+    shutil.copytree(tiny_dataset, copy)
+    victim = sorted((copy / "shards").iterdir())[0]
+    shutil.rmtree(victim)
+    with pytest.raises(ShardError, match=victim.name):
+        EpisodicDataset(copy, split="all", clip_length=4, support_size=1, support_length=4)
+
+
+def test_a_checkpoint_of_another_model_kind_is_refused_naming_it(tiny_dataset, tmp_path):
+    from evf_rl.config import preset
+    from evf_rl.training import train
+
+    cfg = preset("debug", model="savp")
+    cfg.log.gif_every = 0
+    train(cfg, data=tiny_dataset, out=tmp_path / "run", steps=1, progress=False)
+    other = preset("debug", model="evf")
+    other.log.gif_every = 0
+    with pytest.raises(ValueError, match="checkpoint.pt"):
+        train(other, data=tiny_dataset, out=tmp_path / "run", steps=2, progress=False, resume=True)
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(b"truncated")
+    with pytest.raises(ValueError, match="checkpoint.pt"):
+        train(cfg, data=tiny_dataset, out=tmp_path / "run", steps=2, progress=False, resume=True)
