@@ -69,7 +69,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict
 
 from evf_rl._atomic import atomic_write_text, locked_output
 from evf_rl.pixels import downsample_pixels

@@ -77,6 +77,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from evf_rl._atomic import atomic_write_text, locked_output
+from evf_rl.evaluation.prediction_report import markdown as _markdown
 
 __all__ = ["METHOD_NAMES", "add_arguments", "evaluate_prediction", "main", "select_clips"]
 
@@ -1001,128 +1002,6 @@ def _context_embeddings(evf_methods, dataset, objects, *, out, device, support_s
 
 
 # -------------------------------------------------------------------------------------- Markdown
-
-
-_DIGITS = {"psnr": 2, "ssim": 3, "lpips": 3}
-_NAMES = {"psnr": "PSNR", "ssim": "SSIM", "lpips": "LPIPS"}
-
-
-def _ci_cell(d: dict | None, digits: int) -> str:
-    if not d or d.get("mean") is None:
-        return "n/a"
-    lo, hi = d.get("ci_low"), d.get("ci_high")
-    if lo is None or hi is None:
-        return f"{d['mean']:+.{digits}f}"
-    return f"{d['mean']:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
-
-
-def _share_cell(s: dict) -> str:
-    if s.get("share") is None:
-        return "n/a"
-    ci = "" if s.get("ci_low") is None or s.get("ci_high") is None else f" [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
-    return f"{s['share']:.2f}{ci}" + ("" if s.get("stable") else " (oracle gain unresolved)")
-
-
-def _markdown(results: dict[str, Any]) -> str:
-    p = results["protocol"]
-    metrics = p.get("metrics", list(_METRICS))
-
-    def cell(d: dict, key: str, digits: int) -> str:
-        v, se = d.get(key), d.get(f"{key}_se")
-        if v is None:
-            return "n/a"
-        return f"{v:.{digits}f} ± {se:.{digits}f}" if se is not None else f"{v:.{digits}f}"
-
-    lines = [
-        f"# Video prediction, {p['split']} objects",
-        "",
-        f"Best of {p['num_samples']} prior samples per clip and per metric (time-averaged); "
-        f"{p['clips']} clips of {p['objects']} objects; {p['context_frames']} context + {p['horizon']} predicted frames; "
-        f"support {p['support_size']} x {p['support_length']} frames; finetuning {p['finetune_steps']} steps at "
-        f"lr {p['finetune_lr']}; seed {p['seed']}. Mean over predicted frames and at the last frame, ± s.e. over clips. "
-        "LPIPS is a distance (lower is better).",
-        "",
-        "| method | PSNR mean | PSNR last | SSIM mean | SSIM last | LPIPS mean | LPIPS last |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for label, e in results["methods"].items():
-        row = [label]
-        for k, digits in _DIGITS.items():
-            d = e["metrics"].get(k, {})
-            row += [cell(d, "mean", digits), cell(d, "last", digits)]
-        lines.append("| " + " | ".join(row) + " |")
-
-    horizons = [str(h) for h in p.get("horizons", [p["horizon"]])]
-    lines += ["", "## Without selection by the ground truth", "",
-              f"Single sample (the first seeded prior sample) and mean over the {p['num_samples']} samples, "
-              "mean over predicted frames ± s.e. over clips.", "",
-              "| method | frames | " + " | ".join(f"{_NAMES[k]} single | {_NAMES[k]} mean over N" for k in metrics)
-              + " |", "|---|---|" + "---|---|" * len(metrics)]
-    for label, e in results["methods"].items():
-        for h in horizons:
-            b = e.get("horizons", {}).get(h, e)
-            row = [label, f"{p['context_frames']} + {h}"]
-            for k in metrics:
-                row += [cell(b["single_sample"].get(k, {}), "mean", _DIGITS[k]),
-                        cell(b["mean_over_n"].get(k, {}), "mean", _DIGITS[k])]
-            lines.append("| " + " | ".join(row) + " |")
-
-    paired = results.get("paired") or {}
-    if paired.get("horizons"):
-        ref = paired["reference"]
-        pct = round(100 * paired["confidence"])
-        for variant, title in (("single", "single sample"), ("mean_over_n", "mean over N")):
-            lines += ["", f"## Paired differences to {ref} ({title})", "",
-                      f"Per-clip differences of the mean over predicted frames on the same clips: mean and {pct} % "
-                      f"paired percentile-bootstrap interval over clips ({paired['num_resamples']} resamples). "
-                      "PSNR in dB; LPIPS: negative is better.", "",
-                      "| comparison | frames | clips | " + " | ".join(_NAMES[k] for k in metrics) + " |",
-                      "|---|---|---|" + "---|" * len(metrics)]
-            for h in horizons:
-                block = paired["horizons"].get(h, {}).get(variant, {})
-                comparisons = list(next(iter(block.values()), {}))
-                for cmp in comparisons:
-                    n = block[metrics[0]][cmp].get("n", "n/a")
-                    lines.append("| " + " | ".join([cmp, f"{p['context_frames']} + {h}", str(n)]
-                                                   + [_ci_cell(block[k][cmp], _DIGITS[k]) for k in metrics]) + " |")
-                shares = (paired.get("share_of_oracle_gain") or {}).get(h, {})
-                shares = shares.get(variant, {}) if isinstance(shares, dict) else {}
-                for cmp in (next(iter(shares.values()), {}) if shares else []):
-                    e, o = cmp.split(" / ", 1)
-                    n = shares[metrics[0]][cmp].get("n", "n/a")
-                    lines.append("| " + " | ".join([f"share of the oracle's gain: ({e} - {ref}) / ({o} - {ref})",
-                                                    f"{p['context_frames']} + {h}", str(n)]
-                                                   + [_share_cell(shares[k][cmp]) for k in metrics]) + " |")
-
-    swap = results.get("swap") or {}
-    if swap.get("methods"):
-        pct = round(100 * p.get("bootstrap", {}).get("confidence", 0.95))
-        lines += ["", "## Support swap", "",
-                  "One seeded sample per clip, the same random draws for every context: the object's own support "
-                  "set, its look-alike twin's, a random other object's (for the oracle: their hidden properties). "
-                  f"Drop = own - swapped, mean over predicted frames and {pct} % paired bootstrap interval; "
-                  "PSNR/SSIM: positive means the own context helps (LPIPS: negative). SAVP is a control (exactly 0).",
-                  "", "| method | frames | drop | clips | " + " | ".join(_NAMES[k] for k in metrics) + " |",
-                  "|---|---|---|---|" + "---|" * len(metrics)]
-        for label, e in swap["methods"].items():
-            for h in horizons:
-                diffs = e["horizons"].get(h, {}).get("differences", {})
-                for name, d in diffs.items():
-                    n = d[metrics[0]].get("n", "n/a")
-                    lines.append("| " + " | ".join([label, f"{p['context_frames']} + {h}", name, str(n)]
-                                                   + [_ci_cell(d[k], _DIGITS[k]) for k in metrics]) + " |")
-
-    for label, r in (results.get("retrieval") or {}).items():
-        if isinstance(r, dict) and "same_object" in r:
-            lines += ["", f"Retrieval ({label}, {r['num_queries']} queries): same object {r['same_object']:.2f} "
-                      f"(chance {r['chance_same_object']:.2f}), same family {r['same_family']:.2f} "
-                      f"(chance {r['chance_same_family']:.2f})."]
-    if results["notes"]:
-        lines += ["", "Notes:", *[f"- {n}" for n in results["notes"]]]
-    return "\n".join(lines) + "\n"
-
-
-# ------------------------------------------------------------------------------------------- CLI
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:

@@ -175,7 +175,6 @@ def test_oracle_and_query_conditioned_evf_plan_with_their_own_context(tmp_path, 
     from evf_rl.config import preset
     from evf_rl.data.generate import generate_dataset
     from evf_rl.envs.objects import catalogue
-    from evf_rl.evaluation import control
     from evf_rl.training import train
 
     cat = catalogue()
