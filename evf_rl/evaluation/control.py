@@ -63,7 +63,7 @@ import os
 import re
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -72,6 +72,7 @@ import torch
 from tensordict import TensorDict
 
 from evf_rl._atomic import atomic_write_text, locked_output
+from evf_rl.evaluation.methods import Method as _Method, methods_from_runs
 from evf_rl.pixels import downsample_pixels
 
 __all__ = [
@@ -174,36 +175,15 @@ def _slug(label: str) -> str:
 # ------------------------------------------------------------------------------------ methods
 
 
-@dataclass
-class _Method:
-    label: str
-    base: str  # one of CONTROL_METHODS
-    run: Path | None = None
-    model: torch.nn.Module | None = None
-    config: dict = field(default_factory=dict)
-    support_mode: str = "dataset"  # EVF: "dataset" (given clips), "online" (its own pushes) or "none"
+def _plan_bases(kind: str | None, algorithm: str, run: Path) -> list[str]:
+    """plan's method of a run: the model kind (a meta-trained SAVP plans as SAVP)."""
+    if kind not in ("evf", "savp", "oracle"):
+        raise ValueError(f"{run}: cannot plan with model kind {kind!r} (expected 'evf', 'savp' or 'oracle')")
+    return [{"evf": "EVF", "savp": "SAVP", "oracle": "oracle"}[kind]]
 
 
 def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.device) -> list[_Method]:
-    from evf_rl.checkpoints import load_checkpoint, load_world_model
-
-    out = []
-    for run in runs:
-        run = Path(run)
-        state = load_checkpoint(run, map_location="cpu")
-        kind = state["model_hparams"].get("kind")
-        if kind not in ("evf", "savp", "oracle"):
-            raise ValueError(f"{run}: cannot plan with model kind {kind!r} (expected 'evf', 'savp' or 'oracle')")
-        base = {"evf": "EVF", "savp": "SAVP", "oracle": "oracle"}[kind]
-        out.append(_Method(label=base, base=base, run=run, model=load_world_model(run, device=device),
-                           config=state.get("config") or {}))
-    counts: dict[str, int] = {}
-    for m in out:
-        counts[m.label] = counts.get(m.label, 0) + 1
-    for m in out:
-        if counts[m.label] > 1:
-            m.label = f"{m.base} ({m.run.name})"
-    return out
+    return methods_from_runs(runs, device=device, bases=_plan_bases)
 
 
 # ------------------------------------------------------------------------------------ episodes

@@ -67,7 +67,6 @@ import math
 import os
 import re
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -77,6 +76,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from evf_rl._atomic import atomic_write_text, locked_output
+from evf_rl.evaluation.methods import Method as _Method, methods_from_runs
 from evf_rl.evaluation.prediction_report import markdown as _markdown
 
 __all__ = ["METHOD_NAMES", "add_arguments", "evaluate_prediction", "main", "select_clips"]
@@ -204,53 +204,21 @@ def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed
 # ---------------------------------------------------------------------------------------- methods
 
 
-@dataclass
-class _Method:
-    label: str
-    base: str  # one of METHOD_NAMES
-    run: Path | None = None
-    model: torch.nn.Module | None = None
-    config: dict = field(default_factory=dict)
-
-    @property
-    def adapts(self) -> bool:
-        return self.base in ("SAVP-F", "SAVP-MAML")
+def _evaluate_bases(kind: str | None, algorithm: str, run: Path) -> list[str]:
+    """evaluate's methods of a run: an EVF, an oracle, SAVP (and SAVP-F from it), or SAVP-MAML."""
+    if kind == "evf":
+        return ["EVF"]
+    if kind == "oracle" and algorithm == "none":
+        return ["oracle"]
+    if kind == "savp" and algorithm == "none":
+        return ["SAVP", "SAVP-F"]
+    if kind == "savp" and algorithm in ("maml", "fomaml"):
+        return ["SAVP-MAML"]
+    raise ValueError(f"{run}: cannot evaluate model kind {kind!r} with meta algorithm {algorithm!r}")
 
 
 def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.device) -> list[_Method]:
-    from evf_rl.checkpoints import load_checkpoint, load_world_model
-
-    methods: list[_Method] = []
-    for run in runs:
-        run = Path(run)
-        state = load_checkpoint(run, map_location="cpu")
-        kind = state["model_hparams"].get("kind")
-        config = state.get("config") or {}
-        algorithm = (config.get("meta") or {}).get("algorithm", "none")
-        model = load_world_model(run, device=device)
-        if kind == "evf":
-            bases = ["EVF"]
-        elif kind == "oracle" and algorithm == "none":
-            bases = ["oracle"]
-        elif kind == "savp" and algorithm == "none":
-            bases = ["SAVP", "SAVP-F"]
-        elif kind == "savp" and algorithm in ("maml", "fomaml"):
-            bases = ["SAVP-MAML"]
-        else:
-            raise ValueError(f"{run}: cannot evaluate model kind {kind!r} with meta algorithm {algorithm!r}")
-        methods += [_Method(label=b, base=b, run=run, model=model, config=config) for b in bases]
-    counts: dict[str, int] = {}
-    for m in methods:
-        counts[m.label] = counts.get(m.label, 0) + 1
-    for m in methods:
-        if counts[m.label] > 1:
-            m.label = f"{m.base} ({m.run.name})"
-    seen: dict[str, int] = {}
-    for m in methods:  # run dirs with the same name in different folders
-        n = seen[m.label] = seen.get(m.label, 0) + 1
-        if n > 1:
-            m.label = f"{m.label} #{n}"
-    return methods
+    return methods_from_runs(runs, device=device, bases=_evaluate_bases)
 
 
 def _model_kind(model: torch.nn.Module | None) -> str | None:
