@@ -176,3 +176,21 @@ def test_the_push_action_unit_is_shared():
     assert policy.model_env.cfg["max_offset"] == MAX_PUSH_OFFSET
     assert torch.equal(policy.model_env.action_spec.space.low, env.action_spec.space.low)
     env.close()
+
+
+def _make_small_env():
+    return TransformedEnv(PushingEnv(image_size=32, object_id=3, seed=0), InitTracker())
+
+
+def test_parallel_envs_run_episodes_with_different_goals():
+    from torchrl.envs import ParallelEnv
+
+    env = ParallelEnv(2, _make_small_env)
+    try:
+        goals = torch.tensor([[0.04, 0.0, 0.0], [-0.04, 0.02, 0.0]])
+        td = env.reset(TensorDict({"goal_pose": goals}, [2]))
+        assert not torch.equal(td["goal_pixels"][0], td["goal_pixels"][1])
+        roll = env.rollout(2, VisualMPCPolicy(_tiny(), **SMALL), auto_reset=False, tensordict=td)
+        assert roll["action"].shape == (2, 2, 2) and torch.isfinite(roll["next", "goal_distance"]).all()
+    finally:
+        env.close()
