@@ -168,3 +168,25 @@ def test_summarize_standard_error():
         summarize(torch.tensor([[1.0, math.inf]]))
     with pytest.raises(ValueError, match=r"\[num_clips, T'\]"):
         summarize(torch.ones(3))
+
+
+def test_the_best_sample_is_chosen_per_clip():
+    """Three clips whose perfect sample sits at different indices: one index for the batch would fail."""
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(3, 4, 3, 16, 16, generator=g)
+    noise = torch.rand(3, 5, 4, 3, 16, 16, generator=g)
+    samples = (target[:, None] * 0.5 + noise * 0.5).clamp(0, 1)
+    perfect = [4, 0, 2]  # clip b's exact prediction is its sample perfect[b]
+    for b, k in enumerate(perfect):
+        samples[b, k] = target[b]
+
+    res = best_of_n(lambda k, _done=[0]: _serve(samples, k, _done), target, num_samples=5, chunk=2,
+                    metrics=("psnr", "ssim"))
+    assert res.indices["psnr"].tolist() == perfect and res.indices["ssim"].tolist() == perfect
+    assert torch.all(res.values["psnr"] == res.values["psnr"].max())  # every clip got its capped perfect score
+
+
+def _serve(samples: torch.Tensor, k: int, done: list[int]) -> torch.Tensor:
+    out = samples[:, done[0]:done[0] + k]
+    done[0] += k
+    return out

@@ -232,3 +232,32 @@ def test_video_model_env_reset_names_bad_shapes():
         env.reset(TensorDict({k: v for k, v in good.items() if k != "goal_pixels"}, []))
     with pytest.raises(KeyError, match="context"):
         env.reset(TensorDict({k: v for k, v in good.items() if k != "context"}, []))
+
+
+def test_more_iterations_lower_the_cost_on_a_video_model_env():
+    """On a VideoModelEnv whose goal is the imagined result of a known push, the final plan's cost
+    falls with every doubling of CEM iterations (mean over 5 planner seeds)."""
+    from evf_rl.envs.toy import ToyVideoWorldModel
+    from evf_rl.envs.video_model_env import VideoModelEnv
+
+    torch.manual_seed(0)
+    env = VideoModelEnv(ToyVideoWorldModel(image_size=16, context_dim=3, hidden=4))
+    g = torch.Generator().manual_seed(0)
+    raw = TensorDict({"context_pixels": torch.rand(2, 3, 16, 16, generator=g), "context_action": torch.zeros(2, 4),
+                      "context": torch.zeros(3), "goal_pixels": torch.rand(3, 16, 16, generator=g)}, [])
+    td = env.reset(raw)
+    td["action"] = torch.tensor([0.6, -0.3])
+    raw["goal_pixels"] = env.step(td)["next", "pixels"]
+    start = env.reset(raw)
+
+    def cost(iterations: int) -> float:
+        total = 0.0
+        for seed in range(5):
+            planner = VisualCEMPlanner(env, planning_horizon=1, optim_steps=iterations, num_candidates=32, top_k=4,
+                                       seed=seed)
+            planner(start.clone())
+            total -= float(planner.imagine(start.clone(), planner.last_plan)["next", "reward"].sum())
+        return total / 5
+
+    costs = [cost(i) for i in (1, 2, 4)]
+    assert costs[0] > costs[1] > costs[2], costs
