@@ -24,7 +24,7 @@ Examples (a shared 2-core CPU: use one thread and a small model)::
     python benchmarks/bench_planner.py --device cuda --image-size 64 --ngf 8 --action-mode push
     python benchmarks/bench_planner.py --action-mode push --horizon 2 --candidate-batch 50 --icem
 
-Reference: EVF §Real World Pushing (200 candidates, 10 elites); STYLE.md §Conventions 11.
+Reference: EVF §Real World Pushing (200 candidates, 10 elites).
 """
 
 from __future__ import annotations

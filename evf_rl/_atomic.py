@@ -14,18 +14,23 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_torch_save", "directory_lock", "locked_output"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_torch_save", "directory_lock", "locked_output", "pid_alive"]
 
 LOCK_NAME = ".lock"
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (this process counts; another user's process counts)."""
+    if pid == os.getpid():
+        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
+    except PermissionError:  # exists, owned by someone else
         return True
+    except OSError:
+        return False
     return True
 
 
@@ -52,7 +57,7 @@ def directory_lock(root: str | os.PathLike, *, purpose: str) -> Iterator[Path]:
                 holder = int(lock.read_text().split()[0])
             except (OSError, ValueError, IndexError):
                 holder = None
-            if holder is not None and holder != os.getpid() and _pid_alive(holder):
+            if holder is not None and holder != os.getpid() and pid_alive(holder):
                 raise FileExistsError(
                     f"{root} is being written by process {holder} (lock {lock}); wait for it to finish or "
                     f"use another output directory ({purpose})") from None

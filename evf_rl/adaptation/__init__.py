@@ -4,7 +4,7 @@
 - :class:`MAMLUpdate`: one (first- or second-order) MAML meta-step, pluggable into
   :func:`evf_rl.training.train` as ``make_update``; :func:`adapt_parameters` is its inner loop.
 
-Reference: EVF paper §Experiments (baselines SAVP-F and SAVP-MAML); notes/reference-code.md §3.
+Reference: EVF paper §Experiments (baselines SAVP-F and SAVP-MAML).
 """
 
 from __future__ import annotations

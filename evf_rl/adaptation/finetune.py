@@ -9,7 +9,7 @@ are used as *query* clips of the same set-level ELBO the model was trained with
 term; for EVF the same clips also form every item's support set, so E_φ and g_θ are finetuned
 together (the context term then uses ``|D| = M``).
 
-Deviations from the authors' ``finetune_evaluate.py`` (notes/reference-code.md §3), on purpose:
+Deviations from the authors' released ``finetune_evaluate.py``, on purpose:
 
 - a **fresh Adam** per adaptation (the authors restored the Adam slot variables of the checkpoint);
 - the adapted model is a **deep copy**: the input model is never modified;
@@ -18,7 +18,7 @@ Deviations from the authors' ``finetune_evaluate.py`` (notes/reference-code.md �
 - full β (no warm-up), as the authors' restored global step gave.
 
 Reference: EVF paper §Experiments (baselines: "SAVP-F ... finetuned with 5 videos in the support
-set with learning rate 5e-4 for 50 steps"); notes/reference-code.md §3 and §8.
+set with learning rate 5e-4 for 50 steps").
 """
 
 from __future__ import annotations
@@ -234,7 +234,7 @@ def finetune(
         >>> adapted is wm, adapted.training
         (False, False)
 
-    Reference: EVF §Experiments (SAVP-F: 5 support videos, lr 5e-4, 50 steps); notes/reference-code.md §3.
+    Reference: EVF §Experiments (SAVP-F: 5 support videos, lr 5e-4, 50 steps).
     """
     from evf_rl.objectives import SetELBOLoss
     from evf_rl.checkpoints import NonFiniteLossError

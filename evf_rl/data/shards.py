@@ -46,6 +46,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from evf_rl._atomic import pid_alive
+
 __all__ = [
     "ARRAY_DTYPES",
     "ARRAY_NAMES",
@@ -206,20 +208,6 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _pid_alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # exists, owned by someone else
-        return True
-    except OSError:
-        return False
-    return True
-
-
 def clean_stale_tmp(root: str | os.PathLike, object_id: int | None = None) -> list[Path]:
     """Remove temporary shard directories left behind by writers that died.
 
@@ -244,7 +232,7 @@ def clean_stale_tmp(root: str | os.PathLike, object_id: int | None = None) -> li
         oid, pid = int(m.group(1)), int(m.group(2))
         if object_id is not None and oid != object_id:
             continue
-        if pid != os.getpid() and _pid_alive(pid):
+        if pid != os.getpid() and pid_alive(pid):
             continue
         shutil.rmtree(entry, ignore_errors=True)
         logger.info("removed stale temporary shard directory %s", entry)
@@ -651,7 +639,7 @@ def write_manifest(root: str | os.PathLike, manifest: Mapping[str, Any]) -> Path
     root.mkdir(parents=True, exist_ok=True)
     for stale in root.glob(f"{_TMP_PREFIX}{MANIFEST_NAME}-*"):  # left by a killed writer
         pid = stale.name.rsplit("-", 1)[-1]
-        if pid.isdigit() and not _pid_alive(int(pid)):
+        if pid.isdigit() and not pid_alive(int(pid)):
             stale.unlink(missing_ok=True)
     final = root / MANIFEST_NAME
     tmp = root / f"{_TMP_PREFIX}{MANIFEST_NAME}-{os.getpid()}"

@@ -64,6 +64,7 @@ from evf_rl.envs.pushing import (  # noqa: E402
     push_actions,
     pusher_mask_from_xy,
     ray_push_start,
+    recentre_radius,
 )
 from evf_rl.envs.rendering import RasterRenderer  # noqa: E402
 from evf_rl.pixels import to_float_pixels  # noqa: E402
@@ -187,6 +188,7 @@ class PushingEnv(EnvBase):
                 raise ValueError(f"PushingEnv: object_id must be in [0, {len(self._catalogue)}), got {oid}")
             spec, self._object_id = self._catalogue.objects[oid], oid
         self._physics = PushingPhysics.from_spec(spec, image_size=self.image_size)
+        self._properties = torch.as_tensor(spec.hidden_properties(), dtype=torch.float32)  # once per object
         self._renderer.set_objects([spec])
         self._physics.set_object_pose((0.0, 0.0, 0.0))
         self._park_pusher()
@@ -257,7 +259,7 @@ class PushingEnv(EnvBase):
             k["pusher_mask"]: masks[-1], k["object_id"]: torch.tensor(self._object_id, dtype=torch.int64),
             k["goal_pixels"]: torch.from_numpy(self._goal_frame),
             k["goal_distance"]: torch.tensor([self.goal_distance_mm()], dtype=torch.float32),
-            k["properties"]: torch.as_tensor(self._physics.spec.hidden_properties(), dtype=torch.float32),
+            k["properties"]: self._properties.clone(),
             k["sim_state"]: torch.from_numpy(self._physics.get_state().copy()),
             k["sim_pushed"]: torch.tensor([self._pushed]),
             k["reward"]: self._reward(pixels[-1], masks[-1]).reshape(1),
@@ -270,8 +272,6 @@ class PushingEnv(EnvBase):
 
     def _draw_goal(self, pose: np.ndarray) -> np.ndarray:
         """A goal ``goal_radius`` from ``pose`` in a random direction inside the re-centre radius."""
-        from evf_rl.envs.pushing import recentre_radius
-
         limit = recentre_radius(self._physics.spec)
         yaw = self._rng.uniform(-math.pi, math.pi)
         for _ in range(64):

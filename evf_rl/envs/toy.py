@@ -62,7 +62,7 @@ class QuadraticToyEnv(ModelBasedEnvBase):
         >>> env.step(td)["next", "reward"]
         tensor([-0.])
 
-    Reference: STYLE.md §Conventions 10 ("CEM finds the optimum of a known quadratic").
+    Used by the tests and docs to check that CEM finds the optimum of a known quadratic.
     """
 
     def __init__(

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -121,8 +121,10 @@ def _check(arrays: dict[str, Any], *, num_resamples: int, confidence: float) -> 
     return vs
 
 
-def _resampled_means(ds: Sequence[np.ndarray], num_resamples: int, seed: int) -> list[np.ndarray]:
-    """Means of each ``d`` ``[n]`` over the same ``R`` bootstrap resamples of the clips -> ``[R]`` each."""
+def _resampled_means(ds: Sequence[np.ndarray], num_resamples: int, seed: int, *,
+                     statistic: Callable[..., np.ndarray] = np.mean) -> list[np.ndarray]:
+    """``statistic`` (mean by default) of each ``d`` ``[n]`` over the same ``R`` bootstrap resamples of
+    the clips -> ``[R]`` each."""
     n = ds[0].shape[0]
     rng = np.random.default_rng(seed)
     rows = max(1, _BLOCK // n)
@@ -131,8 +133,18 @@ def _resampled_means(ds: Sequence[np.ndarray], num_resamples: int, seed: int) ->
         r = min(rows, num_resamples - start)
         idx = rng.integers(0, n, size=(r, n))
         for d, o in zip(ds, out):
-            o[start:start + r] = d[idx].mean(axis=1)
+            o[start:start + r] = statistic(d[idx], axis=1)
     return out
+
+
+def _ratio_bounds(m_num: np.ndarray, m_den: np.ndarray, confidence: float) -> tuple[float, float]:
+    """Percentile interval of ``m_num / m_den`` over the resamples with a non-zero denominator
+    (NaN bounds when more than half have a zero one)."""
+    defined = m_den != 0.0
+    if defined.mean() < 0.5:
+        return math.nan, math.nan
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return _bounds(m_num[defined] / m_den[defined], confidence)
 
 
 def _bounds(means: np.ndarray, confidence: float) -> tuple[float, float]:
@@ -214,10 +226,7 @@ def share_of_gain(
     num, den = vx - vb, vo - vb
     n = num.shape[0]
     m_num, m_den = _resampled_means([num, den], int(num_resamples), seed)
-    defined = m_den != 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratios = m_num[defined] / m_den[defined]
-    lo, hi = _bounds(ratios, confidence) if defined.mean() >= 0.5 else (math.nan, math.nan)
+    lo, hi = _ratio_bounds(m_num, m_den, confidence)
     d_lo, d_hi = _bounds(m_den, confidence)
     g, og = float(num.mean()), float(den.mean())
     return GainShare(
@@ -249,17 +258,10 @@ def bootstrap_ci(
     if statistic not in ("mean", "median"):
         raise ValueError(f"statistic: expected 'mean' or 'median', got {statistic!r}")
     (v,) = _check({"values": values}, num_resamples=num_resamples, confidence=confidence)
-    n = v.shape[0]
-    rng = np.random.default_rng(seed)
-    rows = max(1, _BLOCK // n)
-    stats = []
-    for start in range(0, int(num_resamples), rows):
-        idx = rng.integers(0, n, size=(min(rows, int(num_resamples) - start), n))
-        sample = v[idx]
-        stats.append(sample.mean(axis=1) if statistic == "mean" else np.median(sample, axis=1))
-    lo, hi = _bounds(np.concatenate(stats), confidence)
-    est = float(v.mean() if statistic == "mean" else np.median(v))
-    return est, lo, hi
+    fn = np.mean if statistic == "mean" else np.median
+    (stats,) = _resampled_means([v], int(num_resamples), seed, statistic=fn)
+    lo, hi = _bounds(stats, confidence)
+    return float(fn(v)), lo, hi
 
 
 def paired_ratio_ci(
@@ -281,7 +283,5 @@ def paired_ratio_ci(
     """
     va, vb = _check({"a": a, "b": b}, num_resamples=num_resamples, confidence=confidence)
     m_a, m_b = _resampled_means([va, vb], int(num_resamples), seed)
-    defined = m_b != 0.0
-    ratios = m_a[defined] / m_b[defined]
-    lo, hi = _bounds(ratios, confidence) if defined.mean() >= 0.5 else (math.nan, math.nan)
+    lo, hi = _ratio_bounds(m_a, m_b, confidence)
     return (float(va.mean() / vb.mean()) if vb.mean() != 0 else math.nan), lo, hi

@@ -278,7 +278,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         self.keys = {"push": push_key, "pixels": pixels_key, "pusher_mask": pusher_mask_key, "goal": goal_key,
                      "is_init": is_init_key, "action": action_key, "properties": properties_key,
                      "object_pose": object_pose_key, "pusher_pos": pusher_pos_key, "stop": stop_key}
-        self.in_keys = [unravel_key((push_key, pixels_key)), unravel_key((push_key, "action")),
+        self.in_keys = [unravel_key((push_key, pixels_key)), unravel_key((push_key, action_key)),
                         unravel_key(pixels_key), unravel_key(goal_key)]
         self.out_keys = [action_key] + ([stop_key] if noop_check else [])
         self.start_fn = MaskPushStart()
@@ -403,7 +403,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
 
     def _record(self, state: dict, push: TensorDictBase) -> None:
         """Adds the executed push (the observation's ``push`` entry) to the online support set."""
-        frames, actions = push.get(self.keys["pixels"]), push.get("action")
+        frames, actions = push.get(self.keys["pixels"]), push.get(self.keys["action"])
         T = self.support_length
         if frames.shape[0] < T:
             return
@@ -431,7 +431,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         self.planner(start)
         state["prev_mean"] = self.planner._prev_mean
         plans = torch.stack([self.planner.last_plan, self.planner.last_best_plan])  # [2, T, 2]
-        roll = self.planner.imagine(start.exclude("action").expand(2).clone(), plans)
+        roll = self.planner.imagine(start.exclude(self.planner.action_key).expand(2).clone(), plans)
         returns = roll["next", "reward"].reshape(2, -1).sum(-1)
         choice = {"mean": 0, "best": 1, "better": int(returns.argmax())}[self.execute]
         self.choices["elite_mean" if choice == 0 else "best_sample"] += 1
@@ -483,7 +483,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         k = self.keys
         push = td.get(k["push"])
         tc = self.wm.context_frames
-        frames, actions = push.get(k["pixels"]), push.get("action")
+        frames, actions = push.get(k["pixels"]), push.get(k["action"])
         if frames.shape[0] < tc:  # pad with the first frame (a still start)
             frames = torch.cat([frames[:1].expand(tc - frames.shape[0], *frames.shape[1:]), frames])
             actions = torch.cat([actions[:1].expand(tc - actions.shape[0], -1), actions])
