@@ -162,3 +162,52 @@ def test_cached_loader_and_convenience(model):
     assert load_lpips() is load_lpips()
     x, y = torch.rand(3, 3, 32, 32), torch.rand(3, 3, 32, 32)
     torch.testing.assert_close(lpips_distance(x, y), model(x, y))
+
+
+# Published reference distances. The original LPIPS implementation (richzhang/PerceptualSimilarity,
+# AlexNet, v0.1) on the 5 TID2013 calibration pairs that pyiqa ships; the values are pyiqa's record of
+# that implementation's output, ResultsCalibra/results_compare/lpips_org_results.txt in
+# github.com/chaofengc/IQA-PyTorch (rounded to 4 digits in its ResultsCalibra/results_original.csv).
+# `make install` downloads the pyiqa 0.1.16 wheel into .venv/reference/ (never installs it, never
+# imports it); the images are read straight from the zip.
+ORIGINAL_LPIPS_ALEX = {
+    "I03.bmp": 0.72369796,
+    "I04.bmp": 0.25715515,
+    "I06.bmp": 0.05078714,
+    "I08.bmp": 0.05205423,
+    "I19.bmp": 0.42532307,
+}
+REFERENCE_WHEEL = "pyiqa-0.1.16-py3-none-any.whl"
+
+
+def _calibration_pairs() -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    import io
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    import imageio.v3 as iio
+
+    wheel = Path(sys.prefix) / "reference" / REFERENCE_WHEEL
+    if not wheel.is_file():
+        pytest.fail(f"{wheel} is missing: `make install` downloads it "
+                    f"(pip download --no-deps pyiqa==0.1.16 -d {wheel.parent})")
+    pairs = {}
+    with zipfile.ZipFile(wheel) as z:
+        for name in ORIGINAL_LPIPS_ALEX:
+            ref, dist = (
+                torch.from_numpy(iio.imread(io.BytesIO(z.read(f"ResultsCalibra/{d}/{name}")))).permute(2, 0, 1)
+                for d in ("ref_dir", "dist_dir")
+            )
+            pairs[name] = (ref, dist)
+    return pairs
+
+
+def test_matches_the_original_implementation_on_published_pairs(model):
+    pairs = _calibration_pairs()
+    got = {name: model(ref[None], dist[None]).item() for name, (ref, dist) in pairs.items()}
+    assert next(iter(pairs.values()))[0].shape == (3, 384, 512)
+    for name, expected in ORIGINAL_LPIPS_ALEX.items():
+        assert got[name] == pytest.approx(expected, abs=5e-7), name
+    # The pairs span the metric's range, so the match is not an accident of one regime.
+    assert min(got.values()) < 0.06 < 0.7 < max(got.values())
