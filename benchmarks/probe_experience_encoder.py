@@ -16,11 +16,16 @@ Variants, all at the ``cpu`` preset's widths and support set (3 videos × 10 fra
 * ``actions``: the same, reading the support actions beside the frame features;
 * ``motion``: the per-frame net also sees the frame difference ``I_t − I_{t−1}`` (``motion_input``);
 * ``motion+actions``: both;
+* ``track`` / ``track+actions``: :class:`~evf_rl.modules.TrackingExperienceEncoder`, the same LSTM
+  over a fixed segmentation's object and pusher moments per frame (no learned perception), without
+  and with the support actions;
 * ``state`` (privileged, the information bound): no pixels, an LSTM over the support videos'
   object poses, pose changes and actions (``[x, y, cos yaw, sin yaw]``, their differences, the
   4-d action per frame), the same pooling and head. If this cannot read the properties either,
   three short support videos do not carry them in a form a network learns at this budget; if it
-  can, the visual encoder is the bottleneck.
+  can, the visual encoder is the bottleneck;
+* ``state-position``: the same without the yaw (positions, their changes and the actions): how
+  much of what the state probe reads comes from the object's rotation.
 
 Usage: ``python benchmarks/probe_experience_encoder.py [--data data/omnipush-sim --steps 1500]``.
 The last line is ``probe_r2=<best visual variant's mean R²> best=<its name> paper_r2=<paper encoder's>
@@ -39,28 +44,37 @@ from tqdm import tqdm
 
 from evf_rl.config import preset
 from evf_rl.data import EpisodicDataset
-from evf_rl.modules import ExperienceEncoder
+from evf_rl.modules import ExperienceEncoder, TrackingExperienceEncoder
 
 VARIANTS = {
     "paper": dict(actions=False, motion_input=False),
     "actions": dict(actions=True, motion_input=False),
     "motion": dict(actions=False, motion_input=True),
     "motion+actions": dict(actions=True, motion_input=True),
+    "track": dict(actions=False, motion_input=False, track=True),
+    "track+actions": dict(actions=True, motion_input=False, track=True),
     "state": dict(actions=True, motion_input=False, state=True),
+    "state-position": dict(actions=True, motion_input=False, state=True, no_yaw=True),
 }
 
 
 class StateEncoder(nn.Module):
     """The privileged probe: an LSTM over pose, pose change and action per frame, mean over videos."""
 
-    def __init__(self, context_dim: int, hidden_dim: int) -> None:
+    def __init__(self, context_dim: int, hidden_dim: int, *, yaw: bool = True) -> None:
         super().__init__()
-        self.lstm = nn.LSTM(12, hidden_dim, batch_first=True)
+        self.yaw = yaw
+        self.lstm = nn.LSTM(12 if yaw else 8, hidden_dim, batch_first=True)
         self.loc = nn.Linear(hidden_dim, context_dim)
 
-    def forward(self, pose: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, None]:
+    def forward(self, pose: torch.Tensor, action: torch.Tensor, query_yaw: torch.Tensor | None = None):
         B, M, T = pose.shape[:3]
-        feat = torch.cat([pose[..., :2] / 0.15, torch.cos(pose[..., 2:]), torch.sin(pose[..., 2:])], -1)
+        feat = pose[..., :2] / 0.15
+        yaw = pose[..., 2:]
+        if query_yaw is not None:  # yaw relative to the query's first frame (the target's frame)
+            yaw = yaw - query_yaw.view(B, 1, 1, 1)
+        if self.yaw:
+            feat = torch.cat([feat, torch.cos(yaw), torch.sin(yaw)], -1)
         delta = torch.diff(feat, dim=2, prepend=feat[:, :, :1]) * 10.0
         x = torch.cat([feat, delta, action], -1).reshape(B * M, T, -1)
         _, (h, _) = self.lstm(x)
@@ -71,17 +85,26 @@ def _float(pixels: torch.Tensor) -> torch.Tensor:
     return pixels.float() / 255.0 if pixels.dtype == torch.uint8 else pixels
 
 
-def _batch(ds: EpisodicDataset, rng: np.random.Generator, batch_size: int):
+def _batch(ds: EpisodicDataset, rng: np.random.Generator, batch_size: int, frame: str = "object"):
     td = ds.sample(batch_size, generator=rng)
     pixels = _float(td["support", "pixels"])
-    return pixels, (td["support", "action"], td["support", "object_pose"]), td["object_properties"].float()
+    pose = td["support", "object_pose"]
+    target = td["object_properties"].float()
+    query_yaw = td["query", "object_pose"][:, 0, 2].float()
+    if frame in ("image", "query"):  # the centre-of-mass offset as it lies in a frame's picture
+        yaw = pose[:, 0, 0, 2].float() if frame == "image" else query_yaw
+        x, y = target[:, 0], target[:, 1]
+        turned = torch.stack([torch.cos(yaw) * x - torch.sin(yaw) * y, torch.sin(yaw) * x + torch.cos(yaw) * y], -1)
+        target = torch.cat([turned, target[:, 2:]], dim=-1)
+    query = _float(td["query", "pixels"][:, :2]) if frame == "query" else None
+    return pixels, (td["support", "action"], pose, query, query_yaw if frame == "query" else None), target
 
 
 def _encode(encoder, pixels, extra, use_actions: bool):
-    action, pose = extra
+    action, pose, query, query_yaw = extra
     if isinstance(encoder, StateEncoder):
-        return encoder(pose, action)
-    return encoder(pixels, action if use_actions else None)
+        return encoder(pose, action, query_yaw)
+    return encoder(pixels, action if use_actions else None, query)
 
 
 def _r2(encoder, head, ds, args, use_actions: bool) -> np.ndarray:
@@ -90,7 +113,7 @@ def _r2(encoder, head, ds, args, use_actions: bool) -> np.ndarray:
     preds, targets = [], []
     with torch.no_grad():
         for _ in range(args.eval_batches):
-            pixels, extra, target = _batch(ds, rng, args.batch_size)
+            pixels, extra, target = _batch(ds, rng, args.batch_size, args.frame)
             loc, _ = _encode(encoder, pixels, extra, use_actions)
             preds.append(head(loc))
             targets.append(target)
@@ -102,18 +125,25 @@ def run_variant(name: str, args, train_ds, test_ds, widths: dict) -> tuple[np.nd
     opts = VARIANTS[name]
     torch.manual_seed(args.seed)
     if opts.get("state"):
-        encoder = StateEncoder(args.context_dim, widths["hidden_dim"])
+        encoder = StateEncoder(args.context_dim, widths["hidden_dim"], yaw=not opts.get("no_yaw"))
+    elif opts.get("track"):
+        encoder = TrackingExperienceEncoder(
+            context_dim=args.context_dim, image_size=args.image_size, action_dim=train_ds.action_dim if opts["actions"] else 0,
+            feature_dim=widths["feature_dim"], hidden_dim=widths["hidden_dim"],
+            query_frames=2 if args.frame == "query" else 0,
+        )
     else:
         encoder = ExperienceEncoder(
             context_dim=args.context_dim, image_size=args.image_size, channels=3,
-            action_dim=train_ds.action_dim if opts["actions"] else 0, motion_input=opts["motion_input"], **widths,
+            action_dim=train_ds.action_dim if opts["actions"] else 0, motion_input=opts["motion_input"],
+            query_frames=2 if args.frame == "query" else 0, **widths,
         )
     head = nn.Linear(args.context_dim, train_ds.properties_dim)
     params = list(encoder.parameters()) + list(head.parameters())
     optim = torch.optim.Adam(params, lr=args.lr)
     rng = np.random.default_rng(args.seed)
     for _ in tqdm(range(args.steps), desc=f"probe {name}", leave=False):
-        pixels, extra, target = _batch(train_ds, rng, args.batch_size)
+        pixels, extra, target = _batch(train_ds, rng, args.batch_size, args.frame)
         loc, _ = _encode(encoder, pixels, extra, opts["actions"])
         loss = ((head(loc) - target) ** 2).mean()
         optim.zero_grad()
@@ -134,6 +164,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--frame", choices=("object", "image", "query"), default="object",
+                   help="the centre-of-mass target in the object's own frame (default: needs the object's "
+                        "reference orientation, which the state probe is given and pixels show only up to the "
+                        "shape's symmetry), turned into the picture of the first support video's first frame, "
+                        "or into the query's first frame (what the generator needs; the encoders then read the "
+                        "query's 2 context frames, the state probe the query's yaw)")
     p.add_argument("--image-size", type=int, default=None,
                    help="frame size the encoder sees (default: the cpu preset's 32; 64: the stored frames)")
     args = p.parse_args(argv)
@@ -153,8 +189,11 @@ def main(argv: list[str] | None = None) -> None:
     if train_ds.properties_dim < 1:
         raise SystemExit(f"{args.data} records no hidden properties (object_properties)")
     names = ["com_x/R", "com_y/R", "weight ratio/4", "pusher friction"][: train_ds.properties_dim]
+    if args.frame != "object":
+        names[:2] = [f"com_u/R ({args.frame})", f"com_v/R ({args.frame})"]
     print(f"{args.data}: {train_ds.num_objects} seen / {test_ds.num_objects} unseen objects; support "
-          f"{cfg.data.support_size} x {cfg.data.support_length} frames at {args.image_size} px; {args.steps} steps")
+          f"{cfg.data.support_size} x {cfg.data.support_length} frames at {args.image_size} px; {args.steps} steps; "
+          f"centre of mass in the {args.frame} frame")
     print("R² (1 - MSE / variance; 0 = predicting the mean) on unseen objects, and its mean on seen objects")
     print(f"{'variant':16s} " + " ".join(f"{n:>16s}" for n in names) + f" {'mean':>8s} {'seen':>8s} {'s':>6s}")
     results = {}
@@ -164,7 +203,7 @@ def main(argv: list[str] | None = None) -> None:
         results[name] = float(r2.mean())
         print(f"{name:16s} " + " ".join(f"{v:16.3f}" for v in r2) + f" {r2.mean():8.3f} {seen.mean():8.3f} "
               f"{time.perf_counter() - t0:6.0f}", flush=True)
-    visual = {k: v for k, v in results.items() if k != "state"}
+    visual = {k: v for k, v in results.items() if not VARIANTS[k].get("state")}
     best = max(visual, key=visual.get) if visual else "none"
     print(f"probe_r2={visual.get(best, float('nan')):.3f} best={best} paper_r2={results.get('paper', float('nan')):.3f} "
           f"state_r2={results.get('state', float('nan')):.3f}")

@@ -43,6 +43,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                    help="how the generator takes [a, z, c] (default: the preset's)")
     p.add_argument("--context-query", action=argparse.BooleanOptionalAction, default=None,
                    help="EVF: the experience encoder also reads the query's context frames")
+    p.add_argument("--experience-encoder", choices=("conv", "track"), default=None,
+                   help="EVF: E(c|S)'s perception, the paper's conv net on pixels (default) or a fixed object "
+                        "segmentation's moments (TrackingExperienceEncoder)")
     p.add_argument("--oracle-frame", choices=("image", "object"), default=None,
                    help="oracle (and the teacher head's target): centre-of-mass offset in the image or object frame")
     p.add_argument("--property-weight", type=float, default=None,
@@ -92,7 +95,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                 return 2
     else:
         cfg = preset(args.preset or "cpu", model=args.model or "evf")
-    for name in ("conditioning", "context_query", "oracle_frame"):
+    for name in ("conditioning", "context_query", "oracle_frame", "experience_encoder"):
         if getattr(args, name) is not None:
             setattr(cfg.model, name, getattr(args, name))
     if args.property_weight is not None:

@@ -58,6 +58,8 @@ class ModelConfig:
     """EVF only: the experience encoder also reads the query's context frames (c in the query's frame)."""
     oracle_frame: Literal["image", "object"] = "image"
     """Oracle only: give the centre-of-mass offset in the image frame (turned by the first frame's yaw)."""
+    experience_encoder: Literal["conv", "track"] = "conv"
+    """EVF only: E_φ's perception, the paper's per-frame conv net or the fixed object track (moments)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Further keyword arguments forwarded to ``make_world_model`` unchanged."""
 
@@ -80,6 +82,7 @@ class ModelConfig:
         if self.kind == "evf":
             kwargs["context_dim"] = self.context_dim
             kwargs["context_query"] = self.context_query
+            kwargs["experience_encoder"] = self.experience_encoder
         elif self.kind == "oracle":
             if properties_dim < 1:
                 raise ValueError("model kind 'oracle' needs a dataset whose objects record hidden properties")

@@ -201,23 +201,8 @@ class ExperienceEncoder(nn.Module):
             x = torch.cat([videos, videos - prev], dim=2)  # [N, T, 2C, H, W]
         return F.relu(self.features(self.convs(x.flatten(0, 1)).flatten(1))).view(N, T, -1)
 
-    def forward(
-        self,
-        support_pixels: torch.Tensor,
-        support_action: torch.Tensor | None = None,
-        query_pixels: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Encode a support set.
-
-        Args:
-            support_pixels: ``[B, M, T_s, C, H, W]`` float in [0, 1].
-            support_action: ``[B, M, T_s, A]``, required iff ``action_dim > 0``.
-            query_pixels: ``[B, T_q >= query_frames, C, H, W]``, the query's context frames; required
-                iff ``query_frames > 0``.
-
-        Returns:
-            ``(loc, scale)``, each ``[B, Dc]``.
-        """
+    def _check_inputs(self, support_pixels, support_action, query_pixels) -> tuple[int, ...]:
+        """Validates :meth:`forward`'s inputs and returns ``(B, M, T_s, C, H, W)``."""
         if support_pixels.ndim != 6:
             raise ValueError(f"support_pixels: expected [B, M, T_s, C, H, W], got {tuple(support_pixels.shape)}")
         B, M, T, C, H, W = support_pixels.shape
@@ -236,6 +221,27 @@ class ExperienceEncoder(nn.Module):
                 f"support_action: expected {'None' if self.action_dim == 0 else f'[B, M, T_s, {self.action_dim}]'}, "
                 f"got {None if support_action is None else tuple(support_action.shape)}"
             )
+        return B, M, T, C, H, W
+
+    def forward(
+        self,
+        support_pixels: torch.Tensor,
+        support_action: torch.Tensor | None = None,
+        query_pixels: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encode a support set.
+
+        Args:
+            support_pixels: ``[B, M, T_s, C, H, W]`` float in [0, 1].
+            support_action: ``[B, M, T_s, A]``, required iff ``action_dim > 0``.
+            query_pixels: ``[B, T_q >= query_frames, C, H, W]``, the query's context frames; required
+                iff ``query_frames > 0``.
+
+        Returns:
+            ``(loc, scale)``, each ``[B, Dc]``.
+        """
+        B, M, T, C, H, W = self._check_inputs(support_pixels, support_action, query_pixels)
+        Q = self.query_frames
         x = self._frame_features(support_pixels.reshape(B * M, T, C, H, W))  # [BM, T, F]
         if support_action is not None:
             x = torch.cat([x, support_action.reshape(B * M, T, -1)], dim=-1)

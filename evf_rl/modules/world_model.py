@@ -26,6 +26,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
+from evf_rl.modules.tracking import TrackingExperienceEncoder
 from evf_rl.modules.video_predictor import VideoPredictor
 from evf_rl.pixels import to_float_pixels
 
@@ -87,6 +88,13 @@ class EVFWorldModel(TensorDictModuleBase):
             ``object_pose_key`` at frame 0) or ``"object"`` (as stored).
         context_query: E_φ also reads the query's ``context_frames`` context frames, so that c can be
             expressed in the query's frame (see :class:`~evf_rl.modules.encoders.ExperienceEncoder`).
+        experience_encoder: E_φ itself: ``"conv"`` (the paper's per-frame conv net,
+            :class:`~evf_rl.modules.encoders.ExperienceEncoder`), ``"track"`` (the same LSTM over a
+            fixed object segmentation's moments, :class:`~evf_rl.modules.tracking.TrackingExperienceEncoder`)
+            or any ``nn.Module`` with the same call, ``(support_pixels [B, M, T_s, C, H, W] float,
+            support_action [B, M, T_s, A] | None, query_pixels [B, T_q, C, H, W] | None) -> (loc, scale)``
+            each ``[B, Dc]``. A module is used as given (``hparams`` then records ``"custom"``, and a
+            checkpoint reloads through ``load_state_dict`` into a model built with the same module).
         property_dim: EVF only, a teacher-student option (as in Rapid Motor Adaptation; off with 0): a
             linear head regresses the batch's true hidden properties (``properties_key``, turned into
             the frame of ``oracle_frame``) from c's loc during training; :meth:`observe` writes
@@ -139,6 +147,7 @@ class EVFWorldModel(TensorDictModuleBase):
         oracle_frame: Literal["image", "object"] = "image",
         context_query: bool = False,
         property_dim: int = 0,
+        experience_encoder: Literal["conv", "track"] | nn.Module = "conv",
         pixels_key: NestedKey = ("query", "pixels"),
         action_key: NestedKey = ("query", "action"),
         support_pixels_key: NestedKey = ("support", "pixels"),
@@ -188,7 +197,8 @@ class EVFWorldModel(TensorDictModuleBase):
             "num_cdna_kernels": num_cdna_kernels, "cdna_kernel_size": cdna_kernel_size,
             "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode,
             "conditioning": conditioning, "context_source": context_source, "oracle_frame": oracle_frame,
-            "context_query": context_query, "property_dim": property_dim, **keys,
+            "context_query": context_query, "property_dim": property_dim,
+            "experience_encoder": experience_encoder if isinstance(experience_encoder, str) else "custom", **keys,
         }  # fmt: skip
         self.action_dim, self.image_size, self.channels = action_dim, image_size, channels
         self.z_dim, self.context_dim, self.context_frames = z_dim, context_dim, context_frames
@@ -204,16 +214,25 @@ class EVFWorldModel(TensorDictModuleBase):
             z_dim=z_dim, context_dim=context_dim, action_dim=action_dim if posterior_action else 0,
             channels=channels, nef=nef,
         )  # fmt: skip
-        self.experience_encoder = (
-            ExperienceEncoder(
-                context_dim=context_dim, image_size=image_size, channels=channels,
-                action_dim=action_dim if support_action else 0, conv_channels=encoder_conv_channels,
-                feature_dim=encoder_feature_dim, hidden_dim=encoder_hidden_dim,
-                query_frames=context_frames if self.context_query else 0,
-            )  # fmt: skip
-            if context_dim > 0 and context_source == "encoder"
-            else None
-        )
+        self.experience_encoder = None
+        if context_dim > 0 and context_source == "encoder":
+            common = dict(context_dim=context_dim, image_size=image_size, channels=channels,
+                          action_dim=action_dim if support_action else 0, feature_dim=encoder_feature_dim,
+                          hidden_dim=encoder_hidden_dim, query_frames=context_frames if self.context_query else 0)
+            if isinstance(experience_encoder, nn.Module):
+                self.experience_encoder = experience_encoder
+            elif experience_encoder == "conv":
+                self.experience_encoder = ExperienceEncoder(conv_channels=encoder_conv_channels, **common)
+            elif experience_encoder == "track":
+                self.experience_encoder = TrackingExperienceEncoder(**common)
+            else:
+                raise ValueError(
+                    f"experience_encoder: expected 'conv', 'track' or an nn.Module, got {experience_encoder!r}"
+                    + (" (a model built with a custom encoder is rebuilt by passing that module again)"
+                       if experience_encoder == "custom" else "")
+                )
+        elif isinstance(experience_encoder, nn.Module):
+            raise ValueError(f"experience_encoder: a {self.kind.upper()} model has no experience encoder to replace")
         if property_dim < 0:
             raise ValueError(f"property_dim must be >= 0, got {property_dim}")
         if property_dim > 0 and self.experience_encoder is None:

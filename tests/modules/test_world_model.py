@@ -326,3 +326,65 @@ def test_teacher_head_regresses_the_true_properties_in_the_image_frame():
         SetELBOLoss(_model("evf"), property_weight=1.0)
     with pytest.raises(ValueError, match="experience encoder"):
         _model("savp", property_dim=4)
+
+
+class _MeanColourEncoder(torch.nn.Module):
+    """A user's own E(c|S): the support set's mean colour per channel through a linear layer."""
+
+    def __init__(self, context_dim: int = 3) -> None:
+        super().__init__()
+        self.loc = torch.nn.Linear(3, context_dim)
+        self.logvar = torch.nn.Parameter(torch.zeros(context_dim))
+        self.calls = 0
+
+    def forward(self, support_pixels, support_action=None, query_pixels=None):
+        self.calls += 1
+        assert support_pixels.is_floating_point() and support_action is None and query_pixels is None
+        loc = self.loc(support_pixels.mean(dim=(1, 2, 4, 5)))  # [B, Dc]
+        return loc, torch.exp(0.5 * self.logvar).expand_as(loc)
+
+
+def test_user_supplied_experience_encoder_is_used_and_trains_one_step():
+    from evf_rl.objectives import SetELBOLoss
+
+    enc = _MeanColourEncoder()
+    wm = _model(experience_encoder=enc)
+    assert wm.experience_encoder is enc and wm.hparams["experience_encoder"] == "custom"
+    assert not any(n.startswith("experience_encoder.convs") for n, _ in wm.named_parameters())
+    before = {n: p.detach().clone() for n, p in wm.named_parameters()}
+    optim = torch.optim.Adam(wm.parameters(), lr=1e-2)
+    losses = SetELBOLoss(wm)(_batch())
+    sum(v for k, v in losses.items() if k.startswith("loss_")).backward()
+    assert enc.loc.weight.grad is not None and enc.loc.weight.grad.abs().sum() > 0
+    optim.step()
+    assert enc.calls == 1
+    changed = {n for n, p in wm.named_parameters() if not torch.equal(p, before[n])}
+    assert {"experience_encoder.loc.weight", "experience_encoder.logvar"} <= changed
+    assert any(n.startswith("predictor.") for n in changed)
+    # c depends on the support set only through the user's encoder: same mean colour, same c.
+    td = _batch()
+    shuffled = td.clone()
+    shuffled["support", "pixels"] = td["support", "pixels"].flip(-1)
+    loc = wm.encode_context(td["support", "pixels"])[0]
+    torch.testing.assert_close(wm.encode_context(shuffled["support", "pixels"])[0], loc)
+    # A checkpoint of such a model reloads into a model built with the same module, not from hparams alone.
+    with pytest.raises(ValueError, match="passing that module again"):
+        make_world_model(**wm.hparams)
+    _model(experience_encoder=_MeanColourEncoder()).load_state_dict(wm.state_dict())
+    with pytest.raises(ValueError, match="no experience encoder"):
+        _model("savp", experience_encoder=_MeanColourEncoder())
+    with pytest.raises(ValueError, match="'conv', 'track' or an nn.Module"):
+        _model(experience_encoder="resnet")
+
+
+def test_track_experience_encoder_by_name_round_trips():
+    from evf_rl.modules import TrackingExperienceEncoder
+
+    wm = _model(experience_encoder="track")
+    assert isinstance(wm.experience_encoder, TrackingExperienceEncoder)
+    rebuilt = make_world_model(**wm.hparams)
+    rebuilt.load_state_dict(wm.state_dict())
+    td = _batch()
+    torch.testing.assert_close(rebuilt.encode_context(td["support", "pixels"])[0],
+                               wm.encode_context(td["support", "pixels"])[0])
+    assert _model().hparams["experience_encoder"] == "conv"
