@@ -47,6 +47,7 @@ demo: $(STAMP)
 	$(PY) -m evf_rl.cli demo --out $(DEMO_OUT)
 
 test: $(STAMP)
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
@@ -68,6 +69,10 @@ results: $(STAMP)
 	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --variants paper motion+actions state \
 	    > $(RESULTS)/.probe.txt
 	mv $(RESULTS)/.probe.txt $(RESULTS)/encoder_probe.txt
+	# the same probe with the centre of mass in the query's picture, the frame the generator needs
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants paper track state \
+	    > $(RESULTS)/.probe-query.txt
+	mv $(RESULTS)/.probe-query.txt $(RESULTS)/encoder_probe_query.txt
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) --task track --split unseen --seeds 4 \
@@ -83,6 +88,8 @@ results: $(STAMP)
 	    --section "SAVP and the oracle at 8000 steps (evf-rl evaluate)" $(RESULTS)/prediction-8k \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \
+	    --section "The probe in the query's frame: the tracking encoder (benchmarks/probe_experience_encoder.py --frame query)" \
+	        $(RESULTS)/encoder_probe_query.txt \
 	    --section "Visual MPC on unseen objects (evf-rl plan)" $(RESULTS)/control \
 	    --section "Visual MPC: EVF without a support set (evf-rl plan --support none)" $(RESULTS)/control-nosupport
 

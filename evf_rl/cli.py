@@ -83,6 +83,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import json
 
     from evf_rl.config import config_from_dict, preset
+    from evf_rl.evaluation.plots import preview_gif
     from evf_rl.training import NonFiniteLossError, train
 
     saved = args.out / "config.json"
@@ -127,7 +128,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         cfg.meta.inner_lr = args.inner_lr
     try:
         result = train(cfg, data=args.data, out=args.out, resume=args.resume, steps=args.steps,
-                       init_from=args.init_from)
+                       init_from=args.init_from, preview_writer=preview_gif)
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 3

@@ -68,6 +68,7 @@ def run_demo(
     from evf_rl.data.generate import generate_dataset
     from evf_rl.envs.objects import catalogue
     from evf_rl.evaluation.prediction import evaluate_prediction
+    from evf_rl.evaluation.plots import preview_gif
     from evf_rl.training import CHECKPOINT_NAME, load_checkpoint, train
 
     out = Path(out)
@@ -101,7 +102,8 @@ def run_demo(
         cfg.log.checkpoint_every = max(1, steps // 3)
         done = (run / CHECKPOINT_NAME).exists() and load_checkpoint(run)["step"] >= steps
         if not done:
-            train(cfg, data=data, out=run, steps=steps, resume=(run / CHECKPOINT_NAME).exists())
+            train(cfg, data=data, out=run, steps=steps, resume=(run / CHECKPOINT_NAME).exists(),
+                  preview_writer=preview_gif)
         runs[kind] = run
         summary[f"train_{kind}"] = json.loads((run / "summary.json").read_text())
         summary[f"train_{kind}"]["seconds_this_call"] = round(time.perf_counter() - t, 1)

@@ -275,6 +275,7 @@ def _train(
     make_model: Callable[..., torch.nn.Module] | None = None,
     make_update: Callable[..., Callable[[TensorDictBase, int], TensorDictBase]] | None = None,
     init_from: str | Path | None = None,
+    preview_writer: Callable[[dict[str, torch.Tensor], Path], Any] | None = None,
 ) -> TrainResult:
     """Train an EVF or SAVP world model with the set-level ELBO.
 
@@ -291,6 +292,11 @@ def _train(
             When None and ``config.meta.algorithm`` is ``"maml"``/``"fomaml"``, MAML is used.
         init_from: a run directory or checkpoint whose model weights initialise this run (same
             architecture); ignored when resuming.
+        preview_writer: ``writer(videos, path)`` called every ``config.log.gif_every`` steps with
+            ``{"ground truth": [N, T, 3, H, W], "prediction (prior)": [N, T, 3, H, W]}`` (float in
+            [0, 1], CPU) and ``out/previews/step_XXXXXXX.gif``, e.g.
+            :func:`evf_rl.evaluation.plots.video_grid_gif` (what the CLI passes). None: no previews
+            (training sits below evaluation and does not draw by itself).
 
     Returns:
         A :class:`TrainResult`.
@@ -399,7 +405,9 @@ def _train(
         atomic_write_text(out / "config.json", json.dumps(config.to_dict(), indent=2))
 
     logger = _make_logger(config.log.logger, out) if lead else None
-    preview = _Preview(config, data, out, device) if config.log.gif_every > 0 and lead else None
+    preview = None
+    if config.log.gif_every > 0 and lead and preview_writer is not None:
+        preview = _Preview(config, data, out, device, preview_writer)
 
     if make_update is None:
         if config.precision not in ("fp32", "bf16"):
@@ -511,9 +519,11 @@ class _Preview:
     Uses its own torch generator and a fixed batch so that writing previews never perturbs training.
     """
 
-    def __init__(self, config: TrainConfig, data: str | Path, out: Path, device: torch.device):
+    def __init__(self, config: TrainConfig, data: str | Path, out: Path, device: torch.device,
+                 writer: Callable[[dict[str, torch.Tensor], Path], Any]):
         from evf_rl.data import EpisodicDataset
 
+        self.writer = writer
         dc = config.data
 
         def dataset(split: str):
@@ -536,8 +546,6 @@ class _Preview:
 
     @torch.no_grad()
     def write(self, model: torch.nn.Module, step: int) -> Path:
-        from evf_rl.evaluation.plots import video_grid_gif
-
         was_training = model.training
         model.eval()
         gen = torch.Generator(device=self.batch.device).manual_seed(self.seed)
@@ -546,5 +554,5 @@ class _Preview:
         truth = self.batch["query", "pixels"][:, 1:]  # predictions are of frames 1..T-1
         pred = td["query", "pred_pixels"].clamp(0, 1)
         path = self.dir / f"step_{step:07d}.gif"
-        video_grid_gif({"ground truth": truth.cpu(), "prediction (prior)": pred.cpu()}, path, fps=4)
+        self.writer({"ground truth": truth.cpu(), "prediction (prior)": pred.cpu()}, path)
         return path

@@ -19,7 +19,7 @@ from evf_rl.config import config_from_dict, preset
 from evf_rl.data import EpisodicDataset
 from evf_rl.data.generate import generate_dataset
 from evf_rl.evaluation import best_of_n, summarize
-from evf_rl.evaluation.plots import video_grid_gif
+from evf_rl.evaluation.plots import preview_gif, video_grid_gif
 from evf_rl.training import load_world_model, train
 
 
@@ -43,7 +43,8 @@ def main() -> None:
     config = config_from_dict(cfg)
 
     # 3. the one training loop: EpisodicDataset → EVFWorldModel → SetELBOLoss → Adam, TorchRL CSVLogger
-    result = train(config, data=data, out=args.out, resume=(args.out / "checkpoint.pt").exists())
+    result = train(config, data=data, out=args.out, resume=(args.out / "checkpoint.pt").exists(),
+                   preview_writer=preview_gif)  # a GIF of imagined futures every log.gif_every steps
     print(f"trained {result.steps} steps, {result.sequences_per_s:.2f} sequences/s: {result.final_metrics}")
 
     # 4. evaluation: best-of-N PSNR/SSIM/LPIPS of prior samples on objects the model never saw

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from evf_rl.config import preset
+from evf_rl.evaluation.plots import preview_gif
 from evf_rl.training import (
     CHECKPOINT_NAME,
     ELBOUpdate,
@@ -33,7 +34,7 @@ def _debug(kind="evf", steps=4):
 def test_debug_training_writes_checkpoint_and_logs(tiny_dataset, tmp_path, kind):
     cfg = _debug(kind)
     cfg.log.gif_every = 4
-    result = train(cfg, data=tiny_dataset, out=tmp_path / "run", progress=False)
+    result = train(cfg, data=tiny_dataset, out=tmp_path / "run", progress=False, preview_writer=preview_gif)
     assert result.steps == 4 and result.checkpoint.is_file()
     state = load_checkpoint(tmp_path / "run")
     assert state["step"] == 4 and state["model_hparams"]["kind"] == kind

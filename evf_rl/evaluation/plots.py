@@ -39,6 +39,7 @@ __all__ = [
     "contact_sheet_png",
     "learning_curves",
     "per_step_curves",
+    "preview_gif",
     "tsne_plot",
     "video_grid_gif",
 ]
@@ -223,6 +224,11 @@ def _compose_rows(
         for j, cell in enumerate(_upscale(cells, factor)):
             canvas.paste(Image.fromarray(cell), (label_w + pad + j * (w + pad), y))
     return np.asarray(canvas)
+
+
+def preview_gif(videos: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """The training preview: :func:`video_grid_gif` at 4 frames per second (``train(preview_writer=...)``)."""
+    return video_grid_gif(videos, path, fps=4)
 
 
 def video_grid_gif(

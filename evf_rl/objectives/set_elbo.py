@@ -189,6 +189,28 @@ class SetELBOLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The batch keys the loss reads: the world model's inputs, plus ``dataset_size`` for KL(c).
+
+        ``pusher_mask`` is added with ``motion_weight > 0`` (read when present), and the teacher
+        head's target (``properties_key``) with ``property_weight > 0``.
+        """
+        keys = list(getattr(self.world_model, "in_keys", [self.tensor_keys.pixels]))
+        if getattr(self.world_model, "context_is_inferred", False):
+            keys.append(self.tensor_keys.dataset_size)
+        if self.motion_weight > 0:
+            keys.append(self.tensor_keys.pusher_mask)
+        if self.property_weight > 0:
+            keys.append(getattr(self.world_model, "properties_key", "object_properties"))
+        return list(dict.fromkeys(keys))
+
+    @property
+    def out_keys(self) -> list[str]:
+        """The entries of the returned TensorDict; training sums those that start with ``loss_``."""
+        keys = ["loss_reconstruction", "loss_kl_z", "loss_kl_context", "psnr", "kl_z_raw", "kl_context_raw", "beta"]
+        return (["loss_property", "property_mse"] if self.property_weight > 0 else []) + keys
+
     def set_step(self, step: int) -> None:
         """Set the training step that drives the β warm-up and scheduled sampling."""
         self.step_count.fill_(int(step))

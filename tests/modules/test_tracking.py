@@ -110,3 +110,42 @@ def test_track_rotation_follows_a_turning_and_moving_object():
     # clockwise turns come out negative
     est_cw = torch.rad2deg(track_rotation(masks.flip(-1)[None]))[0]
     torch.testing.assert_close(est_cw, -torch.tensor(degrees, dtype=torch.float32), atol=1.5, rtol=0)
+
+
+@pytest.mark.parametrize("degrees", [-150, -40, 0, 75, 170])
+def test_register_orientation_finds_a_large_turn_of_an_asymmetric_shape(degrees):
+    import math
+
+    from evf_rl.modules.tracking import register_orientation
+
+    ref = _l_shape(0.0)[None]
+    turned = _l_shape(math.radians(degrees), centre=(0.1, -0.05))[None]
+    est = math.degrees(register_orientation(ref, turned).item())
+    assert abs((est - degrees + 180) % 360 - 180) < 2.0
+
+
+def test_features_are_expressed_in_the_reference_orientation():
+    """The same pushed motion seen in a turned copy of the scene gives the same features."""
+    import math
+
+    torch.manual_seed(0)
+    enc = TrackingExperienceEncoder(context_dim=2, image_size=32, feature_dim=8, hidden_dim=8, query_frames=2)
+
+    def video(turn):  # an L shape sliding right and turning, the whole picture turned by `turn`
+        frames = []
+        for k in range(5):
+            m = _l_shape(turn + math.radians(4 * k), centre=(0.04 * k * math.cos(turn), -0.04 * k * math.sin(turn)))
+            frames.append(TABLE.view(3, 1, 1) * (1 - m) + RED.view(3, 1, 1) * m)
+        return torch.stack(frames)
+
+    a, b = video(0.0), video(math.radians(90))
+    fa = enc.track_features(a[None, None], a[None, 0])
+    # b seen from a's orientation: registration finds the 90° turn and undoes it
+    fab = enc.track_features(b[None, None], a[None, 0])
+    torch.testing.assert_close(fab, fa, atol=0.05, rtol=0)
+    # b in its own orientation: the displacement points another way, the turn and area agree
+    fb = enc.track_features(b[None, None], b[None, 0])
+    assert not torch.allclose(fb, fa, atol=0.05)
+    torch.testing.assert_close(fb[..., :2], fa[..., :2], atol=0.05, rtol=0)
+    loc = enc(b[None, None], None, a[None, :2])[0]
+    assert loc.shape == (1, 2)

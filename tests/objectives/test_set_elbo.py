@@ -325,3 +325,16 @@ def test_tiny_model_beats_copy_last_frame_on_a_moving_square():
     err_model = (pred["query", "pred_pixels"] - frames[:, 1:]).abs().mean()
     err_copy = (frames[:, :1] - frames[:, 1:]).abs().mean()
     assert err_model < 0.85 * err_copy, (err_model.item(), err_copy.item())
+
+
+@pytest.mark.parametrize("kind", ["evf", "savp"])
+def test_declared_keys_are_what_it_reads_and_writes(kind):
+    loss = SetELBOLoss(_model(kind))
+    batch = _batch()
+    only_in = batch.select(*loss.in_keys)  # the loss runs on exactly its declared inputs
+    out = loss(only_in)
+    assert sorted(out.keys()) == sorted(loss.out_keys)
+    assert ("dataset_size" in loss.in_keys) == (kind == "evf")
+    missing = loss.in_keys[-1]
+    with pytest.raises((KeyError, ValueError)):
+        loss(only_in.exclude(missing))
