@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torchrl.data import TensorDictReplayBuffer
 from tqdm.auto import tqdm
 
 from evf_rl._atomic import atomic_write_text
@@ -50,6 +51,7 @@ from evf_rl.checkpoints import (  # re-exported: the checkpoint API predates its
     save_checkpoint,
 )
 from evf_rl.config import TrainConfig
+from evf_rl.data.buffer import EpisodicSampler, EpisodicStorage
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -119,11 +121,6 @@ def _scalar_metrics(loss_td: TensorDictBase) -> dict[str, float]:
 
 # --------------------------------------------------------------------------------------------
 # The loop
-
-
-def _batch_rng(seed: int, step: int) -> np.random.Generator:
-    # One generator per step: the batch of step k does not depend on how the run got to step k.
-    return np.random.default_rng([seed, step])
 
 
 class ELBOUpdate:
@@ -431,8 +428,13 @@ def _train(
                desc=f"train {config.model.kind}",
                dynamic_ncols=True)
     step = start_step
+    # the shards as a TorchRL replay buffer: batch `step` is drawn with default_rng([seed, step])
+    buffer = TensorDictReplayBuffer(
+        storage=EpisodicStorage(dataset), sampler=EpisodicSampler(config.seed, start=start_step),
+        collate_fn=EpisodicStorage.collate, batch_size=dc.batch_size,
+    )
     for step in bar:
-        batch = dataset.sample(dc.batch_size, generator=_batch_rng(config.seed, step))
+        batch = buffer.sample().exclude("index")
         # pinned host memory and a non-blocking copy on CUDA (the next sample overlaps the transfer)
         batch = batch.pin_memory().to(device, non_blocking=True) if device.type == "cuda" else batch.to(device)
         try:

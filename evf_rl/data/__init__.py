@@ -31,6 +31,7 @@ from evf_rl.data.shards import (
 )
 
 if TYPE_CHECKING:
+    from evf_rl.data.buffer import EpisodicSampler, EpisodicStorage
     from evf_rl.data.episodic import SPLITS, EpisodicDataset
 
 _LAZY = {
@@ -38,12 +39,16 @@ _LAZY = {
     "SPLITS": "evf_rl.data.episodic",
     "write_synthetic_dataset": "evf_rl.data.synthetic",
     "generate_dataset": "evf_rl.data.generate",
+    "EpisodicSampler": "evf_rl.data.buffer",
+    "EpisodicStorage": "evf_rl.data.buffer",
 }
 
 __all__ = [
     "ARRAY_DTYPES",
     "ARRAY_NAMES",
     "EpisodicDataset",
+    "EpisodicSampler",
+    "EpisodicStorage",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "SHARD_FILES",

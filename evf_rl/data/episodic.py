@@ -586,6 +586,20 @@ class EpisodicDataset(IterableDataset):
         Returns:
             The batch TensorDict of the module docstring, batch size ``[B]``.
         """
+        return self.load(*self.draw(batch_size, generator=generator))
+
+    def draw(
+        self, batch_size: int | None = None, *, generator: np.random.Generator | int | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Draws the clips of one batch without reading them (what :meth:`sample` loads).
+
+        Args:
+            batch_size: B (default: the constructor's ``batch_size``); at least ``objects_per_batch``.
+            generator: a numpy Generator, an int seed, or None for the dataset's own (seeded) generator.
+
+        Returns:
+            ``(object_ids [B], query_starts [B], support_starts [B, M])``, int64.
+        """
         b = self.batch_size if batch_size is None else _as_int(batch_size, "batch_size", minimum=1)
         k = self.objects_per_batch
         if b < k:
@@ -593,7 +607,7 @@ class EpisodicDataset(IterableDataset):
         rng = self._resolve_rng(generator)
         chosen = rng.choice(np.asarray(self.object_ids), size=k, replace=False)
         counts = [len(c) for c in np.array_split(np.arange(b), k)]
-        oids = np.repeat(chosen, counts)
+        oids = np.repeat(chosen, counts).astype(np.int64)
         qs = np.empty(b, np.int64)
         ss = np.empty((b, self.support_size), np.int64)
         for i, oid in enumerate(oids):
@@ -602,7 +616,7 @@ class EpisodicDataset(IterableDataset):
             ss[i] = self.support_for(
                 int(oid), exclude=(int(qs[i]), int(qs[i]) + self.clip_length), generator=rng
             )
-        return self.load(oids, qs, ss)
+        return oids, qs, ss
 
     def __iter__(self) -> Iterator[TensorDict]:
         """Yields ``sample(batch_size)`` forever.

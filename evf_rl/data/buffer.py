@@ -1,0 +1,142 @@
+"""The shards as a TorchRL replay-buffer storage, and an episodic sampler over it.
+
+TorchRL losses are fed from a replay buffer. Here the checksummed shards stay on disk, memory-mapped;
+:class:`EpisodicStorage` exposes them to a :class:`~torchrl.data.TensorDictReplayBuffer` and
+:class:`EpisodicSampler` draws what the set-level ELBO needs: a query clip and a support set of
+other clips of the same object, disjoint from it::
+
+    from torchrl.data import TensorDictReplayBuffer
+
+    data = EpisodicDataset("data/omnipush-sim", split="seen", clip_length=10, support_size=3, support_length=10)
+    buffer = TensorDictReplayBuffer(storage=EpisodicStorage(data), sampler=EpisodicSampler(seed=0),
+                                    collate_fn=EpisodicStorage.collate, batch_size=8)
+    batch = buffer.sample()   # the batch layout of evf_rl.data.episodic, plus "index" [8, 2 + M]
+
+(``collate_fn``: the storage already returns a batched TensorDict; TorchRL picks a default collate
+only for its own storage classes.)
+
+An *index* of this storage is one row ``[object_id, query_start, support_start_1, ..., support_start_M]``
+(int64): the storage reads those clips (:meth:`EpisodicDataset.load`), the sampler draws rows by the
+rules of :meth:`EpisodicDataset.sample` (``objects_per_batch`` objects, uniform query crops, support
+sets uniform among the disjoint ones). Its ``i``-th batch equals
+``EpisodicDataset.sample(generator=np.random.default_rng([seed, i]))``: training draws the batch of
+step ``i`` this way, so a resumed run continues the same sequence.
+
+The storage is read-only: the shards are the dataset's record, written once by ``evf-rl generate``.
+New experience (e.g. pushes gathered during control) goes into a dataset through
+:func:`evf_rl.data.write_shard`, or into an ordinary TorchRL storage beside it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.data.replay_buffers.storages import Storage
+
+from evf_rl.data.episodic import EpisodicDataset
+
+__all__ = ["EpisodicSampler", "EpisodicStorage"]
+
+
+class EpisodicStorage(Storage):
+    """A read-only TorchRL storage over an :class:`EpisodicDataset`'s shards (see the module docstring).
+
+    Args:
+        dataset: the dataset whose clips the storage serves (its clip lengths, frame size and
+            optional keys shape the batches).
+    """
+
+    def __init__(self, dataset: EpisodicDataset) -> None:
+        if not isinstance(dataset, EpisodicDataset):
+            raise TypeError(f"EpisodicStorage: expected an EpisodicDataset, got {type(dataset).__name__}")
+        super().__init__(max_size=sum(dataset.num_frames(int(o)) for o in dataset.object_ids))
+        self.dataset = dataset
+
+    @staticmethod
+    def collate(batch: TensorDict) -> TensorDict:
+        """The buffer's ``collate_fn``: the storage's batch as it is."""
+        return batch
+
+    def get(self, index: Any) -> TensorDict:
+        """The batch for index rows ``[B, 2 + M]`` (``[object_id, query_start, support_starts...]``)."""
+        rows = torch.as_tensor(index, dtype=torch.int64)
+        if rows.ndim != 2 or rows.shape[1] < 2:
+            raise ValueError(f"EpisodicStorage.get: expected index rows [B, 2 + M] "
+                             f"(object_id, query_start, support starts), got shape {list(rows.shape)}")
+        rows = rows.cpu().numpy()
+        support = rows[:, 2:] if rows.shape[1] > 2 else None
+        return self.dataset.load(rows[:, 0], rows[:, 1], support)
+
+    def set(self, cursor: Any, data: Any, *, set_cursor: bool = True) -> None:
+        raise RuntimeError("EpisodicStorage is read-only: write new experience with evf_rl.data.write_shard "
+                           "(a new shard) or keep it in a separate TorchRL storage")
+
+    def __len__(self) -> int:
+        """Frames in the storage (every frame may start a clip of some length)."""
+        return int(self.max_size)
+
+    def contains(self, item: Any) -> bool:
+        rows = torch.as_tensor(item, dtype=torch.int64).reshape(-1, torch.as_tensor(item).shape[-1])
+        ids = set(int(o) for o in self.dataset.object_ids)
+        return bool(all(int(r[0]) in ids and 0 <= int(r[1]) < self.dataset.num_frames(int(r[0])) for r in rows))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}  # the shards on disk are the state
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        return None
+
+    def _empty(self) -> None:
+        raise RuntimeError("EpisodicStorage is read-only: it cannot be emptied")
+
+
+class EpisodicSampler(Sampler):
+    """Draws index rows for :class:`EpisodicStorage`: a query clip and a disjoint support set per row.
+
+    Rows follow :meth:`EpisodicDataset.draw`'s rules: ``objects_per_batch`` distinct objects per
+    batch, a uniform query crop that never crosses a segment start, and a support set drawn
+    uniformly among the sets of ``support_size`` pairwise disjoint clips of the same object that
+    share no frame with the query. Batch ``i`` (counted from ``start``) is drawn with
+    ``np.random.default_rng([seed, i])``, so batch ``i`` does not depend on the batches before it:
+    a resumed run (``start=step``) draws what an uninterrupted one would have, which is how
+    :func:`evf_rl.training.train` uses it.
+
+    Args:
+        seed: the sampler's seed (None: fresh entropy, recorded in :attr:`seed`).
+        start: the index of the first batch.
+    """
+
+    def __init__(self, seed: int | None = None, *, start: int = 0) -> None:
+        super().__init__()
+        self.seed = int(np.random.SeedSequence().entropy % 2**63) if seed is None else int(seed)
+        if self.seed < 0 or start < 0:
+            raise ValueError(f"EpisodicSampler: seed and start must be >= 0, got seed={seed}, start={start}")
+        self.start = self.step = int(start)
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        if not isinstance(storage, EpisodicStorage):
+            raise TypeError(f"EpisodicSampler: expected an EpisodicStorage, got {type(storage).__name__}")
+        rng = np.random.default_rng([self.seed, self.step])
+        oids, queries, supports = storage.dataset.draw(batch_size, generator=rng)
+        self.step += 1
+        rows = np.concatenate([oids[:, None], queries[:, None], supports], axis=1).astype(np.int64)
+        return torch.from_numpy(rows), {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"seed": self.seed, "step": self.step}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.seed, self.step = int(state_dict["seed"]), int(state_dict["step"])
+
+    def _empty(self) -> None:
+        self.step = self.start
+
+    def dumps(self, path: Any) -> None:
+        raise NotImplementedError("EpisodicSampler: save state_dict() instead (its seed and batch count)")
+
+    def loads(self, path: Any) -> None:
+        raise NotImplementedError("EpisodicSampler: restore with load_state_dict()")

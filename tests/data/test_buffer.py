@@ -1,0 +1,98 @@
+"""Tests for evf_rl.data.buffer (EpisodicStorage, EpisodicSampler in a TorchRL TensorDictReplayBuffer)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torchrl.data import TensorDictReplayBuffer
+
+from evf_rl.data import EpisodicDataset, EpisodicSampler, EpisodicStorage
+
+
+def _dataset(path, **kw):
+    args = dict(split="seen", clip_length=5, support_size=2, support_length=4, with_actions=True)
+    args.update(kw)
+    return EpisodicDataset(path, **args)
+
+
+def _buffer(ds, seed=0, start=0, batch_size=6):
+    return TensorDictReplayBuffer(storage=EpisodicStorage(ds), sampler=EpisodicSampler(seed, start=start),
+                                  collate_fn=EpisodicStorage.collate, batch_size=batch_size)
+
+
+def test_batches_equal_the_datasets_for_the_same_seed(tiny_dataset):
+    ds = _dataset(tiny_dataset, objects_per_batch=2)
+    buffer = _buffer(ds, seed=3)
+    for i in range(3):
+        got = buffer.sample()
+        ref = ds.sample(6, generator=np.random.default_rng([3, i]))
+        assert (got.exclude("index") == ref).all()
+        assert set(got.exclude("index").keys(True, True)) == set(ref.keys(True, True))
+        torch.testing.assert_close(got["index"][:, 0], ref["object_id"])
+        torch.testing.assert_close(got["index"][:, 1], ref["query", "start"])
+        torch.testing.assert_close(got["index"][:, 2:], ref["support", "start"])
+
+
+def test_sampler_invariants_same_object_disjoint_support_within_segments(tiny_dataset):
+    ds = _dataset(tiny_dataset, objects_per_batch=2)
+    storage, sampler = EpisodicStorage(ds), EpisodicSampler(seed=1)
+    T, Ts = ds.clip_length, ds.support_length
+    for _ in range(20):
+        rows, _ = sampler.sample(storage, 8)
+        assert rows.shape == (8, 2 + ds.support_size) and rows.dtype == torch.int64
+        assert len(set(rows[:, 0].tolist())) == 2  # objects_per_batch objects per batch
+        for oid, q, *support in rows.tolist():
+            seg = np.asarray(ds._shard(oid).arrays["segment_start"])
+            windows = [(q, q + T)] + [(s, s + Ts) for s in support]
+            for a, b in windows:  # no clip crosses a segment start (except at its own first frame)
+                assert b <= len(seg) and not seg[a + 1:b].any()
+            for i, (a, b) in enumerate(windows):  # pairwise disjoint: support vs query and each other
+                for c, d in windows[i + 1:]:
+                    assert b <= c or d <= a
+
+
+def test_resumed_sampler_continues_the_sequence_and_state_round_trips(tiny_dataset):
+    ds = _dataset(tiny_dataset)
+    straight = _buffer(ds, seed=5)
+    batches = [straight.sample() for _ in range(3)]
+    resumed = _buffer(ds, seed=5, start=2)
+    assert (resumed.sample() == batches[2]).all()
+    sampler = EpisodicSampler(7)
+    sampler.sample(EpisodicStorage(ds), 2)
+    other = EpisodicSampler(0)
+    other.load_state_dict(sampler.state_dict())
+    assert other.state_dict() == {"seed": 7, "step": 1}
+
+
+def test_storage_is_read_only_and_checks_its_index(tiny_dataset):
+    storage = EpisodicStorage(_dataset(tiny_dataset))
+    with pytest.raises(RuntimeError, match="read-only"):
+        storage.set(0, None)
+    with pytest.raises(ValueError, match=r"\[B, 2 \+ M\]"):
+        storage.get(torch.zeros(3, dtype=torch.int64))
+    with pytest.raises(TypeError, match="EpisodicDataset"):
+        EpisodicStorage("data")
+    with pytest.raises(TypeError, match="EpisodicStorage"):
+        EpisodicSampler(0).sample(object(), 2)
+    assert len(storage) == sum(storage.dataset.num_frames(int(o)) for o in storage.dataset.object_ids)
+
+
+def test_one_training_step_from_the_replay_buffer(tiny_dataset):
+    from evf_rl.modules import make_world_model
+    from evf_rl.objectives import SetELBOLoss
+
+    ds = _dataset(tiny_dataset, with_actions=False)
+    buffer = _buffer(ds, batch_size=4)
+    torch.manual_seed(0)
+    model = make_world_model("evf", action_dim=ds.action_dim, image_size=ds.image_size, ngf=4, nef=4, z_dim=2,
+                             context_dim=3, encoder_conv_channels=(4, 4, 4, 4), encoder_feature_dim=8,
+                             encoder_hidden_dim=8)
+    loss = SetELBOLoss(model)
+    optim = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = [p.detach().clone() for p in model.parameters()]
+    terms = loss(buffer.sample())
+    sum(v for k, v in terms.items() if k.startswith("loss_")).backward()
+    optim.step()
+    assert all(torch.isfinite(v).all() for v in terms.values())
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.parameters()))
