@@ -17,9 +17,10 @@ import argparse
 from pathlib import Path
 
 import torch
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.record.loggers.csv import CSVLogger
 
-from evf_rl.data import EpisodicDataset
+from evf_rl.data import EpisodicDataset, EpisodicSampler, EpisodicStorage
 from evf_rl.data.generate import generate_dataset
 from evf_rl.envs import catalogue
 from evf_rl.evaluation import psnr
@@ -58,14 +59,17 @@ def main() -> None:
     models = {"SAVP": make_world_model("savp", **widths),
               "oracle": make_world_model("oracle", context_dim=train_set.properties_dim, **widths)}
 
-    # 3. the loop, written out: sample → ELBO → backward → Adam → log
+    # 3. the loop, written out: replay buffer → ELBO → backward → Adam → log. The buffer serves the
+    #    shards from disk: each item is a query clip and a disjoint support set of the same object.
     logger = CSVLogger(exp_name="oracle-bound", log_dir=str(args.out))
     for name, model in models.items():
+        buffer = TensorDictReplayBuffer(storage=EpisodicStorage(train_set), sampler=EpisodicSampler(args.seed),
+                                        collate_fn=EpisodicStorage.collate, batch_size=8)
         loss_fn = SetELBOLoss(model, beta=1e-3, beta_warmup_steps=args.steps // 4)
         optim = torch.optim.Adam(model.parameters(), lr=1e-3)
         for step in range(args.steps):
             loss_fn.set_step(step)
-            terms = loss_fn(train_set.sample())
+            terms = loss_fn(buffer.sample())
             loss = sum(v for k, v in terms.items() if k.startswith("loss_"))
             optim.zero_grad()
             loss.backward()
