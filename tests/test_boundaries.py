@@ -10,7 +10,7 @@ import math
 
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, event, given, settings, strategies as st
 from tensordict import TensorDict
 
 from evf_rl.data import EpisodicDataset
@@ -19,6 +19,7 @@ from evf_rl.objectives import SetELBOLoss
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
+REFUSED, ACCEPTED = "bad input: refused with a clear error", "valid input: accepted"
 _DATASET_ARGS = ("clip_length", "support_size", "support_length", "batch_size", "objects_per_batch", "image_size",
                  "split")
 
@@ -35,11 +36,14 @@ def test_episodic_dataset_arguments(tiny_dataset, clip_length, support_size, sup
         ds = EpisodicDataset(tiny_dataset, split="all", **kw)
     except ValueError as err:
         assert any(name in str(err) for name in _DATASET_ARGS), err
+        event(REFUSED)
         return
     if batch_size < objects_per_batch:
         with pytest.raises(ValueError, match="objects_per_batch"):
             ds.sample()
+        event(REFUSED)
         return
+    event(ACCEPTED)
     td = ds.sample()
     assert td["query", "pixels"].shape[:2] == (batch_size, clip_length)
     assert td["support", "pixels"].shape[1:3] == (support_size, support_length)
@@ -69,10 +73,11 @@ def _batch(B=2, T=5, M=2, Ts=4, S=16, dtype=torch.uint8):
     }, [B])
 
 
-@FAST
+@settings(FAST, max_examples=40)
 @given(B=st.integers(1, 3), T=st.integers(0, 6), M=st.integers(0, 3), Ts=st.integers(0, 5),
-       S=st.sampled_from([8, 16, 32]), dtype=st.sampled_from([torch.uint8, torch.float32, torch.int64]),
-       drop=st.sampled_from([None, ("query", "pixels"), ("query", "action"), ("support", "pixels")]))
+       S=st.sampled_from([16, 16, 16, 8, 32]),  # repeats weight the draws toward valid inputs
+       dtype=st.sampled_from([torch.uint8, torch.uint8, torch.float32, torch.int64]),
+       drop=st.sampled_from([None, None, None, ("query", "pixels"), ("query", "action"), ("support", "pixels")]))
 def test_world_model_and_loss_inputs(B, T, M, Ts, S, dtype, drop):
     model = _model()
     td = _batch(B, T, M, Ts, S, dtype)
@@ -86,7 +91,9 @@ def test_world_model_and_loss_inputs(B, T, M, Ts, S, dtype, drop):
         msg = str(err)
         assert not ok, f"valid input refused: {msg}"
         assert any(word in msg for word in ("pixels", "action", "support", "query", "context", "shape", "dtype")), msg
+        event(REFUSED)
         return
+    event(ACCEPTED)
     assert ok, f"bad input accepted: B={B} T={T} M={M} Ts={Ts} S={S} dtype={dtype} drop={drop}"
     assert all(torch.isfinite(v).all() for k, v in out.items() if k.startswith("loss_"))
 
@@ -100,7 +107,9 @@ def test_push_actions_are_clipped_or_refused(pushing_env, a0, a1):
     if not torch.isfinite(action).all():
         with pytest.raises(ValueError, match="push action"):
             pushing_env.step(td.set("action", action))
+        event(REFUSED)
         return
+    event(ACCEPTED if action.abs().max() <= 1 else "out of range: clipped")
     out = pushing_env.step(td.set("action", action))["next"]
     assert torch.isfinite(out["object_pose"]).all() and torch.isfinite(out["reward"]).all()
 
@@ -118,7 +127,9 @@ def test_planner_settings(horizon, steps, candidates, top_k, min_std, max_std):
     except ValueError as err:
         assert any(w in str(err) for w in ("top_k", "num_candidates", "planning_horizon", "optim_steps", "min_std",
                                            "max_std")), err
+        event(REFUSED)
         return
+    event(ACCEPTED)
     action = planner(env.reset())["action"]
     assert torch.isfinite(action).all() and action.abs().max() <= 1
 
