@@ -1,0 +1,175 @@
+"""Aggregates, the Markdown table, results.json and the per-push curve of a control evaluation."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from evf_rl._atomic import atomic_write_text
+from evf_rl.evaluation.control.episodes import _slug
+from evf_rl.evaluation.control.settings import CONTROL_METHODS
+
+logger = logging.getLogger(__name__)
+
+# ------------------------------------------------------------------------------------ reporting
+
+
+def _aggregate(task: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    from evf_rl.evaluation.statistics import bootstrap_ci
+
+    final = np.array([e["final_mm"] for e in episodes], dtype=float)
+    out: dict[str, Any] = {"episodes": episodes, "num_episodes": len(episodes)}
+    if len(final) >= 2:
+        key = final if task == "reposition" else np.array([e["mean_mm"] for e in episodes], dtype=float)
+        out["mean_ci"] = list(bootstrap_ci(key)[1:])
+        out["median_ci"] = list(bootstrap_ci(key, statistic="median")[1:])
+    # the error after each push (re-positioning: index 0 is the start), for the curve over pushes
+    per_push = np.array([e["errors_mm"] for e in episodes], dtype=float)
+    out["mean_mm_per_push"] = per_push.mean(axis=0).tolist()
+    if task == "reposition":
+        out.update(mean_mm=float(final.mean()), median_mm=float(np.median(final)))
+        out["mean_yaw_deg"] = float(np.mean([e["yaw_deg"] for e in episodes]))
+    else:
+        over_time = np.array([e["mean_mm"] for e in episodes], dtype=float)
+        out.update(mean_mm=float(over_time.mean()), final_mm=float(final.mean()),
+                   median_mm=float(np.median(over_time)), median_final_mm=float(np.median(final)))
+    replans = [e["ms_per_replan"] for e in episodes if e["replans"]]
+    out["ms_per_replan"] = float(np.mean(replans)) if replans else 0.0
+    out["ms_per_episode"] = float(1e3 * np.mean([e["wall_s"] for e in episodes]))
+    return out
+
+
+def _markdown(results: dict[str, Any]) -> str:
+    lines = ["# Visual MPC on the pushing benchmark (paper Table 1 layout)", ""]
+    order = {m: i for i, m in enumerate(CONTROL_METHODS)}
+    for task, title, types in (("reposition", "Re-positioning", (("mean", "mean_mm"), ("median", "median_mm"))),
+                               ("track", "Trajectory tracking", (("mean", "mean_mm"), ("final", "final_mm")))):
+        block = results.get("results", {}).get(task)
+        if not block:
+            continue
+        labels = sorted({m for split in block.values() for m in split["methods"]},
+                        key=lambda m: (order.get(m.split(" ")[0], 99), m))
+        what = "final position error" if task == "reposition" else "mean over time / final offset"
+        lines += [f"**{title}** (mm; {what})",
+                  "", "| Method | Type | Seen | Unseen |", "|---|---|---|---|"]
+        for label in labels:
+            for name, key in types:
+                cells = []
+                for split in ("seen", "unseen"):
+                    entry = block.get(split, {}).get("methods", {}).get(label)
+                    ci = None if entry is None else entry.get({"mean": "mean_ci", "median": "median_ci"}.get(name, ""))
+                    cells.append("–" if entry is None else f"{entry[key]:.1f}"
+                                 + (f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else ""))
+                lines.append(f"| {label} | {name} | {cells[0]} | {cells[1]} |")
+        lines.append("")
+        lines.append("Brackets: 95 % bootstrap interval over episodes.")
+        lines.append("")
+        for split, entry in sorted(block.items()):
+            comp = entry.get("comparisons") or {}
+            ref = comp.get("reference")
+            rows = [(label, c) for label, c in comp.items() if label != "reference"]
+            if rows:
+                lines += [f"*{title}, {split}: each method against {ref} on the same episodes* (paired 95 % "
+                          "bootstrap intervals; a ratio below 1 is a smaller final error)", "",
+                          f"| Method | mean final error / {ref}'s | difference (mm) |", "|---|---|---|"]
+                lines += [f"| {label} | {c['ratio']:.2f} [{c['ratio_ci'][0]:.2f}, {c['ratio_ci'][1]:.2f}] | "
+                          f"{c['diff_mm']:+.1f} [{c['diff_ci'][0]:+.1f}, {c['diff_ci'][1]:+.1f}] |" for label, c in rows]
+                lines.append("")
+            curves = {m: v["mean_mm_per_push"] for m, v in entry["methods"].items() if v.get("mean_mm_per_push")}
+            if curves and task == "reposition":
+                n = max(len(c) for c in curves.values())
+                lines += [f"*{title}, {split}: mean distance to the goal (mm) after each push*", "",
+                          "| Method | " + " | ".join("start" if i == 0 else str(i) for i in range(n)) + " |",
+                          "|---|" + "---|" * n]
+                lines += [f"| {m} | " + " | ".join(f"{x:.1f}" for x in c) + " |" for m, c in curves.items()]
+                lines.append("")
+        for split, entry in sorted(block.items()):
+            s = entry["settings"]
+            n = {m: v["num_episodes"] for m, v in entry["methods"].items()}
+            ms = ", ".join(f"{m} {v['ms_per_replan']:.0f} ms/replan" for m, v in entry["methods"].items()
+                           if v["ms_per_replan"])
+            lines.append(
+                f"*{title}, {split}*: seeds {entry['seeds']}, {s['objects_per_seed']} object(s) per seed, episodes "
+                f"{n}; CEM {s['num_candidates']} candidates, top {s['top_k']}, {s['optim_steps']} iteration(s), "
+                f"horizon {s['planning_horizon']} push(es); "
+                + (f"up to {s['max_pushes']} pushes"
+                   + (" (stop when the best push is predicted to hurt)" if s.get("stop_early") else "")
+                   + (f", goal {s['goal_pushes']} random push(es) away" if s.get("goal_pushes")
+                      else f", goal {1e3 * s['goal_distance']:.0f} mm away")
+                   if task == "reposition" else f"reference video of {s['track_pushes']} pushes")
+                + f"; {entry['support_source']}; image {entry['image_size']} px (rendered at {s['render_size']})"
+                + (" (quick budget)" if s.get("quick") else "") + (f"; {ms}" if ms else "") + ".")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]]) -> dict[str, Any]:
+    """Writes one task/split's GIFs, and ``results.json`` / ``results.md`` merged with earlier ones."""
+    from evf_rl.evaluation.plots import video_grid_gif
+
+    task, split = entry["task"], entry["split"]
+    files: dict[str, str] = {}
+    gifs = {label: out / f"{task}_{split}_{_slug(label)}.gif" for label in videos}
+    curve = out / f"{task}_{split}_per_push.png"
+    files.update({f"gif:{label}": str(path) for label, path in gifs.items()})
+    if task == "reposition":
+        files["curve"] = str(curve)
+    json_path, md_path = out / "results.json", out / "results.md"
+    merged: dict[str, Any] = {"results": {}}
+    if json_path.is_file():
+        try:
+            merged["results"] = json.loads(json_path.read_text()).get("results", {})
+        except (ValueError, OSError):
+            logger.warning("%s: unreadable, overwritten", json_path)
+    merged["results"].setdefault(task, {})[split] = entry
+    summary = {label: {k: v[k] for k in ("mean_mm", "median_mm", "final_mm", "ms_per_replan") if k in v}
+               for label, v in entry["methods"].items()}
+    files.update(results=str(json_path), table=str(md_path))
+    result = {**entry, "summary": summary, "files": files, "results": merged["results"]}
+    atomic_write_text(json_path, json.dumps(result, indent=2))  # the numbers first, then the pictures
+    atomic_write_text(md_path, _markdown(result))
+    logger.info("control %s/%s: %s", task, split, summary)
+    for label, video in videos.items():
+        try:
+            video_grid_gif({"executed": video["executed"], "imagined": video["imagined"], "goal": video["goal"]},
+                           gifs[label], fps=2.0)
+        except Exception as err:  # noqa: BLE001 - a picture never costs the results
+            logger.warning("control GIF %s not written: %s", gifs[label], err)
+    if task == "reposition":
+        try:
+            _plot_per_push(entry, curve)
+        except Exception as err:  # noqa: BLE001
+            logger.warning("control curve %s not written: %s", curve, err)
+    return result
+
+
+def _plot_per_push(entry: dict[str, Any], path: Path) -> None:
+    """The mean distance to the goal after each push, one line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for label, v in entry["methods"].items():
+        curve = v.get("mean_mm_per_push")
+        if curve:
+            ax.plot(range(len(curve)), curve, marker="o", label=f"{label} (n={v['num_episodes']})")
+    ax.set_xlabel("pushes executed")
+    ax.set_ylabel("mean distance to the goal (mm)")
+    ax.set_title(f"re-positioning, {entry['split']} objects")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+

@@ -1,0 +1,402 @@
+"""The MPC loop and :func:`run_control`: methods from runs, episodes, policies, results."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from evf_rl._atomic import locked_output
+from evf_rl.evaluation.control.episodes import (
+    _choose_objects,
+    _dataset_support,
+    _Episode,
+    _make_episode,
+    _record_support,
+    _seed,
+    _wrap,
+)
+from evf_rl.evaluation.control.report import _aggregate, _write_results
+from evf_rl.evaluation.control.settings import (
+    _DEFAULTS,
+    _PROTOCOL,
+    _QUICK,
+    CONTROL_TASKS,
+    ControlSettings,
+)
+from evf_rl.evaluation.methods import Method as _Method
+from evf_rl.evaluation.methods import methods_from_runs
+from evf_rl.pixels import downsample_pixels
+
+
+# ------------------------------------------------------------------------------------ methods
+
+
+def _plan_bases(kind: str | None, algorithm: str, run: Path) -> list[str]:
+    """plan's method of a run: the model kind (a meta-trained SAVP plans as SAVP)."""
+    if kind not in ("evf", "savp", "oracle"):
+        raise ValueError(f"{run}: cannot plan with model kind {kind!r} (expected 'evf', 'savp' or 'oracle')")
+    return [{"evf": "EVF", "savp": "SAVP", "oracle": "oracle"}[kind]]
+
+
+def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.device) -> list[_Method]:
+    return methods_from_runs(runs, device=device, bases=_plan_bases)
+
+
+# ------------------------------------------------------------------------------------ MPC loop
+
+
+def _policy(method: _Method, *, settings: ControlSettings, image_size: int, device: torch.device,
+            support_length: int = 10) -> Any:
+    """The method's :class:`~evf_rl.modules.planners.VisualMPCPolicy` (None for no-motion)."""
+    from evf_rl.modules.planners import VisualMPCPolicy
+
+    if method.base == "no-motion":
+        return None
+    budget = dict(planning_horizon=settings.planning_horizon, optim_steps=settings.optim_steps,
+                  num_candidates=settings.num_candidates, top_k=settings.top_k, noop_check=settings.stop_early)
+    if method.base == "simulator":
+        return VisualMPCPolicy.simulator_ceiling(image_size=image_size, render_size=settings.render_size, **budget)
+    return VisualMPCPolicy(method.model, z_mode=settings.z_mode, device=device,
+                           online_support=method.support_mode == "online", support_length=support_length, **budget)
+
+
+def _run_episode(policy: Any, episode: _Episode, *, env: Any, task: str, seed: int, stop_early: bool,
+                 shrink: int = 1) -> dict[str, Any]:
+    """One episode: the policy sees the env's observation (images, its own pusher) and pushes."""
+    t0 = time.perf_counter()
+    stopped_at = None
+    executed_pushes = 0
+    goal = episode.goal_poses
+    td = env.reset(TensorDict({"object_id": torch.tensor(episode.object_id),
+                               "init_object_pose": torch.as_tensor(episode.start_pose, dtype=torch.float32),
+                               "goal_pose": torch.as_tensor(goal[-1], dtype=torch.float32)}, []))
+    if policy is not None:
+        policy.reset()
+        policy.seed = seed
+        policy.choices = {"elite_mean": 0, "best_sample": 0}
+        if episode.support is not None:
+            policy.set_support(episode.support)
+    frame = downsample_pixels(td["pixels"], shrink)
+    executed, imagined, poses = [frame.clone()], [frame.float() / 255.0], [env.object_pose()]
+    replan_ms = []
+    td["is_init"] = torch.ones(1, dtype=torch.bool)
+    for k in range(len(goal)):
+        if policy is None:  # no-motion: the object stays where it is
+            executed.append(executed[-1]), imagined.append(imagined[-1]), poses.append(poses[-1])
+            continue
+        td["goal_pixels"] = episode.goal_images[k]  # tracking: reference image k; re-positioning: the goal
+        t = time.perf_counter()
+        td = policy(td)
+        replan_ms.append(1e3 * (time.perf_counter() - t))
+        if stop_early and bool(td["mpc_stop"].any()):
+            # the model predicts that its best push makes things worse than staying put: the episode
+            # ends (MPC's no-op). A tie (pixel L2 is flat while the object and the goal do not overlap)
+            # keeps pushing.
+            stopped_at = k
+            break
+        td = env.step(td)["next"]
+        td["is_init"] = torch.zeros(1, dtype=torch.bool)
+        executed_pushes += 1
+        executed.append(downsample_pixels(td["pixels"], shrink)), imagined.append(policy.last_imagined)
+        poses.append(env.object_pose())
+    for _ in range(len(poses) - 1, len(goal)):  # stopped early: the object stays
+        executed.append(executed[-1]), imagined.append(imagined[-1]), poses.append(poses[-1])
+    poses_np = np.stack(poses)
+    if task == "reposition":
+        dist = np.linalg.norm(poses_np[:, :2] - goal[-1, :2], axis=-1) * 1e3  # every step vs the goal
+        errors = {"final_mm": float(dist[-1]), "initial_mm": float(dist[0]), "min_mm": float(dist.min()),
+                  "yaw_deg": abs(math.degrees(_wrap(poses_np[-1, 2] - goal[-1, 2]))), "errors_mm": dist.tolist()}
+    else:
+        dist = np.linalg.norm(poses_np[1:, :2] - goal[:, :2], axis=-1) * 1e3  # after push k vs reference k
+        errors = {"mean_mm": float(dist.mean()), "final_mm": float(dist[-1]), "errors_mm": dist.tolist(),
+                  "yaw_deg": abs(math.degrees(_wrap(poses_np[-1, 2] - goal[-1, 2])))}
+    goal_video = downsample_pixels(episode.goal_images, shrink)
+    return {
+        "seed": seed, "object_id": episode.object_id, "start_pose": episode.start_pose.tolist(),
+        "goal_pose": goal[-1].tolist(), "final_pose": poses_np[-1].tolist(), **errors,
+        "pushes": executed_pushes, "stopped_at": stopped_at,
+        "replans": len(replan_ms),
+        "executed_plan": dict(policy.choices) if policy is not None else {"elite_mean": 0, "best_sample": 0},
+        "ms_per_replan": float(np.mean(replan_ms)) if replan_ms else 0.0,
+        "wall_s": time.perf_counter() - t0,
+        "_video": {"executed": torch.stack(executed), "imagined": torch.stack(imagined),
+                   "goal": torch.cat([goal_video[:1], goal_video])},
+    }
+
+
+# ------------------------------------------------------------------------------------ entry point
+
+
+@locked_output("evf-rl plan")
+def run_control(
+    *,
+    runs: Sequence[str | os.PathLike] = (),
+    task: Literal["reposition", "track"] = "reposition",
+    split: Literal["seen", "unseen"] = "unseen",
+    seeds: int = 5,
+    out: str | os.PathLike,
+    methods: Sequence[str] | None = None,
+    data: str | os.PathLike | None = None,
+    quick: bool = False,
+    seed: int = 0,
+    num_candidates: int = 200,
+    top_k: int = 10,
+    optim_steps: int = 3,
+    max_pushes: int = 5,
+    planning_horizon: int = 1,
+    objects_per_seed: int = 4,
+    goal_distance: float = 0.09,
+    goal_pushes: int = 0,
+    support_modes: Sequence[str] = ("dataset",),
+    track_pushes: int = 10,
+    stop_early: bool = True,
+    support_size: int | None = None,
+    support_length: int | None = None,
+    image_size: int | None = None,
+    render_size: int | None = None,
+    catalogue: str = "omnipush-sim",
+    device: str | torch.device | None = None,
+    progress: bool | None = None,
+    make_env: Callable[..., Any] | None = None,
+) -> dict[str, Any]:
+    """Runs the re-positioning or tracking task for every method; writes results and GIFs to ``out``.
+
+    Args:
+        runs: run directories (``evf-rl train --out``); each gives ``"EVF"`` or ``"SAVP"`` by the
+            checkpoint's model kind (labels get the run name when a kind repeats).
+        task: ``"reposition"`` or ``"track"``.
+        split: objects of the catalogue's ``"seen"`` or ``"unseen"`` split.
+        seeds: number of seeds (``seed, seed + 1, ...``); each draws ``objects_per_seed`` objects
+            and their start/goal poses.
+        out: output directory.
+        methods: subset of ``"no-motion"``, ``"SAVP"``, ``"EVF"``, ``"simulator"`` (or run labels);
+            default all (SAVP/EVF only where a run provides them).
+        data: a dataset directory of the same catalogue: EVF's support clips are drawn from it and
+            objects are restricted to the split's objects it holds; without it the support comes
+            from random pushes recorded by the env before the episode.
+        quick: a tiny budget for demos and tests: every budget argument left at its default becomes
+            16 candidates, top 4, 1 iteration, 2 pushes, 1 object per seed, 2 reference pushes.
+        seed: base seed (objects, poses, support, planner).
+        num_candidates: CEM candidates (paper 200).
+        top_k: CEM elites (paper 10).
+        optim_steps: CEM iterations per replan.
+        max_pushes: executed pushes per re-positioning episode.
+        planning_horizon: pushes per plan.
+        objects_per_seed: objects drawn per seed.
+        goal_distance: re-positioning goal distance (m).
+        goal_pushes: ``n > 0``: the goal is where ``n`` random pushes take the object instead.
+        support_modes: EVF support sets, one method row each (see :class:`ControlSettings`):
+            ``"dataset"``, ``"online"``, ``"none"``.
+        track_pushes: pushes of the tracking reference video.
+        stop_early: re-positioning episodes end once the model predicts that its best push is worse
+            than not pushing.
+        support_size: EVF support clips (default: the run's training value).
+        support_length: frames per support clip (default: the run's training value).
+        image_size: frame size without any run (default 64); must match the runs' models.
+        render_size: simulator rendering size (see :class:`ControlSettings`).
+        catalogue: object catalogue.
+        device: model device (default CUDA when available).
+        progress: tqdm bar over episodes (None: only on a TTY).
+        make_env: ``make_env(image_size=...) -> PushingEnv`` (tests may inject a smaller env).
+
+    Returns:
+        The results dict written to ``out/results.json`` (this call's ``task`` and ``split`` under
+        ``"methods"`` and ``"summary"``; every task/split in ``out`` under ``"results"``), with
+        ``"files"``.
+
+    Examples:
+        >>> res = run_control(task="reposition", split="unseen", seeds=1, out="runs/control",
+        ...                   methods=("no-motion", "simulator"), quick=True)  # doctest: +SKIP
+        >>> res["summary"]["simulator"]["median_mm"] < res["summary"]["no-motion"]["median_mm"]  # doctest: +SKIP
+        True
+
+    Reference: EVF §Real World Pushing, Table 1 (5 seeds; mean/median; mean over time/final offset).
+    """
+    from tqdm.auto import tqdm
+
+    from evf_rl.checkpoints import resolve_device
+    from evf_rl.envs.objects import catalogue as get_catalogue
+    from evf_rl.envs.pushing_env import PushingEnv
+
+    if task not in CONTROL_TASKS:
+        raise ValueError(f"task: expected one of {CONTROL_TASKS}, got {task!r}")
+    if split not in ("seen", "unseen"):
+        raise ValueError(f"split: expected 'seen' or 'unseen', got {split!r}")
+    if seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {seeds}")
+    bad = [m for m in support_modes if m not in ("dataset", "online", "none")]
+    if bad or not support_modes:
+        raise ValueError(f"support_modes: expected a non-empty subset of 'dataset', 'online', 'none', got {list(support_modes)}")
+    t_all = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dev = resolve_device(device)
+    settings = ControlSettings(num_candidates=num_candidates, top_k=top_k, optim_steps=optim_steps,
+                               planning_horizon=planning_horizon, max_pushes=max_pushes,
+                               objects_per_seed=objects_per_seed, goal_distance=goal_distance, goal_pushes=goal_pushes,
+                               track_pushes=track_pushes, stop_early=stop_early, support_size=support_size,
+                               support_length=support_length, render_size=render_size, quick=quick,
+                               support_modes=tuple(support_modes))
+    if quick:
+        left = {k: v for k, v in _QUICK.items() if getattr(settings, k) == getattr(_DEFAULTS, k)}
+        settings = replace(settings, **left)
+
+    all_methods = _with_support_modes(_select_methods(runs, methods, device=dev), settings.support_modes)
+    model_sizes = {m.model.image_size for m in all_methods if m.model is not None}
+    if len(model_sizes) > 1:
+        raise ValueError(f"the runs' models have different image sizes {sorted(model_sizes)}")
+    S = next(iter(model_sizes)) if model_sizes else (image_size or 64)
+    if image_size is not None and image_size != S:
+        raise ValueError(f"image_size={image_size} does not match the models' image size {S}")
+
+    ids = get_catalogue(catalogue).split(split)
+    dataset = None
+    if data is not None:
+        dataset = _support_dataset(data, catalogue=catalogue, split=split, image_size=S)
+        if settings.render_size is None:  # render as the dataset was rendered, then area-downsample like it
+            settings = replace(settings, render_size=dataset.stored_image_size)
+        ids = [i for i in ids if i in set(dataset.object_ids)]
+        if not ids:
+            raise ValueError(f"{data}: holds none of the {split!r} objects of {catalogue!r}")
+    evf = [m for m in all_methods if m.model is not None and m.model.kind == "evf"]
+    sup_size = {m.label: settings.support_size or int(m.config.get("data", {}).get("support_size", 5)) for m in evf}
+    sup_len = {m.label: settings.support_length or int(m.config.get("data", {}).get("support_length", 12)) for m in evf}
+    support_source = "no support"
+    if evf:
+        given = "dataset clips" if dataset is not None else "env pushes"
+        support_source = "EVF support: " + ", ".join(
+            {"dataset": given, "online": "online (the episode's own pushes)", "none": "none (c = 0)"}[mode]
+            for mode in settings.support_modes)
+
+    if settings.render_size is None:  # the default dataset is rendered at 64 px (smaller models downsample it)
+        settings = replace(settings, render_size=64 if S < 64 and 64 % S == 0 else S)
+    R = settings.render_size
+    if R % S:
+        raise ValueError(f"render_size={R} must be a multiple of the models' image size {S}")
+    k = R // S
+    env = PushingEnv(image_size=R, catalogue=catalogue) if make_env is None else make_env(image_size=R)
+    seed_list = [seed + i for i in range(seeds)]
+    plan = [(s, oid) for s in seed_list for oid in _choose_objects(ids, seed=s, split=split,
+                                                                   count=settings.objects_per_seed)]
+    policies: dict[str, Any] = {}
+    episodes: dict[str, list[dict[str, Any]]] = {m.label: [] for m in all_methods}
+    videos: dict[str, dict[str, torch.Tensor]] = {}
+    try:
+        env.set_object(plan[0][1])
+        for m in all_methods:
+            policies[m.label] = _policy(m, settings=settings, image_size=S, device=dev,
+                                        support_length=sup_len.get(m.label, 10))
+        bar = tqdm(total=len(plan) * len(all_methods), desc=f"plan {task}/{split}", unit="episode",
+                   disable=False if progress else None if progress is None else True)
+        for s, oid in plan:
+            env.set_object(oid)
+            base = _make_episode(env, task=task, seed=s, oid=oid, settings=settings, k=k)
+            for m in all_methods:
+                episode = base
+                if m.label in sup_size and m.support_mode == "dataset":
+                    rng = np.random.default_rng(_seed(s, oid, 4))
+                    if dataset is not None:
+                        support = _dataset_support(dataset, oid, size=sup_size[m.label], length=sup_len[m.label],
+                                                   rng=rng)
+                    else:
+                        support = _record_support(env, size=sup_size[m.label], length=sup_len[m.label], rng=rng,
+                                                  k=k)
+                    episode = replace(base, support=support)
+                result = _run_episode(policies[m.label], episode, env=env, task=task, seed=_seed(s, oid, 5),
+                                      stop_early=settings.stop_early and task == "reposition", shrink=k)
+                video = result.pop("_video")
+                videos.setdefault(m.label, video)
+                episodes[m.label].append(result)
+                bar.update(1)
+                bar.set_postfix(method=m.label, final_mm=f"{result['final_mm']:.1f}")
+        bar.close()
+    finally:
+        for policy in policies.values():
+            if policy is not None and policy.simulator is not None:
+                policy.simulator.close()
+        env.close()
+
+    entry = {"task": task, "split": split, "seeds": seed_list, "settings": asdict(settings),
+             "protocol": _PROTOCOL,
+             "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
+             "image_size": S, "catalogue": catalogue, "data": str(data) if data is not None else None,
+             "device": str(dev), "objects": sorted({oid for _, oid in plan}),
+             "methods": {m.label: {**_aggregate(task, episodes[m.label]),
+                                   "run": str(m.run) if m.run is not None else None, "base": m.base}
+                         for m in all_methods},
+             "wall_s": time.perf_counter() - t_all}
+    entry["comparisons"] = _comparisons(entry["methods"])
+    return _write_results(out, entry, videos)
+
+
+def _with_support_modes(methods: list[_Method], modes: Sequence[str]) -> list[_Method]:
+    """Each EVF method once per support mode (labels ``EVF``, ``EVF (online)``, ``EVF (no support)``)."""
+    suffix = {"dataset": "", "online": " (online)", "none": " (no support)"}
+    out = []
+    for m in methods:
+        if m.model is not None and m.model.kind == "evf":
+            out += [replace(m, label=m.label + suffix[mode], support_mode=mode) for mode in modes]
+        else:
+            out.append(m)
+    return out
+
+
+def _comparisons(methods: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Every method against SAVP on the same episodes: mean-error ratio and difference, paired CIs."""
+    from evf_rl.evaluation.statistics import paired_bootstrap_ci, paired_ratio_ci
+
+    base = next((label for label, v in methods.items() if v.get("base") == "SAVP"), None)
+    if base is None:
+        return {}
+    ref = [e["final_mm"] for e in methods[base]["episodes"]]
+    out: dict[str, Any] = {"reference": base}
+    for label, v in methods.items():
+        final = [e["final_mm"] for e in v["episodes"]]
+        if label == base or len(final) != len(ref) or len(ref) < 2:
+            continue
+        ratio, lo, hi = paired_ratio_ci(final, ref) if sum(ref) > 0 else (math.nan, math.nan, math.nan)
+        diff = paired_bootstrap_ci(final, ref)
+        out[label] = {"ratio": ratio, "ratio_ci": [lo, hi], "diff_mm": diff.mean, "diff_ci": [diff.ci_low, diff.ci_high]}
+    return out
+
+
+def _select_methods(runs: Sequence[str | os.PathLike], methods: Sequence[str] | None, *, device: torch.device
+                    ) -> list[_Method]:
+    """no-motion, the runs' models and the simulator, restricted to ``methods`` (labels or kinds)."""
+    available = [_Method("no-motion", "no-motion")] + _methods_from_runs(runs, device=device) + \
+        [_Method("simulator", "simulator")]
+    if methods is None:
+        return available
+    wanted = list(methods)
+    missing = [w for w in wanted if not any(w in (m.label, m.base) for m in available)]
+    if missing:
+        raise ValueError(f"methods {missing} are not available (have {[m.label for m in available]}; "
+                         f"SAVP/EVF need a run directory in runs=)")
+    return [m for m in available if m.label in wanted or m.base in wanted]
+
+
+def _support_dataset(data: str | os.PathLike, *, catalogue: str, split: str, image_size: int) -> Any:
+    """The dataset EVF's support clips come from (checked against the task's catalogue and size)."""
+    from evf_rl.data import EpisodicDataset
+    from evf_rl.data.shards import read_manifest
+
+    name = read_manifest(Path(data)).get("catalogue")
+    if name is not None and name != catalogue:
+        raise ValueError(f"{data}: dataset of catalogue {name!r}, but the control task uses {catalogue!r}")
+    try:
+        return EpisodicDataset(data, split=split, clip_length=2, support_size=0, support_length=1,
+                               with_actions=True, image_size=image_size)
+    except ValueError as err:
+        raise ValueError(f"{data}: cannot serve {split!r} objects at {image_size} px for EVF support clips "
+                         f"({err})") from err
+
+

@@ -1,0 +1,79 @@
+"""The settings of a control evaluation: tasks, methods, the budget and the protocol."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+CONTROL_TASKS = ("reposition", "track")
+"""Task names of :func:`run_control`."""
+
+CONTROL_METHODS = ("no-motion", "SAVP", "EVF", "oracle", "simulator")
+"""Method names, in table order (SAVP/EVF come from run directories)."""
+
+
+
+# ------------------------------------------------------------------------------------ settings
+
+
+@dataclass
+class ControlSettings:
+    """The budget and protocol of a control evaluation (recorded in ``results.json``)."""
+
+    num_candidates: int = 200
+    """CEM candidates per iteration (paper: 200)."""
+    top_k: int = 10
+    """CEM elites (paper: 10)."""
+    optim_steps: int = 3
+    """CEM iterations per replan (not given in the paper; 3 is the visual-foresight default)."""
+    planning_horizon: int = 1
+    """Pushes per candidate plan (each push is ``FRAMES_PER_PUSH`` model steps)."""
+    max_pushes: int = 5
+    """Replans (executed pushes) per re-positioning episode."""
+    objects_per_seed: int = 4
+    """Objects of the split drawn per seed."""
+    goal_distance: float = 0.09
+    """Re-positioning: metres between the start and the goal position (the paper's scale: its
+    no-motion error is ~90 mm)."""
+    goal_pushes: int = 0
+    """Re-positioning: 0 puts start and goal ``goal_distance`` apart along a random direction; ``n > 0``
+    puts the goal where ``n`` random pushes from the start take the object (reachable goals, the
+    pose's yaw included)."""
+    support_modes: tuple[str, ...] = ("dataset",)
+    """EVF's support set, one method row per mode: ``"dataset"`` (clips of the object from the data,
+    or recorded env pushes), ``"online"`` (starts empty and grows with the episode's own executed
+    pushes) and ``"none"`` (c = 0, the prior's mean)."""
+    start_radius: float = 0.02
+    """Re-positioning: the midpoint of start and goal (tracking: the start) is drawn uniformly within
+    this radius (m) of the view centre."""
+    track_pushes: int = 10
+    """Tracking: pushes of the reference video (the paper's 10 s video at 1 push per second)."""
+    stop_early: bool = True
+    """Re-positioning: end the episode when the model predicts that its best push scores worse
+    than not pushing (the same model imagining a still pusher for one push; the simulator: the
+    observed frame). Every action is a ~5 cm push, so without this a method that reached the goal
+    is forced to push it away again."""
+    support_size: int | None = None
+    """EVF support clips (default: the run's training value)."""
+    support_length: int | None = None
+    """Frames per support clip (default: the run's training value)."""
+    z_mode: Literal["zero", "sample"] = "zero"
+    """Latent z during planning: the prior mean (deterministic) or a sample per frame."""
+    render_size: int | None = None
+    """Simulator rendering size, a multiple of the models' size; frames are area-downsampled to it as
+    ``EpisodicDataset`` does (default: the dataset's stored size with ``data``, else 64 px when
+    the models are smaller and divide it, i.e. as the default 64 px dataset is served to them)."""
+    quick: bool = False
+    """Whether the tiny ``quick`` budget was used."""
+
+
+_QUICK = {"num_candidates": 16, "top_k": 4, "optim_steps": 1, "max_pushes": 2, "objects_per_seed": 1,
+          "track_pushes": 2}
+_DEFAULTS = ControlSettings()
+_PROTOCOL = ("VisualMPCPolicy: CEM over push actions [direction/pi, offset/0.03 m], push starts ray-cast on the "
+             "object's pixel mask; cost = masked pixel L2 of the last predicted frame of each push to the pusher-free "
+             "goal image; executed plan = the better of the elite mean and the best sample (by the model's imagined "
+             "reward); first push executed, then replan")
+
+
