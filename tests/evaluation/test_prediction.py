@@ -11,7 +11,7 @@ import pytest
 import torch
 from PIL import Image
 
-from evf_rl.evaluation import prediction
+from evf_rl.evaluation import clips, prediction
 from evf_rl.evaluation.prediction import (
     _Method,
     _methods_from_runs,
@@ -474,19 +474,19 @@ def test_swap_partners_twins_and_random(tiny_dataset):
     from evf_rl.data import EpisodicDataset
 
     ds = EpisodicDataset(tiny_dataset, split="all", clip_length=8, support_size=0)
-    twin, rand = prediction._swap_partners(ds, support_size=2, support_length=5, seed=0, objects=ds.object_ids)
+    twin, rand = clips._swap_partners(ds, support_size=2, support_length=5, seed=0, objects=ds.object_ids)
     assert twin == {0: 1, 1: 0, 2: 3, 3: 2, 4: 5, 5: 4}
     for o, r in rand.items():
         assert r not in (o, twin[o])
-    assert prediction._swap_partners(ds, support_size=2, support_length=5, seed=0, objects=ds.object_ids)[1] == rand
+    assert clips._swap_partners(ds, support_size=2, support_length=5, seed=0, objects=ds.object_ids)[1] == rand
     unseen = EpisodicDataset(tiny_dataset, split="unseen", clip_length=8, support_size=0)  # one pair only
-    t, r = prediction._swap_partners(unseen, support_size=2, support_length=5, seed=0, objects=unseen.object_ids)
+    t, r = clips._swap_partners(unseen, support_size=2, support_length=5, seed=0, objects=unseen.object_ids)
     assert t == {4: 5, 5: 4} and r == {4: None, 5: None}
 
 
 def test_spec_labels_objectspec_and_dict_fallback():
     from evf_rl.envs.objects import ObjectSpec
-    from evf_rl.evaluation.prediction import _spec_labels
+    from evf_rl.evaluation.clips import _spec_labels
 
     spec = ObjectSpec(name="b", family="box", params={"width": 0.08, "length": 0.05},
                       rgba=(0.8, 0.2, 0.2, 1.0), weights=[(0.02, 0.0, 0.1)])

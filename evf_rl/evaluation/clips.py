@@ -1,0 +1,153 @@
+"""Which clips an evaluation scores: query clips, support sets, retrieval sets, swap partners, spec labels."""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+
+
+
+
+# ------------------------------------------------------------------------------------------ clips
+
+
+def select_clips(
+    dataset: Any,
+    *,
+    clip_length: int,
+    support_size: int,
+    support_length: int,
+    clips_per_object: int,
+    seed: int = 0,
+) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], dict[int, str]]:
+    """The evaluation's support sets and query clips, pairwise disjoint, deterministic given ``seed``.
+
+    Args:
+        dataset: an :class:`~evf_rl.data.EpisodicDataset` (its ``object_ids`` and ``clips()``).
+        clip_length: ``L``, frames per query clip.
+        support_size: ``M``, support clips per object.
+        support_length: ``T_s``, frames per support clip.
+        clips_per_object: at most this many query clips per object.
+        seed: seeds the choice of query clips (one generator per object).
+
+    Returns:
+        ``(support, queries, skipped)``: object id -> sorted support starts ``[M]``; object id ->
+        sorted query starts ``[<= clips_per_object]``; object id -> reason, for objects with no room
+        for ``S`` and one query.
+
+    Examples:
+        >>> import tempfile
+        >>> from evf_rl.data import EpisodicDataset
+        >>> from evf_rl.data.synthetic import write_synthetic_dataset
+        >>> root = write_synthetic_dataset(tempfile.mkdtemp(), objects=3, unseen=1, pushes_per_object=3)
+        >>> ds = EpisodicDataset(root, split="unseen", clip_length=8, support_size=0)
+        >>> s, q, _ = select_clips(ds, clip_length=8, support_size=2, support_length=5, clips_per_object=2)
+        >>> s[2].tolist(), len(q[2])
+        ([0, 5], 2)
+    """
+    support: dict[int, np.ndarray] = {}
+    queries: dict[int, np.ndarray] = {}
+    skipped: dict[int, str] = {}
+    L = int(clip_length)
+    for oid in dataset.object_ids:
+        s_starts = _support_starts(dataset, oid, support_size, support_length)
+        if len(s_starts) < support_size:
+            skipped[oid] = f"only {len(s_starts)} non-overlapping support clips of {support_length} frames"
+            continue
+        # Queries: a uniform draw among sets of pairwise disjoint L-frame clips (inside segments)
+        # outside the span of the support clips; as many as fit, up to clips_per_object.
+        span = (int(s_starts[0]), int(s_starts[-1]) + support_length) if support_size else None
+        rng = np.random.default_rng([int(seed), int(oid)])
+        chosen = np.zeros(0, np.int64)
+        for n in range(clips_per_object, 0, -1):
+            try:
+                chosen = dataset.support_for(oid, exclude=span, size=n, length=L, generator=rng)
+                break
+            except ValueError:  # fewer than n disjoint clips fit
+                continue
+        if len(chosen) == 0:
+            skipped[oid] = f"no {L}-frame query clip outside the support set ({support_size} x {support_length} frames)"
+            continue
+        support[oid] = s_starts
+        queries[oid] = np.sort(np.asarray(chosen, np.int64))
+    return support, queries, skipped
+
+
+def _support_starts(dataset: Any, oid: int, size: int, length: int) -> np.ndarray:
+    """The evaluation's support set of one object: its first ``size`` non-overlapping clips."""
+    return np.asarray(dataset.clips(oid, length), np.int64)[:size]
+
+
+def _retrieval_sets(dataset: Any, oid: int, *, size: int, length: int, num_sets: int, seed: int) -> np.ndarray:
+    """``[k, M]`` starts of ``k <= num_sets`` pairwise disjoint support sets of one object."""
+    clips = np.asarray(dataset.clips(oid, length), np.int64)  # non-overlapping
+    k = min(int(num_sets), len(clips) // max(size, 1))
+    rng = np.random.default_rng([int(seed), int(oid), 1])
+    picked = clips[rng.permutation(len(clips))[: k * size]]
+    return np.sort(picked.reshape(k, size), axis=1)
+
+
+def _appearance(spec: dict) -> str | None:
+    """A key equal for two spec dicts exactly when the objects look the same (None: unknown look)."""
+    if not spec or "family" not in spec or "params" not in spec:
+        return None
+    return json.dumps([spec.get("family"), spec.get("params"), spec.get("rgba"), spec.get("half_height")],
+                      sort_keys=True)
+
+
+def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed: int,
+                   objects: Sequence[int]) -> tuple[dict[int, int | None], dict[int, int | None]]:
+    """Per evaluated object: its look-alike twin and a seeded random other object (not a twin).
+
+    Only objects of the split with room for a support set qualify; ``None`` where there is none.
+    """
+    ids = [int(o) for o in dataset.object_ids
+           if len(_support_starts(dataset, o, support_size, support_length)) == support_size]
+    look = {o: _appearance(dataset.spec(o)) for o in ids}
+    twin_of: dict[int, int | None] = {}
+    random_of: dict[int, int | None] = {}
+    for o in objects:
+        key = _appearance(dataset.spec(o))
+        twins = [t for t in ids if t != o and key is not None and look[t] == key]
+        twin_of[o] = twins[0] if twins else None
+        others = [t for t in ids if t != o and t not in twins]
+        rng = np.random.default_rng([int(seed), int(o), 4])
+        random_of[o] = int(others[rng.integers(len(others))]) if others else None
+    return twin_of, random_of
+
+
+def _spec_labels(dataset: Any, oid: int) -> dict[str, Any]:
+    """Family and hidden properties of one object, from its spec (ObjectSpec, else the raw dict)."""
+    spec = dataset.spec(oid) or {}
+    out: dict[str, Any] = {"family": str(spec.get("family", "unknown"))}
+    try:
+        from evf_rl.envs.objects import ObjectSpec
+
+        obj = ObjectSpec.from_dict(spec)
+        out["family"] = obj.family
+        out["centre-of-mass offset (mm)"] = 1000.0 * float(math.hypot(*obj.com_offset))
+        out["extra mass (kg)"] = float(obj.total_mass - obj.mass)
+        out["mass (kg)"] = float(obj.total_mass)
+        out["friction"] = float(obj.friction)
+    except (TypeError, ValueError, KeyError):  # e.g. the synthetic "square" family: read the dict's fields
+        weights = [w for w in spec.get("weights", []) or [] if len(w) == 3]
+        mass = float(spec.get("mass", 0.0) or 0.0)
+        extra = float(sum(w[2] for w in weights))
+        total = mass + extra
+        if weights and total > 0:
+            cx = sum(w[0] * w[2] for w in weights) / total
+            cy = sum(w[1] * w[2] for w in weights) / total
+            out["centre-of-mass offset (mm)"] = 1000.0 * math.hypot(cx, cy)
+        out["extra mass (kg)"] = extra
+        if "mass" in spec:
+            out["mass (kg)"] = total
+        for key in ("gain", "friction"):
+            if isinstance(spec.get(key), (int, float)):
+                out[key] = float(spec[key])
+    return out
+
+
