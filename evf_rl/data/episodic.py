@@ -79,7 +79,10 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
 from evf_rl.envs.objects import FAMILIES, ObjectSpec
-from evf_rl.pixels import downsample_mask, downsample_pixels  # re-exported: the dataset's downsampling
+from evf_rl.pixels import (  # re-exported: the dataset's downsampling
+    downsample_mask,
+    downsample_pixels,
+)
 
 __all__ = ["EpisodicDataset", "SPLITS", "downsample_mask", "downsample_pixels"]
 

@@ -47,7 +47,8 @@ from evf_rl.data.shards import (
     write_manifest,
     write_shard,
 )
-from evf_rl.envs.objects import ObjectSpec, catalogue as get_catalogue
+from evf_rl.envs.objects import ObjectSpec
+from evf_rl.envs.objects import catalogue as get_catalogue
 
 __all__ = ["add_arguments", "generate_dataset", "main", "merge_datasets", "simulate_objects"]
 
@@ -102,7 +103,14 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
     float32.
     """
     from evf_rl.envs.pushing import (
-        FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics, push_actions, recentre_if_drifted, sample_push)
+        FRAMES_PER_PUSH,
+        PUSH_SPEED,
+        VIEW_SIZE,
+        PushingPhysics,
+        push_actions,
+        recentre_if_drifted,
+        sample_push,
+    )
 
     f = FRAMES_PER_PUSH
     n = num_pushes * f
@@ -290,7 +298,9 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
     logger.info("generate_dataset: %d of %d shards valid, generating %d", len(ids) - len(todo), len(ids), len(todo))
     jobs = [_Job(str(out), o, cat.objects[o].to_dict(), split_of.get(o, split), pushes_per_object, seed, image_size)
             for o in _schedule(todo, [_physics_cost(cat.objects[o]) for o in todo])]
-    from tqdm.auto import tqdm  # here, not at import: the spawned workers do not need it (0.1 s each)
+    from tqdm.auto import (
+        tqdm,  # here, not at import: the spawned workers do not need it (0.1 s each)
+    )
 
     bar = tqdm(total=len(ids), initial=len(ids) - len(todo), unit="object", desc="generate",
                disable=None if progress else True)

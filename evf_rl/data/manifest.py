@@ -1,0 +1,91 @@
+"""The dataset manifest: reading it with its format checks, and writing it atomically."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+from evf_rl._atomic import pid_alive
+from evf_rl.data.format import (
+    _TMP_PREFIX,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    MANIFEST_NAME,
+    ShardError,
+    _check_format,
+    _fsync_dir,
+    _read_json,
+)
+
+# --------------------------------------------------------------------------------------------- manifest
+
+
+def read_manifest(root: str | os.PathLike) -> dict:
+    """Reads ``root/manifest.json`` and checks its format name and version.
+
+    Raises:
+        ShardError: the manifest is missing, not JSON, of another format or a newer version.
+    """
+    path = Path(root) / MANIFEST_NAME
+    manifest = _read_json(path, "manifest")
+    _check_format(path, manifest, "manifest")
+    shards = manifest.get("shards", {})
+    if not isinstance(shards, dict):
+        raise ShardError(path, f"'shards' must be a dict keyed by '<object_id:04d>', got {type(shards).__name__}")
+    return manifest
+
+
+def write_manifest(root: str | os.PathLike, manifest: Mapping[str, Any]) -> Path:
+    """Writes ``root/manifest.json`` atomically (temporary file, fsync, :func:`os.replace`).
+
+    ``format`` and ``format_version`` are filled in when absent and must be this format's otherwise.
+
+    Args:
+        root: the dataset directory (created if missing).
+        manifest: JSON-serialisable dict; by contract ``catalogue``, ``split``, ``seed``,
+            ``image_size``, ``frames_per_push``, ``pushes_per_object``, ``versions`` and ``shards``
+            (``{"<object_id:04d>": ShardInfo.manifest_entry()}``).
+
+    Returns:
+        The manifest's path.
+
+    Examples:
+        >>> import tempfile
+        >>> root = tempfile.mkdtemp()
+        >>> _ = write_manifest(root, {"catalogue": "omnipush-sim", "shards": {}})
+        >>> read_manifest(root)["format_version"]
+        1
+    """
+    root = Path(root)
+    data = dict(manifest)
+    if data.setdefault("format", FORMAT_NAME) != FORMAT_NAME:
+        raise ValueError(f"write_manifest: 'format' must be {FORMAT_NAME!r}, got {data['format']!r}")
+    if data.setdefault("format_version", FORMAT_VERSION) != FORMAT_VERSION:
+        raise ValueError(f"write_manifest: 'format_version' must be {FORMAT_VERSION}, got {data['format_version']!r}")
+    data.setdefault("shards", {})
+    try:
+        text = json.dumps(data, indent=1, sort_keys=True, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"write_manifest: manifest must be JSON-serialisable: {err}") from err
+    root.mkdir(parents=True, exist_ok=True)
+    for stale in root.glob(f"{_TMP_PREFIX}{MANIFEST_NAME}-*"):  # left by a killed writer
+        pid = stale.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            stale.unlink(missing_ok=True)
+    final = root / MANIFEST_NAME
+    tmp = root / f"{_TMP_PREFIX}{MANIFEST_NAME}-{os.getpid()}"
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, final)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(root)
+    return final
+
+
