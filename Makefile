@@ -20,6 +20,7 @@ RESULTS   ?= results
 EVAL_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu $(RUNS)/evf-teacher-cpu
 MAML_RUN  ?= $(RUNS)/savp-maml-cpu
 LONG_RUNS ?= $(RUNS)/savp-cpu-8k $(RUNS)/oracle-cpu-8k
+TRACK_RUN ?= $(RUNS)/evf-track-cpu
 PLAN_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu
 SAMPLES   ?= 10
 # every unseen object once (20 episodes per method), goals 9 cm away, a reduced CEM budget (a CPU
@@ -73,7 +74,12 @@ results: $(STAMP)
 	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants paper track state \
 	    > $(RESULTS)/.probe-query.txt
 	mv $(RESULTS)/.probe-query.txt $(RESULTS)/encoder_probe_query.txt
+	# EVF with the tracking experience encoder (evf-rl train --experience-encoder track), beside SAVP and the oracle
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(TRACK_RUN) --split unseen \
+	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-track
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/savp-cpu $(TRACK_RUN) --methods SAVP EVF $(PLAN_ARGS) --support dataset \
+	    --threads 2 --out $(RESULTS)/control-track
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) --task track --split unseen --seeds 4 \
 	    --objects-per-seed 1 --track-pushes 10 --num-candidates 64 --top-k 6 --optim-steps 2 --threads 2 \
@@ -81,17 +87,20 @@ results: $(STAMP)
 	# EVF with no support at all (c = 0), the third row of the curve over pushes
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/evf-cpu --methods EVF $(PLAN_ARGS) --support none \
 	    --threads 2 --out $(RESULTS)/control-nosupport
-	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) --command "make results" \
+	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \
+	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
 	    --section "SAVP-F and SAVP-MAML with SAVP-MAML's inner rule (evf-rl evaluate)" $(RESULTS)/prediction-maml \
 	    --section "SAVP and the oracle at 8000 steps (evf-rl evaluate)" $(RESULTS)/prediction-8k \
+	    --section "EVF with the tracking experience encoder (evf-rl evaluate)" $(RESULTS)/prediction-track \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \
 	    --section "The probe in the query's frame: the tracking encoder (benchmarks/probe_experience_encoder.py --frame query)" \
 	        $(RESULTS)/encoder_probe_query.txt \
 	    --section "Visual MPC on unseen objects (evf-rl plan)" $(RESULTS)/control \
-	    --section "Visual MPC: EVF without a support set (evf-rl plan --support none)" $(RESULTS)/control-nosupport
+	    --section "Visual MPC: EVF without a support set (evf-rl plan --support none)" $(RESULTS)/control-nosupport \
+	    --section "Visual MPC: EVF with the tracking encoder (evf-rl plan)" $(RESULTS)/control-track
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info .pytest_cache
