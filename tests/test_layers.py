@@ -69,3 +69,17 @@ def test_the_low_layers_stay_low():
         above = {"training", "evaluation", "adaptation", "cli", "demo"} & edges.get(low, set())
         assert not above, f"evf_rl.{low} imports {sorted(above)}"
     assert not {"data", "training", "evaluation"} & edges.get("envs", set()), edges.get("envs")
+
+
+def test_the_learning_layers_import_without_the_simulator():
+    """Models, losses and data load without the simulator: no dm_control, no evf_rl.envs.pushing.
+
+    (torchrl itself imports the ``mujoco`` bindings for its own envs, so that module is not checked.)
+    """
+    import subprocess
+    import sys
+
+    code = ("import sys, evf_rl.modules, evf_rl.objectives, evf_rl.data, evf_rl.training; "
+            "print(sorted(m for m in ('dm_control', 'evf_rl.envs.pushing', 'evf_rl.envs.rendering') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

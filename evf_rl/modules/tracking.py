@@ -31,19 +31,19 @@ they cannot memorise the training objects the way a conv net on pixels does.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from evf_rl.envs.pushing import EMISSION, PUSHER_RGBA
-from evf_rl.envs.rendering import shaded_rgb
 from evf_rl.modules.encoders import ExperienceEncoder, _normal_params
 
 __all__ = [
     "TRACK_FEATURES",
     "TrackingExperienceEncoder",
+    "benchmark_pusher_rgb",
     "object_track_features",
     "register_orientation",
     "segment_frames",
@@ -54,8 +54,16 @@ __all__ = [
 TRACK_FEATURES = 11
 """Numbers per frame from :func:`object_track_features`."""
 
-PUSHER_RGB = tuple(float(c) / 255.0 for c in shaded_rgb(PUSHER_RGBA, EMISSION))
-"""The pusher's colour as the benchmark renders it (float RGB in [0, 1])."""
+
+
+@functools.cache
+def benchmark_pusher_rgb() -> tuple[float, float, float]:
+    """The pusher's colour as the pushing benchmark renders it (float RGB in [0, 1])."""
+    # lazy: evf_rl.envs.pushing loads MuJoCo and dm_control, which the modules need only for this
+    from evf_rl.envs.pushing import EMISSION, PUSHER_RGBA
+    from evf_rl.envs.rendering import shaded_rgb
+
+    return tuple(float(c) / 255.0 for c in shaded_rgb(PUSHER_RGBA, EMISSION))
 
 
 def _weighted_moments(w: torch.Tensor, u: torch.Tensor, v: torch.Tensor, eps: float = 1e-6):
@@ -73,7 +81,7 @@ def _weighted_moments(w: torch.Tensor, u: torch.Tensor, v: torch.Tensor, eps: fl
 def segment_frames(
     pixels: torch.Tensor,
     *,
-    pusher_rgb: Sequence[float] = PUSHER_RGB,
+    pusher_rgb: Sequence[float] | None = None,
     object_threshold: float = 0.06,
     object_ramp: float = 0.12,
     pusher_tolerance: float = 0.1,
@@ -82,7 +90,7 @@ def segment_frames(
 
     Args:
         pixels: ``[..., 3, H, W]`` float in [0, 1].
-        pusher_rgb: the pusher's colour (float RGB).
+        pusher_rgb: the pusher's colour (float RGB; None: :func:`benchmark_pusher_rgb`).
         object_threshold: colour distance to the table (max over channels) below which a pixel is table.
         object_ramp: distance over which a pixel's object weight rises from 0 to 1 above the threshold.
         pusher_tolerance: distance from the table–pusher colour segment within which a pixel is pusher-like.
@@ -97,6 +105,7 @@ def segment_frames(
     border = torch.cat([x[..., 0, :], x[..., -1, :], x[..., :, 0], x[..., :, -1]], dim=-1)  # [N, 3, 2H+2W]
     table = border.median(dim=-1).values[..., None, None]  # [N, 3, 1, 1]
     d = x - table
+    pusher_rgb = benchmark_pusher_rgb() if pusher_rgb is None else pusher_rgb
     p = torch.as_tensor(pusher_rgb, dtype=x.dtype, device=x.device).view(1, 3, 1, 1) - table  # [N, 3, 1, 1]
     t = (d * p).sum(1) / (p * p).sum(1).clamp_min(1e-6)  # position along table -> pusher, [N, H, W]
     near = (1.0 - (d - t[:, None] * p).norm(dim=1) / pusher_tolerance).clamp(0, 1)  # [N, H, W]
@@ -282,7 +291,7 @@ class TrackingExperienceEncoder(ExperienceEncoder):
     Args:
         context_dim, image_size, channels, action_dim, feature_dim, hidden_dim, query_frames: as
             for :class:`ExperienceEncoder`.
-        pusher_rgb: the pusher's colour (float RGB), by default the benchmark's.
+        pusher_rgb: the pusher's colour (float RGB; None: the benchmark's, :func:`benchmark_pusher_rgb`).
         delta_scale: factor on the frame-to-frame change of the features.
         rotation_step_degrees: :func:`track_rotation`'s step.
 
@@ -305,7 +314,7 @@ class TrackingExperienceEncoder(ExperienceEncoder):
         feature_dim: int = 128,
         hidden_dim: int = 128,
         query_frames: int = 0,
-        pusher_rgb: Sequence[float] = PUSHER_RGB,
+        pusher_rgb: Sequence[float] | None = None,
         delta_scale: float = 10.0,
         rotation_step_degrees: float = 1.5,
     ) -> None:
@@ -317,7 +326,7 @@ class TrackingExperienceEncoder(ExperienceEncoder):
         del self.convs  # the per-frame net is the fixed segmentation below
         self.query_head = None  # the query sets the reference orientation instead
         self.features = nn.Linear(2 * self.FEATURES, feature_dim)
-        self.pusher_rgb = tuple(float(c) for c in pusher_rgb)
+        self.pusher_rgb = None if pusher_rgb is None else tuple(float(c) for c in pusher_rgb)
         self.delta_scale, self.rotation_step_degrees = float(delta_scale), float(rotation_step_degrees)
 
     def track_features(self, support_pixels: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from evf_rl.modules import TrackingExperienceEncoder, object_track_features
-from evf_rl.modules.tracking import PUSHER_RGB
+from evf_rl.modules.tracking import benchmark_pusher_rgb
 
 TABLE = torch.tensor([112, 112, 118]) / 255.0
 RED = torch.tensor([0.93, 0.27, 0.22])
@@ -19,7 +19,7 @@ def _frame(S=32, obj=(8, 14, 18, 22), pusher=None):
     x[:, r0:r1, c0:c1] = RED.view(3, 1, 1)
     if pusher is not None:
         r0, r1, c0, c1 = pusher
-        x[:, r0:r1, c0:c1] = torch.tensor(PUSHER_RGB).view(3, 1, 1)
+        x[:, r0:r1, c0:c1] = torch.tensor(benchmark_pusher_rgb()).view(3, 1, 1)
     return x
 
 
@@ -40,7 +40,7 @@ def test_moments_of_a_box_and_the_pusher_are_separated():
 
 def test_pusher_over_table_edge_pixels_are_not_object():
     x = _frame(pusher=(20, 24, 4, 8))
-    mixed = 0.5 * TABLE + 0.5 * torch.tensor(PUSHER_RGB)  # an anti-aliased pusher edge
+    mixed = 0.5 * TABLE + 0.5 * torch.tensor(benchmark_pusher_rgb())  # an anti-aliased pusher edge
     x[:, 19, 4:8] = mixed.view(3, 1)
     ref = object_track_features(_frame(pusher=(20, 24, 4, 8)))
     torch.testing.assert_close(object_track_features(x)[:6], ref[:6])
