@@ -14,6 +14,7 @@ import torch
 
 from evf_rl._atomic import atomic_torch_save
 from evf_rl.config import TrainConfig
+from evf_rl.modules import make_world_model
 
 __all__ = ["CHECKPOINT_NAME", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
            "save_checkpoint"]
@@ -102,7 +103,6 @@ def load_checkpoint(path: str | Path, *, map_location: str | torch.device = "cpu
 
 def load_world_model(path: str | Path, *, device: str | torch.device | None = None) -> torch.nn.Module:
     """Rebuild a trained world model (EVF or SAVP) from a run directory or checkpoint, in eval mode."""
-    from evf_rl.modules import make_world_model
 
     device = resolve_device(device)
     state = load_checkpoint(path, map_location=device)

@@ -17,6 +17,7 @@ __all__ = ["main", "build_parser"]
 
 def _add_generate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("generate", help="simulate pushes and write the episodic dataset (one shard per object)")
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.data.generate import add_arguments
 
     add_arguments(p)
@@ -24,6 +25,7 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.data.generate import main as generate_main
 
     manifest = generate_main(args)
@@ -82,6 +84,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 def _cmd_train(args: argparse.Namespace) -> int:
     import json
 
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.config import config_from_dict, preset
     from evf_rl.evaluation.plots import preview_gif
     from evf_rl.training import NonFiniteLossError, train
@@ -147,6 +150,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="video-prediction evaluation of trained runs and baselines")
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.evaluation.prediction import add_arguments
 
     add_arguments(p)
@@ -173,6 +177,7 @@ def _resolve_adaptation_rule(args: argparse.Namespace) -> list[str]:
         ValueError: SAVP-MAML runs with different rules, or a SAVP-MAML rule that differs from the
             paper's while plain SAVP runs (SAVP-F) are evaluated in the same call.
     """
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.adaptation.maml import finetune_rule
     from evf_rl.training import load_checkpoint
 
@@ -220,6 +225,7 @@ def _resolve_adaptation_rule(args: argparse.Namespace) -> list[str]:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.evaluation.prediction import main as evaluate_main
 
     try:
@@ -237,6 +243,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _add_plan(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan", help="visual MPC: re-positioning / trajectory tracking with CEM")
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.evaluation.control import add_arguments
 
     add_arguments(p)
@@ -244,6 +251,7 @@ def _add_plan(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.evaluation.control import main as plan_main
 
     results = plan_main(args)
@@ -263,6 +271,7 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.evaluation.report import write_report
 
     try:
@@ -286,6 +295,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.demo import run_demo
 
     summary = run_demo(out=args.out, objects=args.objects, pushes_per_object=args.pushes_per_object,
@@ -320,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.data.shards import ShardError
 
     try:

@@ -31,6 +31,7 @@ def _stage(name: str) -> float:
 
 
 def _contact_sheet(data: Path, path: Path, *, clips_per_object: int = 2, length: int = 12) -> Path:
+    # lazy: the demo's stages load what they use when they run
     from evf_rl.data import EpisodicDataset
     from evf_rl.evaluation.plots import contact_sheet_png
 
@@ -64,11 +65,12 @@ def run_demo(
         seed: seeds the dataset, training and evaluation.
         image_size: frame size.
     """
+    # lazy: the demo's stages load what they use when they run
     from evf_rl.config import preset
     from evf_rl.data.generate import generate_dataset
     from evf_rl.envs.objects import catalogue
-    from evf_rl.evaluation.prediction import evaluate_prediction
     from evf_rl.evaluation.plots import preview_gif
+    from evf_rl.evaluation.prediction import evaluate_prediction
     from evf_rl.training import CHECKPOINT_NAME, load_checkpoint, train
 
     out = Path(out)
@@ -121,6 +123,7 @@ def run_demo(
 
     # 4. one re-positioning episode with EVF
     t = _stage("plan")
+    # lazy: the demo's stages load what they use when they run
     from evf_rl.evaluation.control import run_control
 
     control = run_control(runs=[runs["evf"]], task="reposition", split="unseen", seeds=1,

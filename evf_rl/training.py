@@ -41,7 +41,8 @@ from tensordict import TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 from tqdm.auto import tqdm
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl._atomic import atomic_write_text, directory_lock
+from evf_rl.adaptation import MAMLUpdate
 from evf_rl.checkpoints import (  # re-exported: the checkpoint API predates its own module
     CHECKPOINT_NAME,
     NonFiniteLossError,
@@ -51,7 +52,10 @@ from evf_rl.checkpoints import (  # re-exported: the checkpoint API predates its
     save_checkpoint,
 )
 from evf_rl.config import TrainConfig
+from evf_rl.data import EpisodicDataset
 from evf_rl.data.buffer import EpisodicSampler, EpisodicStorage
+from evf_rl.modules import make_world_model
+from evf_rl.objectives import SetELBOLoss
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -306,9 +310,6 @@ def _train(
         >>> from evf_rl.config import preset
         >>> result = train(preset("debug"), data="data/demo", out="runs/evf-debug")  # doctest: +SKIP
     """
-    from evf_rl.data import EpisodicDataset
-    from evf_rl.modules import make_world_model
-    from evf_rl.objectives import SetELBOLoss
 
     out = Path(out)
     ckpt_path = out / CHECKPOINT_NAME
@@ -336,7 +337,6 @@ def _train(
     if meta not in ("none", "maml", "fomaml"):
         raise ValueError(f"unknown meta algorithm {meta!r}; choose 'none', 'maml' or 'fomaml'")
     if meta != "none" and make_update is None:
-        from evf_rl.adaptation import MAMLUpdate
 
         make_update = functools.partial(
             MAMLUpdate, inner_steps=config.meta.inner_steps, inner_lr=config.meta.inner_lr,
@@ -499,7 +499,6 @@ def _train(
 
 
 def train(config: TrainConfig, *, data: str | Path, out: str | Path, **kwargs: Any) -> TrainResult:
-    from evf_rl._atomic import directory_lock
 
     world_size, rank = _distributed()
     if rank != 0:  # under torchrun only rank 0 writes, so only rank 0 holds the lock
@@ -523,7 +522,6 @@ class _Preview:
 
     def __init__(self, config: TrainConfig, data: str | Path, out: Path, device: torch.device,
                  writer: Callable[[dict[str, torch.Tensor], Path], Any]):
-        from evf_rl.data import EpisodicDataset
 
         self.writer = writer
         dc = config.data

@@ -83,3 +83,22 @@ def test_the_learning_layers_import_without_the_simulator():
             "print(sorted(m for m in ('dm_control', 'evf_rl.envs.pushing', 'evf_rl.envs.rendering') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
+
+
+def test_every_function_level_import_of_the_package_says_why():
+    """A function-level ``from evf_rl... import`` (a lazy import) carries a comment on the line above its block."""
+    missing = []
+    for f in sorted(ROOT.rglob("*.py")):
+        text = f.read_text()
+        lines = text.splitlines()
+        for node in ast.walk(ast.parse(text)):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            prev_end = None
+            for sub in ast.walk(node):
+                if isinstance(sub, ast.ImportFrom) and sub.module and sub.module.startswith("evf_rl"):
+                    in_block = prev_end is not None and sub.lineno == prev_end + 1
+                    if not in_block and not lines[sub.lineno - 2].strip().startswith("#"):
+                        missing.append(f"{f.relative_to(ROOT.parent)}:{sub.lineno} (from {sub.module})")
+                    prev_end = sub.end_lineno
+    assert not missing, "function-level imports without a reason:\n" + "\n".join(missing)

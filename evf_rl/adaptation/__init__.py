@@ -10,7 +10,12 @@ Reference: EVF paper §Experiments (baselines SAVP-F and SAVP-MAML).
 from __future__ import annotations
 
 from evf_rl.adaptation.finetune import finetune, support_as_queries
-from evf_rl.adaptation.maml import MAMLUpdate, adapt_parameters, task_indices, trainable_parameters
+from evf_rl.adaptation.maml import (
+    MAMLUpdate,
+    adapt_parameters,
+    task_indices,
+    trainable_parameters,
+)
 
 __all__ = [
     "MAMLUpdate",

@@ -34,6 +34,9 @@ from tensordict.utils import NestedKey
 from torch import nn
 from tqdm.auto import tqdm
 
+from evf_rl.checkpoints import NonFiniteLossError
+from evf_rl.objectives import SetELBOLoss
+
 __all__ = ["finetune", "support_as_queries"]
 
 log = logging.getLogger(__name__)
@@ -236,8 +239,6 @@ def finetune(
 
     Reference: EVF §Experiments (SAVP-F: 5 support videos, lr 5e-4, 50 steps).
     """
-    from evf_rl.objectives import SetELBOLoss
-    from evf_rl.checkpoints import NonFiniteLossError
 
     steps = int(steps)
     if steps < 0:

@@ -57,6 +57,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from evf_rl.adaptation.finetune import _total_loss, support_as_queries
+from evf_rl.checkpoints import NonFiniteLossError
 
 __all__ = [
     "MAMLUpdate",
@@ -162,7 +163,6 @@ def adapt_parameters(
 
     Reference: Finn et al. 2017, Alg. 1 (inner update); Kingma & Ba 2015 (Adam).
     """
-    from evf_rl.checkpoints import NonFiniteLossError
 
     if int(inner_steps) < 0:
         raise ValueError(f"inner_steps must be >= 0, got {inner_steps}")
@@ -430,7 +430,6 @@ class MAMLUpdate:
             p.grad = None
 
     def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
-        from evf_rl.checkpoints import NonFiniteLossError
 
         if batch.batch_dims != 1:
             raise ValueError(f"MAMLUpdate: expected a batch of batch size [B], got {list(batch.batch_size)}")

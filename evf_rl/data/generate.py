@@ -77,6 +77,7 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
         ``{object_id: arrays}`` with the shard arrays of :data:`evf_rl.data.shards.ARRAY_DTYPES`,
         N = P * 12 frames.
     """
+    # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import pusher_mask_np
     from evf_rl.envs.rendering import RasterRenderer
 
@@ -102,6 +103,7 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
     The poses and pusher positions are returned in float64 for rendering; the arrays hold them as
     float32.
     """
+    # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import (
         FRAMES_PER_PUSH,
         PUSH_SPEED,
@@ -156,6 +158,7 @@ class _Job:
 
 
 def _run_job(job: _Job) -> tuple[int, dict]:
+    # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import FRAMES_PER_PUSH
 
     arrays = simulate_objects([(job.object_id, ObjectSpec.from_dict(job.spec))], num_pushes=job.num_pushes,
@@ -249,6 +252,7 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
         >>> m["shards"]["0000"]["num_frames"]
         24
     """
+    # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import FRAMES_PER_PUSH
 
     cat = get_catalogue(catalogue)

@@ -54,7 +54,8 @@ from tensordict import NestedKey, TensorDict, TensorDictBase  # noqa: E402
 from torchrl.data import Binary, Bounded, Composite, Unbounded  # noqa: E402
 from torchrl.envs import EnvBase  # noqa: E402
 
-from evf_rl.envs.objects import PROPERTY_NAMES, ObjectSpec, catalogue as get_catalogue  # noqa: E402
+from evf_rl.envs.objects import PROPERTY_NAMES, ObjectSpec  # noqa: E402
+from evf_rl.envs.objects import catalogue as get_catalogue
 from evf_rl.envs.pushing import (  # noqa: E402
     FRAMES_PER_PUSH,
     PUSH_SPEED,
@@ -67,6 +68,7 @@ from evf_rl.envs.pushing import (  # noqa: E402
     recentre_radius,
 )
 from evf_rl.envs.rendering import RasterRenderer  # noqa: E402
+from evf_rl.envs.video_model_env import masked_l2_reward
 from evf_rl.pixels import to_float_pixels  # noqa: E402
 
 __all__ = ["PushingEnv"]
@@ -290,7 +292,6 @@ class PushingEnv(EnvBase):
         return 1e3 * float(np.linalg.norm(self._physics.object_pose()[:2] - self._goal_pose[:2]))
 
     def _reward(self, frame: torch.Tensor, pusher_mask: torch.Tensor) -> torch.Tensor:
-        from evf_rl.envs.video_model_env import masked_l2_reward
 
         goal = to_float_pixels(torch.from_numpy(self._goal_frame))
         return masked_l2_reward(to_float_pixels(frame), goal, pusher_mask).float()

@@ -20,8 +20,17 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
+from evf_rl.envs.pushing import (
+    FRAMES_PER_PUSH,
+    MAX_PUSH_OFFSET,
+    PUSH_SPEED,
+    PushingPhysics,
+    pusher_mask_from_xy,
+    ray_push_start,
+)
+from evf_rl.envs.rendering import RasterRenderer
+from evf_rl.envs.video_model_env import masked_l2_reward
 from evf_rl.pixels import downsample_pixels, to_float_pixels
-from evf_rl.envs.pushing import MAX_PUSH_OFFSET, ray_push_start
 
 __all__ = ["MAX_OFFSET", "SimulatorModelEnv", "ray_push_start"]
 
@@ -87,7 +96,6 @@ class SimulatorModelEnv(ModelBasedEnvBase):
                  pushed_key: NestedKey = "sim_pushed", goal_key: NestedKey = "goal_pixels",
                  goal_mask_key: NestedKey = "goal_mask", action_key: NestedKey = "action",
                  reward_key: NestedKey = "reward") -> None:
-        from evf_rl.envs.rendering import RasterRenderer
 
         self.keys = {"pixels": pixels_key, "state": state_key, "pushed": pushed_key, "goal": goal_key,
                      "goal_mask": goal_mask_key, "action": action_key, "reward": reward_key}
@@ -114,7 +122,6 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         self.full_reward_spec = Composite({reward_key: Unbounded((1,))})
 
     def _set_spec(self, spec: Any) -> None:
-        from evf_rl.envs.pushing import PushingPhysics
 
         self._physics = PushingPhysics.from_spec(spec, image_size=self.render_size)
         self._renderer.set_objects([spec])  # one arena: render() draws it at every pose given
@@ -133,7 +140,6 @@ class SimulatorModelEnv(ModelBasedEnvBase):
             direction: push direction (radians).
             offset: lateral offset (metres, + left), converted as :class:`PushingEnv` does.
         """
-        from evf_rl.envs.pushing import FRAMES_PER_PUSH, PUSH_SPEED
 
         p = self._physics
         with p.reset_context():
@@ -149,8 +155,6 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         return p.get_state().copy(), p.object_pose(), p.pusher_pos()
 
     def _simulate(self, td: TensorDictBase) -> TensorDictBase:
-        from evf_rl.envs.pushing import pusher_mask_from_xy
-        from evf_rl.envs.video_model_env import masked_l2_reward
 
         k = self.keys
         bs = td.batch_size

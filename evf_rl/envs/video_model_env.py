@@ -42,7 +42,13 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-from evf_rl.envs.pushing import FRAME_DT, FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, pusher_mask_from_xy
+from evf_rl.envs.pushing import (
+    FRAME_DT,
+    FRAMES_PER_PUSH,
+    PUSH_SPEED,
+    VIEW_SIZE,
+    pusher_mask_from_xy,
+)
 from evf_rl.pixels import to_float_pixels
 
 __all__ = [

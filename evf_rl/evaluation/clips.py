@@ -8,9 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-
-
-
+from evf_rl.envs.objects import ObjectSpec
 
 # ------------------------------------------------------------------------------------------ clips
 
@@ -125,7 +123,6 @@ def _spec_labels(dataset: Any, oid: int) -> dict[str, Any]:
     spec = dataset.spec(oid) or {}
     out: dict[str, Any] = {"family": str(spec.get("family", "unknown"))}
     try:
-        from evf_rl.envs.objects import ObjectSpec
 
         obj = ObjectSpec.from_dict(spec)
         out["family"] = obj.family

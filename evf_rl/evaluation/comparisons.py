@@ -7,9 +7,16 @@ from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict
-from evf_rl.evaluation.clips import _support_starts, _swap_partners
-from evf_rl.evaluation.sampling import _VARIANTS, _derive_seed, _make_draw, _num, _step_metrics
 
+from evf_rl.evaluation.clips import _support_starts, _swap_partners
+from evf_rl.evaluation.sampling import (
+    _VARIANTS,
+    _derive_seed,
+    _make_draw,
+    _num,
+    _step_metrics,
+)
+from evf_rl.evaluation.statistics import paired_bootstrap_ci, share_of_gain
 
 logger = logging.getLogger(__name__)
 
@@ -30,7 +37,6 @@ def _stats_or_note(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> dict[st
 def _paired_differences(all_methods, per_clip_values, *, horizons, metrics, notes, num_resamples, confidence,
                         seed) -> dict[str, Any]:
     """Every method minus SAVP (paired over clips) and EVF's share of the oracle's gain."""
-    from evf_rl.evaluation.statistics import paired_bootstrap_ci, share_of_gain
 
     labels = [m.label for m in all_methods]
     ref = "SAVP" if "SAVP" in labels else next((m.label for m in all_methods if m.base == "SAVP"), None)
@@ -82,7 +88,6 @@ def _with_context_of(td: TensorDict, other: TensorDict, props: torch.Tensor | No
 def _support_swap(swap_methods, dataset, objects, batches, queries, *, support_size, support_length, C, horizons,
                   metrics, lpips_model, seed, device, notes, boot) -> dict[str, Any]:
     """The support-swap test (module docstring): own / twin / random context, one seeded sample each."""
-    from evf_rl.evaluation.statistics import paired_bootstrap_ci
 
     twin_of, random_of = _swap_partners(dataset, support_size=support_size, support_length=support_length,
                                         seed=seed, objects=objects)

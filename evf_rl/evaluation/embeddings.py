@@ -9,8 +9,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from evf_rl.evaluation.clips import _retrieval_sets, _spec_labels
 
+from evf_rl.evaluation.clips import _retrieval_sets, _spec_labels
+from evf_rl.evaluation.retrieval import retrieval_scores
 
 logger = logging.getLogger(__name__)
 
@@ -24,7 +25,6 @@ def _context_embeddings(evf_methods, dataset, objects, *, out, device, support_s
                         retrieval_sets, seed, notes):
     """Retrieval scores of E(c|S) (into the results) and the t-SNE jobs ``(key, emb, colour, path)``
     (drawn later, after the results are written)."""
-    from evf_rl.evaluation.retrieval import retrieval_scores
 
     if not evf_methods:
         note = "no EVF run given (or selected): context t-SNE and retrieval skipped"

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import torch
 
+from evf_rl.checkpoints import load_checkpoint, load_world_model
+
 __all__ = ["Method", "methods_from_runs", "unique_labels"]
 
 
@@ -61,7 +63,6 @@ def methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.device
         FileNotFoundError, ValueError: a run without a readable checkpoint (named), or one that
             ``bases`` refuses.
     """
-    from evf_rl.checkpoints import load_checkpoint, load_world_model
 
     methods: list[Method] = []
     for run in runs:

@@ -73,22 +73,28 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from evf_rl._atomic import atomic_write_text, locked_output
-from evf_rl.evaluation.methods import Method as _Method, methods_from_runs
-from evf_rl.evaluation.prediction_report import markdown as _markdown
+from evf_rl.adaptation.finetune import finetune
+from evf_rl.checkpoints import resolve_device
+from evf_rl.data import EpisodicDataset
 from evf_rl.evaluation.clips import select_clips
 from evf_rl.evaluation.comparisons import _paired_differences, _support_swap
 from evf_rl.evaluation.embeddings import _context_embeddings
+from evf_rl.evaluation.lpips import load_lpips
+from evf_rl.evaluation.methods import Method as _Method
+from evf_rl.evaluation.methods import methods_from_runs
+from evf_rl.evaluation.prediction_report import markdown as _markdown
 from evf_rl.evaluation.sampling import (
+    _VARIANTS,
     _atomic_json,
     _derive_seed,
     _horizons,
     _make_draw,
     _model_kind,
     _num,
-    _VARIANTS,
     _Sampler,
     _summary_dict,
 )
+from evf_rl.evaluation.video import summarize
 
 __all__ = ["METHOD_NAMES", "add_arguments", "evaluate_prediction", "main", "select_clips"]
 
@@ -198,10 +204,6 @@ def evaluate_prediction(
         >>> res = evaluate_prediction("data/demo", ["runs/evf", "runs/savp"], out="eval")  # doctest: +SKIP
         >>> res["paired"]["horizons"]["10"]["single"]["psnr"]["EVF - SAVP"]["mean"]  # doctest: +SKIP
     """
-    from evf_rl.data import EpisodicDataset
-    from evf_rl.evaluation.lpips import load_lpips
-    from evf_rl.evaluation.video import summarize
-    from evf_rl.checkpoints import resolve_device
 
     t_total = time.perf_counter()
     horizons = _horizons(horizon)
@@ -303,7 +305,6 @@ def evaluate_prediction(
                 td = batches[o].to(dev)
                 model = meth.model
                 if meth.adapts:
-                    from evf_rl.adaptation.finetune import finetune
 
                     tf = time.perf_counter()
                     sup = TensorDict({"pixels": td["support", "pixels"][0], "action": td["support", "action"][0]},
@@ -448,6 +449,7 @@ def _try_plot(name: str, notes: list[str], fn: Callable[..., Any], *args: Any, *
 
 def _draw_plots(results, method_results, gif_rows, tsne_jobs, *, out, metrics, C, train_lengths, samples, split,
                 seed, notes) -> dict[str, str]:
+    # lazy: matplotlib loads only when a figure is drawn
     from evf_rl.evaluation import plots
 
     files: dict[str, str] = {}

@@ -12,6 +12,12 @@ import torch
 from tensordict import TensorDict
 
 from evf_rl._atomic import atomic_write_text
+from evf_rl.evaluation.metrics import (
+    DEFAULT_PSNR_MAX_DB,
+    _finite_or_raise,
+    to_float_image,
+)
+from evf_rl.evaluation.video import METRIC_MODES, _per_step_metrics
 
 _VARIANTS = ("single", "mean_over_n", "best")  # per-clip values kept for every method and horizon
 
@@ -54,8 +60,6 @@ def _summary_dict(s: Any) -> dict[str, Any]:
 def _step_metrics(samples: torch.Tensor, target: torch.Tensor, metrics: Sequence[str], lpips_model) -> dict:
     """Per-step metrics of ``samples`` ``[B, k, K, 3, H, W]`` against ``target`` ``[B, K, 3, H, W]``
     -> metric -> ``[B, k, K]`` float64 on the CPU (the conventions of :func:`best_of_n`)."""
-    from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, _finite_or_raise, to_float_image
-    from evf_rl.evaluation.video import _per_step_metrics
 
     b, k = samples.shape[:2]
     expected = (b, k, *target.shape[1:])
@@ -84,7 +88,6 @@ class _Sampler:
 
     def __init__(self, draw: Callable, target: torch.Tensor, metrics: Sequence[str], lpips_model,
                  horizons: Sequence[int]) -> None:
-        from evf_rl.evaluation.video import METRIC_MODES
 
         self.draw, self.target, self.metrics, self.lpips_model = draw, target, tuple(metrics), lpips_model
         self.horizons = tuple(horizons)

@@ -8,7 +8,10 @@ from __future__ import annotations
 from evf_rl.modules.convlstm import ConvLSTMCell
 from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
 from evf_rl.modules.tracking import TrackingExperienceEncoder, object_track_features
-from evf_rl.modules.video_predictor import VideoPredictor, scheduled_sampling_probability
+from evf_rl.modules.video_predictor import (
+    VideoPredictor,
+    scheduled_sampling_probability,
+)
 from evf_rl.modules.world_model import EVFWorldModel, make_world_model
 
 __all__ = [

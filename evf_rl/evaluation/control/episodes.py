@@ -46,6 +46,7 @@ class _Episode:
 def _record_support(env: Any, *, size: int, length: int, rng: np.random.Generator, k: int = 1
                     ) -> tuple[torch.Tensor, torch.Tensor]:
     """``size`` clips of ``length`` frames from random pushes of the env's object from the centre."""
+    # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import FRAMES_PER_PUSH
 
     num_pushes = max(1, math.ceil(size * length / FRAMES_PER_PUSH))

@@ -14,6 +14,7 @@ import torch
 from evf_rl._atomic import atomic_write_text
 from evf_rl.evaluation.control.episodes import _slug
 from evf_rl.evaluation.control.settings import CONTROL_METHODS
+from evf_rl.evaluation.statistics import bootstrap_ci
 
 logger = logging.getLogger(__name__)
 
@@ -21,7 +22,6 @@ logger = logging.getLogger(__name__)
 
 
 def _aggregate(task: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
-    from evf_rl.evaluation.statistics import bootstrap_ci
 
     final = np.array([e["final_mm"] for e in episodes], dtype=float)
     out: dict[str, Any] = {"episodes": episodes, "num_episodes": len(episodes)}
@@ -111,6 +111,7 @@ def _markdown(results: dict[str, Any]) -> str:
 
 def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]]) -> dict[str, Any]:
     """Writes one task/split's GIFs, and ``results.json`` / ``results.md`` merged with earlier ones."""
+    # lazy: matplotlib loads only when a figure is drawn
     from evf_rl.evaluation.plots import video_grid_gif
 
     task, split = entry["task"], entry["split"]

@@ -15,6 +15,10 @@ import torch
 from tensordict import TensorDict
 
 from evf_rl._atomic import locked_output
+from evf_rl.checkpoints import resolve_device
+from evf_rl.data import EpisodicDataset
+from evf_rl.data.shards import read_manifest
+from evf_rl.envs.objects import catalogue as get_catalogue
 from evf_rl.evaluation.control.episodes import (
     _choose_objects,
     _dataset_support,
@@ -34,8 +38,8 @@ from evf_rl.evaluation.control.settings import (
 )
 from evf_rl.evaluation.methods import Method as _Method
 from evf_rl.evaluation.methods import methods_from_runs
+from evf_rl.evaluation.statistics import paired_bootstrap_ci, paired_ratio_ci
 from evf_rl.pixels import downsample_pixels
-
 
 # ------------------------------------------------------------------------------------ methods
 
@@ -57,6 +61,7 @@ def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.devic
 def _policy(method: _Method, *, settings: ControlSettings, image_size: int, device: torch.device,
             support_length: int = 10) -> Any:
     """The method's :class:`~evf_rl.modules.planners.VisualMPCPolicy` (None for no-motion)."""
+    # lazy: the planners load MuJoCo and dm_control (push starts), needed only when an episode runs
     from evf_rl.modules.planners import VisualMPCPolicy
 
     if method.base == "no-motion":
@@ -223,8 +228,7 @@ def run_control(
     """
     from tqdm.auto import tqdm
 
-    from evf_rl.checkpoints import resolve_device
-    from evf_rl.envs.objects import catalogue as get_catalogue
+    # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing_env import PushingEnv
 
     if task not in CONTROL_TASKS:
@@ -352,7 +356,6 @@ def _with_support_modes(methods: list[_Method], modes: Sequence[str]) -> list[_M
 
 def _comparisons(methods: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """Every method against SAVP on the same episodes: mean-error ratio and difference, paired CIs."""
-    from evf_rl.evaluation.statistics import paired_bootstrap_ci, paired_ratio_ci
 
     base = next((label for label, v in methods.items() if v.get("base") == "SAVP"), None)
     if base is None:
@@ -386,8 +389,6 @@ def _select_methods(runs: Sequence[str | os.PathLike], methods: Sequence[str] | 
 
 def _support_dataset(data: str | os.PathLike, *, catalogue: str, split: str, image_size: int) -> Any:
     """The dataset EVF's support clips come from (checked against the task's catalogue and size)."""
-    from evf_rl.data import EpisodicDataset
-    from evf_rl.data.shards import read_manifest
 
     name = read_manifest(Path(data)).get("catalogue")
     if name is not None and name != catalogue:

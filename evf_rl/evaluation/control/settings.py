@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-
 CONTROL_TASKS = ("reposition", "track")
 """Task names of :func:`run_control`."""
 

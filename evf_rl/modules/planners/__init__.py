@@ -5,8 +5,18 @@ Reference: EVF paper §Real World Pushing (CEM, 200 candidates, refit to the 10 
 
 from __future__ import annotations
 
-from evf_rl.modules.planners.cem import CEMResult, VisualCEMPlanner, cem_optimize, colored_noise
-from evf_rl.modules.planners.mpc import MaskPushStart, VisualMPCPolicy, mask_centroid, object_mask
+from evf_rl.modules.planners.cem import (
+           CEMResult,
+           VisualCEMPlanner,
+           cem_optimize,
+           colored_noise,
+)
+from evf_rl.modules.planners.mpc import (
+           MaskPushStart,
+           VisualMPCPolicy,
+           mask_centroid,
+           object_mask,
+)
 
 __all__ = ["CEMResult", "MaskPushStart", "VisualCEMPlanner", "VisualMPCPolicy", "cem_optimize", "colored_noise",
            "mask_centroid", "object_mask"]

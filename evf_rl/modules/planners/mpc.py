@@ -42,10 +42,18 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import step_mdp
 
-from evf_rl.pixels import downsample_mask, downsample_pixels, to_float_pixels
-from evf_rl.envs.pushing import CONTACT_GAP, MAX_PUSH_OFFSET, PUSHER_RADIUS, VIEW_SIZE
-from evf_rl.envs.video_model_env import VideoModelEnv
+from evf_rl.envs.objects import catalogue as get_catalogue
+from evf_rl.envs.pushing import (
+    CONTACT_GAP,
+    FRAMES_PER_PUSH,
+    MAX_PUSH_OFFSET,
+    PUSHER_RADIUS,
+    VIEW_SIZE,
+)
+from evf_rl.envs.simulator_model_env import SimulatorModelEnv
+from evf_rl.envs.video_model_env import VideoModelEnv, masked_l2_reward
 from evf_rl.modules.planners.cem import VisualCEMPlanner
+from evf_rl.pixels import downsample_mask, downsample_pixels, to_float_pixels
 
 __all__ = ["MaskPushStart", "VisualMPCPolicy", "mask_centroid", "object_mask"]
 
@@ -316,8 +324,6 @@ class VisualMPCPolicy(TensorDictModuleBase):
             render_size: rendering size (a multiple of ``image_size``; default ``image_size``).
             **kwargs: the planner settings of the constructor.
         """
-        from evf_rl.envs.objects import catalogue as get_catalogue
-        from evf_rl.envs.simulator_model_env import SimulatorModelEnv
 
         spec = get_catalogue(catalogue).objects[0]
         sim = SimulatorModelEnv(spec, image_size=image_size, render_size=render_size)
@@ -443,8 +449,6 @@ class VisualMPCPolicy(TensorDictModuleBase):
 
     def _still_reward(self, td: TensorDictBase) -> float:
         """The predicted reward of not pushing for one push (the simulator: the observed frame's)."""
-        from evf_rl.envs.pushing import FRAMES_PER_PUSH
-        from evf_rl.envs.video_model_env import masked_l2_reward
 
         k = self.keys
         if self.still_env is None:  # the simulator: the scene stays as observed
@@ -466,7 +470,6 @@ class VisualMPCPolicy(TensorDictModuleBase):
         return reward
 
     def _simulator_start(self, td: TensorDictBase) -> TensorDictBase:
-        from evf_rl.envs.objects import catalogue as get_catalogue
 
         missing = [key for key in ("sim_state", "sim_pushed", "object_id") if key not in td.keys()]
         if missing:
