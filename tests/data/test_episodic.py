@@ -9,7 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from evf_rl.data import episodic as episodic_mod
+from evf_rl.data import intervals as intervals_mod
 from evf_rl.data.episodic import EpisodicDataset
 from evf_rl.data.shards import ShardError, shard_dir
 
@@ -197,7 +197,7 @@ def test_exact_path_when_capacity_is_tight(synthetic_dataset, monkeypatch):
     ds = EpisodicDataset(synthetic_dataset, clip_length=12, support_size=3, seed=0)
     # Two segments of 36 frames hold exactly six clips of 12: the only placement.
     np.testing.assert_array_equal(ds.support_for(0, size=6, length=12, generator=0), [0, 12, 24, 36, 48, 60])
-    monkeypatch.setattr(episodic_mod, "_REJECTION_ROUNDS", 0)  # force the counting sampler
+    monkeypatch.setattr(intervals_mod, "_REJECTION_ROUNDS", 0)  # force the counting sampler
     rng = np.random.default_rng(1)
     hits = set()
     for _ in range(300):
