@@ -71,14 +71,15 @@ results: $(STAMP)
 	    > $(RESULTS)/.probe.txt
 	mv $(RESULTS)/.probe.txt $(RESULTS)/encoder_probe.txt
 	# the same probe with the centre of mass in the query's picture, the frame the generator needs
+	# ... whose tracking encoder, regressing the oracle's c, also becomes a two-stage EVF: the oracle's generator fed by it
 	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants paper track state \
-	    > $(RESULTS)/.probe-query.txt
+	    --save-run $(RUNS)/evf-2stage-cpu --oracle-run $(RUNS)/oracle-cpu > $(RESULTS)/.probe-query.txt
 	mv $(RESULTS)/.probe-query.txt $(RESULTS)/encoder_probe_query.txt
 	# EVF with the tracking experience encoder (evf-rl train --experience-encoder track), beside SAVP and the oracle
-	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(TRACK_RUN) --split unseen \
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(TRACK_RUN) $(RUNS)/evf-2stage-cpu --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-track
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
-	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/savp-cpu $(TRACK_RUN) --methods SAVP EVF $(PLAN_ARGS) --support dataset \
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/savp-cpu $(TRACK_RUN) $(RUNS)/evf-2stage-cpu --methods SAVP EVF $(PLAN_ARGS) --support dataset \
 	    --threads 2 --out $(RESULTS)/control-track
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) --task track --split unseen --seeds 4 \

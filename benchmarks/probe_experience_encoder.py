@@ -35,7 +35,9 @@ state_r2=<the privileged state probe's>``.
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -151,7 +153,54 @@ def run_variant(name: str, args, train_ds, test_ds, widths: dict) -> tuple[np.nd
         optim.step()
     encoder.eval()
     # support sets drawn afresh: seen objects (the training objects, new draws) and unseen objects
-    return _r2(encoder, head, train_ds, args, opts["actions"]), _r2(encoder, head, test_ds, args, opts["actions"])
+    seen, unseen = _r2(encoder, head, train_ds, args, opts["actions"]), _r2(encoder, head, test_ds, args, opts["actions"])
+    if args.save_run is not None and name == "track":
+        save_two_stage_run(encoder, head, args)
+    return seen, unseen
+
+
+def save_two_stage_run(encoder: nn.Module, head: nn.Linear, args) -> None:
+    """Writes an EVF run: the oracle run's generator, fed by this encoder's estimate of the oracle's c.
+
+    The probe's head regresses exactly the oracle's context (with ``--frame query``: the properties
+    with the centre of mass turned into the query's first frame), so ``head ∘ loc`` is folded into
+    the encoder's ``loc`` layer and the encoder replaces the true properties: a two-stage, teacher-
+    student EVF (the properties are used in training only; at test time c comes from the support
+    videos and the query's context frames). c is the encoder's mean (``context_mode="mean"``).
+    """
+    from evf_rl.checkpoints import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
+    from evf_rl.config import config_from_dict
+    from evf_rl.modules import make_world_model
+
+    if args.frame != "query" or args.oracle_run is None:
+        raise SystemExit("--save-run needs --frame query and --oracle-run (a trained oracle with oracle_frame='image')")
+    state = load_checkpoint(args.oracle_run)
+    hp = dict(state["model_hparams"])
+    if hp.get("kind") != "oracle" or hp.get("oracle_frame") != "image":
+        raise SystemExit(f"--oracle-run {args.oracle_run}: expected an oracle run with oracle_frame='image'")
+    with torch.no_grad():  # fold the linear head into the encoder's loc layer: c = head(loc(h))
+        w, b = encoder.loc.weight.clone(), encoder.loc.bias.clone()
+        encoder.loc = nn.Linear(encoder.loc.in_features, head.out_features)
+        encoder.loc.weight.copy_(head.weight @ w)
+        encoder.loc.bias.copy_(head.weight @ b + head.bias)
+        encoder.logvar = nn.Linear(encoder.logvar.in_features, head.out_features)
+        encoder.logvar.weight.zero_()
+        encoder.logvar.bias.fill_(-10.0)
+    hp.update(kind="evf", context_source="encoder", context_query=True, context_mode="mean", experience_encoder="custom")
+    kind = hp.pop("kind")
+    hp.pop("experience_encoder")
+    model = make_world_model(kind, experience_encoder=encoder, **hp)
+    missing, unexpected = model.load_state_dict(state["model"], strict=False)
+    if unexpected or any(not k.startswith("experience_encoder.") for k in missing):
+        raise SystemExit(f"the oracle's weights do not fit: missing {missing}, unexpected {unexpected}")
+    config = config_from_dict(state["config"])
+    config.model.kind, config.model.experience_encoder, config.model.context_query = "evf", "track", True
+    out = Path(args.save_run)
+    out.mkdir(parents=True, exist_ok=True)
+    model._hparams["experience_encoder"] = "track"  # a TrackingExperienceEncoder: rebuilt from hparams
+    save_checkpoint(out / CHECKPOINT_NAME, model=model, optimizer=None, step=int(state["step"]), config=config)
+    (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    print(f"wrote {out}: the oracle's generator ({args.oracle_run}) with this encoder as E(c|S)")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -170,6 +219,10 @@ def main(argv: list[str] | None = None) -> None:
                         "shape's symmetry), turned into the picture of the first support video's first frame, "
                         "or into the query's first frame (what the generator needs; the encoders then read the "
                         "query's 2 context frames, the state probe the query's yaw)")
+    p.add_argument("--save-run", default=None,
+                   help="with --frame query: write an EVF run directory from the 'track' variant, the oracle run's "
+                        "generator fed by the trained encoder (a two-stage, teacher-student EVF)")
+    p.add_argument("--oracle-run", default=None, help="the trained oracle run --save-run takes the generator from")
     p.add_argument("--image-size", type=int, default=None,
                    help="frame size the encoder sees (default: the cpu preset's 32; 64: the stored frames)")
     args = p.parse_args(argv)
