@@ -170,7 +170,7 @@ def save_two_stage_run(encoder: nn.Module, head: nn.Linear, args) -> None:
     """
     from evf_rl.checkpoints import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
     from evf_rl.config import config_from_dict
-    from evf_rl.modules import make_world_model
+    from evf_rl.modules import make_world_model, two_stage_world_model
 
     if args.frame != "query" or args.oracle_run is None:
         raise SystemExit("--save-run needs --frame query and --oracle-run (a trained oracle with oracle_frame='image')")
@@ -186,18 +186,13 @@ def save_two_stage_run(encoder: nn.Module, head: nn.Linear, args) -> None:
         encoder.logvar = nn.Linear(encoder.logvar.in_features, head.out_features)
         encoder.logvar.weight.zero_()
         encoder.logvar.bias.fill_(-10.0)
-    hp.update(kind="evf", context_source="encoder", context_query=True, context_mode="mean", experience_encoder="custom")
-    kind = hp.pop("kind")
-    hp.pop("experience_encoder")
-    model = make_world_model(kind, experience_encoder=encoder, **hp)
-    missing, unexpected = model.load_state_dict(state["model"], strict=False)
-    if unexpected or any(not k.startswith("experience_encoder.") for k in missing):
-        raise SystemExit(f"the oracle's weights do not fit: missing {missing}, unexpected {unexpected}")
+    oracle = make_world_model(**hp)
+    oracle.load_state_dict(state["model"])
+    model = two_stage_world_model(oracle, encoder)
     config = config_from_dict(state["config"])
     config.model.kind, config.model.experience_encoder, config.model.context_query = "evf", "track", True
     out = Path(args.save_run)
     out.mkdir(parents=True, exist_ok=True)
-    model._hparams["experience_encoder"] = "track"  # a TrackingExperienceEncoder: rebuilt from hparams
     save_checkpoint(out / CHECKPOINT_NAME, model=model, optimizer=None, step=int(state["step"]), config=config)
     (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     print(f"wrote {out}: the oracle's generator ({args.oracle_run}) with this encoder as E(c|S)")

@@ -127,3 +127,31 @@ def test_bench_soak_prints_the_rss_growth_last(tmp_path):
     last = out.strip().splitlines()[-1]
     planner, training = (float(x) for x in last.split("=")[1].split(","))
     assert last.startswith("rss_growth_mb=") and abs(planner) < 1e4 and abs(training) < 1e4
+
+
+def test_two_stage_evf_example_runs(tmp_path, tiny_dataset):
+    """Stage 1: a tiny oracle; stage 2: the recipe; the result loads and imagines as an EVF run."""
+    import torch
+
+    from evf_rl.checkpoints import load_world_model
+    from evf_rl.config import preset
+    from evf_rl.data import EpisodicDataset
+    from evf_rl.training import train
+
+    cfg = preset("debug", model="oracle")
+    cfg.model.oracle_frame = "object"  # the synthetic dataset records one hidden property
+    cfg.log.gif_every = 0
+    train(cfg, data=tiny_dataset, out=tmp_path / "oracle", steps=2, progress=False)
+    out = _run([str(ROOT / "examples" / "two_stage_evf.py"), "--oracle-run", str(tmp_path / "oracle"),
+                "--data", str(tiny_dataset), "--out", str(tmp_path / "two-stage"), "--steps", "3"], cwd=tmp_path)
+    assert "stage 2: 3 steps" in out and "kind evf, E(c|S) = TrackingExperienceEncoder" in out
+    model = load_world_model(tmp_path / "two-stage")
+    oracle = load_world_model(tmp_path / "oracle")
+    assert model.kind == "evf" and model.hparams["experience_encoder"] == "track"
+    assert model.hparams["context_mode"] == "mean"
+    for (name, p), q in zip(model.predictor.named_parameters(), oracle.predictor.parameters()):
+        assert torch.equal(p, q), name  # the oracle's generator, unchanged
+    ds = EpisodicDataset(tiny_dataset, split="unseen", clip_length=cfg.data.clip_length, support_size=2,
+                         support_length=cfg.data.support_length)
+    pred = model.imagine(ds.sample(2), num_samples=2)["query", "pred_pixels"]
+    assert pred.shape[:2] == (2, 2) and torch.isfinite(pred).all()

@@ -12,7 +12,7 @@ from evf_rl.modules.video_predictor import (
     VideoPredictor,
     scheduled_sampling_probability,
 )
-from evf_rl.modules.world_model import EVFWorldModel, make_world_model
+from evf_rl.modules.world_model import EVFWorldModel, make_world_model, two_stage_world_model
 
 __all__ = [
     "ConvLSTMCell",
@@ -24,4 +24,5 @@ __all__ = [
     "object_track_features",
     "EVFWorldModel",
     "make_world_model",
+    "two_stage_world_model",
 ]

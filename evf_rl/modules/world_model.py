@@ -30,7 +30,7 @@ from evf_rl.modules.tracking import TrackingExperienceEncoder
 from evf_rl.modules.video_predictor import VideoPredictor
 from evf_rl.pixels import to_float_pixels
 
-__all__ = ["EVFWorldModel", "make_world_model"]
+__all__ = ["EVFWorldModel", "make_world_model", "two_stage_world_model"]
 
 _KEY_DEFAULTS: dict[str, NestedKey] = {
     "pixels_key": ("query", "pixels"),
@@ -563,3 +563,44 @@ def make_world_model(
     else:
         raise ValueError(f"kind: expected 'evf', 'savp' or 'oracle', got {kind!r}")
     return EVFWorldModel(action_dim=action_dim, image_size=image_size, **kwargs)
+
+
+def two_stage_world_model(oracle: EVFWorldModel, experience_encoder: nn.Module) -> EVFWorldModel:
+    """A two-stage (teacher-student) EVF: a trained oracle's generator, with c from an encoder.
+
+    Stage 1 trains the oracle (c = the true hidden properties, :meth:`EVFWorldModel.oracle_context`);
+    stage 2 trains ``experience_encoder`` to regress that c from support sets (its ``loc``; e.g.
+    ``((loc - oracle.oracle_context(batch)) ** 2).mean()``). The result is an EVF model whose
+    generator and frame encoder are the oracle's and whose c is the encoder's mean
+    (``context_mode="mean"``): the properties are needed in training only. An encoder with
+    ``query_frames > 0`` reads the query's context frames (``context_query=True``).
+
+    Args:
+        oracle: a model of kind ``"oracle"``.
+        experience_encoder: E(c|S) with the :class:`EVFWorldModel` call, ``context_dim`` outputs.
+
+    Returns:
+        The EVF model. ``hparams["experience_encoder"]`` is ``"track"`` or ``"conv"`` when the
+        encoder is the one ``make_world_model(**hparams)`` would rebuild, else ``"custom"``.
+    """
+    if oracle.kind != "oracle":
+        raise ValueError(f"two_stage_world_model: expected an oracle model, got kind {oracle.kind!r}")
+    hp = {k: v for k, v in oracle.hparams.items() if k not in ("kind", "experience_encoder")}
+    hp.update(context_source="encoder", context_mode="mean",
+              context_query=getattr(experience_encoder, "query_frames", 0) > 0)
+    model = make_world_model("evf", experience_encoder=experience_encoder, **hp)
+    missing, unexpected = model.load_state_dict(oracle.state_dict(), strict=False)
+    if unexpected or any(not k.startswith("experience_encoder.") for k in missing):
+        raise ValueError(f"two_stage_world_model: the oracle's weights do not fit: missing {missing}, "
+                         f"unexpected {unexpected}")
+    for name in ("track", "conv"):  # name the encoder when hparams alone rebuild the same architecture
+        try:
+            rebuilt = make_world_model(**{**model.hparams, "experience_encoder": name}).experience_encoder
+        except ValueError:
+            continue
+        if type(rebuilt) is type(experience_encoder) and {
+            k: v.shape for k, v in rebuilt.state_dict().items()
+        } == {k: v.shape for k, v in experience_encoder.state_dict().items()}:
+            model._hparams["experience_encoder"] = name
+            break
+    return model

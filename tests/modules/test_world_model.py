@@ -388,3 +388,28 @@ def test_track_experience_encoder_by_name_round_trips():
     torch.testing.assert_close(rebuilt.encode_context(td["support", "pixels"])[0],
                                wm.encode_context(td["support", "pixels"])[0])
     assert _model().hparams["experience_encoder"] == "conv"
+
+
+def test_two_stage_world_model_keeps_the_oracles_generator_and_reads_c_from_the_encoder():
+    from evf_rl.modules import TrackingExperienceEncoder, two_stage_world_model
+
+    oracle = _model("oracle", context_dim=2, oracle_frame="object", encoder_feature_dim=8, encoder_hidden_dim=8)
+    enc = TrackingExperienceEncoder(context_dim=2, image_size=16, feature_dim=8, hidden_dim=8)
+    wm = two_stage_world_model(oracle, enc)
+    assert wm.kind == "evf" and wm.experience_encoder is enc and wm.hparams["context_mode"] == "mean"
+    assert wm.hparams["experience_encoder"] == "track" and not wm.context_query
+    oracle_sd = oracle.state_dict()
+    for k, v in wm.state_dict().items():
+        if not k.startswith("experience_encoder."):
+            assert torch.equal(v, oracle_sd[k]), k
+    rebuilt = make_world_model(**wm.hparams)  # a named encoder: hparams alone rebuild the run
+    rebuilt.load_state_dict(wm.state_dict())
+    td = _batch()
+    loc = wm.encode_context(td["support", "pixels"])[0]
+    out = wm.imagine(td.clone(), num_samples=1, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(out["context", "sample"], loc[:, None].expand_as(out["context", "sample"])
+                               if out["context", "sample"].ndim == 3 else loc)
+    with pytest.raises(ValueError, match="expected an oracle"):
+        two_stage_world_model(_model(), enc)
+    custom = two_stage_world_model(oracle, _MeanColourEncoder(context_dim=2))
+    assert custom.hparams["experience_encoder"] == "custom"
