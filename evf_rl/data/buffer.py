@@ -29,6 +29,8 @@ New experience (e.g. pushes gathered during control) goes into a dataset through
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -37,9 +39,12 @@ from tensordict import TensorDict
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage
 
+from evf_rl._atomic import atomic_write_text
 from evf_rl.data.episodic import EpisodicDataset
 
 __all__ = ["EpisodicSampler", "EpisodicStorage"]
+
+_STATE_FILE = "sampler_state.json"
 
 
 class EpisodicStorage(Storage):
@@ -80,9 +85,10 @@ class EpisodicStorage(Storage):
         return int(self.max_size)
 
     def contains(self, item: Any) -> bool:
-        rows = torch.as_tensor(item, dtype=torch.int64).reshape(-1, torch.as_tensor(item).shape[-1])
-        ids = set(int(o) for o in self.dataset.object_ids)
-        return bool(all(int(r[0]) in ids and 0 <= int(r[1]) < self.dataset.num_frames(int(r[0])) for r in rows))
+        """Whether every index row names an object of the split and a query start inside its frames."""
+        ids = {int(o) for o in self.dataset.object_ids}
+        rows = torch.as_tensor(item, dtype=torch.int64).reshape(-1, torch.as_tensor(item).shape[-1]).tolist()
+        return all(r[0] in ids and 0 <= r[1] < self.dataset.num_frames(r[0]) for r in rows)
 
     def state_dict(self) -> dict[str, Any]:
         return {}  # the shards on disk are the state
@@ -136,7 +142,11 @@ class EpisodicSampler(Sampler):
         self.step = self.start
 
     def dumps(self, path: Any) -> None:
-        raise NotImplementedError("EpisodicSampler: save state_dict() instead (its seed and batch count)")
+        """Writes :meth:`state_dict` to ``path/sampler_state.json`` (``ReplayBuffer.dumps`` calls it)."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path / _STATE_FILE, json.dumps(self.state_dict()))
 
     def loads(self, path: Any) -> None:
-        raise NotImplementedError("EpisodicSampler: restore with load_state_dict()")
+        """Restores the state written by :meth:`dumps`."""
+        self.load_state_dict(json.loads((Path(path) / _STATE_FILE).read_text()))

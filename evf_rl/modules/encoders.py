@@ -201,6 +201,13 @@ class ExperienceEncoder(nn.Module):
             x = torch.cat([videos, videos - prev], dim=2)  # [N, T, 2C, H, W]
         return F.relu(self.features(self.convs(x.flatten(0, 1)).flatten(1))).view(N, T, -1)
 
+    def _pool_videos(self, x: torch.Tensor, support_action: torch.Tensor | None, B: int, M: int) -> torch.Tensor:
+        """Per-frame features ``[B*M, T, F]`` (and the support actions) -> LSTM -> mean over videos ``[B, hidden]``."""
+        if support_action is not None:
+            x = torch.cat([x, support_action.reshape(B * M, x.shape[1], -1)], dim=-1)
+        _, (h, _) = self.lstm(x)  # h: [1, BM, hidden]
+        return h[-1].view(B, M, -1).mean(dim=1)  # the sample mean over the M videos
+
     def _check_inputs(self, support_pixels, support_action, query_pixels) -> tuple[int, ...]:
         """Validates :meth:`forward`'s inputs and returns ``(B, M, T_s, C, H, W)``."""
         if support_pixels.ndim != 6:
@@ -242,11 +249,7 @@ class ExperienceEncoder(nn.Module):
         """
         B, M, T, C, H, W = self._check_inputs(support_pixels, support_action, query_pixels)
         Q = self.query_frames
-        x = self._frame_features(support_pixels.reshape(B * M, T, C, H, W))  # [BM, T, F]
-        if support_action is not None:
-            x = torch.cat([x, support_action.reshape(B * M, T, -1)], dim=-1)
-        _, (h, _) = self.lstm(x)  # h: [1, BM, hidden]
-        h = h[-1].view(B, M, -1).mean(dim=1)  # [B, hidden], the sample mean over the M videos
+        h = self._pool_videos(self._frame_features(support_pixels.reshape(B * M, T, C, H, W)), support_action, B, M)
         if self.query_head is not None:
             q = self._frame_features(query_pixels[:, :Q]).reshape(B, -1)  # [B, Q*F]
             h = F.relu(self.query_head(torch.cat([h, q], dim=-1)))  # [B, hidden]

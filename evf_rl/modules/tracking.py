@@ -7,8 +7,8 @@ benchmark that perception is what fails: a per-frame conv net trained to regress
 properties from the support set memorises the training objects and scores R² < 0 on unseen ones,
 while the same LSTM over the objects' true poses reads them. This encoder replaces the learned
 per-frame net by a fixed, parameter-free segmentation of the top-down view into table, pusher and
-object, and describes each frame by the object's and the pusher's image moments; the LSTM, the
-mean over the support videos and the heads are those of :class:`ExperienceEncoder`.
+object, and describes each frame by where the object went and turned and where the pusher is; the
+LSTM, the mean over the support videos and the heads are those of :class:`ExperienceEncoder`.
 
 Per frame, with image coordinates ``u, v`` in [-1, 1] (columns, rows):
 
@@ -17,16 +17,18 @@ Per frame, with image coordinates ``u, v`` in [-1, 1] (columns, rows):
   pusher colour (the pusher, or its anti-aliased edge over the table), and *object-like* by how far
   it is from the table colour, outside pusher-like pixels; both are soft weights in [0, 1], so edge
   pixels give sub-pixel centroids;
-* features: the object's area, centroid and central second moments ``(σ_uu, σ_vv, σ_uv)``, the
-  pusher's area and centroid, and the pusher's position relative to the object (11 numbers);
 * the object's rotation since the video's first frame, by registering the first frame's mask onto
-  each frame's (the hidden properties show in how an object turns: the privileged probe reads the
-  centre of mass from the true poses with their yaw, and nothing from the positions alone);
-* the LSTM reads them beside their change from the previous frame (and the support actions, when
-  the encoder is built with ``action_dim > 0``).
+  each frame's (:func:`track_rotation`; the hidden properties show in how an object turns);
+* each support video's first frame is registered onto a reference frame, the query's first frame
+  (:func:`register_orientation`), and the object's displacement and the pusher's position relative
+  to the object are turned into that orientation (see :class:`TrackingExperienceEncoder`);
+* the LSTM reads these 7 numbers per frame beside their change from the previous frame (and the
+  support actions, when the encoder is built with ``action_dim > 0``).
 
-The features need no training and carry no identity of the object beyond its shape's moments, so
-they cannot memorise the training objects the way a conv net on pixels does.
+:func:`object_track_features` gives the per-frame image moments of the object and the pusher
+(area, centroid, second moments) on their own, for analysis. The features need no training and
+carry no identity of the object beyond its area, so they cannot memorise the training objects the
+way a conv net on pixels does.
 """
 
 from __future__ import annotations
@@ -66,11 +68,16 @@ def benchmark_pusher_rgb() -> tuple[float, float, float]:
     return tuple(float(c) / 255.0 for c in shaded_rgb(PUSHER_RGBA, EMISSION))
 
 
+def _centroid(w: torch.Tensor, u: torch.Tensor, v: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """Centroids ``[..., 2]`` ``(u, v)`` of soft masks ``w`` ``[..., H, W]``."""
+    mass = w.sum(dim=(-2, -1)).clamp_min(eps)
+    return torch.stack([(w * u).sum(dim=(-2, -1)) / mass, (w * v).sum(dim=(-2, -1)) / mass], dim=-1)
+
+
 def _weighted_moments(w: torch.Tensor, u: torch.Tensor, v: torch.Tensor, eps: float = 1e-6):
     """Area, centroid and central second moments of soft masks ``w`` ``[N, H, W]``."""
     mass = w.sum(dim=(-2, -1)).clamp_min(eps)
-    cu = (w * u).sum(dim=(-2, -1)) / mass
-    cv = (w * v).sum(dim=(-2, -1)) / mass
+    cu, cv = _centroid(w, u, v, eps).unbind(-1)
     du, dv = u - cu[:, None, None], v - cv[:, None, None]
     suu = (w * du * du).sum(dim=(-2, -1)) / mass
     svv = (w * dv * dv).sum(dim=(-2, -1)) / mass
@@ -99,7 +106,7 @@ def segment_frames(
         ``(object, pusher)`` weights in [0, 1], each ``[..., H, W]``.
     """
     if pixels.ndim < 3 or pixels.shape[-3] != 3:
-        raise ValueError(f"object_track_features: pixels must be [..., 3, H, W], got {list(pixels.shape)}")
+        raise ValueError(f"segment_frames: pixels must be [..., 3, H, W], got {list(pixels.shape)}")
     lead, (H, W) = pixels.shape[:-3], pixels.shape[-2:]
     x = pixels.reshape(-1, 3, H, W).float()
     border = torch.cat([x[..., 0, :], x[..., -1, :], x[..., :, 0], x[..., :, -1]], dim=-1)  # [N, 3, 2H+2W]
@@ -201,8 +208,7 @@ def track_rotation(obj: torch.Tensor, *, search_degrees: float = 9.0, step_degre
     """
     N, T, H, W = obj.shape
     u, v = _grid(H, W, obj)
-    mass = obj.sum(dim=(-2, -1)).clamp_min(1e-6)
-    centre = torch.stack([(obj * u).sum(dim=(-2, -1)) / mass, (obj * v).sum(dim=(-2, -1)) / mass], dim=-1)  # [N, T, 2]
+    centre = _centroid(obj, u, v)  # [N, T, 2]
     step = step_degrees * torch.pi / 180.0
     n = int(round(search_degrees / step_degrees))
     offsets = torch.arange(-n, n + 1, device=obj.device, dtype=obj.dtype) * step  # [K]
@@ -234,12 +240,7 @@ def register_orientation(reference: torch.Tensor, obj: torch.Tensor, *, coarse_d
     """
     N, H, W = obj.shape
     u, v = _grid(H, W, obj)
-
-    def centroid(m):
-        mass = m.sum(dim=(-2, -1)).clamp_min(1e-6)
-        return torch.stack([(m * u).sum(dim=(-2, -1)) / mass, (m * v).sum(dim=(-2, -1)) / mass], dim=-1)
-
-    c0, ct = centroid(reference), centroid(obj)
+    c0, ct = _centroid(reference, u, v), _centroid(obj, u, v)
     coarse = torch.arange(-180.0, 180.0, coarse_degrees, device=obj.device, dtype=obj.dtype) * (torch.pi / 180)
     score = _registration_score(reference, obj, c0, ct, coarse.expand(N, -1), u, v)
     best = coarse[score.argmin(dim=-1)]  # [N]
@@ -365,8 +366,5 @@ class TrackingExperienceEncoder(ExperienceEncoder):
         f = self.track_features(support_pixels, reference).reshape(B * M, T, -1)
         delta = torch.diff(f, dim=1, prepend=f[:, :1]) * self.delta_scale
         x = F.relu(self.features(torch.cat([f, delta], dim=-1)))  # [BM, T, F]
-        if support_action is not None:
-            x = torch.cat([x, support_action.reshape(B * M, T, -1)], dim=-1)
-        _, (h, _) = self.lstm(x)
-        h = h[-1].view(B, M, -1).mean(dim=1)  # [B, hidden]
+        h = self._pool_videos(x, support_action, B, M)  # [B, hidden]
         return _normal_params(self.loc(h), self.logvar(h))

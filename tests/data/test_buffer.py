@@ -52,7 +52,7 @@ def test_sampler_invariants_same_object_disjoint_support_within_segments(tiny_da
                     assert b <= c or d <= a
 
 
-def test_resumed_sampler_continues_the_sequence_and_state_round_trips(tiny_dataset):
+def test_resumed_sampler_continues_the_sequence_and_state_round_trips(tiny_dataset, tmp_path):
     ds = _dataset(tiny_dataset)
     straight = _buffer(ds, seed=5)
     batches = [straight.sample() for _ in range(3)]
@@ -63,6 +63,10 @@ def test_resumed_sampler_continues_the_sequence_and_state_round_trips(tiny_datas
     other = EpisodicSampler(0)
     other.load_state_dict(sampler.state_dict())
     assert other.state_dict() == {"seed": 7, "step": 1}
+    sampler.dumps(tmp_path / "sampler")  # what ReplayBuffer.dumps calls
+    restored = EpisodicSampler(0)
+    restored.loads(tmp_path / "sampler")
+    assert restored.state_dict() == {"seed": 7, "step": 1}
 
 
 def test_storage_is_read_only_and_checks_its_index(tiny_dataset):
