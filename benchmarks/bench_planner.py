@@ -15,7 +15,15 @@ final cost (minus the imagined return of the final plan, over ``--icem-seeds`` s
 with ``--candidates`` samples, and of iCEM (colored noise beta 2, 30 % of the elites kept, momentum
 0.1) with 1/8, 1/6, 1/4, 1/3, 1/2 and all of them (elites scaled to the same share, at least 2);
 ``icem_sample_ratio=<the smallest share whose iCEM cost is at most CEM's>`` (1.0 if none is; ``>1``
-printed as ``inf``).
+printed as ``inf``). Each planner's cost is that of the plan it executes: CEM the elite mean's (the
+paper's rule), iCEM its best sequence, with the mean scored in the last iteration (iCEM §3).
+
+On an untrained model every plan scores within 0.1 %, so that comparison says little. With
+``--icem-run RUN --icem-data DIR`` it plans with a trained context-free run (e.g. SAVP) in push
+mode on real problems instead: seed ``i`` starts from the 2 frames before a recorded push of the
+``i``-th unseen object (a seeded push whose horizon stays inside one segment), with that push's
+recorded outcome ``--horizon`` pushes later as the goal, and push starts ray-cast on the object's
+mask as :class:`~evf_rl.modules.planners.VisualMPCPolicy` does.
 
 Examples (a shared 2-core CPU: use one thread and a small model)::
 
@@ -23,6 +31,8 @@ Examples (a shared 2-core CPU: use one thread and a small model)::
     python benchmarks/bench_planner.py --model toy --image-size 64
     python benchmarks/bench_planner.py --device cuda --image-size 64 --ngf 8 --action-mode push
     python benchmarks/bench_planner.py --action-mode push --horizon 2 --candidate-batch 50 --icem
+    python benchmarks/bench_planner.py --action-mode push --horizon 2 --candidate-batch 50 --icem \
+        --icem-run runs/savp-cpu --icem-data data/omnipush-sim --icem-seeds 8
 
 Reference: EVF §Real World Pushing (200 candidates, 10 elites).
 """
@@ -140,6 +150,45 @@ def worker(args) -> dict:
     return {"peak_mb": max(peak, 0) / 2**20}
 
 
+def _trained_problem(args, index: int):
+    """A trained run's push-mode env and the ``index``-th real planning problem (module docstring)."""
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+    from tensordict import TensorDict
+
+    from evf_rl.checkpoints import load_world_model
+    from evf_rl.data.shards import list_shards, open_shard
+    from evf_rl.envs.pushing import MAX_PUSH_OFFSET
+    from evf_rl.envs.video_model_env import VideoModelEnv
+    from evf_rl.modules.planners.mpc import MaskPushStart, object_mask
+    from evf_rl.pixels import downsample_mask, downsample_pixels
+
+    wm = load_world_model(Path(args.icem_run) / "checkpoint.pt", device=args.device).eval()
+    if wm.context_dim > 0:
+        raise SystemExit(f"--icem-run {args.icem_run}: needs a context-free run (SAVP), this one has "
+                         f"context_dim={wm.context_dim}")
+    shards = [open_shard(args.icem_data, i) for i in list_shards(args.icem_data)]
+    unseen = [s for s in shards if s.split == "unseen"] or shards
+    shard = unseen[index % len(unseen)]
+    fpp = int(shard.meta["frames_per_push"])
+    seg = np.asarray(shard.arrays["segment_start"])
+    tc, span = wm.context_frames, args.horizon * fpp
+    starts = [p * fpp for p in range(1, len(shard) // fpp - args.horizon)
+              if not seg[p * fpp - tc + 1: p * fpp + span].any()]
+    s = starts[np.random.default_rng([0, index]).integers(len(starts))]
+    factor = shard.image_size // wm.image_size
+    pixels = downsample_pixels(torch.from_numpy(np.array(shard.arrays["pixels"][s - tc: s + span])), factor)
+    pusher = downsample_mask(torch.from_numpy(np.array(shard.arrays["pusher_mask"][s - 1: s])), factor)
+    start_fn = MaskPushStart()
+    centre = start_fn.observe(object_mask(pixels[tc - 1], pusher[0]))
+    env = VideoModelEnv(wm, action_mode="push", start_fn=start_fn, max_offset=MAX_PUSH_OFFSET, device=args.device)
+    reset = TensorDict({"context_pixels": pixels[:tc], "goal_pixels": pixels[-1], "push_centre": centre.float(),
+                        "context_action": torch.from_numpy(np.array(shard.arrays["action"][s - tc: s])).float()}, [])
+    return env, env.reset(reset.to(args.device))
+
+
 def icem_sample_ratio(args) -> tuple[float, dict]:
     """Samples iCEM needs for CEM's final cost, as a share of CEM's (see the module docstring)."""
     import torch
@@ -147,16 +196,19 @@ def icem_sample_ratio(args) -> tuple[float, dict]:
     from evf_rl.modules.planners import VisualCEMPlanner
 
     torch.set_num_threads(args.threads)
-    env, td = _build(args)
+    if args.icem_run is not None:
+        problems = [_trained_problem(args, i) for i in range(args.icem_seeds)]
+    else:
+        problems = [_build(args)] * args.icem_seeds
 
     def cost(n: int, **icem) -> float:
         costs = []
-        for seed in range(args.icem_seeds):
+        for seed, (env, td) in enumerate(problems):
             k = max(2, round(n * args.top_k / args.candidates))
             planner = VisualCEMPlanner(env, planning_horizon=args.horizon, optim_steps=args.iters, num_candidates=n,
                                        top_k=k, seed=seed, candidate_batch=args.candidate_batch, **icem)
             planner(td.clone())
-            roll = planner.imagine(td.clone(), planner.last_plan)
+            roll = planner.imagine(td.clone(), planner.executed_plan)
             costs.append(-float(roll["next", "reward"].sum()))
         return statistics.mean(costs)
 
@@ -164,7 +216,8 @@ def icem_sample_ratio(args) -> tuple[float, dict]:
     ratio = math.inf
     for share in (1 / 8, 1 / 6, 1 / 4, 1 / 3, 1 / 2, 1.0):
         n = max(4, round(share * args.candidates))
-        table[f"icem_{n}"] = cost(n, noise_beta=2.0, keep_elites_frac=0.3, momentum=0.1)
+        table[f"icem_{n}"] = cost(n, noise_beta=2.0, keep_elites_frac=0.3, momentum=0.1, include_mean=True,
+                                  execute="best")
         if table[f"icem_{n}"] <= table["cem"]:
             ratio = n / args.candidates
             break
@@ -194,8 +247,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--device", default="cpu", help="torch device")
     p.add_argument("--icem", action="store_true", help="also measure iCEM's sample efficiency (last line)")
     p.add_argument("--icem-seeds", type=int, default=8, help="planner seeds per cost in the iCEM comparison")
+    p.add_argument("--icem-run", default=None,
+                   help="iCEM comparison on a trained context-free run (e.g. runs/savp-cpu), push mode, real problems")
+    p.add_argument("--icem-data", default=None, help="dataset of the real problems (with --icem-run)")
     p.add_argument("--worker", choices=["visual", "stock", "time"], default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if (args.icem_run is None) != (args.icem_data is None):
+        p.error("--icem-run and --icem-data go together")
+    if args.icem_run is not None and args.action_mode != "push":
+        p.error("--icem-run plans real pushes: use --action-mode push")
     if args.worker is not None:
         print(json.dumps(worker(args)))
         return

@@ -206,6 +206,51 @@ def test_icem_momentum_blends_the_refit_with_the_old_mean():
     torch.testing.assert_close(half.mean, 0.5 * mean0 + 0.5 * a[r.topk(5).indices].mean(0))
 
 
+def test_icem_include_mean_scores_the_mean_in_the_last_iteration_only():
+    f, calls = _recording(torch.tensor([0.3, -0.2]))
+    res = cem_optimize(f, torch.zeros(4, 2), torch.ones(4, 2), num_candidates=30, top_k=5, iterations=3, low=-1.0,
+                       high=1.0, include_mean=True, generator=torch.Generator().manual_seed(0))
+    a_prev, r_prev = calls[1]
+    mean_before_last = a_prev[r_prev.topk(5).indices].mean(0)
+    torch.testing.assert_close(calls[2][0][0], mean_before_last)  # the last round's first candidate is the mean
+    assert not torch.allclose(calls[1][0][0], calls[0][0][calls[0][1].topk(5).indices].mean(0))
+    assert res.best_return >= float(f(mean_before_last[None])[0]) - 1e-6  # best is never worse than that mean
+    f0, calls0 = _recording(torch.tensor([0.3, -0.2]))
+    cem_optimize(f0, torch.zeros(4, 2), torch.ones(4, 2), num_candidates=30, top_k=5, iterations=3, low=-1.0,
+                 high=1.0, generator=torch.Generator().manual_seed(0))
+    assert not torch.allclose(calls0[2][0][0], calls0[1][0][calls0[1][1].topk(5).indices].mean(0))
+
+
+def test_execute_best_returns_the_best_sampled_sequence_and_mean_the_mean():
+    env = QuadraticToyEnv(target=TARGET)
+    mean_planner = _planner(env, optim_steps=1, num_candidates=20, top_k=4)
+    best_planner = _planner(env, optim_steps=1, num_candidates=20, top_k=4, execute="best")
+    a_mean = mean_planner(env.reset())["action"]
+    a_best = best_planner(env.reset())["action"]
+    torch.testing.assert_close(a_mean, mean_planner.last_plan[0])
+    torch.testing.assert_close(a_best, best_planner.last_best_plan[0])
+    assert best_planner.executed_plan is best_planner.last_best_plan and mean_planner.executed_plan is mean_planner.last_plan
+    assert not torch.allclose(a_mean, a_best)  # one noisy iteration: the mean of 4 elites is not the best sample
+    with pytest.raises(ValueError, match="execute"):
+        _planner(env, execute="median")
+
+
+def test_icem_with_few_samples_beats_cem_with_as_few_on_the_toy_problem():
+    """Fails if iCEM's options are ignored: with 12 samples per round, iCEM's executed plan beats CEM's."""
+    def cost(**kw):
+        out = []
+        for seed in range(8):
+            env = QuadraticToyEnv(target=TARGET)
+            planner = _planner(env, optim_steps=3, num_candidates=12, top_k=4, seed=seed, **kw)
+            planner(env.reset())
+            out.append(-float(planner.imagine(env.reset(), planner.executed_plan)["next", "reward"].sum()))
+        return sum(out) / len(out)
+
+    cem = cost()
+    icem = cost(noise_beta=2.0, keep_elites_frac=0.5, momentum=0.1, include_mean=True, execute="best")
+    assert icem < cem, (icem, cem)
+
+
 def test_agrees_with_torchrl_cem_planner_on_a_shared_problem():
     """Drop-in: on the same env and budget both planners find the same optimum (up to sampling)."""
     env = QuadraticToyEnv(target=TARGET)

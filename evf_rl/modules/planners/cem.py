@@ -18,6 +18,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from tensordict import NestedKey, TensorDictBase, unravel_key
@@ -127,6 +128,7 @@ def cem_optimize(
     noise_beta: float = 0.0,
     keep_elites: int = 0,
     momentum: float = 0.0,
+    include_mean: bool = False,
     generator: torch.Generator | None = None,
 ) -> CEMResult:
     """Maximises ``objective`` over action sequences with the cross-entropy method.
@@ -134,7 +136,9 @@ def cem_optimize(
     Each iteration samples ``num_candidates`` sequences ``mean + std * noise`` (white or colored
     noise along time), clamps them to ``[low, high]``, scores all of them with one call of
     ``objective``, and refits ``mean``/``std`` to the ``top_k`` best. With ``keep_elites > 0`` the
-    best ``keep_elites`` sequences of the previous iteration replace the last samples (iCEM).
+    best ``keep_elites`` sequences of the previous iteration replace the last samples (iCEM). With
+    ``include_mean`` the last iteration scores the sampling mean itself in place of its first sample
+    (iCEM), so ``best_action`` is never worse than the mean it would otherwise return.
 
     Args:
         objective: maps candidates ``[*B, N, T, *A]`` to returns ``[*B, N]`` (higher is better).
@@ -151,6 +155,7 @@ def cem_optimize(
         noise_beta: colored-noise exponent along time (0: white, iCEM uses 2-2.5).
         keep_elites: elites carried over between iterations (iCEM), ``< num_candidates``.
         momentum: ``mean = momentum * old + (1 - momentum) * elite_mean`` (same for std).
+        include_mean: score the mean as a candidate in the last iteration (iCEM).
         generator: random generator for reproducible plans.
 
     Returns:
@@ -207,6 +212,8 @@ def cem_optimize(
         actions = _clamp(mean.unsqueeze(n_dim) + std.unsqueeze(n_dim) * noise)
         if kept is not None:
             actions = torch.cat([actions.narrow(n_dim, 0, num_candidates - keep_elites), kept], n_dim)
+        if include_mean and it == iterations - 1:
+            actions = torch.cat([mean.unsqueeze(n_dim), actions.narrow(n_dim, 1, num_candidates - 1)], n_dim)
         returns = objective(actions)
         if returns.shape != (*batch_shape, num_candidates):
             raise ValueError(
@@ -256,13 +263,15 @@ class VisualCEMPlanner(CEMPlanner):
       ``[min_std, max_std]`` (also fractions of the half-range); samples are clamped to the bounds;
     * ``action_key`` is honoured (the stock planner writes ``"action"`` whatever the key);
     * ``top_k >= 2`` is enforced; a ``seed``/``generator`` makes plans reproducible;
-    * optional iCEM: colored noise (``noise_beta``) and elites kept between iterations.
+    * optional iCEM: colored noise (``noise_beta``), elites kept between iterations, the mean scored
+      in the last iteration (``include_mean``) and the best sequence executed (``execute="best"``).
 
-    The returned action is the first step of the final mean (as TorchRL's CEM and the paper). After
-    each call, :attr:`last_plan` holds the whole mean sequence ``[*B, T, *A]``, :attr:`last_return`
-    the mean imagined return of the final elites, and :attr:`last_best_plan` /
-    :attr:`last_best_return` the best sampled sequence; :meth:`imagine` rolls a plan out with
-    history (e.g. to make GIFs of the imagined frames).
+    The returned action is the first step of the final mean (``execute="mean"``, as TorchRL's CEM and
+    the paper) or of the best sampled sequence (``execute="best"``, as iCEM). After each call,
+    :attr:`last_plan` holds the whole mean sequence ``[*B, T, *A]``, :attr:`last_return` the mean
+    imagined return of the final elites, :attr:`last_best_plan` / :attr:`last_best_return` the best
+    sampled sequence, and :attr:`executed_plan` the one the returned action starts; :meth:`imagine`
+    rolls a plan out with history (e.g. to make GIFs of the imagined frames).
 
     Args:
         env: a model-based env (``batch_size=()``, not batch-locked).
@@ -279,6 +288,8 @@ class VisualCEMPlanner(CEMPlanner):
         noise_beta: colored-noise exponent (0: white noise, iCEM: 2-2.5).
         keep_elites_frac: fraction of ``top_k`` elites kept between iterations (iCEM: 0.3).
         momentum: smoothing of the mean/std refit (iCEM's ``alpha``; 0 = plain CEM).
+        include_mean: also score the mean in the last iteration (iCEM).
+        execute: ``"mean"`` (CEM) or ``"best"`` (iCEM): which sequence's first step is returned.
         seed: seeds a private ``torch.Generator`` (same seed, same plans).
         generator: an explicit generator (overrides ``seed``).
         candidate_batch: ``None`` (default) steps all candidates as one batch; an int rolls them
@@ -315,6 +326,8 @@ class VisualCEMPlanner(CEMPlanner):
         noise_beta: float = 0.0,
         keep_elites_frac: float = 0.0,
         momentum: float = 0.0,
+        include_mean: bool = False,
+        execute: Literal["mean", "best"] = "mean",
         seed: int | None = None,
         generator: torch.Generator | None = None,
         candidate_batch: int | None = None,
@@ -336,6 +349,8 @@ class VisualCEMPlanner(CEMPlanner):
             raise ValueError(f"candidate_batch must be None or >= 1, got {candidate_batch}.")
         if not 0.0 <= keep_elites_frac <= 1.0:
             raise ValueError(f"keep_elites_frac must be in [0, 1], got {keep_elites_frac}.")
+        if execute not in ("mean", "best"):
+            raise ValueError(f"execute: expected 'mean' or 'best', got {execute!r}.")
         action_key = unravel_key(action_key)
         if action_key not in env.full_action_spec.keys(True, True):
             raise KeyError(
@@ -361,6 +376,8 @@ class VisualCEMPlanner(CEMPlanner):
         self.noise_beta = noise_beta
         self.keep_elites = min(int(round(keep_elites_frac * top_k)), top_k)
         self.momentum = momentum
+        self.include_mean = bool(include_mean)
+        self.execute = execute
         self.candidate_batch = candidate_batch
         if generator is None and seed is not None:
             generator = torch.Generator().manual_seed(seed)
@@ -489,6 +506,7 @@ class VisualCEMPlanner(CEMPlanner):
             noise_beta=self.noise_beta,
             keep_elites=self.keep_elites,
             momentum=self.momentum,
+            include_mean=self.include_mean,
             generator=self.generator,
         )
         self._prev_mean = result.mean
@@ -497,7 +515,12 @@ class VisualCEMPlanner(CEMPlanner):
         self.last_best_plan = result.best_action
         self.last_best_return = result.best_return
         t_dim = len(batch_size)
-        return result.mean.select(t_dim, 0)
+        return self.executed_plan.select(t_dim, 0)
+
+    @property
+    def executed_plan(self) -> torch.Tensor | None:
+        """The sequence whose first step the last call returned: the mean or the best (``execute``)."""
+        return self.last_best_plan if self.execute == "best" else self.last_plan
 
     @torch.no_grad()
     def imagine(self, tensordict: TensorDictBase, plan: torch.Tensor | None = None) -> TensorDictBase:
