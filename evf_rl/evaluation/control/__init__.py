@@ -59,12 +59,14 @@ from evf_rl.evaluation.control.settings import (
     CONTROL_METHODS,
     CONTROL_TASKS,
     ControlSettings,
+    PlanSettings,
 )
 
 __all__ = [
     "CONTROL_METHODS",
     "CONTROL_TASKS",
     "ControlSettings",
+    "PlanSettings",
     "add_arguments",
     "main",
     "run_control",

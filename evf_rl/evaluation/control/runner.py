@@ -8,13 +8,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 
-from evf_rl._atomic import locked_output
+from evf_rl._atomic import directory_lock
 from evf_rl.checkpoints import resolve_device
 from evf_rl.data import EpisodicDataset
 from evf_rl.data.shards import read_manifest
@@ -35,6 +35,7 @@ from evf_rl.evaluation.control.settings import (
     _QUICK,
     CONTROL_TASKS,
     ControlSettings,
+    PlanSettings,
 )
 from evf_rl.evaluation.methods import Method as _Method
 from evf_rl.evaluation.methods import methods_from_runs
@@ -141,82 +142,23 @@ def _run_episode(policy: Any, episode: _Episode, *, env: Any, task: str, seed: i
 # ------------------------------------------------------------------------------------ entry point
 
 
-@locked_output("evf-rl plan")
-def run_control(
-    *,
-    runs: Sequence[str | os.PathLike] = (),
-    task: Literal["reposition", "track"] = "reposition",
-    split: Literal["seen", "unseen"] = "unseen",
-    seeds: int = 5,
-    out: str | os.PathLike,
-    methods: Sequence[str] | None = None,
-    data: str | os.PathLike | None = None,
-    quick: bool = False,
-    seed: int = 0,
-    num_candidates: int = 200,
-    top_k: int = 10,
-    optim_steps: int = 3,
-    max_pushes: int = 5,
-    planning_horizon: int = 1,
-    objects_per_seed: int = 4,
-    goal_distance: float = 0.09,
-    goal_pushes: int = 0,
-    support_modes: Sequence[str] = ("dataset",),
-    track_pushes: int = 10,
-    stop_early: bool = True,
-    support_size: int | None = None,
-    support_length: int | None = None,
-    image_size: int | None = None,
-    render_size: int | None = None,
-    catalogue: str = "omnipush-sim",
-    device: str | torch.device | None = None,
-    progress: bool | None = None,
-    make_env: Callable[..., Any] | None = None,
-) -> dict[str, Any]:
+def run_control(settings: PlanSettings | None = None, /, *, make_env: Callable[..., Any] | None = None,
+                **overrides: Any) -> dict[str, Any]:
     """Runs the re-positioning or tracking task for every method; writes results and GIFs to ``out``.
 
     Args:
-        runs: run directories (``evf-rl train --out``); each gives ``"EVF"`` or ``"SAVP"`` by the
-            checkpoint's model kind (labels get the run name when a kind repeats).
-        task: ``"reposition"`` or ``"track"``.
-        split: objects of the catalogue's ``"seen"`` or ``"unseen"`` split.
-        seeds: number of seeds (``seed, seed + 1, ...``); each draws ``objects_per_seed`` objects
-            and their start/goal poses.
-        out: output directory.
-        methods: subset of ``"no-motion"``, ``"SAVP"``, ``"EVF"``, ``"simulator"`` (or run labels);
-            default all (SAVP/EVF only where a run provides them).
-        data: a dataset directory of the same catalogue: EVF's support clips are drawn from it and
-            objects are restricted to the split's objects it holds; without it the support comes
-            from random pushes recorded by the env before the episode.
-        quick: a tiny budget for demos and tests: every budget argument left at its default becomes
-            16 candidates, top 4, 1 iteration, 2 pushes, 1 object per seed, 2 reference pushes.
-        seed: base seed (objects, poses, support, planner).
-        num_candidates: CEM candidates (paper 200).
-        top_k: CEM elites (paper 10).
-        optim_steps: CEM iterations per replan.
-        max_pushes: executed pushes per re-positioning episode.
-        planning_horizon: pushes per plan.
-        objects_per_seed: objects drawn per seed.
-        goal_distance: re-positioning goal distance (m).
-        goal_pushes: ``n > 0``: the goal is where ``n`` random pushes take the object instead.
-        support_modes: EVF support sets, one method row each (see :class:`ControlSettings`):
-            ``"dataset"``, ``"online"``, ``"none"``.
-        track_pushes: pushes of the tracking reference video.
-        stop_early: re-positioning episodes end once the model predicts that its best push is worse
-            than not pushing.
-        support_size: EVF support clips (default: the run's training value).
-        support_length: frames per support clip (default: the run's training value).
-        image_size: frame size without any run (default 64); must match the runs' models.
-        render_size: simulator rendering size (see :class:`ControlSettings`).
-        catalogue: object catalogue.
-        device: model device (default CUDA when available).
-        progress: tqdm bar over episodes (None: only on a TTY).
+        settings: the task, the methods and the protocol (:class:`PlanSettings`; its fields document
+            every option). Without it, the keyword ``overrides`` build one (``out`` is required).
         make_env: ``make_env(image_size=...) -> PushingEnv`` (tests may inject a smaller env).
+        **overrides: fields of :class:`PlanSettings` replacing those of ``settings``.
 
     Returns:
         The results dict written to ``out/results.json`` (this call's ``task`` and ``split`` under
         ``"methods"`` and ``"summary"``; every task/split in ``out`` under ``"results"``), with
         ``"files"``.
+
+    Raises:
+        ValueError: a setting is out of range, or the runs, data and settings do not fit together.
 
     Examples:
         >>> res = run_control(task="reposition", split="unseen", seeds=1, out="runs/control",
@@ -226,88 +168,113 @@ def run_control(
 
     Reference: EVF §Real World Pushing, Table 1 (5 seeds; mean/median; mean over time/final offset).
     """
+    s = PlanSettings(**overrides) if settings is None else replace(settings, **overrides)
+    _check(s)
+    if s.threads is not None:
+        torch.set_num_threads(s.threads)
+    with directory_lock(s.out, purpose="evf-rl plan"):
+        return _run(s, make_env)
+
+
+def _check(s: PlanSettings) -> None:
+    if s.task not in CONTROL_TASKS:
+        raise ValueError(f"task: expected one of {CONTROL_TASKS}, got {s.task!r}")
+    if s.split not in ("seen", "unseen"):
+        raise ValueError(f"split: expected 'seen' or 'unseen', got {s.split!r}")
+    if s.seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {s.seeds}")
+    bad = [m for m in s.support_modes if m not in ("dataset", "online", "none")]
+    if bad or not s.support_modes:
+        raise ValueError(f"support_modes: expected a non-empty subset of 'dataset', 'online', 'none', "
+                         f"got {list(s.support_modes)}")
+
+
+def _protocol(s: PlanSettings) -> ControlSettings:
+    """The recorded protocol; with ``quick`` every budget setting left at its default is shrunk."""
+    protocol = s.protocol()
+    if s.quick:
+        left = {k: v for k, v in _QUICK.items() if getattr(protocol, k) == getattr(_DEFAULTS, k)}
+        protocol = replace(protocol, **left)
+    return protocol
+
+
+def _model_size(methods: list[_Method], image_size: int | None) -> int:
+    sizes = {m.model.image_size for m in methods if m.model is not None}
+    if len(sizes) > 1:
+        raise ValueError(f"the runs' models have different image sizes {sorted(sizes)}")
+    size = next(iter(sizes)) if sizes else (image_size or 64)
+    if image_size is not None and image_size != size:
+        raise ValueError(f"image_size={image_size} does not match the models' image size {size}")
+    return size
+
+
+def _support_plan(methods: list[_Method], protocol: ControlSettings, dataset: Any
+                  ) -> tuple[dict[str, int], dict[str, int], str]:
+    """EVF methods' support clip count and length (the run's training values unless set), and a label."""
+    evf = [m for m in methods if m.model is not None and m.model.kind == "evf"]
+    size = {m.label: protocol.support_size or int(m.config.get("data", {}).get("support_size", 5)) for m in evf}
+    length = {m.label: protocol.support_length or int(m.config.get("data", {}).get("support_length", 12))
+              for m in evf}
+    source = "no support"
+    if evf:
+        given = "dataset clips" if dataset is not None else "env pushes"
+        source = "EVF support: " + ", ".join(
+            {"dataset": given, "online": "online (the episode's own pushes)", "none": "none (c = 0)"}[mode]
+            for mode in protocol.support_modes)
+    return size, length, source
+
+
+def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]:
+    """:func:`run_control` once its settings are checked and ``out`` is locked."""
     from tqdm.auto import tqdm
 
     # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing_env import PushingEnv
 
-    if task not in CONTROL_TASKS:
-        raise ValueError(f"task: expected one of {CONTROL_TASKS}, got {task!r}")
-    if split not in ("seen", "unseen"):
-        raise ValueError(f"split: expected 'seen' or 'unseen', got {split!r}")
-    if seeds < 1:
-        raise ValueError(f"seeds must be >= 1, got {seeds}")
-    bad = [m for m in support_modes if m not in ("dataset", "online", "none")]
-    if bad or not support_modes:
-        raise ValueError(f"support_modes: expected a non-empty subset of 'dataset', 'online', 'none', got {list(support_modes)}")
     t_all = time.perf_counter()
-    out = Path(out)
+    out = Path(s.out)
     out.mkdir(parents=True, exist_ok=True)
-    dev = resolve_device(device)
-    settings = ControlSettings(num_candidates=num_candidates, top_k=top_k, optim_steps=optim_steps,
-                               planning_horizon=planning_horizon, max_pushes=max_pushes,
-                               objects_per_seed=objects_per_seed, goal_distance=goal_distance, goal_pushes=goal_pushes,
-                               track_pushes=track_pushes, stop_early=stop_early, support_size=support_size,
-                               support_length=support_length, render_size=render_size, quick=quick,
-                               support_modes=tuple(support_modes))
-    if quick:
-        left = {k: v for k, v in _QUICK.items() if getattr(settings, k) == getattr(_DEFAULTS, k)}
-        settings = replace(settings, **left)
-
-    all_methods = _with_support_modes(_select_methods(runs, methods, device=dev), settings.support_modes)
-    model_sizes = {m.model.image_size for m in all_methods if m.model is not None}
-    if len(model_sizes) > 1:
-        raise ValueError(f"the runs' models have different image sizes {sorted(model_sizes)}")
-    S = next(iter(model_sizes)) if model_sizes else (image_size or 64)
-    if image_size is not None and image_size != S:
-        raise ValueError(f"image_size={image_size} does not match the models' image size {S}")
-
-    ids = get_catalogue(catalogue).split(split)
+    dev = resolve_device(s.device)
+    protocol = _protocol(s)
+    all_methods = _with_support_modes(_select_methods(s.runs, s.methods, device=dev), protocol.support_modes)
+    S = _model_size(all_methods, s.image_size)
+    ids = get_catalogue(s.catalogue).split(s.split)
     dataset = None
-    if data is not None:
-        dataset = _support_dataset(data, catalogue=catalogue, split=split, image_size=S)
-        if settings.render_size is None:  # render as the dataset was rendered, then area-downsample like it
-            settings = replace(settings, render_size=dataset.stored_image_size)
+    if s.data is not None:
+        dataset = _support_dataset(s.data, catalogue=s.catalogue, split=s.split, image_size=S)
+        if protocol.render_size is None:  # render as the dataset was rendered, then area-downsample like it
+            protocol = replace(protocol, render_size=dataset.stored_image_size)
         ids = [i for i in ids if i in set(dataset.object_ids)]
         if not ids:
-            raise ValueError(f"{data}: holds none of the {split!r} objects of {catalogue!r}")
-    evf = [m for m in all_methods if m.model is not None and m.model.kind == "evf"]
-    sup_size = {m.label: settings.support_size or int(m.config.get("data", {}).get("support_size", 5)) for m in evf}
-    sup_len = {m.label: settings.support_length or int(m.config.get("data", {}).get("support_length", 12)) for m in evf}
-    support_source = "no support"
-    if evf:
-        given = "dataset clips" if dataset is not None else "env pushes"
-        support_source = "EVF support: " + ", ".join(
-            {"dataset": given, "online": "online (the episode's own pushes)", "none": "none (c = 0)"}[mode]
-            for mode in settings.support_modes)
-
-    if settings.render_size is None:  # the default dataset is rendered at 64 px (smaller models downsample it)
-        settings = replace(settings, render_size=64 if S < 64 and 64 % S == 0 else S)
-    R = settings.render_size
+            raise ValueError(f"{s.data}: holds none of the {s.split!r} objects of {s.catalogue!r}")
+    sup_size, sup_len, support_source = _support_plan(all_methods, protocol, dataset)
+    if protocol.render_size is None:  # the default dataset is rendered at 64 px (smaller models downsample it)
+        protocol = replace(protocol, render_size=64 if S < 64 and 64 % S == 0 else S)
+    R = protocol.render_size
     if R % S:
         raise ValueError(f"render_size={R} must be a multiple of the models' image size {S}")
     k = R // S
-    env = PushingEnv(image_size=R, catalogue=catalogue) if make_env is None else make_env(image_size=R)
-    seed_list = [seed + i for i in range(seeds)]
-    plan = [(s, oid) for s in seed_list for oid in _choose_objects(ids, seed=s, split=split,
-                                                                   count=settings.objects_per_seed)]
+    env = PushingEnv(image_size=R, catalogue=s.catalogue) if make_env is None else make_env(image_size=R)
+    seed_list = [s.seed + i for i in range(s.seeds)]
+    plan = [(sd, oid) for sd in seed_list for oid in _choose_objects(ids, seed=sd, split=s.split,
+                                                                     count=protocol.objects_per_seed)]
     policies: dict[str, Any] = {}
     episodes: dict[str, list[dict[str, Any]]] = {m.label: [] for m in all_methods}
     videos: dict[str, dict[str, torch.Tensor]] = {}
     try:
         env.set_object(plan[0][1])
         for m in all_methods:
-            policies[m.label] = _policy(m, settings=settings, image_size=S, device=dev,
+            policies[m.label] = _policy(m, settings=protocol, image_size=S, device=dev,
                                         support_length=sup_len.get(m.label, 10))
-        bar = tqdm(total=len(plan) * len(all_methods), desc=f"plan {task}/{split}", unit="episode",
-                   disable=False if progress else None if progress is None else True)
-        for s, oid in plan:
+        bar = tqdm(total=len(plan) * len(all_methods), desc=f"plan {s.task}/{s.split}", unit="episode",
+                   disable=False if s.progress else None if s.progress is None else True)
+        for sd, oid in plan:
             env.set_object(oid)
-            base = _make_episode(env, task=task, seed=s, oid=oid, settings=settings, k=k)
+            base = _make_episode(env, task=s.task, seed=sd, oid=oid, settings=protocol, k=k)
             for m in all_methods:
                 episode = base
                 if m.label in sup_size and m.support_mode == "dataset":
-                    rng = np.random.default_rng(_seed(s, oid, 4))
+                    rng = np.random.default_rng(_seed(sd, oid, 4))
                     if dataset is not None:
                         support = _dataset_support(dataset, oid, size=sup_size[m.label], length=sup_len[m.label],
                                                    rng=rng)
@@ -315,10 +282,9 @@ def run_control(
                         support = _record_support(env, size=sup_size[m.label], length=sup_len[m.label], rng=rng,
                                                   k=k)
                     episode = replace(base, support=support)
-                result = _run_episode(policies[m.label], episode, env=env, task=task, seed=_seed(s, oid, 5),
-                                      stop_early=settings.stop_early and task == "reposition", shrink=k)
-                video = result.pop("_video")
-                videos.setdefault(m.label, video)
+                result = _run_episode(policies[m.label], episode, env=env, task=s.task, seed=_seed(sd, oid, 5),
+                                      stop_early=protocol.stop_early and s.task == "reposition", shrink=k)
+                videos.setdefault(m.label, result.pop("_video"))
                 episodes[m.label].append(result)
                 bar.update(1)
                 bar.set_postfix(method=m.label, final_mm=f"{result['final_mm']:.1f}")
@@ -329,12 +295,12 @@ def run_control(
                 policy.simulator.close()
         env.close()
 
-    entry = {"task": task, "split": split, "seeds": seed_list, "settings": asdict(settings),
+    entry = {"task": s.task, "split": s.split, "seeds": seed_list, "settings": asdict(protocol),
              "protocol": _PROTOCOL,
              "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
-             "image_size": S, "catalogue": catalogue, "data": str(data) if data is not None else None,
+             "image_size": S, "catalogue": s.catalogue, "data": str(s.data) if s.data is not None else None,
              "device": str(dev), "objects": sorted({oid for _, oid in plan}),
-             "methods": {m.label: {**_aggregate(task, episodes[m.label]),
+             "methods": {m.label: {**_aggregate(s.task, episodes[m.label]),
                                    "run": str(m.run) if m.run is not None else None, "base": m.base}
                          for m in all_methods},
              "wall_s": time.perf_counter() - t_all}

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Literal
 
 CONTROL_TASKS = ("reposition", "track")
@@ -26,7 +27,7 @@ class ControlSettings:
     """CEM elites (paper: 10)."""
     optim_steps: int = 3
     """CEM iterations per replan (not given in the paper; 3 is the visual-foresight default)."""
-    planning_horizon: int = 1
+    planning_horizon: int = field(default=1, metadata={"flag": "--horizon"})
     """Pushes per candidate plan (each push is ``FRAMES_PER_PUSH`` model steps)."""
     max_pushes: int = 5
     """Replans (executed pushes) per re-positioning episode."""
@@ -39,7 +40,8 @@ class ControlSettings:
     """Re-positioning: 0 puts start and goal ``goal_distance`` apart along a random direction; ``n > 0``
     puts the goal where ``n`` random pushes from the start take the object (reachable goals, the
     pose's yaw included)."""
-    support_modes: tuple[str, ...] = ("dataset",)
+    support_modes: tuple[Literal["dataset", "online", "none"], ...] = field(default=("dataset",),
+                                                                          metadata={"flag": "--support"})
     """EVF's support set, one method row per mode: ``"dataset"`` (clips of the object from the data,
     or recorded env pushes), ``"online"`` (starts empty and grows with the episode's own executed
     pushes) and ``"none"`` (c = 0, the prior's mean)."""
@@ -64,7 +66,50 @@ class ControlSettings:
     ``EpisodicDataset`` does (default: the dataset's stored size with ``data``, else 64 px when
     the models are smaller and divide it, i.e. as the default 64 px dataset is served to them)."""
     quick: bool = False
-    """Whether the tiny ``quick`` budget was used."""
+    """A tiny budget for demos and tests: every budget setting left at its default becomes 16
+    candidates, top 4, 1 iteration, 2 pushes, 1 object per seed, 2 reference pushes."""
+
+
+@dataclass(kw_only=True)
+class PlanSettings(ControlSettings):
+    """Everything ``evf-rl plan`` / :func:`~evf_rl.evaluation.control.run_control` takes: the
+    protocol (:class:`ControlSettings`, recorded in ``results.json``) and what to run it on.
+
+    ``evf-rl plan``'s options are derived from these fields (:mod:`evf_rl.settings`)."""
+
+    runs: tuple[Path, ...] = field(default=(), metadata={"nargs": "*"})
+    """Run directories (evf-rl train --out); each gives EVF, SAVP or oracle by its checkpoint's model
+    kind (labels get the run name when a kind repeats)."""
+    task: Literal["reposition", "track"] = "reposition"
+    """Control task: re-positioning to a goal image, or tracking a reference video."""
+    split: Literal["seen", "unseen"] = "unseen"
+    """Objects of the catalogue's split."""
+    seeds: int = 5
+    """Number of seeds (seed, seed + 1, ...; paper: 5); each draws objects_per_seed objects and their
+    start/goal poses."""
+    out: Path
+    """Output directory (results of several calls merge there)."""
+    methods: tuple[str, ...] | None = None
+    """Subset of no-motion, SAVP, EVF, oracle, simulator, or run labels (default: all available)."""
+    data: Path | None = None
+    """Dataset directory of the same catalogue: EVF support clips come from it and objects are
+    restricted to those it holds (default: random pushes recorded by the env before the episode)."""
+    seed: int = 0
+    """Base seed (objects, poses, support, planner)."""
+    image_size: int | None = None
+    """Frame size without runs (default 64); must match the runs' models."""
+    catalogue: str = "omnipush-sim"
+    """Object catalogue."""
+    device: str | None = None
+    """cpu, cuda, ... (default: CUDA when available)."""
+    threads: int | None = None
+    """Torch CPU threads."""
+    progress: bool | None = None
+    """tqdm bar over episodes (default: only on a terminal)."""
+
+    def protocol(self) -> ControlSettings:
+        """The protocol part (what ``results.json`` records under ``"settings"``)."""
+        return ControlSettings(**{f.name: getattr(self, f.name) for f in fields(ControlSettings)})
 
 
 _QUICK = {"num_candidates": 16, "top_k": 4, "optim_steps": 1, "max_pushes": 2, "objects_per_seed": 1,
