@@ -112,7 +112,7 @@ def run_demo(
 
     # 3. evaluate on the unseen objects
     t = _stage("evaluate")
-    results = evaluate_prediction(data, [runs["evf"], runs["savp"]], out=out / "evaluation", split="unseen",
+    results = evaluate_prediction(data=data, runs=[runs["evf"], runs["savp"]], out=out / "evaluation", split="unseen",
                                   samples=10, horizon=10, clips_per_object=2, finetune_steps=10,
                                   retrieval_sets=3, seed=seed)
     summary["evaluation"] = {

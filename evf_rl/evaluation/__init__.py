@@ -46,12 +46,14 @@ _EXPORTS: dict[str, str] = {
     "paired_bootstrap_ci": "statistics",
     "share_of_gain": "statistics",
     # prediction (the `evf-rl evaluate` protocol)
+    "EvaluateSettings": "prediction_settings",
     "evaluate_prediction": "prediction",
     "select_clips": "prediction",
     # control (the `evf-rl plan` tasks, Table 1)
     "CONTROL_METHODS": "control",
     "CONTROL_TASKS": "control",
     "ControlSettings": "control",
+    "PlanSettings": "control",
     "run_control": "control",
     # plots
     "contact_sheet_png": "plots",

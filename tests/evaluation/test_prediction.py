@@ -73,7 +73,7 @@ def setup(tmp_path_factory):
     torch.save(state, root / "maml" / "checkpoint.pt")
     runs["maml"] = root / "maml"
     order = [runs["evf"], runs["savp"], runs["maml"]] + ([runs["oracle"]] if ORACLE else [])
-    res = evaluate_prediction(data, order, out=root / "out", **KW)
+    res = evaluate_prediction(data=data, runs=order, out=root / "out", **KW)
     return {"root": root, "data": data, "runs": runs, "res": res}
 
 
@@ -288,7 +288,7 @@ def test_labels_and_method_filter(setup):
     assert [m.label for m in twice] == ["SAVP (savp)", "SAVP-F (savp)", "SAVP-MAML", "SAVP (savp) #2",
                                         "SAVP-F (savp) #2"]
     with pytest.raises(ValueError, match="unknown"):
-        evaluate_prediction(setup["data"], [runs["savp"]], out=setup["root"] / "bad", methods=["EVF"], **KW)
+        evaluate_prediction(data=setup["data"], runs=[runs["savp"]], out=setup["root"] / "bad", methods=["EVF"], **KW)
 
 
 @needs_oracle
@@ -331,7 +331,7 @@ def _run_stub(setup, tmp_path, monkeypatch, use_c: bool):
     stub = _StubOracle(use_c)
     monkeypatch.setattr(prediction, "_methods_from_runs",
                         lambda runs, device: [_Method(label="oracle", base="oracle", model=stub)])
-    res = evaluate_prediction(setup["data"], [], out=tmp_path / f"stub{int(use_c)}", support_length=5,
+    res = evaluate_prediction(data=setup["data"], out=tmp_path / f"stub{int(use_c)}", support_length=5,
                               retrieval_sets=0, **KW)
     return stub, res
 
@@ -442,7 +442,7 @@ def test_results_are_written_before_plots_and_survive_plot_failures(setup, tmp_p
 
     monkeypatch.setattr(plots, "per_step_curves", broken)
     with caplog.at_level(logging.WARNING, logger="evf_rl.evaluation.prediction"):
-        res = evaluate_prediction(setup["data"], [], out=out, support_length=5, **KW)
+        res = evaluate_prediction(data=setup["data"], out=out, support_length=5, **KW)
     assert any("curves.png" in r.getMessage() and "no display" in r.getMessage() for r in caplog.records)
     assert any("plot curves.png failed" in n for n in res["notes"])
     saved = json.loads((out / "results.json").read_text())
