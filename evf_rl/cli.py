@@ -38,100 +38,30 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train an EVF or SAVP world model with the set-level ELBO")
-    p.add_argument("--data", required=True, type=Path, help="dataset directory (evf-rl generate --out)")
-    p.add_argument("--model", choices=("evf", "savp", "oracle"), default=None,
-                   help="world model kind (default evf; oracle: c = the true hidden properties, the upper bound)")
-    p.add_argument("--conditioning", choices=("concat", "film"), default=None,
-                   help="how the generator takes [a, z, c] (default: the preset's)")
-    p.add_argument("--context-query", action=argparse.BooleanOptionalAction, default=None,
-                   help="EVF: the experience encoder also reads the query's context frames")
-    p.add_argument("--experience-encoder", choices=("conv", "track"), default=None,
-                   help="EVF: E(c|S)'s perception, the paper's conv net on pixels (default) or a fixed object "
-                        "segmentation's moments (TrackingExperienceEncoder)")
-    p.add_argument("--oracle-frame", choices=("image", "object"), default=None,
-                   help="oracle (and the teacher head's target): centre-of-mass offset in the image or object frame")
-    p.add_argument("--property-weight", type=float, default=None,
-                   help="EVF teacher-student option: weight of regressing the true hidden properties from c")
-    p.add_argument("--preset", choices=("debug", "cpu", "paper"), default=None,
-                   help="named configuration (default cpu; with --resume: the run's saved config.json)")
-    p.add_argument("--out", required=True, type=Path, help="run directory (checkpoint, logs, GIFs)")
-    p.add_argument("--steps", type=int, default=None, help="total optimisation steps (default: the preset's)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue from RUN/checkpoint.pt with RUN/config.json (flags given override it)")
-    p.add_argument("--seed", type=int, default=None, help="override the preset's seed")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    p.add_argument("--logger", choices=("csv", "tensorboard"), default=None, help="TorchRL logger backend")
-    p.add_argument("--meta", choices=("none", "maml", "fomaml"), default=None,
-                   help="meta-train with MAML (second order) or first-order MAML: the SAVP-MAML baseline")
-    p.add_argument("--inner-steps", type=int, default=None,
-                   help="MAML inner Adam steps, the test-time adaptation rule (default 50; fewer on a CPU: "
-                        "evaluate reads the rule from the checkpoint)")
-    p.add_argument("--inner-lr", type=float, default=None, help="MAML inner Adam learning rate (default 5e-4)")
-    p.add_argument("--objects-per-batch", type=int, default=None,
-                   help="objects (tasks) per batch (default: the preset's 1; MAML defaults to 4)")
-    p.add_argument("--precision", choices=("fp32", "bf16"), default=None,
-                   help="bf16: the forward pass under torch.autocast (default fp32)")
-    p.add_argument("--grad-accumulation", type=int, default=None,
-                   help="micro-batches per step (the same global batch in less memory); under torchrun the "
-                        "batch is split over the processes instead (torchrun --nproc_per_node N -m evf_rl train ...)")
-    p.add_argument("--init-from", type=Path, default=None,
-                   help="start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; "
-                        "without it, training and meta-training start from scratch)")
+    # light: config and settings import no torch, so `evf-rl --help` still starts at once
+    from evf_rl.config import TrainSettings
+    from evf_rl.settings import add_arguments_from
+
+    add_arguments_from(p, TrainSettings)
     p.set_defaults(func=_cmd_train)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    import json
-
     # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.config import config_from_dict, preset
+    from evf_rl.config import TrainSettings
     from evf_rl.evaluation.plots import preview_gif
+    from evf_rl.settings import settings_from_arguments
     from evf_rl.training import NonFiniteLossError, train
 
-    saved = args.out / "config.json"
-    if args.resume and saved.exists():
-        cfg = config_from_dict(json.loads(saved.read_text()))
-        for flag, given, saved_value in (("--preset", args.preset, cfg.preset), ("--model", args.model, cfg.model.kind)):
-            if given is not None and given != saved_value:
-                print(f"error: {flag} {given} differs from the run's {saved} ({saved_value}); "
-                      f"drop {flag} to resume the saved run", file=sys.stderr)
-                return 2
-    else:
-        cfg = preset(args.preset or "cpu", model=args.model or "evf")
-    for name in ("conditioning", "context_query", "oracle_frame", "experience_encoder"):
-        if getattr(args, name) is not None:
-            setattr(cfg.model, name, getattr(args, name))
-    if args.property_weight is not None:
-        cfg.loss.property_weight = args.property_weight
-    if args.seed is not None:
-        cfg.seed = args.seed
-    if args.device is not None:
-        cfg.device = args.device
-    if args.threads is not None:
-        cfg.threads = args.threads
-    if args.logger is not None:
-        cfg.log.logger = args.logger
-    if args.meta is not None:
-        cfg.meta.algorithm = args.meta
-    if args.objects_per_batch is not None:
-        cfg.data.objects_per_batch = args.objects_per_batch
-    elif args.meta not in (None, "none") and not (args.resume and saved.exists()):
-        cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
-    if args.precision is not None:
-        cfg.precision = args.precision
-    if args.grad_accumulation is not None:
-        if args.grad_accumulation < 1:
-            print(f"error: --grad-accumulation must be >= 1, got {args.grad_accumulation}", file=sys.stderr)
-            return 2
-        cfg.optim.grad_accumulation = args.grad_accumulation
-    if args.inner_steps is not None:
-        cfg.meta.inner_steps = args.inner_steps
-    if args.inner_lr is not None:
-        cfg.meta.inner_lr = args.inner_lr
+    settings = settings_from_arguments(TrainSettings, args)
     try:
-        result = train(cfg, data=args.data, out=args.out, resume=args.resume, steps=args.steps,
-                       init_from=args.init_from, preview_writer=preview_gif)
+        cfg = settings.to_config()
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    try:
+        result = train(cfg, data=settings.data, out=settings.out, resume=settings.resume, steps=settings.steps,
+                       init_from=settings.init_from, preview_writer=preview_gif)
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 3

@@ -12,7 +12,9 @@ help text is written once, on the field:
   take one or more values (``nargs="+"``, or ``"*"`` with ``metadata={"nargs": "*"}``), and
   ``bool`` / ``bool | None`` fields get ``--name`` / ``--no-name``;
 * a field without a default is a required option; the help shows the others' defaults;
-* ``metadata={"cli": False}`` keeps a field out of the command line (e.g. a callable).
+* ``metadata={"cli": False}`` keeps a field out of the command line (e.g. a callable), and
+  ``metadata={"cli_type": int}`` gives a field of a wider type (e.g. ``int | tuple[int, ...]``) the
+  command-line form of a narrower one.
 
 Example:
     >>> from dataclasses import dataclass
@@ -92,7 +94,7 @@ def add_arguments_from(parser: argparse.ArgumentParser, cls: type) -> argparse.A
         if not f.metadata.get("cli", True):
             continue
         flag = f.metadata.get("flag", "--" + f.name.replace("_", "-"))
-        tp, optional = _unwrap_optional(hints[f.name])
+        tp, optional = _unwrap_optional(f.metadata.get("cli_type", hints[f.name]))
         kw: dict[str, Any] = {"dest": f.name, "help": docs.get(f.name, "")}
         if f.default is not dataclasses.MISSING:
             kw["default"] = f.default
@@ -130,7 +132,7 @@ def settings_from_arguments(cls: type[T], namespace: argparse.Namespace) -> T:
         if not f.metadata.get("cli", True) or not hasattr(namespace, f.name):
             continue
         value = getattr(namespace, f.name)
-        tp, _ = _unwrap_optional(hints[f.name])
+        tp, _ = _unwrap_optional(f.metadata.get("cli_type", hints[f.name]))
         if typing.get_origin(tp) is tuple and value is not None:
             value = tuple(value)
         values[f.name] = value

@@ -91,3 +91,36 @@ def test_run_control_refuses_an_unknown_setting_by_name(tmp_path):
 
     with pytest.raises(TypeError, match="num_candidats"):
         run_control(out=tmp_path, num_candidats=3)
+
+
+def test_train_settings_override_only_what_is_given(tmp_path):
+    from evf_rl.config import TrainSettings, preset
+
+    parser = _parser(TrainSettings)
+    base = settings_from_arguments(TrainSettings, parser.parse_args(["--data", "d", "--out", str(tmp_path)]))
+    assert base.to_config() == preset("cpu")  # nothing given: the cpu preset, untouched
+    s = settings_from_arguments(TrainSettings, parser.parse_args(
+        ["--data", "d", "--out", str(tmp_path), "--preset", "debug", "--model", "oracle", "--conditioning", "concat",
+         "--no-context-query", "--property-weight", "0.5", "--logger", "tensorboard", "--inner-lr", "0.01"]))
+    cfg = s.to_config()
+    expected = preset("debug", model="oracle")
+    expected.model.conditioning, expected.model.context_query = "concat", False
+    expected.loss.property_weight, expected.log.logger, expected.meta.inner_lr = 0.5, "tensorboard", 0.01
+    assert cfg == expected
+    assert TrainSettings(data="d", out=tmp_path, meta="fomaml").to_config().data.objects_per_batch == 4
+    with pytest.raises(ValueError, match="grad_accumulation"):
+        TrainSettings(data="d", out=tmp_path, grad_accumulation=0).to_config()
+
+
+def test_train_settings_resume_the_saved_config_and_refuse_a_different_preset(tmp_path):
+    import json
+
+    from evf_rl.config import TrainSettings, preset
+
+    saved = preset("debug", model="savp")
+    saved.optim.lr = 3e-4
+    (tmp_path / "config.json").write_text(json.dumps(saved.to_dict()))
+    assert TrainSettings(data="d", out=tmp_path, resume=True).to_config() == saved
+    assert TrainSettings(data="d", out=tmp_path, resume=True, seed=7).to_config().seed == 7
+    with pytest.raises(ValueError, match="--preset cpu differs"):
+        TrainSettings(data="d", out=tmp_path, resume=True, preset="cpu").to_config()

@@ -39,6 +39,7 @@ _LAZY = {
     "SPLITS": "evf_rl.data.episodic",
     "write_synthetic_dataset": "evf_rl.data.synthetic",
     "generate_dataset": "evf_rl.data.generate",
+    "GenerateSettings": "evf_rl.data.generate_settings",
     "EpisodicSampler": "evf_rl.data.buffer",
     "EpisodicStorage": "evf_rl.data.buffer",
 }
@@ -66,6 +67,7 @@ __all__ = [
     "write_shard",
     "write_synthetic_dataset",
     "generate_dataset",
+    "GenerateSettings",
 ]
 
 

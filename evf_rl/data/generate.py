@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from evf_rl._atomic import locked_output
+from evf_rl._atomic import directory_lock, locked_output
 from evf_rl.data.shards import (
     ShardError,
     clean_stale_tmp,
@@ -47,10 +47,12 @@ from evf_rl.data.shards import (
     write_manifest,
     write_shard,
 )
+from evf_rl.data.generate_settings import GenerateSettings
 from evf_rl.envs.objects import ObjectSpec
 from evf_rl.envs.objects import catalogue as get_catalogue
+from evf_rl.settings import add_arguments_from, settings_from_arguments
 
-__all__ = ["add_arguments", "generate_dataset", "main", "merge_datasets", "simulate_objects"]
+__all__ = ["GenerateSettings", "add_arguments", "generate_dataset", "main", "merge_datasets", "simulate_objects"]
 
 logger = logging.getLogger(__name__)
 
@@ -217,33 +219,21 @@ def _valid_existing(out: Path, oid: int, spec: ObjectSpec, expect: dict[str, Any
     return {"object_id": oid, "num_frames": len(shard), "bytes": size, "sha256": dict(shard.meta["sha256"])}
 
 
-@locked_output("evf-rl generate")
-def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
-                     split: str = "all", objects: int | Sequence[int] | None = None,
-                     pushes_per_object: int = 100, workers: int = 1, seed: int = 0,
-                     image_size: int = 64, progress: bool = True, num_shards: int = 1, shard_index: int = 0) -> dict:
-    """Generates (or completes) a pushing dataset in ``out``.
+def generate_dataset(out: str | os.PathLike | GenerateSettings, /, **overrides: Any) -> dict:
+    """Generates (or completes) a pushing dataset.
 
     Args:
-        out: dataset directory (created if missing).
-        catalogue: catalogue name (:func:`evf_rl.envs.objects.catalogue`).
-        split: ``"seen"``, ``"unseen"`` or ``"all"``.
-        objects: the first N objects of the split (an int), explicit object ids, or None for all.
-        pushes_per_object: P stitched pushes per object (12 frames each).
-        workers: processes (spawned; 1 runs in this process). Results do not depend on it.
-        seed: dataset seed.
-        image_size: S (frames are ``[3, S, S]`` uint8).
-        progress: show a tqdm bar (objects done).
-        num_shards, shard_index: generate only every ``num_shards``-th of the selected objects,
-            starting at ``shard_index`` (one part of a job array across machines; each object's
-            shard depends only on the seed and the object, so :func:`merge_datasets` of the parts
-            equals a single run, checksums included).
+        out: the dataset directory (created if missing), or a whole :class:`GenerateSettings`.
+        **overrides: fields of :class:`GenerateSettings` (they document every option), e.g.
+            ``objects`` (the first N objects of the split, or explicit ids), ``pushes_per_object``,
+            ``workers``, ``seed``, ``image_size``, ``num_shards`` / ``shard_index`` (one part of a job
+            array; :func:`merge_datasets` of the parts equals a single run, checksums included).
 
     Returns:
         the manifest (also written to ``out/manifest.json``).
 
     Raises:
-        ValueError: bad arguments, or ``out`` holds a dataset made with other settings.
+        ValueError: bad settings, or ``out`` holds a dataset made with other settings.
 
     Examples:
         >>> import tempfile
@@ -252,29 +242,45 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
         >>> m["shards"]["0000"]["num_frames"]
         24
     """
+    s = (dataclasses.replace(out, **overrides) if isinstance(out, GenerateSettings)
+         else GenerateSettings(out=Path(out), **overrides))
+    if s.merge:
+        raise ValueError("generate_dataset: merge is the command line's; call merge_datasets(out, sources)")
+    cat = get_catalogue(s.catalogue)
+    ids = _selected_ids(cat, s)
+    with directory_lock(s.out, purpose="evf-rl generate"):
+        return _generate(s, cat, ids)
+
+
+def _selected_ids(cat: Any, s: GenerateSettings) -> list[int]:
+    """The objects of ``s.split`` that ``s.objects`` and the part ``s.shard_index`` select (checked)."""
+    ids = cat.split(s.split)
+    if isinstance(s.objects, int):
+        if s.objects < 1:
+            raise ValueError(f"generate_dataset: objects must be >= 1, got {s.objects}")
+        ids = ids[:s.objects]
+    elif s.objects is not None:
+        unknown = sorted(set(s.objects) - set(ids))
+        if unknown:
+            raise ValueError(f"generate_dataset: object ids {unknown} are not in split {s.split!r} of "
+                             f"{s.catalogue!r}")
+        ids = sorted(set(int(o) for o in s.objects))
+    if s.num_shards < 1 or not 0 <= s.shard_index < s.num_shards:
+        raise ValueError(f"generate_dataset: need num_shards >= 1 and 0 <= shard_index < num_shards, got "
+                         f"num_shards={s.num_shards}, shard_index={s.shard_index}")
+    if s.pushes_per_object < 1 or s.workers < 1 or s.image_size < 8:
+        raise ValueError(f"generate_dataset: need pushes_per_object >= 1, workers >= 1, image_size >= 8; got "
+                         f"{s.pushes_per_object}, {s.workers}, {s.image_size}")
+    return list(ids)[s.shard_index::s.num_shards]
+
+
+def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
+    """:func:`generate_dataset` once the settings are checked and ``out`` is locked."""
     # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import FRAMES_PER_PUSH
 
-    cat = get_catalogue(catalogue)
-    ids = cat.split(split)
-    if isinstance(objects, int):
-        if objects < 1:
-            raise ValueError(f"generate_dataset: objects must be >= 1, got {objects}")
-        ids = ids[:objects]
-    elif objects is not None:
-        unknown = sorted(set(objects) - set(ids))
-        if unknown:
-            raise ValueError(f"generate_dataset: object ids {unknown} are not in split {split!r} of {catalogue!r}")
-        ids = sorted(set(int(o) for o in objects))
-    if num_shards < 1 or not 0 <= shard_index < num_shards:
-        raise ValueError(f"generate_dataset: need num_shards >= 1 and 0 <= shard_index < num_shards, got "
-                         f"num_shards={num_shards}, shard_index={shard_index}")
-    ids = list(ids)[shard_index::num_shards]
-    if pushes_per_object < 1 or workers < 1 or image_size < 8:
-        raise ValueError(f"generate_dataset: need pushes_per_object >= 1, workers >= 1, image_size >= 8; got "
-                         f"{pushes_per_object}, {workers}, {image_size}")
-    out = Path(out)
-    settings = {"catalogue": catalogue, "split": split, "seed": seed, "image_size": image_size,
+    out, split, seed, image_size, pushes_per_object = Path(s.out), s.split, s.seed, s.image_size, s.pushes_per_object
+    settings = {"catalogue": s.catalogue, "split": split, "seed": seed, "image_size": image_size,
                 "frames_per_push": FRAMES_PER_PUSH, "pushes_per_object": pushes_per_object}
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
@@ -307,14 +313,14 @@ def generate_dataset(out: str | os.PathLike, *, catalogue: str = "omnipush-sim",
     )
 
     bar = tqdm(total=len(ids), initial=len(ids) - len(todo), unit="object", desc="generate",
-               disable=None if progress else True)
+               disable=None if s.progress else True)
     try:
-        if workers == 1 or len(jobs) <= 1:
+        if s.workers == 1 or len(jobs) <= 1:
             for oid, entry in map(_run_job, jobs):
                 _record(out, manifest, oid, entry, bar)
         else:
             # ProcessPoolExecutor, not Pool: a worker that dies raises BrokenProcessPool instead of hanging
-            with concurrent.futures.ProcessPoolExecutor(min(workers, len(jobs)),
+            with concurrent.futures.ProcessPoolExecutor(min(s.workers, len(jobs)),
                                                         mp_context=multiprocessing.get_context("spawn")) as pool:
                 for future in concurrent.futures.as_completed([pool.submit(_run_job, job) for job in jobs]):
                     _record(out, manifest, *future.result(), bar)
@@ -403,34 +409,19 @@ def _record(out: Path, manifest: dict, object_id: int, entry: dict, bar) -> None
 
 # ----------------------------------------------------------------------------- command line
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Adds the ``generate`` options to ``parser`` (used by ``evf-rl generate``)."""
-    parser.add_argument("--out", required=True, help="dataset directory (created; rerun to resume)")
-    parser.add_argument("--catalogue", default="omnipush-sim", help="object catalogue name")
-    parser.add_argument("--split", default="all", choices=["seen", "unseen", "all"], help="objects to generate")
-    parser.add_argument("--objects", type=int, default=None, help="only the first N objects of the split")
-    parser.add_argument("--pushes-per-object", type=int, default=100, help="stitched pushes per object")
-    parser.add_argument("--workers", type=int, default=2, help="worker processes (results do not depend on it)")
-    parser.add_argument("--seed", type=int, default=0, help="dataset seed")
-    parser.add_argument("--image-size", type=int, default=64, help="frame size in pixels")
-    parser.add_argument("--num-shards", type=int, default=1,
-                        help="split the objects into this many parts (one per machine or job-array task)")
-    parser.add_argument("--shard-index", type=int, default=0, help="which part this run generates (0-based)")
-    parser.add_argument("--merge", nargs="+", default=None, metavar="DIR",
-                        help="merge these part datasets into --out instead of generating")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    return parser
+    """Adds the ``generate`` options to ``parser`` (used by ``evf-rl generate``): one per
+    :class:`GenerateSettings` field."""
+    return add_arguments_from(parser, GenerateSettings)
 
 
 def main(args: argparse.Namespace) -> dict:
     """Runs :func:`generate_dataset` (or :func:`merge_datasets`) from parsed :func:`add_arguments` options."""
-    if getattr(args, "merge", None):
-        manifest = merge_datasets(args.out, args.merge)
-        logger.info("merged %d shards from %d datasets into %s", len(manifest["shards"]), len(args.merge), args.out)
+    s = settings_from_arguments(GenerateSettings, args)
+    if s.merge:
+        manifest = merge_datasets(s.out, s.merge)
+        logger.info("merged %d shards from %d datasets into %s", len(manifest["shards"]), len(s.merge), s.out)
         return manifest
-    manifest = generate_dataset(args.out, catalogue=args.catalogue, split=args.split, objects=args.objects,
-                                pushes_per_object=args.pushes_per_object, workers=args.workers, seed=args.seed,
-                                image_size=args.image_size, progress=not args.no_progress,
-                                num_shards=args.num_shards, shard_index=args.shard_index)
+    manifest = generate_dataset(s)
     total = sum(e["bytes"] for e in manifest["shards"].values())
     logger.info("wrote %d shards (%.1f MB) to %s", len(manifest["shards"]), total / 1e6, args.out)
     return manifest
