@@ -16,7 +16,9 @@ with ``--candidates`` samples, and of iCEM (colored noise beta 2, 30 % of the el
 0.1) with 1/8, 1/6, 1/4, 1/3, 1/2 and all of them (elites scaled to the same share, at least 2);
 ``icem_sample_ratio=<the smallest share whose iCEM cost is at most CEM's>`` (1.0 if none is; ``>1``
 printed as ``inf``). Each planner's cost is that of the plan it executes: CEM the elite mean's (the
-paper's rule), iCEM its best sequence, with the mean scored in the last iteration (iCEM §3).
+paper's rule), iCEM its best sequence, with the mean scored in the last iteration (iCEM §3). The
+cost of CEM's own best sample is printed beside them (``cem_best_sample``, not part of the ratio),
+to show how much of the difference the execution rule alone makes.
 
 On an untrained model every plan scores within 0.1 %, so that comparison says little. With
 ``--icem-run RUN --icem-data DIR`` it plans with a trained context-free run (e.g. SAVP) in push
@@ -201,18 +203,20 @@ def icem_sample_ratio(args) -> tuple[float, dict]:
     else:
         problems = [_build(args)] * args.icem_seeds
 
-    def cost(n: int, **icem) -> float:
-        costs = []
+    def cost(n: int, best_too: bool = False, **icem) -> float | tuple[float, float]:
+        costs, best = [], []
         for seed, (env, td) in enumerate(problems):
             k = max(2, round(n * args.top_k / args.candidates))
             planner = VisualCEMPlanner(env, planning_horizon=args.horizon, optim_steps=args.iters, num_candidates=n,
                                        top_k=k, seed=seed, candidate_batch=args.candidate_batch, **icem)
             planner(td.clone())
-            roll = planner.imagine(td.clone(), planner.executed_plan)
-            costs.append(-float(roll["next", "reward"].sum()))
-        return statistics.mean(costs)
+            for plan, into in ((planner.executed_plan, costs), (planner.last_best_plan, best)):
+                roll = planner.imagine(td.clone(), plan)
+                into.append(-float(roll["next", "reward"].sum()))
+        return (statistics.mean(costs), statistics.mean(best)) if best_too else statistics.mean(costs)
 
-    table = {"cem": cost(args.candidates)}
+    # CEM's own best sample is reported beside it: how much of iCEM's gain is its execution rule alone
+    table = dict(zip(("cem", "cem_best_sample"), cost(args.candidates, best_too=True)))
     ratio = math.inf
     for share in (1 / 8, 1 / 6, 1 / 4, 1 / 3, 1 / 2, 1.0):
         n = max(4, round(share * args.candidates))

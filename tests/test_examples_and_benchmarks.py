@@ -155,3 +155,20 @@ def test_two_stage_evf_example_runs(tmp_path, tiny_dataset):
                          support_length=cfg.data.support_length)
     pred = model.imagine(ds.sample(2), num_samples=2)["query", "pred_pixels"]
     assert pred.shape[:2] == (2, 2) and torch.isfinite(pred).all()
+
+
+def test_bench_planner_icem_on_a_trained_run_plans_real_problems(tmp_path, tiny_dataset):
+    from evf_rl.config import preset
+    from evf_rl.training import train
+
+    cfg = preset("debug", model="savp")
+    cfg.log.gif_every = 0
+    train(cfg, data=tiny_dataset, out=tmp_path / "savp", steps=2, progress=False)
+    out = _run([str(ROOT / "benchmarks" / "bench_planner.py"), "--candidates", "16", "--top-k", "4", "--horizon", "1",
+                "--iters", "2", "--repeats", "1", "--image-size", "16", "--action-mode", "push", "--icem",
+                "--icem-seeds", "2", "--icem-run", str(tmp_path / "savp"), "--icem-data", str(tiny_dataset)],
+               cwd=tmp_path, timeout=600)
+    lines = out.strip().splitlines()
+    costs = dict(item.rsplit(" ", 1) for item in lines[-2].split(": ", 1)[1].split(", "))
+    assert {"cem", "cem_best_sample"} <= set(costs) and all(0 <= float(v) < 1e3 for v in costs.values())
+    assert lines[-1].startswith("icem_sample_ratio=")
