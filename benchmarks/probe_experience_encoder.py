@@ -223,9 +223,9 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = preset("cpu", model="evf")
-    extra = cfg.model.extra
-    widths = dict(conv_channels=tuple(extra["encoder_conv_channels"]), feature_dim=extra["encoder_feature_dim"],
-                  hidden_dim=extra["encoder_hidden_dim"])
+    mc = cfg.model
+    widths = dict(conv_channels=tuple(mc.encoder_conv_channels), feature_dim=mc.encoder_feature_dim,
+                  hidden_dim=mc.encoder_hidden_dim)
     args.image_size = args.image_size or cfg.model.image_size
     args.context_dim = cfg.model.context_dim
     kwargs = dict(clip_length=cfg.data.clip_length, support_size=cfg.data.support_size,

@@ -63,8 +63,16 @@ class ModelConfig:
     """Oracle only: give the centre-of-mass offset in the image frame (turned by the first frame's yaw)."""
     experience_encoder: Literal["conv", "track"] = "conv"
     """EVF only: E_φ's perception, the paper's per-frame conv net or the fixed object track (moments)."""
-    extra: dict[str, Any] = field(default_factory=dict)
-    """Further keyword arguments forwarded to ``make_world_model`` unchanged."""
+    nef: int = 64
+    """Width of the generator's frame encoder (SAVP: 64)."""
+    lstm_kernel_size: int = 5
+    """ConvLSTM kernel size (SAVP: 5)."""
+    encoder_conv_channels: tuple[int, int, int, int] = (32, 64, 64, 64)
+    """EVF: channels of the experience encoder's four per-frame convolutions (recorded for every kind)."""
+    encoder_feature_dim: int = 128
+    """EVF only: per-frame feature size of the experience encoder."""
+    encoder_hidden_dim: int = 128
+    """EVF only: LSTM size of the experience encoder."""
 
     def world_model_kwargs(self, *, action_dim: int, properties_dim: int = 0) -> dict[str, Any]:
         """Keyword arguments for :func:`evf_rl.modules.make_world_model`.
@@ -81,6 +89,11 @@ class ModelConfig:
             z_dim=self.z_dim,
             context_frames=self.context_frames,
             conditioning=self.conditioning,
+            nef=self.nef,
+            lstm_kernel_size=self.lstm_kernel_size,
+            encoder_conv_channels=tuple(self.encoder_conv_channels),
+            encoder_feature_dim=self.encoder_feature_dim,
+            encoder_hidden_dim=self.encoder_hidden_dim,
         )
         if self.kind == "evf":
             kwargs["context_dim"] = self.context_dim
@@ -91,7 +104,6 @@ class ModelConfig:
                 raise ValueError("model kind 'oracle' needs a dataset whose objects record hidden properties")
             kwargs["context_dim"] = properties_dim
             kwargs["oracle_frame"] = self.oracle_frame
-        kwargs.update(self.extra)
         return kwargs
 
 
@@ -237,6 +249,10 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
             raise ValueError(f"unknown TrainConfig field {key!r}")
         if key in sections:
             cls = sections[key]
+            if key == "model" and "extra" in value:  # configs saved before the typed fields: move them over
+                value = {**{k: v for k, v in value.items() if k != "extra"}, **value["extra"]}
+            if key == "model" and "encoder_conv_channels" in value:
+                value = {**value, "encoder_conv_channels": tuple(value["encoder_conv_channels"])}
             names = {f.name for f in dataclasses.fields(cls)}
             unknown = set(value) - names
             if unknown:
@@ -250,9 +266,8 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
 def _debug() -> TrainConfig:
     return TrainConfig(
         model=ModelConfig(
-            image_size=32, ngf=4, z_dim=2, context_dim=2,
-            extra=dict(lstm_kernel_size=3, nef=8, encoder_conv_channels=[4, 8, 8, 8],
-                       encoder_feature_dim=8, encoder_hidden_dim=8),
+            image_size=32, ngf=4, z_dim=2, context_dim=2, lstm_kernel_size=3, nef=8,
+            encoder_conv_channels=(4, 8, 8, 8), encoder_feature_dim=8, encoder_hidden_dim=8,
         ),
         data=DataConfig(clip_length=5, support_size=2, support_length=5, batch_size=2),
         loss=LossConfig(beta=1e-3, gamma=1e-3),
@@ -272,8 +287,8 @@ def _cpu() -> TrainConfig:
     return TrainConfig(
         model=ModelConfig(
             image_size=32, ngf=8, z_dim=8, context_dim=5, conditioning="film", context_query=True,
-            extra=dict(lstm_kernel_size=3, nef=16, encoder_conv_channels=[8, 16, 16, 16],
-                       encoder_feature_dim=32, encoder_hidden_dim=32),
+            lstm_kernel_size=3, nef=16, encoder_conv_channels=(8, 16, 16, 16), encoder_feature_dim=32,
+            encoder_hidden_dim=32,
         ),
         data=DataConfig(clip_length=10, support_size=3, support_length=10, batch_size=8),
         loss=LossConfig(beta=1e-3, gamma=1e-3, beta_warmup_steps=500),

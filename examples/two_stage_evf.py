@@ -56,8 +56,8 @@ def main() -> None:
     # 2. the encoder: c = its loc, trained to regress the oracle's c; it reads the query's first frames
     Q = oracle.context_frames
     encoder = TrackingExperienceEncoder(context_dim=oracle.context_dim, image_size=mc.image_size,
-                                        feature_dim=mc.extra.get("encoder_feature_dim", 128),
-                                        hidden_dim=mc.extra.get("encoder_hidden_dim", 128), query_frames=Q)
+                                        feature_dim=mc.encoder_feature_dim,
+                                        hidden_dim=mc.encoder_hidden_dim, query_frames=Q)
     optim = torch.optim.Adam(encoder.parameters(), lr=args.lr)
     logger = CSVLogger(exp_name="two-stage-evf", log_dir=str(args.out / "logs"))
 

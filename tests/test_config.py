@@ -75,3 +75,17 @@ def test_unknown_preset_and_kind():
     with pytest.raises(ValueError, match="rnn"):
         preset("debug", model="rnn")
     assert isinstance(preset("debug"), TrainConfig)
+
+
+def test_a_config_saved_with_the_old_extra_dict_loads_into_the_typed_fields():
+    from evf_rl.config import config_from_dict, preset
+
+    d = preset("cpu").to_dict()
+    model = d["model"]
+    moved = {k: model.pop(k) for k in ("nef", "lstm_kernel_size", "encoder_conv_channels", "encoder_feature_dim",
+                                       "encoder_hidden_dim")}
+    model["extra"] = {**moved, "encoder_conv_channels": list(moved["encoder_conv_channels"])}
+    assert config_from_dict(d) == preset("cpu")
+    model["extra"]["nef_typo"] = 3
+    with pytest.raises(ValueError, match="nef_typo"):
+        config_from_dict(d)
