@@ -92,7 +92,7 @@ def test_grad_accumulation_needs_a_divisible_batch_and_maml_refuses_torchrun(tin
     with pytest.raises(ValueError, match="divisible"):
         train(cfg, data=tiny_dataset, out=tmp_path / "odd", progress=False)
     monkeypatch.setenv("WORLD_SIZE", "2")
-    import evf_rl.training as training
+    import evf_rl.training.loop as training
 
     monkeypatch.setattr(training, "_distributed", lambda: (2, 0))
     maml = _config(1)

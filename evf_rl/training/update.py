@@ -1,0 +1,125 @@
+"""One optimisation step of the set-level ELBO (:class:`ELBOUpdate`): loss, finite check, backward,
+clip, Adam; micro-batches, torchrun's ranks and bf16 autocast included."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from evf_rl.checkpoints import NonFiniteLossError
+
+__all__ = ["ELBOUpdate"]
+
+
+class ELBOUpdate:
+    """One optimisation step of the set-level ELBO: loss → finite check → backward → clip → Adam.
+
+    The training loop calls ``update(batch, step)``; other update rules (e.g.
+    :class:`evf_rl.adaptation.MAMLUpdate`) implement the same call so they share the loop, its
+    checkpoints, logs and resume logic.
+
+    Args:
+        loss_fn: a :class:`~evf_rl.objectives.SetELBOLoss` (anything with ``set_step`` and returning
+            ``loss_*`` terms).
+        optimizer: the optimiser over the model's parameters.
+        grad_clip: global gradient-norm clip (None disables).
+
+    Returns (of ``__call__``):
+        The detached loss TensorDict plus ``"loss"``, the summed objective.
+
+    Raises:
+        NonFiniteLossError: before any parameter is touched.
+    """
+
+    def __init__(self, loss_fn: torch.nn.Module, optimizer: torch.optim.Optimizer, *,
+                 grad_clip: float | None = None, micro_batches: int = 1, world_size: int = 1, rank: int = 0,
+                 seed: int = 0, autocast_dtype: torch.dtype | None = None) -> None:
+        if micro_batches < 1 or world_size < 1 or not 0 <= rank < world_size:
+            raise ValueError(f"ELBOUpdate: need micro_batches >= 1 and 0 <= rank < world_size, got "
+                             f"{micro_batches}, rank {rank} of {world_size}")
+        self.loss_fn = loss_fn
+        self.optimizer = optimizer
+        self.grad_clip = grad_clip
+        self.params = [p for g in optimizer.param_groups for p in g["params"]]
+        self.micro_batches, self.world_size, self.rank, self.seed = micro_batches, world_size, rank, seed
+        self.autocast_dtype = autocast_dtype
+
+    def _loss(self, batch: TensorDictBase) -> TensorDictBase:
+        if self.autocast_dtype is None:
+            return self.loss_fn(batch)
+        device = batch.device if batch.device is not None else next(iter(self.params)).device
+        with torch.autocast(device_type=torch.device(device).type, dtype=self.autocast_dtype):
+            out = self.loss_fn(batch)
+        return out.apply(lambda x: x.float() if x.is_floating_point() else x)
+
+    def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
+        self.loss_fn.set_step(step)
+        if self.micro_batches == 1 and self.world_size == 1:  # the plain step (the global torch RNG stream)
+            loss_td = self._loss(batch)
+            total = self._checked_total(loss_td, step)
+            self.optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            return self._step(loss_td, total)
+        # the global batch in world_size x micro_batches equal chunks; this rank takes its own
+        chunks = self.world_size * self.micro_batches
+        B = batch.batch_size[0]
+        if B % chunks:
+            raise ValueError(f"batch_size {B} must be divisible by world_size x grad_accumulation = {chunks}")
+        size = B // chunks
+        self.optimizer.zero_grad(set_to_none=True)
+        parts = []
+        for j in range(self.micro_batches):
+            c = self.rank * self.micro_batches + j
+            torch.manual_seed(int(np.random.SeedSequence([self.seed, step, c]).generate_state(1)[0]))
+            loss_td = self._loss(batch[c * size:(c + 1) * size])
+            total = self._checked_total(loss_td, step)
+            (total / self.micro_batches).backward()
+            out = loss_td.detach()
+            out["loss"] = total.detach()
+            parts.append(out)
+        mean = parts[0].clone()
+        for key in mean.keys(True, True):
+            if mean.get(key).is_floating_point():
+                mean.set(key, torch.stack([part.get(key) for part in parts]).mean(0))
+        if self.world_size > 1:
+            import torch.distributed as dist
+
+            for p in self.params:  # average the gradients over the ranks, as DistributedDataParallel does
+                if p.grad is None:
+                    p.grad = torch.zeros_like(p)
+                dist.all_reduce(p.grad)
+                p.grad.div_(self.world_size)
+            mean = mean.apply(lambda x: _all_mean(x) if x.is_floating_point() else x)
+        return self._step(mean, None)
+
+    def _checked_total(self, loss_td: TensorDictBase, step: int) -> torch.Tensor:
+        total = sum(v for k, v in loss_td.items() if k.startswith("loss_"))
+        finite = bool(torch.isfinite(total))
+        if self.world_size > 1:  # every rank stops together (else the others would wait forever)
+            import torch.distributed as dist
+
+            flag = torch.tensor([0.0 if finite else 1.0], device=total.device)
+            dist.all_reduce(flag)
+            finite = bool(flag.item() == 0)
+        if not finite:
+            bad = {k: float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
+            raise NonFiniteLossError(f"non-finite loss at step {step}: {bad}")
+        return total
+
+    def _step(self, loss_td: TensorDictBase, total: torch.Tensor | None) -> TensorDictBase:
+        if self.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.params, self.grad_clip)
+        self.optimizer.step()
+        out = loss_td.detach()
+        if total is not None:
+            out["loss"] = total.detach()
+        return out
+
+
+def _all_mean(x: torch.Tensor) -> torch.Tensor:
+    import torch.distributed as dist
+
+    x = x.clone()
+    dist.all_reduce(x)
+    return x / dist.get_world_size()
