@@ -64,11 +64,10 @@ from __future__ import annotations
 
 import copy
 import logging
-import operator
 import os
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any, Iterator, Literal, Sequence
+from typing import Any, Iterator, Literal
 
 import numpy as np
 import torch
@@ -76,7 +75,9 @@ from tensordict import TensorDict
 from tensordict.utils import NestedKey
 from torch.utils.data import IterableDataset, get_worker_info
 
-from evf_rl.data.intervals import _capacity, _draw_disjoint, _segments
+from evf_rl.data.clip_loading import ClipLoader
+from evf_rl.data.episodic_index import EpisodicIndex, _as_int
+from evf_rl.data.intervals import _segments
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
 from evf_rl.envs.objects import FAMILIES, ObjectSpec
 from evf_rl.pixels import (  # re-exported: the dataset's downsampling
@@ -89,22 +90,9 @@ __all__ = ["EpisodicDataset", "SPLITS", "downsample_mask", "downsample_pixels"]
 logger = logging.getLogger(__name__)
 
 SPLITS = ("seen", "unseen", "all")
-_MAX_OPEN_SHARDS = 64  # memory maps kept open per process (each holds 7 file descriptors)
 
 
-def _as_int(value: Any, name: str, *, minimum: int) -> int:
-    try:
-        if isinstance(value, bool):
-            raise TypeError
-        value = operator.index(value)
-    except TypeError:
-        raise TypeError(f"{name} must be an int, got {value!r}") from None
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return value
-
-
-class EpisodicDataset(IterableDataset):
+class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
     """Support/query batches of one object (or a few) from a shard directory.
 
     Args:
@@ -287,274 +275,6 @@ class EpisodicDataset(IterableDataset):
     def num_frames(self, object_id: int) -> int:
         """N, the number of frames of the object's shard."""
         return int(self._segments[self._check_object(object_id)][-1, 1])
-
-    def dataset_size(self, object_id: int, clip_length: int | None = None) -> int:
-        """|D|: the number of trajectories (recorded pushes) in the object's data (module docstring).
-
-        ``sum over segments of floor(segment_length / F)`` with F the shard's ``"frames_per_push"``
-        (falling back to the clip length T when the shard records none): the number of pushes when
-        segments hold whole pushes. An explicit ``clip_length`` counts non-overlapping clips of that
-        length instead.
-        """
-        oid = self._check_object(object_id)
-        if clip_length is not None:
-            length = _as_int(clip_length, "clip_length", minimum=1)
-        elif self._meta[oid].get("frames_per_push") is not None:
-            length = _as_int(self._meta[oid]["frames_per_push"], "frames_per_push", minimum=1)
-        else:
-            length = self.clip_length
-        seg = self._segments[oid]
-        return int(_capacity(seg[:, 1] - seg[:, 0], length).sum())
-
-    def _check_object(self, object_id: int) -> int:
-        oid = operator.index(object_id)
-        if oid not in self._segments:
-            raise KeyError(f"object {object_id} is not in split {self.split!r} of {self.path} (has {self.object_ids})")
-        return oid
-
-    # ----------------------------------------------------------------------------------- validation
-
-    def _check_lengths(self) -> None:
-        t, ts, m = self.clip_length, self.support_length, self.support_size
-        for oid in self.object_ids:
-            seg = self._segments[oid]
-            lengths = seg[:, 1] - seg[:, 0]
-            if lengths.max() < t:
-                raise ValueError(
-                    f"clip_length={t} is longer than every segment of object {oid} "
-                    f"(longest {int(lengths.max())} frames; segments {lengths.tolist()})"
-                )
-            if m == 0:
-                continue
-            if lengths.max() < ts:
-                raise ValueError(
-                    f"support_length={ts} is longer than every segment of object {oid} (longest {int(lengths.max())} frames)"
-                )
-            worst = self._min_support_capacity(seg, t, ts)
-            if worst < m:
-                raise ValueError(
-                    f"support_size={m} is more than object {oid} can provide: with a query of {t} frames placed "
-                    f"anywhere, as few as {worst} non-overlapping support clips of {ts} frames remain "
-                    f"(segments {lengths.tolist()}); lower support_size, support_length or clip_length"
-                )
-
-    @staticmethod
-    def _min_support_capacity(seg: np.ndarray, t: int, ts: int) -> int:
-        """Fewest disjoint support clips left over any valid query placement."""
-        lengths = seg[:, 1] - seg[:, 0]
-        caps = _capacity(lengths, ts)
-        total = int(caps.sum())
-        worst = None
-        for (b, e), cap in zip(seg, caps):
-            if e - b < t:
-                continue
-            q = np.arange(b, e - t + 1)
-            left = _capacity(q - b, ts) + _capacity(e - q - t, ts)
-            w = total - int(cap) + int(left.min())
-            worst = w if worst is None else min(worst, w)
-        assert worst is not None
-        return worst
-
-    # ----------------------------------------------------------------------------------- clips
-
-    def clips(self, object_id: int, clip_length: int | None = None, stride: int | None = None) -> np.ndarray:
-        """Deterministic start frames of the object's clips, segment by segment.
-
-        Args:
-            object_id: catalogue index (must be in the split).
-            clip_length: clip length (default T).
-            stride: step between starts within a segment (default ``clip_length``: non-overlapping
-                clips, the same for every method evaluated on this dataset).
-
-        Returns:
-            int64 array of start frames; each clip ``[s, s + clip_length)`` lies inside one segment.
-        """
-        length = self.clip_length if clip_length is None else _as_int(clip_length, "clip_length", minimum=1)
-        step = length if stride is None else _as_int(stride, "stride", minimum=1)
-        seg = self._segments[self._check_object(object_id)]
-        starts = [np.arange(b, e - length + 1, step) for b, e in seg if e - b >= length]
-        return np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, np.int64)
-
-    def _query_starts(self, oid: int) -> np.ndarray:
-        starts = self._qstarts.get(oid)
-        if starts is None:
-            starts = self._qstarts[oid] = self.clips(oid, self.clip_length, stride=1)
-        return starts
-
-    def support_for(
-        self,
-        object_id: int,
-        *,
-        exclude: tuple[int, int] | None = None,
-        size: int | None = None,
-        length: int | None = None,
-        generator: np.random.Generator | int | None = None,
-    ) -> np.ndarray:
-        """Draws a support set of the object disjoint from a frame window.
-
-        The draw is uniform over all sets of ``size`` pairwise non-overlapping clips of ``length``
-        frames that lie inside segments and share no frame with ``exclude``.
-
-        Args:
-            object_id: catalogue index (must be in the split).
-            exclude: ``(start, stop)`` frames (stop exclusive) no support clip may touch, typically
-                the query window; None excludes nothing.
-            size: number of clips (default M).
-            length: frames per clip (default T_s).
-            generator: a numpy Generator, an int seed, or None for the dataset's own generator.
-
-        Returns:
-            int64 array ``[size]`` of start frames, sorted.
-
-        Raises:
-            ValueError: fewer than ``size`` disjoint clips fit.
-        """
-        oid = self._check_object(object_id)
-        size = self.support_size if size is None else _as_int(size, "size", minimum=0)
-        length = self.support_length if length is None else _as_int(length, "length", minimum=1)
-        rng = self._resolve_rng(generator)
-        intervals = []
-        for b, e in self._segments[oid]:
-            if exclude is None:
-                intervals.append((int(b), int(e)))
-                continue
-            a, z = int(exclude[0]), int(exclude[1])
-            if z <= b or a >= e:
-                intervals.append((int(b), int(e)))
-                continue
-            if a > b:
-                intervals.append((int(b), a))
-            if z < e:
-                intervals.append((z, int(e)))
-        return _draw_disjoint(intervals, size, length, rng, oid)
-
-    # ----------------------------------------------------------------------------------- loading
-
-    def _shard(self, oid: int) -> Shard:
-        if self._pid != os.getpid():  # a forked worker: reopen the memory maps in this process
-            self._shards = OrderedDict()
-            self._pid = os.getpid()
-        shard = self._shards.get(oid)
-        if shard is None:
-            shard = self._shards[oid] = open_shard(self.path, oid)
-            while len(self._shards) > _MAX_OPEN_SHARDS:
-                self._shards.popitem(last=False)
-        else:
-            self._shards.move_to_end(oid)
-        return shard
-
-    def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        state["_shards"] = OrderedDict()  # never pickle memory maps (that would copy their contents)
-        return state
-
-    def load(
-        self,
-        object_ids: Sequence[int] | np.ndarray,
-        query_starts: Sequence[int] | np.ndarray,
-        support_starts: Sequence[Sequence[int]] | np.ndarray | None = None,
-        *,
-        clip_length: int | None = None,
-        support_length: int | None = None,
-    ) -> TensorDict:
-        """Builds a batch from explicit clips (e.g. ``clips()`` + ``support_for()`` for evaluation).
-
-        Args:
-            object_ids: ``[B]`` catalogue indices.
-            query_starts: ``[B]`` first frames of the query clips.
-            support_starts: ``[B, M]`` first frames of the support clips (None: M = 0).
-            clip_length: query length (default T; may exceed the training length).
-            support_length: support clip length (default T_s).
-
-        Returns:
-            The batch TensorDict of the module docstring, on ``device``.
-
-        Raises:
-            ValueError: a clip runs past the shard's end or crosses a segment start.
-        """
-        t = self.clip_length if clip_length is None else _as_int(clip_length, "clip_length", minimum=1)
-        ts = self.support_length if support_length is None else _as_int(support_length, "support_length", minimum=1)
-        oids = np.asarray(object_ids, dtype=np.int64).reshape(-1)
-        qs = np.asarray(query_starts, dtype=np.int64).reshape(-1)
-        b = len(oids)
-        if len(qs) != b:
-            raise ValueError(f"query_starts must have shape [{b}] like object_ids, got {list(np.shape(query_starts))}")
-        ss = np.zeros((b, 0), np.int64) if support_starts is None else np.asarray(support_starts, dtype=np.int64)
-        if ss.ndim != 2 or ss.shape[0] != b:
-            raise ValueError(f"support_starts must have shape [{b}, M], got {list(ss.shape)}")
-        m = ss.shape[1]
-        s = self.stored_image_size
-
-        q_pix = np.empty((b, t, 3, s, s), np.uint8)
-        q_act = np.empty((b, t, 4), np.float32)
-        q_pose = np.empty((b, t, 3), np.float32)
-        q_mask = np.empty((b, t, 1, s, s), np.bool_)
-        s_pix = np.empty((b, m, ts, 3, s, s), np.uint8)
-        s_act = np.empty((b, m, ts, 4), np.float32) if self.with_actions else None
-        s_pose = np.empty((b, m, ts, 3), np.float32) if self.with_support_pose else None
-        sizes = np.empty(b, np.float32)
-        for i in range(b):
-            oid = self._check_object(int(oids[i]))
-            arrays = self._shard(oid).arrays
-            sl = self._clip_slice(oid, int(qs[i]), t)
-            q_pix[i] = arrays["pixels"][sl]
-            q_act[i] = arrays["action"][sl]
-            q_pose[i] = arrays["object_pose"][sl]
-            q_mask[i] = arrays["pusher_mask"][sl]
-            sizes[i] = self.dataset_size(oid)
-            for j in range(m):
-                sl = self._clip_slice(oid, int(ss[i, j]), ts)
-                s_pix[i, j] = arrays["pixels"][sl]
-                if s_act is not None:
-                    s_act[i, j] = arrays["action"][sl]
-                if s_pose is not None:
-                    s_pose[i, j] = arrays["object_pose"][sl]
-
-        query = TensorDict(
-            {
-                "pixels": self._resize_pixels(torch.from_numpy(q_pix)),
-                "action": torch.from_numpy(q_act),
-                "object_pose": torch.from_numpy(q_pose),
-                "pusher_mask": self._resize_mask(torch.from_numpy(q_mask)),
-                "start": torch.from_numpy(qs.copy()),
-            },
-            batch_size=[b],
-        )
-        support = TensorDict(
-            {"pixels": self._resize_pixels(torch.from_numpy(s_pix)), "start": torch.from_numpy(ss.copy())},
-            batch_size=[b],
-        )
-        if s_act is not None:
-            support["action"] = torch.from_numpy(s_act)
-        if s_pose is not None:
-            support["object_pose"] = torch.from_numpy(s_pose)
-        td = TensorDict(batch_size=[b])
-        td.set(self.object_id_key, torch.from_numpy(oids.copy()))
-        td.set(self.dataset_size_key, torch.from_numpy(sizes))
-        if self.properties_dim:
-            props = np.stack([self._properties[int(o)] for o in oids]).astype(np.float32)
-            td.set(self.object_properties_key, torch.from_numpy(props))
-        td.set(self.query_key, query)
-        td.set(self.support_key, support)
-        if self.device is not None:
-            td = td.to(self.device)
-        return td
-
-    def _resize_pixels(self, pix: torch.Tensor) -> torch.Tensor:
-        return downsample_pixels(pix, self.stored_image_size // self.image_size)
-
-    def _resize_mask(self, mask: torch.Tensor) -> torch.Tensor:
-        return downsample_mask(mask, self.stored_image_size // self.image_size)
-
-    def _clip_slice(self, oid: int, start: int, length: int) -> slice:
-        seg = self._segments[oid]
-        k = int(np.searchsorted(seg[:, 0], start, side="right")) - 1
-        if start < 0 or k < 0 or start + length > seg[k, 1]:
-            raise ValueError(
-                f"clip [{start}, {start + length}) of object {oid} runs past its shard (N={int(seg[-1, 1])}) "
-                f"or crosses a segment start (segment [{int(seg[max(k, 0), 0])}, {int(seg[max(k, 0), 1])}))"
-            )
-        return slice(start, start + length)
 
     # ----------------------------------------------------------------------------------- sampling
 
