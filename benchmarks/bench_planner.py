@@ -71,7 +71,7 @@ def _build(args):
     if args.model == "toy":
         wm = ToyVideoWorldModel(image_size=S, context_dim=5, z_dim=8, hidden=16)
     else:
-        from evf_rl.modules.world_model import make_world_model
+        from evf_rl.modules import make_world_model
 
         wm = make_world_model(args.model, action_dim=4, image_size=S, ngf=args.ngf)
     wm = wm.to(args.device).eval()

@@ -12,7 +12,8 @@ from evf_rl.modules.video_predictor import (
     VideoPredictor,
     scheduled_sampling_probability,
 )
-from evf_rl.modules.world_model import EVFWorldModel, make_world_model, two_stage_world_model
+from evf_rl.modules.factory import make_world_model, two_stage_world_model
+from evf_rl.modules.world_model import EVFWorldModel
 
 __all__ = [
     "ConvLSTMCell",

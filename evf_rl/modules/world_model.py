@@ -28,34 +28,53 @@ from torch import nn
 from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
 from evf_rl.modules.tracking import TrackingExperienceEncoder
 from evf_rl.modules.video_predictor import VideoPredictor
+from evf_rl.modules.world_model_inputs import WorldModelInputs
 from evf_rl.pixels import to_float_pixels
 
-__all__ = ["EVFWorldModel", "make_world_model", "two_stage_world_model"]
-
-_KEY_DEFAULTS: dict[str, NestedKey] = {
-    "pixels_key": ("query", "pixels"),
-    "action_key": ("query", "action"),
-    "support_pixels_key": ("support", "pixels"),
-    "support_action_key": ("support", "action"),
-    "context_loc_key": ("context", "loc"),
-    "context_scale_key": ("context", "scale"),
-    "context_sample_key": ("context", "sample"),
-    "pred_pixels_key": ("query", "pred_pixels"),
-    "z_loc_key": ("query", "z_loc"),
-    "z_scale_key": ("query", "z_scale"),
-    "properties_key": "object_properties",
-    "object_pose_key": ("query", "object_pose"),
-}
+__all__ = ["EVFWorldModel"]
 
 
 def _as_key(key: Any) -> NestedKey:
     return tuple(key) if isinstance(key, list) else key  # JSON round trips turn tuples into lists
 
 
-_to_float_pixels = to_float_pixels
+def _check_options(*, context_mode: str, context_source: str, oracle_frame: str, context_dim: int,
+                   context_frames: int, property_dim: int) -> None:
+    if context_mode not in ("sample", "mean"):
+        raise ValueError(f"context_mode: expected 'sample' or 'mean', got {context_mode!r}")
+    if context_source not in ("encoder", "oracle"):
+        raise ValueError(f"context_source: expected 'encoder' or 'oracle', got {context_source!r}")
+    if oracle_frame not in ("image", "object"):
+        raise ValueError(f"oracle_frame: expected 'image' or 'object', got {oracle_frame!r}")
+    if context_source == "oracle" and context_dim < (2 if oracle_frame == "image" else 1):
+        raise ValueError(
+            f"context_dim: the oracle needs the number of hidden properties (>= 2 with oracle_frame='image'), "
+            f"got {context_dim}"
+        )
+    if context_frames < 1:
+        raise ValueError(f"context_frames must be >= 1, got {context_frames}")
+    if context_dim < 0:
+        raise ValueError(f"context_dim must be >= 0, got {context_dim}")
+    if property_dim < 0:
+        raise ValueError(f"property_dim must be >= 0, got {property_dim}")
 
 
-class EVFWorldModel(TensorDictModuleBase):
+def _experience_encoder(choice: str | nn.Module, *, conv_channels: tuple[int, ...], **common: Any) -> nn.Module:
+    """E_φ for ``experience_encoder=choice``: the paper's conv encoder, the tracking one, or the module given."""
+    if isinstance(choice, nn.Module):
+        return choice
+    if choice == "conv":
+        return ExperienceEncoder(conv_channels=conv_channels, **common)
+    if choice == "track":
+        return TrackingExperienceEncoder(**common)
+    raise ValueError(
+        f"experience_encoder: expected 'conv', 'track' or an nn.Module, got {choice!r}"
+        + (" (a model built with a custom encoder is rebuilt by passing that module again)"
+           if choice == "custom" else "")
+    )
+
+
+class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
     """Experience-embedded action-conditioned stochastic video predictor (EVF, or SAVP with ``context_dim=0``).
 
     ``forward`` is :meth:`observe` (training pass: c from the support set, z from the posterior).
@@ -107,6 +126,7 @@ class EVFWorldModel(TensorDictModuleBase):
 
     Examples:
         >>> from tensordict import TensorDict
+        >>> from evf_rl.modules import make_world_model
         >>> wm = make_world_model("evf", action_dim=4, image_size=16, ngf=4, z_dim=2, context_dim=3, nef=4,
         ...                       encoder_conv_channels=(4, 4, 4, 4), encoder_feature_dim=8, encoder_hidden_dim=8)
         >>> td = TensorDict({"query": {"pixels": torch.randint(0, 256, (2, 4, 3, 16, 16), dtype=torch.uint8),
@@ -162,21 +182,8 @@ class EVFWorldModel(TensorDictModuleBase):
         object_pose_key: NestedKey = ("query", "object_pose"),
     ) -> None:
         super().__init__()
-        if context_mode not in ("sample", "mean"):
-            raise ValueError(f"context_mode: expected 'sample' or 'mean', got {context_mode!r}")
-        if context_source not in ("encoder", "oracle"):
-            raise ValueError(f"context_source: expected 'encoder' or 'oracle', got {context_source!r}")
-        if oracle_frame not in ("image", "object"):
-            raise ValueError(f"oracle_frame: expected 'image' or 'object', got {oracle_frame!r}")
-        if context_source == "oracle" and context_dim < (2 if oracle_frame == "image" else 1):
-            raise ValueError(
-                f"context_dim: the oracle needs the number of hidden properties (>= 2 with oracle_frame='image'), "
-                f"got {context_dim}"
-            )
-        if context_frames < 1:
-            raise ValueError(f"context_frames must be >= 1, got {context_frames}")
-        if context_dim < 0:
-            raise ValueError(f"context_dim must be >= 0, got {context_dim}")
+        _check_options(context_mode=context_mode, context_source=context_source, oracle_frame=oracle_frame,
+                       context_dim=context_dim, context_frames=context_frames, property_dim=property_dim)
         keys = {
             "pixels_key": pixels_key, "action_key": action_key, "support_pixels_key": support_pixels_key,
             "support_action_key": support_action_key, "context_loc_key": context_loc_key,
@@ -216,43 +223,34 @@ class EVFWorldModel(TensorDictModuleBase):
         )  # fmt: skip
         self.experience_encoder = None
         if context_dim > 0 and context_source == "encoder":
-            common = dict(context_dim=context_dim, image_size=image_size, channels=channels,
-                          action_dim=action_dim if support_action else 0, feature_dim=encoder_feature_dim,
-                          hidden_dim=encoder_hidden_dim, query_frames=context_frames if self.context_query else 0)
-            if isinstance(experience_encoder, nn.Module):
-                self.experience_encoder = experience_encoder
-            elif experience_encoder == "conv":
-                self.experience_encoder = ExperienceEncoder(conv_channels=encoder_conv_channels, **common)
-            elif experience_encoder == "track":
-                self.experience_encoder = TrackingExperienceEncoder(**common)
-            else:
-                raise ValueError(
-                    f"experience_encoder: expected 'conv', 'track' or an nn.Module, got {experience_encoder!r}"
-                    + (" (a model built with a custom encoder is rebuilt by passing that module again)"
-                       if experience_encoder == "custom" else "")
-                )
+            self.experience_encoder = _experience_encoder(
+                experience_encoder, conv_channels=encoder_conv_channels, context_dim=context_dim,
+                image_size=image_size, channels=channels, action_dim=action_dim if support_action else 0,
+                feature_dim=encoder_feature_dim, hidden_dim=encoder_hidden_dim,
+                query_frames=context_frames if self.context_query else 0)
         elif isinstance(experience_encoder, nn.Module):
             raise ValueError(f"experience_encoder: a {self.kind.upper()} model has no experience encoder to replace")
-        if property_dim < 0:
-            raise ValueError(f"property_dim must be >= 0, got {property_dim}")
         if property_dim > 0 and self.experience_encoder is None:
             raise ValueError(f"property_dim: the teacher head needs an experience encoder (kind 'evf'), got {self.kind!r}")
         if property_dim > 0 and oracle_frame == "image" and property_dim < 2:
             raise ValueError(f"property_dim: expected >= 2 with oracle_frame='image', got {property_dim}")
         self.property_head = nn.Linear(context_dim, property_dim) if property_dim > 0 else None
+        self._declare_keys()
+
+    def _declare_keys(self) -> None:
+        """``in_keys`` / ``out_keys``: the query, plus the support set (EVF) or the properties (oracle)."""
         k = self
         if self.experience_encoder is not None:
-            context_in = [k.support_pixels_key] + ([k.support_action_key] if support_action else [])
+            context_in = [k.support_pixels_key] + ([k.support_action_key] if self.support_action else [])
             context_out = [k.context_loc_key, k.context_scale_key, k.context_sample_key]
-        elif context_dim > 0:  # the oracle
-            context_in = [k.properties_key] + ([k.object_pose_key] if oracle_frame == "image" else [])
+        elif self.context_dim > 0:  # the oracle
+            context_in = [k.properties_key] + ([k.object_pose_key] if self.oracle_frame == "image" else [])
             context_out = [k.context_sample_key]
         else:
             context_in, context_out = [], []
         self.in_keys = [k.pixels_key, k.action_key] + context_in
         self.out_keys = [k.pred_pixels_key, k.z_loc_key, k.z_scale_key] + context_out
 
-    # ------------------------------------------------------------------------------------- config
     @property
     def kind(self) -> str:
         """``"evf"``, ``"savp"`` (``context_dim == 0``) or ``"oracle"`` (``context_source="oracle"``)."""
@@ -270,47 +268,6 @@ class EVFWorldModel(TensorDictModuleBase):
         """Constructor arguments plus ``kind``: ``make_world_model(**wm.hparams)`` rebuilds the model."""
         return {"kind": self.kind, **self._hparams}
 
-    # --------------------------------------------------------------------------------- validation
-    def _get(self, td: TensorDictBase, key: NestedKey, shape: tuple, what: str, *, pixels: bool) -> torch.Tensor:
-        """Read ``key`` and check it against ``shape`` (``None`` = any size, ``-1`` = at least one)."""
-        legend = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
-        expected = f"shape {legend} ({what}) and dtype {'uint8 or float' if pixels else 'float'}"
-        if key not in td.keys(include_nested=True):
-            raise ValueError(f"{key!r}: missing from the input tensordict; expected {expected}")
-        x = td.get(key)
-        ok_dtype = x.dtype == torch.uint8 if pixels else False
-        ok_dtype = ok_dtype or x.dtype.is_floating_point
-        ok_shape = x.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, x.shape))
-        if not (ok_dtype and ok_shape):
-            raise ValueError(f"{key!r}: expected {expected}, got shape {list(x.shape)} dtype {x.dtype}")
-        return _to_float_pixels(x) if pixels else x
-
-    def _query(self, td: TensorDictBase, *, same_length: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        C, S, A = self.channels, self.image_size, self.action_dim
-        action = self._get(td, self.action_key, (None, None, A), "B, T, A", pixels=False)
-        B, T, _ = action.shape
-        pixels = self._get(td, self.pixels_key, (B, T if same_length else None, C, S, S), "B, T, C, H, W", pixels=True)
-        if T < 2:
-            raise ValueError(f"{self.action_key!r}: expected at least 2 time steps, got shape {list(action.shape)}")
-        need = T if same_length else min(self.context_frames, T)
-        if pixels.shape[1] < need:
-            raise ValueError(
-                f"{self.pixels_key!r}: expected at least {need} frames (context_frames={self.context_frames}), "
-                f"got shape {list(pixels.shape)}"
-            )
-        return pixels, action
-
-    def _support(self, td: TensorDictBase, B: int) -> tuple[torch.Tensor, torch.Tensor | None]:
-        C, S = self.channels, self.image_size
-        pixels = self._get(td, self.support_pixels_key, (B, None, None, C, S, S), "B, M, T_s, C, H, W", pixels=True)
-        action = None
-        if self.support_action:
-            M, T_s = pixels.shape[1:3]
-            shape = (B, M, T_s, self.action_dim)
-            action = self._get(td, self.support_action_key, shape, "B, M, T_s, A", pixels=False)
-        return pixels, action
-
-    # ---------------------------------------------------------------------------------- encoders
     def encode_context(
         self,
         support_pixels: torch.Tensor,
@@ -341,33 +298,10 @@ class EVFWorldModel(TensorDictModuleBase):
             )
         if self.context_query:
             query_pixels = x[:, 0, : self.context_frames] if query_pixels is None else query_pixels
-            query_pixels = _to_float_pixels(query_pixels[:, : self.context_frames])
+            query_pixels = to_float_pixels(query_pixels[:, : self.context_frames])
         else:
             query_pixels = None
-        return self.experience_encoder(_to_float_pixels(x), support_action, query_pixels)
-
-    def oracle_context(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """The oracle's c ``[B, Dc]``: ``properties_key``, its first two entries turned into the image frame.
-
-        With ``oracle_frame="image"`` the offset ``(p_0, p_1)`` (object frame) becomes
-        ``R(yaw_0) (p_0, p_1)`` with ``yaw_0`` the object's yaw in the query's first frame
-        (``object_pose_key[:, 0, 2]``), i.e. where the centre of mass lies in the picture.
-        """
-        if self.context_source != "oracle":
-            raise ValueError(f"oracle_context: this is a {self.kind} model, its c does not come from the batch")
-        return self.true_properties(tensordict, self.context_dim)
-
-    def true_properties(self, tensordict: TensorDictBase, dim: int) -> torch.Tensor:
-        """The batch's ``properties_key`` ``[B, dim]``, turned into the image frame when ``oracle_frame="image"``."""
-        props = self._get(tensordict, self.properties_key, (None, dim), "B, P", pixels=False)
-        if self.oracle_frame == "object":
-            return props
-        pose = self._get(tensordict, self.object_pose_key, (props.shape[0], None, 3), "B, T, 3", pixels=False)
-        yaw = pose[:, 0, 2]
-        cos, sin = torch.cos(yaw), torch.sin(yaw)
-        x, y = props[:, 0], props[:, 1]
-        turned = torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
-        return torch.cat([turned, props[:, 2:]], dim=-1)
+        return self.experience_encoder(to_float_pixels(x), support_action, query_pixels)
 
     def posterior_z(
         self,
@@ -391,7 +325,7 @@ class EVFWorldModel(TensorDictModuleBase):
         act = action if self.posterior_action else None
         if self.posterior_action and action is None:
             raise ValueError("posterior_z: action is required when the model is built with posterior_action=True")
-        return self.frame_encoder(_to_float_pixels(prev_frame), _to_float_pixels(frame), act, context)
+        return self.frame_encoder(to_float_pixels(prev_frame), to_float_pixels(frame), act, context)
 
     def _posterior(self, pixels, action, context) -> tuple[torch.Tensor, torch.Tensor]:
         """Posterior over the transitions of ``pixels`` ``[B, T', C, H, W]`` -> loc, scale ``[B, T'-1, Dz]``."""
@@ -400,7 +334,6 @@ class EVFWorldModel(TensorDictModuleBase):
         act = action[:, : T - 1] if self.posterior_action else None
         return self.frame_encoder(pixels[:, :-1], pixels[:, 1:], act, ctx)
 
-    # -------------------------------------------------------------------------------------- passes
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Same as :meth:`observe`."""
         return self.observe(tensordict)
@@ -515,92 +448,3 @@ class EVFWorldModel(TensorDictModuleBase):
         pred = pred.view(B, N, *pred.shape[1:]) if num_samples is not None else pred
         tensordict.set(self.pred_pixels_key, pred)
         return tensordict
-
-
-def make_world_model(
-    kind: Literal["evf", "savp", "oracle"] = "evf", *, action_dim: int, image_size: int = 64, **kwargs: Any
-):
-    """Build an EVF, SAVP or oracle-context world model with working defaults.
-
-    Args:
-        kind: ``"evf"`` (context_dim 5 by default), ``"savp"`` (context_dim 0: no experience encoder)
-            or ``"oracle"`` (c = the batch's true hidden properties; ``context_dim`` is their number,
-            4 for the pushing benchmark, see :meth:`~evf_rl.envs.ObjectSpec.hidden_properties`).
-        action_dim: ``A``.
-        image_size: ``S``.
-        **kwargs: any other :class:`EVFWorldModel` argument (e.g. ``ngf``, ``z_dim``, keys).
-
-    Returns:
-        an :class:`EVFWorldModel`.
-
-    Examples:
-        >>> savp = make_world_model("savp", action_dim=4, image_size=16, ngf=4, nef=4)
-        >>> savp.context_dim, savp.experience_encoder is None
-        (0, True)
-        >>> make_world_model(**savp.hparams).hparams == savp.hparams
-        True
-        >>> oracle = make_world_model("oracle", action_dim=4, image_size=16, ngf=4, nef=4, context_dim=4)
-        >>> oracle.kind, oracle.experience_encoder is None, oracle.in_keys[-2:]
-        ('oracle', True, ['object_properties', ('query', 'object_pose')])
-
-    Reference: EVF §Experiments (SAVP baseline: the same generator without c).
-    """
-    if kind == "savp":
-        if kwargs.get("context_dim", 0) != 0:
-            raise ValueError(f"context_dim: expected 0 for kind='savp', got {kwargs['context_dim']}")
-        kwargs["context_dim"] = 0
-    elif kind == "evf":
-        kwargs.setdefault("context_dim", 5)
-        if kwargs["context_dim"] <= 0:
-            raise ValueError(f"context_dim: expected > 0 for kind='evf', got {kwargs['context_dim']}")
-        if kwargs.get("context_source", "encoder") != "encoder":
-            raise ValueError(f"context_source: expected 'encoder' for kind='evf', got {kwargs['context_source']!r}")
-    elif kind == "oracle":
-        kwargs.setdefault("context_dim", 4)
-        if kwargs.get("context_source", "oracle") != "oracle":
-            raise ValueError(f"context_source: expected 'oracle' for kind='oracle', got {kwargs['context_source']!r}")
-        kwargs["context_source"] = "oracle"
-    else:
-        raise ValueError(f"kind: expected 'evf', 'savp' or 'oracle', got {kind!r}")
-    return EVFWorldModel(action_dim=action_dim, image_size=image_size, **kwargs)
-
-
-def two_stage_world_model(oracle: EVFWorldModel, experience_encoder: nn.Module) -> EVFWorldModel:
-    """A two-stage (teacher-student) EVF: a trained oracle's generator, with c from an encoder.
-
-    Stage 1 trains the oracle (c = the true hidden properties, :meth:`EVFWorldModel.oracle_context`);
-    stage 2 trains ``experience_encoder`` to regress that c from support sets (its ``loc``; e.g.
-    ``((loc - oracle.oracle_context(batch)) ** 2).mean()``). The result is an EVF model whose
-    generator and frame encoder are the oracle's and whose c is the encoder's mean
-    (``context_mode="mean"``): the properties are needed in training only. An encoder with
-    ``query_frames > 0`` reads the query's context frames (``context_query=True``).
-
-    Args:
-        oracle: a model of kind ``"oracle"``.
-        experience_encoder: E(c|S) with the :class:`EVFWorldModel` call, ``context_dim`` outputs.
-
-    Returns:
-        The EVF model. ``hparams["experience_encoder"]`` is ``"track"`` or ``"conv"`` when the
-        encoder is the one ``make_world_model(**hparams)`` would rebuild, else ``"custom"``.
-    """
-    if oracle.kind != "oracle":
-        raise ValueError(f"two_stage_world_model: expected an oracle model, got kind {oracle.kind!r}")
-    hp = {k: v for k, v in oracle.hparams.items() if k not in ("kind", "experience_encoder")}
-    hp.update(context_source="encoder", context_mode="mean",
-              context_query=getattr(experience_encoder, "query_frames", 0) > 0)
-    model = make_world_model("evf", experience_encoder=experience_encoder, **hp)
-    missing, unexpected = model.load_state_dict(oracle.state_dict(), strict=False)
-    if unexpected or any(not k.startswith("experience_encoder.") for k in missing):
-        raise ValueError(f"two_stage_world_model: the oracle's weights do not fit: missing {missing}, "
-                         f"unexpected {unexpected}")
-    for name in ("track", "conv"):  # name the encoder when hparams alone rebuild the same architecture
-        try:
-            rebuilt = make_world_model(**{**model.hparams, "experience_encoder": name}).experience_encoder
-        except ValueError:
-            continue
-        if type(rebuilt) is type(experience_encoder) and {
-            k: v.shape for k, v in rebuilt.state_dict().items()
-        } == {k: v.shape for k, v in experience_encoder.state_dict().items()}:
-            model._hparams["experience_encoder"] = name
-            break
-    return model

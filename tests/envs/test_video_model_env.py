@@ -46,7 +46,7 @@ def test_check_env_specs_toy(context_dim, action_mode):
 
 @pytest.mark.parametrize("kind", ["evf", "savp"])
 def test_real_world_model(kind):
-    from evf_rl.modules.world_model import make_world_model
+    from evf_rl.modules import make_world_model
 
     wm = make_world_model(kind, action_dim=4, image_size=S, ngf=4, nef=4, encoder_conv_channels=(4, 4, 4, 4),
                           encoder_feature_dim=8, encoder_hidden_dim=8)  # fmt: skip

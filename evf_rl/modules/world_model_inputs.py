@@ -1,0 +1,79 @@
+"""How :class:`~evf_rl.modules.EVFWorldModel` reads its inputs: each key checked for presence, shape
+and dtype (the error names the key and the expected layout), pixels turned to float once, and the
+oracle's true properties turned into the image frame."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+from evf_rl.pixels import to_float_pixels
+
+__all__ = ["WorldModelInputs"]
+
+
+class WorldModelInputs:
+    """Mixin of :class:`~evf_rl.modules.EVFWorldModel`: the checked readers of its input keys."""
+
+    def _get(self, td: TensorDictBase, key: NestedKey, shape: tuple, what: str, *, pixels: bool) -> torch.Tensor:
+        """Read ``key`` and check it against ``shape`` (``None`` = any size, ``-1`` = at least one)."""
+        legend = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+        expected = f"shape {legend} ({what}) and dtype {'uint8 or float' if pixels else 'float'}"
+        if key not in td.keys(include_nested=True):
+            raise ValueError(f"{key!r}: missing from the input tensordict; expected {expected}")
+        x = td.get(key)
+        ok_dtype = x.dtype == torch.uint8 if pixels else False
+        ok_dtype = ok_dtype or x.dtype.is_floating_point
+        ok_shape = x.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, x.shape))
+        if not (ok_dtype and ok_shape):
+            raise ValueError(f"{key!r}: expected {expected}, got shape {list(x.shape)} dtype {x.dtype}")
+        return to_float_pixels(x) if pixels else x
+
+    def _query(self, td: TensorDictBase, *, same_length: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        C, S, A = self.channels, self.image_size, self.action_dim
+        action = self._get(td, self.action_key, (None, None, A), "B, T, A", pixels=False)
+        B, T, _ = action.shape
+        pixels = self._get(td, self.pixels_key, (B, T if same_length else None, C, S, S), "B, T, C, H, W", pixels=True)
+        if T < 2:
+            raise ValueError(f"{self.action_key!r}: expected at least 2 time steps, got shape {list(action.shape)}")
+        need = T if same_length else min(self.context_frames, T)
+        if pixels.shape[1] < need:
+            raise ValueError(
+                f"{self.pixels_key!r}: expected at least {need} frames (context_frames={self.context_frames}), "
+                f"got shape {list(pixels.shape)}"
+            )
+        return pixels, action
+
+    def _support(self, td: TensorDictBase, B: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        C, S = self.channels, self.image_size
+        pixels = self._get(td, self.support_pixels_key, (B, None, None, C, S, S), "B, M, T_s, C, H, W", pixels=True)
+        action = None
+        if self.support_action:
+            M, T_s = pixels.shape[1:3]
+            shape = (B, M, T_s, self.action_dim)
+            action = self._get(td, self.support_action_key, shape, "B, M, T_s, A", pixels=False)
+        return pixels, action
+
+    def oracle_context(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The oracle's c ``[B, Dc]``: ``properties_key``, its first two entries turned into the image frame.
+
+        With ``oracle_frame="image"`` the offset ``(p_0, p_1)`` (object frame) becomes
+        ``R(yaw_0) (p_0, p_1)`` with ``yaw_0`` the object's yaw in the query's first frame
+        (``object_pose_key[:, 0, 2]``), i.e. where the centre of mass lies in the picture.
+        """
+        if self.context_source != "oracle":
+            raise ValueError(f"oracle_context: this is a {self.kind} model, its c does not come from the batch")
+        return self.true_properties(tensordict, self.context_dim)
+
+    def true_properties(self, tensordict: TensorDictBase, dim: int) -> torch.Tensor:
+        """The batch's ``properties_key`` ``[B, dim]``, turned into the image frame when ``oracle_frame="image"``."""
+        props = self._get(tensordict, self.properties_key, (None, dim), "B, P", pixels=False)
+        if self.oracle_frame == "object":
+            return props
+        pose = self._get(tensordict, self.object_pose_key, (props.shape[0], None, 3), "B, T, 3", pixels=False)
+        yaw = pose[:, 0, 2]
+        cos, sin = torch.cos(yaw), torch.sin(yaw)
+        x, y = props[:, 0], props[:, 1]
+        turned = torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)
+        return torch.cat([turned, props[:, 2:]], dim=-1)
