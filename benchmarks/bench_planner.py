@@ -63,7 +63,7 @@ def _build(args):
     import torch
     from tensordict import TensorDict
 
-    from evf_rl.envs.toy import ToyVideoWorldModel
+    from evf_rl.testing.toy import ToyVideoWorldModel
     from evf_rl.envs.video_model_env import VideoModelEnv
 
     torch.manual_seed(0)

@@ -118,7 +118,7 @@ def test_push_actions_are_clipped_or_refused(pushing_env, a0, a1):
 @given(horizon=st.integers(-1, 3), steps=st.integers(-1, 3), candidates=st.integers(-1, 30),
        top_k=st.integers(-1, 12), min_std=st.floats(-0.5, 1.5), max_std=st.floats(-0.5, 1.5))
 def test_planner_settings(horizon, steps, candidates, top_k, min_std, max_std):
-    from evf_rl.envs.toy import QuadraticToyEnv
+    from evf_rl.testing.toy import QuadraticToyEnv
     from evf_rl.modules.planners import VisualCEMPlanner
 
     env = QuadraticToyEnv(target=[0.1, 0.2])

@@ -277,7 +277,7 @@ class VideoModelEnv(ModelBasedEnvBase):
 
     Args:
         world_model: an ``EVFWorldModel`` (or anything with its planning API, e.g.
-            :class:`~evf_rl.envs.toy.ToyVideoWorldModel`).
+            :class:`~evf_rl.testing.toy.ToyVideoWorldModel`).
         action_mode: ``"push"`` (2-d push action, one push per step) or ``"frame"`` (4-d per-frame).
         frames_per_push: per-frame actions per push (push mode).
         push_distance: pusher travel per push in metres (push mode; default as in the data).
@@ -296,7 +296,7 @@ class VideoModelEnv(ModelBasedEnvBase):
         device: the env device.
 
     Examples:
-        >>> from evf_rl.envs.toy import ToyVideoWorldModel
+        >>> from evf_rl.testing.toy import ToyVideoWorldModel
         >>> from torchrl.envs.utils import check_env_specs
         >>> env = VideoModelEnv(ToyVideoWorldModel(image_size=16, context_dim=3, hidden=4))
         >>> check_env_specs(env)

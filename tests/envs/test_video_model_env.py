@@ -11,7 +11,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from evf_rl.envs.pushing import VIEW_SIZE, push_actions, pusher_mask_from_xy
-from evf_rl.envs.toy import ToyVideoWorldModel
+from evf_rl.testing.toy import ToyVideoWorldModel
 from evf_rl.envs.video_model_env import VideoModelEnv, masked_l2_reward, push_frame_actions
 from evf_rl.modules.planners import VisualCEMPlanner
 

@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.modules.planners import CEMPlanner
 
-from evf_rl.envs.toy import QuadraticToyEnv
+from evf_rl.testing.toy import QuadraticToyEnv
 from evf_rl.modules.planners import VisualCEMPlanner, cem_optimize, colored_noise
 
 
@@ -264,7 +264,7 @@ def test_agrees_with_torchrl_cem_planner_on_a_shared_problem():
 
 
 def test_video_model_env_reset_names_bad_shapes():
-    from evf_rl.envs.toy import ToyVideoWorldModel
+    from evf_rl.testing.toy import ToyVideoWorldModel
     from evf_rl.envs.video_model_env import VideoModelEnv
 
     env = VideoModelEnv(ToyVideoWorldModel(image_size=16, context_dim=3, hidden=4))
@@ -282,7 +282,7 @@ def test_video_model_env_reset_names_bad_shapes():
 def test_more_iterations_lower_the_cost_on_a_video_model_env():
     """On a VideoModelEnv whose goal is the imagined result of a known push, the final plan's cost
     falls with every doubling of CEM iterations (mean over 5 planner seeds)."""
-    from evf_rl.envs.toy import ToyVideoWorldModel
+    from evf_rl.testing.toy import ToyVideoWorldModel
     from evf_rl.envs.video_model_env import VideoModelEnv
 
     torch.manual_seed(0)

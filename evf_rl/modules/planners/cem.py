@@ -296,7 +296,7 @@ class VisualCEMPlanner(CEMPlanner):
             out in chunks of that many (same result, peak memory of the model divided accordingly).
 
     Examples:
-        >>> from evf_rl.envs.toy import QuadraticToyEnv
+        >>> from evf_rl.testing.toy import QuadraticToyEnv
         >>> env = QuadraticToyEnv(target=[0.5, -0.25])
         >>> planner = VisualCEMPlanner(env, planning_horizon=3, optim_steps=6, num_candidates=100,
         ...                            top_k=10, seed=0)

@@ -1,0 +1,34 @@
+"""Test and reference helpers, as ``torchrl.testing``: nothing in the library imports them.
+
+- :mod:`~evf_rl.testing.toy`: small mock envs and a toy world model for tests and docs
+  (:class:`QuadraticToyEnv`, :class:`ToyVideoPredictor`, :class:`ToyVideoWorldModel`).
+- :mod:`~evf_rl.testing.gl_renderer`: :class:`TiledRenderer`, MuJoCo's OpenGL renderer of the pushing
+  scene, the reference the library's rasteriser is tested against.
+- :mod:`~evf_rl.testing.push_task`: the dm_control ``Task`` of one push (:class:`PushTask`) and
+  :func:`make_environment`, the reference push loop.
+
+Names are imported lazily (MuJoCo and GL start only when a name that needs them is used).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "toy": ("QuadraticToyEnv", "ToyVideoPredictor", "ToyVideoWorldModel"),
+    "gl_renderer": ("TiledRenderer",),
+    "push_task": ("PushTask", "make_environment"),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
