@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 import os
-from typing import TYPE_CHECKING
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control picks a GL backend (headless machines)
 
@@ -34,9 +33,27 @@ import numpy as np  # noqa: E402
 from dm_control import mujoco as dm_mujoco  # noqa: E402
 
 from evf_rl.envs.objects import ObjectSpec  # noqa: E402
-
-if TYPE_CHECKING:
-    import torch
+from evf_rl.envs.scene import (  # noqa: E402  (re-exported: the constants predate their module)
+    ACTION_DIM,
+    CONTACT_GAP,
+    EMISSION,
+    FLOOR_RGBA,
+    FRAMES_PER_PUSH,
+    FRAME_DT,
+    FRAME_SUBSTEPS,
+    LIGHT_AMBIENT,
+    LIGHT_DIFFUSE,
+    MAX_PUSH_OFFSET,
+    PHYSICS_DT,
+    PUSHER_HALF_HEIGHT,
+    PUSHER_RADIUS,
+    PUSHER_RGBA,
+    PUSH_DISTANCE,
+    PUSH_DURATION,
+    PUSH_SPEED,
+    VIEW_SIZE,
+)
+from evf_rl.envs.pusher_masks import pusher_mask_from_xy, pusher_mask_np  # noqa: E402
 
 __all__ = [
     "ACTION_DIM",
@@ -64,40 +81,11 @@ __all__ = [
     "sample_push",
 ]
 
-FRAMES_PER_PUSH = 12
-PHYSICS_DT = 0.005
-FRAME_SUBSTEPS = 18
-FRAME_DT = PHYSICS_DT * FRAME_SUBSTEPS  # 0.09 s between frames
-PUSH_DURATION = FRAME_DT * (FRAMES_PER_PUSH - 1)  # 0.99 s
-PUSH_DISTANCE = 0.05
-CONTACT_GAP = 0.005
-PUSH_SPEED = (PUSH_DISTANCE + CONTACT_GAP) / PUSH_DURATION  # nominal pusher speed, m/s
-VIEW_SIZE = 0.30
-PUSHER_RADIUS = 0.01
-PUSHER_HALF_HEIGHT = 0.02
-ACTION_DIM = 4
-MAX_PUSH_OFFSET = 0.03
-"""Lateral push offset (metres) at push action ``a[1] = ±1``.
-
-A *push action*, the one unit every push-level env and planner of the library takes, is 2-d in
-``[-1, 1]``: ``[direction / pi, lateral_offset / MAX_PUSH_OFFSET]`` (direction in the world frame,
-0 is +x, counter-clockwise; the offset is to the left of the push direction).
-"""
 _RAYS = 9  # rays across the pusher width
 _RAY_OFFSETS = np.linspace(-PUSHER_RADIUS, PUSHER_RADIUS, _RAYS)  # lateral offset of each ray
 _RAY_GROUPS = np.array([1, 1, 1, 0, 1, 1], dtype=np.uint8)  # geom groups rays see: 3 holds the hidden weights
 _VIEW_MARGIN = 0.01  # keep the footprint this far inside the view when re-centring
 _MAX_RECENTRE = 0.07
-
-FLOOR_RGBA = (0.55, 0.55, 0.58, 1.0)
-PUSHER_RGBA = (0.12, 0.12, 0.14, 1.0)
-# The look: one directional light straight down (no headlight, no specular); objects and the pusher
-# glow a little. Every face seen by the top-down camera is therefore flat-coloured, rgb times
-# ``LIGHT_AMBIENT + LIGHT_DIFFUSE + emission`` (rendering.py's rasteriser relies on this).
-LIGHT_AMBIENT = 0.3
-LIGHT_DIFFUSE = 0.5
-EMISSION = 0.3  # objects and pusher; the floor has none
-
 
 def _fmt(values) -> str:
     return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
@@ -395,50 +383,6 @@ def push_actions(start_xy, direction: float, *, steps: int = FRAMES_PER_PUSH - 1
     pos = np.asarray(start_xy, dtype=float)[None] + k * (PUSH_SPEED * FRAME_DT) * d
     out = np.concatenate([pos / (VIEW_SIZE / 2), np.broadcast_to(d, pos.shape)], axis=1)
     return np.clip(out, -1.0, 1.0).astype(np.float32)
-
-
-def pusher_mask_from_xy(xy: torch.Tensor, image_size: int) -> torch.Tensor:
-    """Boolean image of the pusher disc (dilated by half a pixel diagonal) at positions ``xy``.
-
-    Args:
-        xy: ``[..., 2]`` pusher positions (metres, world frame).
-        image_size: S.
-
-    Returns:
-        bool tensor ``[..., 1, S, S]`` (on ``xy``'s device).
-
-    Examples:
-        >>> import torch
-        >>> m = pusher_mask_from_xy(torch.zeros(2, 2), 64)
-        >>> m.shape, bool(m[0, 0, 32, 32]), bool(m[0, 0, 0, 0])
-        (torch.Size([2, 1, 64, 64]), True, False)
-    """
-    import torch  # lazily: the generator's workers use the numpy twin and never import torch
-
-    xy = torch.as_tensor(xy)
-    if xy.shape[-1:] != (2,):
-        raise ValueError(f"pusher_mask_from_xy: xy must have shape [..., 2], got {list(xy.shape)}")
-    px = VIEW_SIZE / image_size
-    centres = (torch.arange(image_size, device=xy.device, dtype=torch.float32) + 0.5) * px - VIEW_SIZE / 2
-    x = xy[..., 0, None, None].float()
-    y = xy[..., 1, None, None].float()
-    r2 = (centres[None, :] - x) ** 2 + (-centres[:, None] - y) ** 2  # row r is at y = -centres[r]
-    radius = PUSHER_RADIUS + px * math.sqrt(0.5)
-    return (r2 <= radius**2).unsqueeze(-3)
-
-
-def pusher_mask_np(xy: np.ndarray, image_size: int) -> np.ndarray:
-    """NumPy twin of :func:`pusher_mask_from_xy` (same float32 arithmetic, same result)."""
-    xy = np.asarray(xy)
-    if xy.shape[-1:] != (2,):
-        raise ValueError(f"pusher_mask_np: xy must have shape [..., 2], got {list(xy.shape)}")
-    px = VIEW_SIZE / image_size
-    centres = (np.arange(image_size, dtype=np.float32) + np.float32(0.5)) * np.float32(px) - np.float32(VIEW_SIZE / 2)
-    x = xy[..., 0, None, None].astype(np.float32)
-    y = xy[..., 1, None, None].astype(np.float32)
-    r2 = (centres[None, :] - x) ** 2 + (-centres[:, None] - y) ** 2
-    radius = np.float32(PUSHER_RADIUS + px * math.sqrt(0.5))
-    return (r2 <= radius**2)[..., None, :, :]
 
 
 def sample_push(physics: PushingPhysics, rng: np.random.Generator, *, max_tries: int = 64) -> tuple[float, np.ndarray]:

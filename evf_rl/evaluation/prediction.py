@@ -66,14 +66,14 @@ import os
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from evf_rl._atomic import atomic_write_text, directory_lock
+from evf_rl._atomic import directory_lock
 from evf_rl.adaptation.finetune import finetune
 from evf_rl.checkpoints import resolve_device
 from evf_rl.data import EpisodicDataset
@@ -83,11 +83,10 @@ from evf_rl.evaluation.embeddings import _context_embeddings
 from evf_rl.evaluation.lpips import load_lpips
 from evf_rl.evaluation.methods import Method as _Method
 from evf_rl.evaluation.methods import methods_from_runs
-from evf_rl.evaluation.prediction_report import markdown as _markdown
+from evf_rl.evaluation.prediction_report import _draw_plots, _write_results
 from evf_rl.evaluation.prediction_settings import EvaluateSettings
 from evf_rl.evaluation.sampling import (
     _VARIANTS,
-    _atomic_json,
     _derive_seed,
     _horizons,
     _make_draw,
@@ -425,50 +424,6 @@ def _evaluate(s: EvaluateSettings, horizons: tuple[int, ...]) -> dict[str, Any]:
     results["wall_time_s"] = time.perf_counter() - t_total
     _write_results(out, results)
     return results
-
-
-def _write_results(out: Path, results: dict[str, Any]) -> None:
-    atomic_write_text(out / "results.md", _markdown(results))
-    _atomic_json(out / "results.json", results)
-
-
-def _try_plot(name: str, notes: list[str], fn: Callable[..., Any], *args: Any, **kwargs: Any) -> str | None:
-    """Runs one plot; a failure is logged as a warning (plot name and reason) and noted, not raised."""
-    try:
-        return str(fn(*args, **kwargs))
-    except Exception as err:  # noqa: BLE001 -- a picture must never cost the results
-        reason = f"{type(err).__name__}: {err}"
-        logger.warning("plot %s failed (%s); the results are kept", name, reason)
-        notes.append(f"plot {name} failed: {reason}")
-        return None
-
-
-def _draw_plots(results, method_results, gif_rows, tsne_jobs, *, out, metrics, C, train_lengths, samples, split,
-                seed, notes) -> dict[str, str]:
-    # lazy: matplotlib loads only when a figure is drawn
-    from evf_rl.evaluation import plots
-
-    files: dict[str, str] = {}
-    curves = {lbl: {k: (torch.tensor([np.nan if v is None else v for v in e["metrics"][k]["per_step_mean"]]),
-                        torch.tensor([np.nan if v is None else v for v in e["metrics"][k]["per_step_se"]]))
-                    for k in metrics} for lbl, e in method_results.items()}
-    path = _try_plot("curves.png", notes, plots.per_step_curves, curves, out / "curves.png", metrics=list(metrics),
-                     first_step=C + 1, train_length=max(train_lengths) if train_lengths else None,
-                     title=f"best of {samples}, {split} objects")
-    if path:
-        files["curves"] = path
-    if gif_rows:
-        path = _try_plot("predictions.gif", notes, plots.video_grid_gif, gif_rows, out / "predictions.gif", fps=4)
-        if path:
-            files["predictions"] = path
-    for key, emb, colour, target in tsne_jobs:
-        path = _try_plot(target.name, notes, plots.tsne_plot, emb, colour, target, seed=seed)
-        if path:
-            files[key] = path
-    return files
-
-
-# -------------------------------------------------------------------------------------- Markdown
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:

@@ -1,4 +1,5 @@
-"""The Markdown report of ``evf-rl evaluate``: ``results.md`` from the ``results.json`` dict.
+"""The report of ``evf-rl evaluate``: ``results.md`` from the ``results.json`` dict, both written
+atomically, and the pictures (curves, prediction GIF, t-SNE).
 
 Pure formatting: every number comes from :func:`evf_rl.evaluation.prediction.evaluate_prediction`'s
 results; nothing is computed here but the layout.
@@ -6,7 +7,18 @@ results; nothing is computed here but the layout.
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+import torch
+
+from evf_rl._atomic import atomic_write_text
+from evf_rl.evaluation.sampling import _atomic_json
+
+logger = logging.getLogger(__name__)
 
 __all__ = ["markdown"]
 
@@ -134,3 +146,45 @@ def markdown(results: dict[str, Any]) -> str:
 # ------------------------------------------------------------------------------------------- CLI
 
 
+def _write_results(out: Path, results: dict[str, Any]) -> None:
+    atomic_write_text(out / "results.md", markdown(results))
+    _atomic_json(out / "results.json", results)
+
+
+def _try_plot(name: str, notes: list[str], fn: Callable[..., Any], *args: Any, **kwargs: Any) -> str | None:
+    """Runs one plot; a failure is logged as a warning (plot name and reason) and noted, not raised."""
+    try:
+        return str(fn(*args, **kwargs))
+    except Exception as err:  # noqa: BLE001 -- a picture must never cost the results
+        reason = f"{type(err).__name__}: {err}"
+        logger.warning("plot %s failed (%s); the results are kept", name, reason)
+        notes.append(f"plot {name} failed: {reason}")
+        return None
+
+
+def _draw_plots(results, method_results, gif_rows, tsne_jobs, *, out, metrics, C, train_lengths, samples, split,
+                seed, notes) -> dict[str, str]:
+    # lazy: matplotlib loads only when a figure is drawn
+    from evf_rl.evaluation import plots
+
+    files: dict[str, str] = {}
+    curves = {lbl: {k: (torch.tensor([np.nan if v is None else v for v in e["metrics"][k]["per_step_mean"]]),
+                        torch.tensor([np.nan if v is None else v for v in e["metrics"][k]["per_step_se"]]))
+                    for k in metrics} for lbl, e in method_results.items()}
+    path = _try_plot("curves.png", notes, plots.per_step_curves, curves, out / "curves.png", metrics=list(metrics),
+                     first_step=C + 1, train_length=max(train_lengths) if train_lengths else None,
+                     title=f"best of {samples}, {split} objects")
+    if path:
+        files["curves"] = path
+    if gif_rows:
+        path = _try_plot("predictions.gif", notes, plots.video_grid_gif, gif_rows, out / "predictions.gif", fps=4)
+        if path:
+            files["predictions"] = path
+    for key, emb, colour, target in tsne_jobs:
+        path = _try_plot(target.name, notes, plots.tsne_plot, emb, colour, target, seed=seed)
+        if path:
+            files[key] = path
+    return files
+
+
+# -------------------------------------------------------------------------------------- Markdown
