@@ -15,6 +15,7 @@ import torch
 from evf_rl._atomic import atomic_torch_save
 from evf_rl.config import TrainConfig
 from evf_rl.modules import make_world_model
+from evf_rl.objectives.checked import NonFiniteLossError  # re-exported: its home before objectives/checked.py
 
 __all__ = ["CHECKPOINT_NAME", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
            "save_checkpoint"]
@@ -22,10 +23,6 @@ __all__ = ["CHECKPOINT_NAME", "NonFiniteLossError", "load_checkpoint", "load_wor
 CHECKPOINT_NAME = "checkpoint.pt"
 _CHECKPOINT_FORMAT = "evf-rl-checkpoint"
 _CHECKPOINT_VERSION = 1
-
-
-class NonFiniteLossError(RuntimeError):
-    """Raised when a loss term becomes NaN/inf; the last checkpoint on disk is left intact."""
 
 
 def resolve_device(device: str | torch.device | None) -> torch.device:

@@ -34,20 +34,11 @@ from tensordict.utils import NestedKey
 from torch import nn
 from tqdm.auto import tqdm
 
-from evf_rl.checkpoints import NonFiniteLossError
-from evf_rl.objectives import SetELBOLoss
+from evf_rl.objectives import SetELBOLoss, check_finite, total_loss
 
 __all__ = ["finetune", "support_as_queries"]
 
 log = logging.getLogger(__name__)
-
-
-def _total_loss(loss_td: TensorDictBase) -> torch.Tensor:
-    """Sum of the ``loss_*`` terms of a loss TensorDict (what the training loop optimises)."""
-    terms = [v for k, v in loss_td.items() if isinstance(k, str) and k.startswith("loss_")]
-    if not terms:
-        raise ValueError(f"the loss returned no 'loss_*' terms (keys: {list(loss_td.keys())})")
-    return sum(terms)
 
 
 def support_as_queries(
@@ -275,10 +266,8 @@ def finetune(
                 idx = torch.randperm(M, generator=generator, device=gen_device)[: int(batch_size)]
                 td = batch[idx.to(device)]
             loss_td = loss_fn(td)
-            total = _total_loss(loss_td)
-            if not torch.isfinite(total):
-                bad = {k: float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
-                raise NonFiniteLossError(f"finetune: non-finite loss at step {step}: {bad} (lower lr)")
+            total = check_finite(loss_td, total_loss(loss_td), f"finetune: non-finite loss at step {step}",
+                                 hint=" (lower lr)")
             optimizer.zero_grad(set_to_none=True)
             total.backward()
             optimizer.step()

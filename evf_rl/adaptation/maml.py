@@ -56,9 +56,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
-from evf_rl.adaptation.finetune import _total_loss, support_as_queries
+from evf_rl.adaptation.finetune import support_as_queries
 from evf_rl.adaptation.tasks import disjoint_task_support, finetune_rule, task_indices
-from evf_rl.checkpoints import NonFiniteLossError
+from evf_rl.objectives import NonFiniteLossError, check_finite, total_loss
 
 __all__ = [
     "MAMLUpdate",
@@ -185,7 +185,7 @@ def adapt_parameters(
     with _cudnn_guard(create_graph, fast):
         for s in range(int(inner_steps)):
             with fast.to_module(model):
-                total = _total_loss(loss_fn(batch))
+                total = total_loss(loss_fn(batch))
             if not torch.isfinite(total):
                 raise NonFiniteLossError(f"non-finite MAML inner loss at inner step {s}: {total.item()}")
             losses.append(total.detach())
@@ -389,21 +389,18 @@ class MAMLUpdate:
                 )
                 with _cudnn_guard(create_graph, fast), fast.to_module(self.world_model):
                     loss_td = self.loss_fn(query)
-                    total = _total_loss(loss_td)
-                    if not torch.isfinite(total):
-                        bad = {k: float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
-                        raise NonFiniteLossError(f"non-finite MAML outer loss at step {step}: {bad}")
+                    total = check_finite(loss_td, total_loss(loss_td), f"non-finite MAML outer loss at step {step}")
                     # First order: fast = params - Σ const, so this backward is ∇_θ' L at the adapted weights.
                     (total / K).backward()
                     if self.track_adaptation:
                         with torch.no_grad():
-                            inner_after.append(_total_loss(self.loss_fn(
+                            inner_after.append(total_loss(self.loss_fn(
                                 support_as_queries(support, self.world_model, dataset_size=size,
                                                    dataset_size_key=_dataset_size_key(self.loss_fn)).to(query.device)
                             )))
                 if self.track_adaptation:
                     with torch.no_grad():
-                        query_before.append(_total_loss(self.loss_fn(query)))
+                        query_before.append(total_loss(self.loss_fn(query)))
                 outer_tds.append(loss_td.detach())
                 totals.append(total.detach())
                 if losses:

@@ -192,6 +192,18 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         self.support_key = support_key
         self._rng = np.random.default_rng(seed)
 
+        self._open_split(verify=verify)
+        self._set_sizes(image_size)
+        if self.objects_per_batch > self.num_objects:
+            raise ValueError(
+                f"objects_per_batch={self.objects_per_batch} exceeds the {self.num_objects} objects of split {split!r}"
+            )
+        self._check_lengths()
+        logger.debug("opened %r", self)
+
+    def _open_split(self, *, verify: bool) -> None:
+        """Opens the split's shards: their metadata and segments (pixels stay on disk)."""
+        split = self.split
         manifest = read_manifest(self.path)
         default_split = manifest.get("split") if manifest.get("split") in ("seen", "unseen") else None
         listed = sorted(int(k) for k in manifest.get("shards", {}))
@@ -228,7 +240,13 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             raise ValueError(f"{self.path}: no objects in split {split!r} (manifest lists {len(listed)} shards)")
         if len(set(image_sizes.values())) != 1:
             raise ValueError(f"{self.path}: objects have different image sizes {image_sizes}")
+        if len(set(action_dims.values())) != 1:
+            raise ValueError(f"{self.path}: objects have different action sizes {action_dims}")
         self.stored_image_size: int = next(iter(image_sizes.values()))
+        self.action_dim: int = next(iter(action_dims.values()))
+
+    def _set_sizes(self, image_size: int | None) -> None:
+        """The served frame size (area-downsampled from the stored one) and the hidden properties' size."""
         self.image_size: int = self.stored_image_size
         if image_size is not None:
             size = _as_int(image_size, "image_size", minimum=1)
@@ -238,21 +256,12 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
                     f"(frames are area-downsampled at load time; regenerate the dataset to go larger)"
                 )
             self.image_size = size
-        if len(set(action_dims.values())) != 1:
-            raise ValueError(f"{self.path}: objects have different action sizes {action_dims}")
-        self.action_dim: int = next(iter(action_dims.values()))
         self._properties = {oid: _spec_properties(self._meta[oid].get("spec", {})) for oid in self.object_ids}
         dims = {oid: 0 if p is None else len(p) for oid, p in self._properties.items()}
         if len(set(dims.values())) != 1:
             raise ValueError(f"{self.path}: objects have different numbers of hidden properties {dims}")
         self.properties_dim: int = next(iter(dims.values()))
         """``P``, the length of ``"object_properties"`` (0: the specs give none and the key is absent)."""
-        if self.objects_per_batch > self.num_objects:
-            raise ValueError(
-                f"objects_per_batch={self.objects_per_batch} exceeds the {self.num_objects} objects of split {split!r}"
-            )
-        self._check_lengths()
-        logger.debug("opened %r", self)
 
     # ----------------------------------------------------------------------------------- properties
 

@@ -110,6 +110,60 @@ def _check_shape(
     return shape[0], s
 
 
+def _checked_meta(object_id: int, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> tuple[dict, int]:
+    """``meta`` checked against the arrays and completed (id, N, size, format); returns it and N."""
+    meta = dict(meta)
+    if "object_id" in meta and meta["object_id"] != object_id:
+        raise ValueError(f"write_shard: meta['object_id']={meta['object_id']!r} but object_id={object_id}")
+    image_size = meta.get("image_size")
+    n, s = _check_arrays(arrays, None)
+    if image_size is not None and image_size != s:
+        raise ValueError(f"write_shard: meta['image_size']={image_size!r} but the arrays have H = W = {s}")
+    if meta.get("num_pushes") is not None and meta.get("frames_per_push") is not None:
+        if meta["num_pushes"] * meta["frames_per_push"] != n:
+            raise ValueError(
+                f"write_shard: meta says num_pushes={meta['num_pushes']} x frames_per_push={meta['frames_per_push']} "
+                f"frames but the arrays have N={n}"
+            )
+    if not bool(arrays["segment_start"][0]):
+        raise ValueError("write_shard: 'segment_start'[0] must be True (frame 0 starts a segment)")
+    if "spec" in meta and not isinstance(meta["spec"], Mapping):
+        raise TypeError(f"write_shard: meta['spec'] must be a dict (ObjectSpec.to_dict()), got {type(meta['spec']).__name__}")
+    meta.update(
+        object_id=object_id, num_frames=n, image_size=s, format=FORMAT_NAME, format_version=FORMAT_VERSION
+    )
+    try:
+        json.dumps(meta, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"write_shard: meta must be JSON-serialisable: {err}") from err
+
+    return meta, n
+
+
+def _write_files(tmp: Path, arrays: Mapping[str, np.ndarray], meta: dict) -> tuple[dict[str, str], int]:
+    """Writes and fsyncs every ``.npy`` file and ``meta.json`` (with their SHA-256) into ``tmp``;
+    returns the checksums and the bytes written."""
+    sha: dict[str, str] = {}
+    total = 0
+    for name in ARRAY_NAMES:
+        fname = f"{name}.npy"
+        with open(tmp / fname, "wb") as f:
+            w = _HashingWriter(f)
+            np.lib.format.write_array(w, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            f.flush()
+            os.fsync(f.fileno())
+        sha[fname] = w.hash.hexdigest()
+        total += (tmp / fname).stat().st_size
+    meta["sha256"] = sha
+    meta_bytes = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
+    with open(tmp / META_NAME, "wb") as f:
+        f.write(meta_bytes)
+        f.flush()
+        os.fsync(f.fileno())
+    total += len(meta_bytes)
+    return sha, total
+
+
 def write_shard(
     root: str | os.PathLike,
     object_id: int,
@@ -158,31 +212,7 @@ def write_shard(
 
     """
     object_id = _check_object_id(object_id)
-    meta = dict(meta)
-    if "object_id" in meta and meta["object_id"] != object_id:
-        raise ValueError(f"write_shard: meta['object_id']={meta['object_id']!r} but object_id={object_id}")
-    image_size = meta.get("image_size")
-    n, s = _check_arrays(arrays, None)
-    if image_size is not None and image_size != s:
-        raise ValueError(f"write_shard: meta['image_size']={image_size!r} but the arrays have H = W = {s}")
-    if meta.get("num_pushes") is not None and meta.get("frames_per_push") is not None:
-        if meta["num_pushes"] * meta["frames_per_push"] != n:
-            raise ValueError(
-                f"write_shard: meta says num_pushes={meta['num_pushes']} x frames_per_push={meta['frames_per_push']} "
-                f"frames but the arrays have N={n}"
-            )
-    if not bool(arrays["segment_start"][0]):
-        raise ValueError("write_shard: 'segment_start'[0] must be True (frame 0 starts a segment)")
-    if "spec" in meta and not isinstance(meta["spec"], Mapping):
-        raise TypeError(f"write_shard: meta['spec'] must be a dict (ObjectSpec.to_dict()), got {type(meta['spec']).__name__}")
-    meta.update(
-        object_id=object_id, num_frames=n, image_size=s, format=FORMAT_NAME, format_version=FORMAT_VERSION
-    )
-    try:
-        json.dumps(meta, allow_nan=False)
-    except (TypeError, ValueError) as err:
-        raise TypeError(f"write_shard: meta must be JSON-serialisable: {err}") from err
-
+    meta, n = _checked_meta(object_id, arrays, meta)
     final = shard_dir(root, object_id)
     final.parent.mkdir(parents=True, exist_ok=True)
     if final.exists() and not overwrite:
@@ -193,24 +223,7 @@ def write_shard(
         shutil.rmtree(tmp)
     tmp.mkdir()
     try:
-        sha: dict[str, str] = {}
-        total = 0
-        for name in ARRAY_NAMES:
-            fname = f"{name}.npy"
-            with open(tmp / fname, "wb") as f:
-                w = _HashingWriter(f)
-                np.lib.format.write_array(w, np.ascontiguousarray(arrays[name]), allow_pickle=False)
-                f.flush()
-                os.fsync(f.fileno())
-            sha[fname] = w.hash.hexdigest()
-            total += (tmp / fname).stat().st_size
-        meta["sha256"] = sha
-        meta_bytes = (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode()
-        with open(tmp / META_NAME, "wb") as f:
-            f.write(meta_bytes)
-            f.flush()
-            os.fsync(f.fileno())
-        total += len(meta_bytes)
+        sha, total = _write_files(tmp, arrays, meta)
         _fsync_dir(tmp)
         if final.exists():
             # os.replace cannot move a directory onto a non-empty one: move the old shard aside first.

@@ -30,7 +30,7 @@ from __future__ import annotations
 import inspect
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Literal, Sequence
+from typing import Any, Callable, Literal, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -171,6 +171,37 @@ def _per_step_metrics(
     return {m: torch.stack(v, 0) for m, v in out.items()}
 
 
+def _check_best_of_n(metrics: tuple[str, ...], num_samples: Any, chunk: Any, target: Any) -> None:
+    unknown = [m for m in metrics if m not in METRIC_MODES]
+    if not metrics or unknown or len(set(metrics)) != len(metrics):
+        raise ValueError(
+            f"metrics must be distinct names from {tuple(METRIC_MODES)}, got {metrics!r}"
+        )
+    if not isinstance(num_samples, int) or num_samples < 1:
+        raise ValueError(f"num_samples must be a positive int, got {num_samples!r}")
+    if not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"chunk must be a positive int, got {chunk!r}")
+    if not isinstance(target, torch.Tensor) or target.dim() != 5 or target.shape[2] != 3:
+        shape = tuple(target.shape) if isinstance(target, torch.Tensor) else type(target).__name__
+        raise ValueError(f"target must be a tensor [B, T', 3, H, W], got {shape}")
+
+
+def _keep_best(m: str, v: torch.Tensor, done: int, sign: float, best_score: dict, best_index: dict,
+               best_steps: dict, oracle: dict | None) -> None:
+    """Folds one chunk's per-step values ``v`` ``[B, k, T']`` of metric ``m`` into the running best."""
+    b, _, t_pred = v.shape
+    _finite_or_raise(v, name=f"{m} of sample_fn output")
+    score = sign * v.mean(-1)  # [B, k]
+    chunk_best, arg = score.max(dim=1)  # first maximum within the chunk
+    better = chunk_best > best_score[m]  # strict: ties keep the earlier sample
+    best_score[m] = torch.where(better, chunk_best, best_score[m])
+    best_index[m] = torch.where(better, arg + done, best_index[m])
+    picked = v.gather(1, arg.view(b, 1, 1).expand(b, 1, t_pred)).squeeze(1)
+    best_steps[m] = torch.where(better[:, None], picked, best_steps[m])
+    if oracle is not None:
+        oracle[m] = torch.maximum(oracle[m], (sign * v).amax(dim=1))
+
+
 def best_of_n(
     sample_fn: Callable[..., torch.Tensor],
     target: torch.Tensor,
@@ -222,18 +253,7 @@ def best_of_n(
         (torch.Size([2, 3]), torch.Size([2]))
     """
     metrics = tuple(metrics)
-    unknown = [m for m in metrics if m not in METRIC_MODES]
-    if not metrics or unknown or len(set(metrics)) != len(metrics):
-        raise ValueError(
-            f"metrics must be distinct names from {tuple(METRIC_MODES)}, got {metrics!r}"
-        )
-    if not isinstance(num_samples, int) or num_samples < 1:
-        raise ValueError(f"num_samples must be a positive int, got {num_samples!r}")
-    if not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"chunk must be a positive int, got {chunk!r}")
-    if not isinstance(target, torch.Tensor) or target.dim() != 5 or target.shape[2] != 3:
-        shape = tuple(target.shape) if isinstance(target, torch.Tensor) else type(target).__name__
-        raise ValueError(f"target must be a tensor [B, T', 3, H, W], got {shape}")
+    _check_best_of_n(metrics, num_samples, chunk, target)
     target_f = to_float_image(target, name="target")
     b, t_pred = target.shape[:2]
     if "lpips" in metrics and lpips_model is None:
@@ -277,17 +297,8 @@ def best_of_n(
                 metric_chunk=metric_chunk,
             )
             for m, v in values.items():  # v: [B, k, T']
-                v = v.cpu()
-                _finite_or_raise(v, name=f"{m} of sample_fn output")
-                score = sign[m] * v.mean(-1)  # [B, k]
-                chunk_best, arg = score.max(dim=1)  # first maximum within the chunk
-                better = chunk_best > best_score[m]  # strict: ties keep the earlier sample
-                best_score[m] = torch.where(better, chunk_best, best_score[m])
-                best_index[m] = torch.where(better, arg + done, best_index[m])
-                picked = v.gather(1, arg.view(b, 1, 1).expand(b, 1, t_pred)).squeeze(1)
-                best_steps[m] = torch.where(better[:, None], picked, best_steps[m])
-                if oracle_per_step:
-                    oracle[m] = torch.maximum(oracle[m], (sign[m] * v).amax(dim=1))
+                _keep_best(m, v.cpu(), done, sign[m], best_score, best_index, best_steps,
+                           oracle if oracle_per_step else None)
             done += k
             bar.update(k)
     finally:

@@ -7,7 +7,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from evf_rl.checkpoints import NonFiniteLossError
+from evf_rl.objectives.checked import check_finite, total_loss
 
 __all__ = ["ELBOUpdate"]
 
@@ -94,7 +94,7 @@ class ELBOUpdate:
         return self._step(mean, None)
 
     def _checked_total(self, loss_td: TensorDictBase, step: int) -> torch.Tensor:
-        total = sum(v for k, v in loss_td.items() if k.startswith("loss_"))
+        total = total_loss(loss_td)
         finite = bool(torch.isfinite(total))
         if self.world_size > 1:  # every rank stops together (else the others would wait forever)
             import torch.distributed as dist
@@ -102,10 +102,7 @@ class ELBOUpdate:
             flag = torch.tensor([0.0 if finite else 1.0], device=total.device)
             dist.all_reduce(flag)
             finite = bool(flag.item() == 0)
-        if not finite:
-            bad = {k: float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
-            raise NonFiniteLossError(f"non-finite loss at step {step}: {bad}")
-        return total
+        return check_finite(loss_td, total, f"non-finite loss at step {step}", finite=finite)
 
     def _step(self, loss_td: TensorDictBase, total: torch.Tensor | None) -> TensorDictBase:
         if self.grad_clip is not None:

@@ -103,6 +103,35 @@ class CEMResult:
     elite_return: torch.Tensor
 
 
+def _check_cem(num_candidates: int, top_k: int, keep_elites: int) -> None:
+    if top_k < 2:
+        raise ValueError(f"cem_optimize needs top_k >= 2 elites to refit a std, got top_k={top_k}.")
+    if num_candidates < top_k:
+        raise ValueError(f"num_candidates ({num_candidates}) must be >= top_k ({top_k}).")
+    if not 0 <= keep_elites < num_candidates:
+        raise ValueError(f"keep_elites must be in [0, num_candidates), got {keep_elites}.")
+    if keep_elites > top_k:
+        raise ValueError(f"keep_elites ({keep_elites}) must be <= top_k ({top_k}).")
+
+
+def _scored(objective: Callable[[torch.Tensor], torch.Tensor], actions: torch.Tensor, shape: tuple[int, ...],
+            dtype: torch.dtype) -> torch.Tensor:
+    """``objective(actions)``, checked to be ``shape``; a NaN (a diverging model) scores ``-inf``."""
+    returns = objective(actions)
+    if returns.shape != shape:
+        raise ValueError(f"objective must return shape {shape}, got {tuple(returns.shape)}.")
+    # a NaN return (a diverging model) must never be picked as an elite
+    return torch.nan_to_num(returns.to(dtype), nan=-math.inf)
+
+
+def _elites(returns: torch.Tensor, actions: torch.Tensor, top_k: int, n_dim: int, seq_shape: torch.Size
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``top_k`` best returns ``[*B, K]`` (sorted) and their sequences ``[*B, K, T, *A]``."""
+    top_ret, top_idx = returns.topk(top_k, dim=-1)
+    idx = top_idx.reshape(*top_idx.shape, *([1] * len(seq_shape))).expand(*top_idx.shape, *seq_shape)
+    return top_ret, actions.gather(n_dim, idx)
+
+
 def cem_optimize(
     objective: Callable[[torch.Tensor], torch.Tensor],
     mean: torch.Tensor,
@@ -163,14 +192,7 @@ def cem_optimize(
 
     Reference: EVF §Real World Pushing (CEM, 200 candidates, 10 elites); iCEM §3.
     """
-    if top_k < 2:
-        raise ValueError(f"cem_optimize needs top_k >= 2 elites to refit a std, got top_k={top_k}.")
-    if num_candidates < top_k:
-        raise ValueError(f"num_candidates ({num_candidates}) must be >= top_k ({top_k}).")
-    if not 0 <= keep_elites < num_candidates:
-        raise ValueError(f"keep_elites must be in [0, num_candidates), got {keep_elites}.")
-    if keep_elites > top_k:
-        raise ValueError(f"keep_elites ({keep_elites}) must be <= top_k ({top_k}).")
+    _check_cem(num_candidates, top_k, keep_elites)
     seq_dims = action_dims + 1  # T and A
     batch_shape = mean.shape[: mean.ndim - seq_dims]
     seq_shape = mean.shape[mean.ndim - seq_dims :]  # (T, *A)
@@ -178,9 +200,7 @@ def cem_optimize(
     device, dtype = mean.device, mean.dtype
 
     def _clamp(x: torch.Tensor) -> torch.Tensor:
-        if low is not None or high is not None:
-            x = torch.clamp(x, min=low, max=high)
-        return x
+        return x if low is None and high is None else torch.clamp(x, min=low, max=high)
 
     def _clamp_std(s: torch.Tensor) -> torch.Tensor:
         return torch.clamp(s, min=min_std, max=max_std)
@@ -205,16 +225,8 @@ def cem_optimize(
             actions = torch.cat([actions.narrow(n_dim, 0, num_candidates - keep_elites), kept], n_dim)
         if include_mean and it == iterations - 1:
             actions = torch.cat([mean.unsqueeze(n_dim), actions.narrow(n_dim, 1, num_candidates - 1)], n_dim)
-        returns = objective(actions)
-        if returns.shape != (*batch_shape, num_candidates):
-            raise ValueError(
-                f"objective must return shape {(*batch_shape, num_candidates)}, got {tuple(returns.shape)}."
-            )
-        # a NaN return (a diverging model) must never be picked as an elite
-        returns = torch.nan_to_num(returns.to(dtype), nan=-math.inf)
-        top_ret, top_idx = returns.topk(top_k, dim=-1)  # [*B, K], sorted
-        idx = top_idx.reshape(*top_idx.shape, *([1] * seq_dims)).expand(*top_idx.shape, *seq_shape)
-        elites = actions.gather(n_dim, idx)  # [*B, K, T, *A]
+        returns = _scored(objective, actions, (*batch_shape, num_candidates), dtype)
+        top_ret, elites = _elites(returns, actions, top_k, n_dim, seq_shape)  # [*B, K], [*B, K, T, *A]
         new_mean = elites.mean(dim=n_dim)
         new_std = elites.std(dim=n_dim)
         mean = _clamp(momentum * mean + (1.0 - momentum) * new_mean)
