@@ -41,6 +41,50 @@ __all__ = ["finetune", "support_as_queries"]
 log = logging.getLogger(__name__)
 
 
+def _support_arrays(support: Any, world_model: torch.nn.Module, pixels_key: NestedKey, action_key: NestedKey,
+                    who: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The support set's pixels ``[M, T, C, H, W]`` and actions ``[M, T, A]``, checked against the model."""
+    if not isinstance(support, TensorDictBase):
+        raise TypeError(f"{who}: support must be a TensorDict of batch size [M], got {type(support).__name__}")
+    if support.batch_dims != 1:
+        raise ValueError(
+            f"{who}: support must be one object's support set, a TensorDict of batch size [M] "
+            f"(e.g. batch['support'][i]), got batch size {list(support.batch_size)}"
+        )
+    M = support.batch_size[0]
+    if M < 1:
+        raise ValueError(f"{who}: the support set is empty (batch size [0]); need at least one clip")
+    keys = support.keys(include_nested=True)
+    if pixels_key not in keys:
+        raise ValueError(f"{who}: support has no {pixels_key!r} (expected [M, T, C, H, W] uint8 or float); "
+                         f"keys: {sorted(map(str, keys))}")
+    if action_key not in keys:
+        raise ValueError(
+            f"{who}: support has no {action_key!r}: gradient-based adaptation (SAVP-F finetuning, the MAML "
+            f"inner loop) trains on the support clips as query clips and needs their actions [M, T, A]; build "
+            f"the EpisodicDataset with with_actions=True"
+        )
+    pixels, action = support.get(pixels_key), support.get(action_key)
+    C = getattr(world_model, "channels", None)
+    S = getattr(world_model, "image_size", None)
+    A = getattr(world_model, "action_dim", None)
+    shape_ok = pixels.ndim == 5 and pixels.shape[1] >= 2
+    shape_ok = shape_ok and (C is None or pixels.shape[2] == C) and (S is None or tuple(pixels.shape[3:]) == (S, S))
+    if not shape_ok or not (pixels.dtype == torch.uint8 or pixels.is_floating_point()):
+        raise ValueError(
+            f"{who}: support {pixels_key!r}: expected shape [M, T>=2, {C or 'C'}, {S or 'H'}, {S or 'W'}] and dtype "
+            f"uint8 or float, got shape {list(pixels.shape)} dtype {pixels.dtype}"
+        )
+    T = pixels.shape[1]
+    action_ok = action.ndim == 3 and action.shape[1] == T and (A is None or action.shape[2] == A)
+    if not (action_ok and action.is_floating_point()):
+        raise ValueError(
+            f"{who}: support {action_key!r}: expected shape [{M}, {T}, {A or 'A'}] float (one action per frame), "
+            f"got shape {list(action.shape)} dtype {action.dtype}"
+        )
+    return pixels, action
+
+
 def support_as_queries(
     support: TensorDictBase,
     world_model: nn.Module,
@@ -89,44 +133,8 @@ def support_as_queries(
 
     Reference: EVF §Experiments (SAVP-F finetunes on the support videos).
     """
-    if not isinstance(support, TensorDictBase):
-        raise TypeError(f"{who}: support must be a TensorDict of batch size [M], got {type(support).__name__}")
-    if support.batch_dims != 1:
-        raise ValueError(
-            f"{who}: support must be one object's support set, a TensorDict of batch size [M] "
-            f"(e.g. batch['support'][i]), got batch size {list(support.batch_size)}"
-        )
+    pixels, action = _support_arrays(support, world_model, pixels_key, action_key, who)
     M = support.batch_size[0]
-    if M < 1:
-        raise ValueError(f"{who}: the support set is empty (batch size [0]); need at least one clip")
-    keys = support.keys(include_nested=True)
-    if pixels_key not in keys:
-        raise ValueError(f"{who}: support has no {pixels_key!r} (expected [M, T, C, H, W] uint8 or float); "
-                         f"keys: {sorted(map(str, keys))}")
-    if action_key not in keys:
-        raise ValueError(
-            f"{who}: support has no {action_key!r}: gradient-based adaptation (SAVP-F finetuning, the MAML "
-            f"inner loop) trains on the support clips as query clips and needs their actions [M, T, A]; build "
-            f"the EpisodicDataset with with_actions=True"
-        )
-    pixels, action = support.get(pixels_key), support.get(action_key)
-    C = getattr(world_model, "channels", None)
-    S = getattr(world_model, "image_size", None)
-    A = getattr(world_model, "action_dim", None)
-    shape_ok = pixels.ndim == 5 and pixels.shape[1] >= 2
-    shape_ok = shape_ok and (C is None or pixels.shape[2] == C) and (S is None or tuple(pixels.shape[3:]) == (S, S))
-    if not shape_ok or not (pixels.dtype == torch.uint8 or pixels.is_floating_point()):
-        raise ValueError(
-            f"{who}: support {pixels_key!r}: expected shape [M, T>=2, {C or 'C'}, {S or 'H'}, {S or 'W'}] and dtype "
-            f"uint8 or float, got shape {list(pixels.shape)} dtype {pixels.dtype}"
-        )
-    T = pixels.shape[1]
-    action_ok = action.ndim == 3 and action.shape[1] == T and (A is None or action.shape[2] == A)
-    if not (action_ok and action.is_floating_point()):
-        raise ValueError(
-            f"{who}: support {action_key!r}: expected shape [{M}, {T}, {A or 'A'}] float (one action per frame), "
-            f"got shape {list(action.shape)} dtype {action.dtype}"
-        )
     size = float(M if dataset_size is None else dataset_size)
     if not size > 0:
         raise ValueError(f"{who}: dataset_size must be > 0, got {dataset_size}")
@@ -162,6 +170,33 @@ def _seeded_global_rng(generator: torch.Generator | None, device: torch.device):
         with torch.cuda.device(index):
             torch.cuda.manual_seed(seed)
     return stack
+
+
+def _adam_steps(loss_fn: torch.nn.Module, batch: TensorDictBase, params: list[torch.nn.Parameter], *, steps: int,
+                lr: float, batch_size: int | None, generator: torch.Generator | None, device: torch.device,
+                progress: bool) -> None:
+    """``steps`` checked Adam steps on ``batch`` (or seeded random ``batch_size`` subsets of it)."""
+    M = batch.batch_size[0]
+    optimizer = torch.optim.Adam(params, lr=lr)
+    with _seeded_global_rng(generator, device):
+        bar = tqdm(range(steps), disable=not progress, desc="finetune", dynamic_ncols=True, leave=False)
+        for step in bar:
+            td = batch
+            if batch_size is not None and int(batch_size) < M:
+                gen_device = generator.device if generator is not None else torch.device("cpu")
+                idx = torch.randperm(M, generator=generator, device=gen_device)[: int(batch_size)]
+                td = batch[idx.to(device)]
+            loss_td = loss_fn(td)
+            total = check_finite(loss_td, total_loss(loss_td), f"finetune: non-finite loss at step {step}",
+                                 hint=" (lower lr)")
+            optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            optimizer.step()
+            if progress:
+                bar.set_postfix(loss=f"{total.item():.4f}")
+            if step == 0 or step == steps - 1:
+                log.debug("finetune step %d/%d: loss %.5f", step + 1, steps, total.item())
+        bar.close()
 
 
 def finetune(
@@ -256,26 +291,8 @@ def finetune(
     if not params or steps == 0:
         return adapted
 
-    optimizer = torch.optim.Adam(params, lr=lr)
-    with _seeded_global_rng(generator, device):
-        bar = tqdm(range(steps), disable=not progress, desc="finetune", dynamic_ncols=True, leave=False)
-        for step in bar:
-            td = batch
-            if batch_size is not None and int(batch_size) < M:
-                gen_device = generator.device if generator is not None else torch.device("cpu")
-                idx = torch.randperm(M, generator=generator, device=gen_device)[: int(batch_size)]
-                td = batch[idx.to(device)]
-            loss_td = loss_fn(td)
-            total = check_finite(loss_td, total_loss(loss_td), f"finetune: non-finite loss at step {step}",
-                                 hint=" (lower lr)")
-            optimizer.zero_grad(set_to_none=True)
-            total.backward()
-            optimizer.step()
-            if progress:
-                bar.set_postfix(loss=f"{total.item():.4f}")
-            if step == 0 or step == steps - 1:
-                log.debug("finetune step %d/%d: loss %.5f", step + 1, steps, total.item())
-        bar.close()
+    _adam_steps(loss_fn, batch, params, steps=steps, lr=lr, batch_size=batch_size, generator=generator,
+                device=device, progress=progress)
     for p in params:
         p.grad = None
     return adapted.eval()

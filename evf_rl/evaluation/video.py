@@ -202,6 +202,21 @@ def _keep_best(m: str, v: torch.Tensor, done: int, sign: float, best_score: dict
         oracle[m] = torch.maximum(oracle[m], (sign * v).amax(dim=1))
 
 
+def _sampling_generator(sample_fn: Callable, generator: torch.Generator | None, seed: int | None,
+                        device: torch.device) -> torch.Generator | None:
+    """The generator ``sample_fn`` is called with (from ``seed`` if given), checked to be accepted."""
+    if generator is None and seed is not None:
+        generator = torch.Generator(device=device).manual_seed(seed)
+    if generator is not None:
+        try:
+            inspect.signature(sample_fn).bind(1, generator=generator)
+        except TypeError as err:
+            raise TypeError(
+                "generator/seed given, so sample_fn must accept sample_fn(k, generator=...)"
+            ) from err
+    return generator
+
+
 def best_of_n(
     sample_fn: Callable[..., torch.Tensor],
     target: torch.Tensor,
@@ -258,15 +273,7 @@ def best_of_n(
     b, t_pred = target.shape[:2]
     if "lpips" in metrics and lpips_model is None:
         lpips_model = load_lpips(device=target.device)
-    if generator is None and seed is not None:
-        generator = torch.Generator(device=target.device).manual_seed(seed)
-    if generator is not None:
-        try:
-            inspect.signature(sample_fn).bind(1, generator=generator)
-        except TypeError as err:
-            raise TypeError(
-                "generator/seed given, so sample_fn must accept sample_fn(k, generator=...)"
-            ) from err
+    generator = _sampling_generator(sample_fn, generator, seed, target.device)
     sign = {m: 1.0 if METRIC_MODES[m] == "max" else -1.0 for m in metrics}
     # Running best per metric, in "higher is better" units (score = sign * time-mean).
     best_score = {m: torch.full((b,), -math.inf, dtype=torch.float64) for m in metrics}

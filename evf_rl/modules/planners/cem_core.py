@@ -205,21 +205,14 @@ def cem_optimize(
     def _clamp_std(s: torch.Tensor) -> torch.Tensor:
         return torch.clamp(s, min=min_std, max=max_std)
 
-    mean = _clamp(mean)
-    std = _clamp_std(std.expand_as(mean).clone())
-    best_action = mean.clone()
+    mean, std = _clamp(mean), _clamp_std(std.expand_as(mean).clone())
+    best_action, kept = mean.clone(), None
     best_return = torch.full(batch_shape, -math.inf, device=device, dtype=dtype)
     elite_return = best_return.clone()
-    kept: torch.Tensor | None = None
     for it in range(iterations):
         # noise [*B, N, *A, T] (time last for the FFT), then time back before the action dims
-        noise = colored_noise(
-            (*batch_shape, num_candidates, *seq_shape[1:], seq_shape[0]),
-            beta=noise_beta,
-            generator=generator,
-            device=device,
-            dtype=dtype,
-        ).movedim(-1, n_dim + 1)
+        noise = colored_noise((*batch_shape, num_candidates, *seq_shape[1:], seq_shape[0]), beta=noise_beta,
+                              generator=generator, device=device, dtype=dtype).movedim(-1, n_dim + 1)
         actions = _clamp(mean.unsqueeze(n_dim) + std.unsqueeze(n_dim) * noise)
         if kept is not None:
             actions = torch.cat([actions.narrow(n_dim, 0, num_candidates - keep_elites), kept], n_dim)
@@ -227,14 +220,12 @@ def cem_optimize(
             actions = torch.cat([mean.unsqueeze(n_dim), actions.narrow(n_dim, 1, num_candidates - 1)], n_dim)
         returns = _scored(objective, actions, (*batch_shape, num_candidates), dtype)
         top_ret, elites = _elites(returns, actions, top_k, n_dim, seq_shape)  # [*B, K], [*B, K, T, *A]
-        new_mean = elites.mean(dim=n_dim)
-        new_std = elites.std(dim=n_dim)
-        mean = _clamp(momentum * mean + (1.0 - momentum) * new_mean)
-        std = _clamp_std(momentum * std + (1.0 - momentum) * new_std)
+        mean = _clamp(momentum * mean + (1.0 - momentum) * elites.mean(dim=n_dim))
+        std = _clamp_std(momentum * std + (1.0 - momentum) * elites.std(dim=n_dim))
         improved = top_ret[..., 0] > best_return
         best_return = torch.where(improved, top_ret[..., 0], best_return)
-        mask = improved.reshape(*batch_shape, *([1] * seq_dims))
-        best_action = torch.where(mask, elites.select(n_dim, 0), best_action)
+        best_action = torch.where(improved.reshape(*batch_shape, *([1] * seq_dims)), elites.select(n_dim, 0),
+                                  best_action)
         elite_return = top_ret.mean(dim=-1)
         kept = elites.narrow(n_dim, 0, keep_elites) if keep_elites > 0 else None
         logger.debug("CEM iteration %d: best %s, elite mean %s", it, best_return, elite_return)
