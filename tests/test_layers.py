@@ -102,3 +102,15 @@ def test_every_function_level_import_of_the_package_says_why():
                         missing.append(f"{f.relative_to(ROOT.parent)}:{sub.lineno} (from {sub.module})")
                     prev_end = sub.end_lineno
     assert not missing, "function-level imports without a reason:\n" + "\n".join(missing)
+
+
+def test_no_module_over_450_lines_and_no_function_over_100():
+    """One concept per file, functions in named steps (the architecture's size limits)."""
+    long_files = {str(f.relative_to(ROOT)): n for f in ROOT.rglob("*.py") if (n := len(f.read_text().splitlines())) > 450}
+    long_functions = {}
+    for f in ROOT.rglob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 100:
+                long_functions[f"{f.relative_to(ROOT)}:{node.name}"] = node.end_lineno - node.lineno + 1
+    assert not long_files, f"modules over 450 lines: {long_files}"
+    assert not long_functions, f"functions over 100 lines: {long_functions}"
