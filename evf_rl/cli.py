@@ -1,4 +1,4 @@
-"""``evf-rl`` console entry point: ``generate`` · ``train`` · ``evaluate`` · ``plan`` · ``report`` · ``demo``.
+"""``evf-rl`` console entry point: ``generate`` · ``prepare-kth`` · ``train`` · ``evaluate`` · ``plan`` · ``report`` · ``demo``.
 
 Each sub-command parses its arguments here and hands keyword arguments to library functions; nothing
 below this file reads configuration. Heavy imports (MuJoCo, torch models) happen inside the command.
@@ -234,8 +234,31 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_prepare_kth(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("prepare-kth", help="convert a local copy of KTH Action into the shard format (action-free)")
+    p.add_argument("--src", required=True, type=Path,
+                   help="the KTH folder: <action>/personNN_<action>_dK_uncomp.avi (or flat), optional 00sequences.txt")
+    p.add_argument("--out", required=True, type=Path, help="dataset directory (created; rerun to resume)")
+    p.add_argument("--image-size", type=int, default=64, help="frame size (centre-cropped square, area-resized)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=_cmd_prepare_kth)
+
+
+def _cmd_prepare_kth(args: argparse.Namespace) -> int:
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
+    from evf_rl.data.kth import prepare_kth
+
+    manifest = prepare_kth(args.src, args.out, image_size=args.image_size, progress=not args.no_progress)
+    splits = [g["split"] for g in manifest["groups"].values()]
+    frames = sum(e["num_frames"] for e in manifest["shards"].values())
+    print(f"{args.out}: {len(splits)} (person, action) groups ({splits.count('seen')} train, "
+          f"{splits.count('unseen')} test), {frames} frames")
+    return 0
+
+
 _COMMANDS = {
     "generate": _add_generate,
+    "prepare-kth": _add_prepare_kth,
     "train": _add_train,
     "evaluate": _add_evaluate,
     "plan": _add_plan,

@@ -80,11 +80,11 @@ class ClipLoader:
         s = self.stored_image_size
 
         q_pix = np.empty((b, t, 3, s, s), np.uint8)
-        q_act = np.empty((b, t, 4), np.float32)
+        q_act = np.empty((b, t, self.action_dim), np.float32)
         q_pose = np.empty((b, t, 3), np.float32)
         q_mask = np.empty((b, t, 1, s, s), np.bool_)
         s_pix = np.empty((b, m, ts, 3, s, s), np.uint8)
-        s_act = np.empty((b, m, ts, 4), np.float32) if self.with_actions else None
+        s_act = np.empty((b, m, ts, self.action_dim), np.float32) if self.with_actions else None
         s_pose = np.empty((b, m, ts, 3), np.float32) if self.with_support_pose else None
         sizes = np.empty(b, np.float32)
         for i in range(b):

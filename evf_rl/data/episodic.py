@@ -2,7 +2,7 @@
 
 One batch item is a *query* clip to predict and a *support set* of M other clips of the same
 object (the "experiences" of the paper, from which the context c is inferred). Dimensions:
-B batch, M support clips, T query length, T_s support length, H = W image size, A = 4 action dim.
+B batch, M support clips, T query length, T_s support length, H = W image size, A action dim (4 for pushing, 0 for action-free video).
 
 Batch layout, a TensorDict of batch size ``[B]``:
 

@@ -44,10 +44,11 @@ ARRAY_NAMES: tuple[str, ...] = tuple(ARRAY_DTYPES)
 #: Every file of a shard directory.
 SHARD_FILES: tuple[str, ...] = tuple(f"{name}.npy" for name in ARRAY_NAMES) + (META_NAME,)
 
-# Per-frame shape of each array; "S" is the image size (H == W), checked to agree across arrays.
+# Per-frame shape of each array; "S" is the image size (H == W), checked to agree across arrays; "A"
+# the action size, free per shard (4 for the pushing benchmark, 0 for action-free video like KTH).
 _FRAME_SHAPES: dict[str, tuple[int | str, ...]] = {
     "pixels": (3, "S", "S"),
-    "action": (4,),
+    "action": ("A",),
     "object_pose": (3,),
     "pusher_pos": (2,),
     "pusher_mask": (1, "S", "S"),

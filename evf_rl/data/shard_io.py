@@ -87,7 +87,8 @@ def _check_shape(
 ) -> tuple[int, int | None]:
     expected = _FRAME_SHAPES[name]
     names = iter("HW")
-    pretty = "[" + ", ".join(["N"] + [str(d) if isinstance(d, int) else next(names) for d in expected]) + "]"
+    pretty = "[" + ", ".join(["N"] + [str(d) if isinstance(d, int) else d if d != "S" else next(names)
+                                      for d in expected]) + "]"
     if len(shape) != 1 + len(expected):
         raise ValueError(f"{where}: {name!r} must have shape {pretty}, got {list(shape)}")
     if n is not None and shape[0] != n:

@@ -5,7 +5,7 @@ A dataset directory ``DIR`` holds::
     DIR/manifest.json                 dataset-level metadata and one entry per finished shard
     DIR/shards/<object_id:04d>/       one directory per object, written atomically
         pixels.npy        uint8   [N, 3, H, W]
-        action.npy        float32 [N, 4]      action[t] moves frame t to frame t+1
+        action.npy        float32 [N, A]      action[t] moves frame t to frame t+1 (A = 4 pushing, 0 video)
         object_pose.npy   float32 [N, 3]      (x, y, yaw), metres / radians
         pusher_pos.npy    float32 [N, 2]      metres
         pusher_mask.npy   bool    [N, 1, H, W]
