@@ -8,6 +8,8 @@ Presets (``preset(name, model=...)``):
 - ``debug``: tiny widths and 32x32 frames so the whole pipeline runs on a CPU in seconds.
 - ``cpu``: the strongest model that trains on 2 CPU cores within an hour (64x64 frames); its measured
   speed is in the README.
+- ``kth``: the paper's KTH settings (10 context + 10 predicted frames of action-free 64x64 video,
+  the support set the query group's other videos), widths and schedule as ``paper``.
 - ``paper``: the paper's Omnipush settings (64x64, 2 context + 10 predicted frames, support of 5,
   batch of 8 from one object, Adam 1e-3, SAVP widths ngf=32, z 8, context 5, β = γ = 1e-3 with the
   KL warm-up of the reference code).
@@ -123,6 +125,9 @@ class DataConfig:
     """Objects a batch is drawn from (1 = the paper's batch of 8 from one object)."""
     support_actions: bool = False
     """Feed support actions to the experience encoder (the paper learns from observations: off)."""
+    support_exclude: Literal["query", "video"] = "query"
+    """What a support set must not touch: the query window, or the query's whole video (KTH: the
+    support set is the group's other videos)."""
     train_split: Literal["seen", "unseen", "all"] = "seen"
     """Split the model is trained on."""
     eval_split: Literal["seen", "unseen", "all"] = "unseen"
@@ -313,7 +318,18 @@ def _paper() -> TrainConfig:
     )
 
 
-PRESETS = {"debug": _debug, "cpu": _cpu, "paper": _paper}
+def _kth() -> TrainConfig:
+    # The paper's KTH setting: 64x64 gray video (repeated to RGB), no actions, 10 context + 10
+    # predicted frames, the support set the other videos of the query's (person, action) group
+    # (3 clips of 20 frames), the SAVP/paper widths and KL schedule of the `paper` preset.
+    cfg = _paper()
+    cfg.model.context_frames = 10
+    cfg.data = DataConfig(clip_length=20, support_size=3, support_length=20, batch_size=8, support_exclude="video")
+    cfg.preset = "kth"
+    return cfg
+
+
+PRESETS = {"debug": _debug, "cpu": _cpu, "paper": _paper, "kth": _kth}
 
 
 def preset(name: str, *, model: Literal["evf", "savp", "oracle"] = "evf") -> TrainConfig:
@@ -358,7 +374,7 @@ class TrainSettings:
     """Dataset directory (evf-rl generate --out)."""
     out: Path
     """Run directory (checkpoint, logs, GIFs)."""
-    preset: Literal["debug", "cpu", "paper"] | None = None
+    preset: Literal["debug", "cpu", "paper", "kth"] | None = None
     """Named configuration (default cpu; with --resume: the run's saved config.json)."""
     model: Literal["evf", "savp", "oracle"] | None = None
     """World model kind (default evf; oracle: c = the true hidden properties, the upper bound)."""

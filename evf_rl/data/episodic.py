@@ -113,6 +113,10 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         image_size: serve frames at this size (a divisor of the stored size): pixels are
             area-averaged and pusher masks max-pooled at load time, so smaller presets train on the
             default 64 px dataset. None keeps the stored size.
+        support_exclude: what a support set must not touch: ``"query"`` (the query window, the
+            paper's pushing protocol) or ``"video"`` (every frame sharing a ``push_index`` with the
+            query: for KTH the query's whole video, so that the support set is the group's other
+            videos, as in the paper's KTH protocol).
         object_id_key, dataset_size_key, query_key, support_key: output keys.
 
     Raises:
@@ -163,6 +167,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         device: torch.device | str | None = None,
         verify: bool = False,
         image_size: int | None = None,
+        support_exclude: Literal["query", "video"] = "query",
         object_id_key: NestedKey = "object_id",
         dataset_size_key: NestedKey = "dataset_size",
         object_properties_key: NestedKey = "object_properties",
@@ -172,6 +177,9 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         super().__init__()
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        if support_exclude not in ("query", "video"):
+            raise ValueError(f"support_exclude must be 'query' or 'video', got {support_exclude!r}")
+        self.support_exclude = support_exclude
         self.path = Path(path)
         self.split = split
         self.clip_length = _as_int(clip_length, "clip_length", minimum=2)
@@ -212,6 +220,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         self._pid = os.getpid()
         self._meta: dict[int, dict] = {}
         self._segments: dict[int, np.ndarray] = {}
+        self._video_runs: dict[int, np.ndarray] = {}
         image_sizes: dict[int, int] = {}
         action_dims: dict[int, int] = {}
         unsplit = []
@@ -228,6 +237,8 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             self._meta[oid] = shard.meta
             # Small per-frame index arrays are copied into RAM; pixels stay on disk.
             self._segments[oid] = _segments(np.asarray(shard.arrays["segment_start"], dtype=bool))
+            if self.support_exclude == "video":
+                self._video_runs[oid] = _runs(np.asarray(shard.arrays["push_index"]))
             image_sizes[oid] = shard.image_size
             action_dims[oid] = int(shard.arrays["action"].shape[-1])
         if unsplit:
@@ -331,10 +342,18 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         for i, oid in enumerate(oids):
             starts = self._query_starts(int(oid))
             qs[i] = starts[rng.integers(len(starts))]
-            ss[i] = self.support_for(
-                int(oid), exclude=(int(qs[i]), int(qs[i]) + self.clip_length), generator=rng
-            )
+            ss[i] = self.support_for(int(oid), exclude=self._excluded(int(oid), int(qs[i])), generator=rng)
         return oids, qs, ss
+
+    def _excluded(self, oid: int, start: int) -> tuple[int, int]:
+        """The window a query at ``start`` keeps support clips out of (``support_exclude``)."""
+        stop = start + self.clip_length
+        if self.support_exclude == "query":
+            return start, stop
+        runs = self._video_runs[oid]  # [R, 2] [begin, end) of equal push_index
+        first = int(np.searchsorted(runs[:, 0], start, side="right")) - 1
+        last = int(np.searchsorted(runs[:, 0], stop - 1, side="right")) - 1
+        return int(runs[first, 0]), int(runs[last, 1])
 
     def __iter__(self) -> Iterator[TensorDict]:
         """Yields ``sample(batch_size)`` forever.
@@ -385,6 +404,13 @@ def _spec_properties(spec: dict) -> np.ndarray | None:
     if spec.get("family") in FAMILIES and "params" in spec:
         return ObjectSpec.from_dict(spec).hidden_properties()
     return None  # not an object of the pushing benchmark: no properties, no "object_properties" key
+
+
+def _runs(values: np.ndarray) -> np.ndarray:
+    """``[R, 2]`` ``[begin, end)`` of the runs of equal consecutive values."""
+    cuts = np.flatnonzero(np.diff(values) != 0) + 1
+    begins = np.concatenate([[0], cuts])
+    return np.stack([begins, np.concatenate([cuts, [len(values)]])], axis=1).astype(np.int64)
 
 
 def _identity(batch: TensorDict) -> TensorDict:

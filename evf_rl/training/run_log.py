@@ -67,6 +67,7 @@ class _Preview:
             return EpisodicDataset(
                 data, split=split, clip_length=dc.clip_length, support_size=dc.support_size,
                 support_length=dc.support_length, with_actions=dc.support_actions, seed=config.seed,
+                support_exclude=dc.support_exclude,
                 image_size=config.model.image_size,
             )
 

@@ -117,3 +117,31 @@ def test_cli_prepare_kth_then_train_and_evaluate_action_free_models(kth_src, tmp
 
     results = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert {"EVF", "SAVP", "SAVP-F", "copy-last-frame"} <= set(results["methods"])
+
+
+def test_support_from_the_groups_other_videos(kth_src, tmp_path):
+    out = tmp_path / "kth"
+    prepare_kth(kth_src, out, image_size=16, progress=False)
+    from evf_rl.data.shards import open_shard
+
+    ds = EpisodicDataset(out, split="seen", clip_length=4, support_size=1, support_length=4, seed=0,
+                         support_exclude="video")
+    video = {oid: np.asarray(open_shard(out, oid).arrays["push_index"]) for oid in ds.object_ids}
+    multi = [oid for oid in ds.object_ids if len(set(video[oid])) > 1]
+    ds_multi = EpisodicDataset(out, split="seen", clip_length=4, support_size=1, support_length=4, seed=0,
+                               support_exclude="video")
+    ds_multi.object_ids = multi  # the one-video group cannot serve another video's support
+    for _ in range(20):
+        oids, qs, ss = ds_multi.draw(2)
+        for oid, q, s in zip(oids, qs, ss):
+            assert set(video[oid][q:q + 4]).isdisjoint(video[oid][s[0]:s[0] + 4])  # never the query's video
+    with pytest.raises(ValueError, match="support_exclude"):
+        EpisodicDataset(out, split="seen", clip_length=4, support_size=1, support_exclude="person")
+
+
+def test_kth_preset_is_the_papers_action_free_setting():
+    from evf_rl.config import preset
+
+    cfg = preset("kth", model="evf")
+    assert (cfg.model.context_frames, cfg.data.clip_length, cfg.model.image_size) == (10, 20, 64)
+    assert cfg.data.support_exclude == "video" and cfg.data.support_size == 3
