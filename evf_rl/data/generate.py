@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 
 from evf_rl._atomic import directory_lock, locked_output
+from evf_rl.data.generate_settings import GenerateSettings
+from evf_rl.data.shard_io import existing_shard_entry
 from evf_rl.data.shards import (
     ShardError,
     clean_stale_tmp,
@@ -47,7 +49,7 @@ from evf_rl.data.shards import (
     write_manifest,
     write_shard,
 )
-from evf_rl.data.generate_settings import GenerateSettings
+from evf_rl.data.walkers import NUM_PERSONS, generate_walkers
 from evf_rl.envs.objects import ObjectSpec
 from evf_rl.envs.objects import catalogue as get_catalogue
 from evf_rl.settings import add_arguments_from, settings_from_arguments
@@ -200,25 +202,6 @@ def _versions() -> dict[str, str]:
             "python": platform.python_version()}
 
 
-def _valid_existing(out: Path, oid: int, spec: ObjectSpec, expect: dict[str, Any]) -> dict | None:
-    """The manifest entry of a valid existing shard of ``oid``, or None (missing / invalid)."""
-    if not shard_dir(out, oid).exists():
-        return None
-    try:
-        shard = open_shard(out, oid, verify=True)
-    except ShardError as err:
-        logger.warning("regenerating invalid shard: %s", err)
-        return None
-    bad = [key for key, value in expect.items() if shard.meta.get(key) != value]
-    if shard.spec != spec.to_dict():
-        bad.append("spec")
-    if bad:
-        logger.warning("regenerating shard %s: its %s differ from this run's", shard.path, bad)
-        return None
-    size = sum(p.stat().st_size for p in shard.path.iterdir())
-    return {"object_id": oid, "num_frames": len(shard), "bytes": size, "sha256": dict(shard.meta["sha256"])}
-
-
 def generate_dataset(out: str | os.PathLike | GenerateSettings, /, **overrides: Any) -> dict:
     """Generates (or completes) a pushing dataset.
 
@@ -246,10 +229,20 @@ def generate_dataset(out: str | os.PathLike | GenerateSettings, /, **overrides: 
          else GenerateSettings(out=Path(out), **overrides))
     if s.merge:
         raise ValueError("generate_dataset: merge is the command line's; call merge_datasets(out, sources)")
+    if s.catalogue == "walkers":
+        return _walkers(s)
     cat = get_catalogue(s.catalogue)
     ids = _selected_ids(cat, s)
     with directory_lock(s.out, purpose="evf-rl generate"):
         return _generate(s, cat, ids)
+
+
+def _walkers(s: GenerateSettings) -> dict:
+    if s.split != "all" or s.num_shards != 1 or not isinstance(s.objects, (int, type(None))):
+        raise ValueError("generate_dataset: the walkers catalogue takes objects=N persons only (not split, "
+                         "object ids or num_shards)")
+    return generate_walkers(s.out, persons=s.objects or NUM_PERSONS, frames=s.frames_per_video,
+                            image_size=s.image_size, seed=s.seed, progress=s.progress)
 
 
 def _selected_ids(cat: Any, s: GenerateSettings) -> list[int]:
@@ -297,7 +290,7 @@ def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
               "frames_per_push": FRAMES_PER_PUSH}
     todo = []
     for oid in ids:
-        entry = _valid_existing(out, oid, cat.objects[oid], expect)
+        entry = existing_shard_entry(out, oid, expect, spec=cat.objects[oid].to_dict())
         if entry is None:
             todo.append(oid)
             manifest["shards"].pop(f"{oid:04d}", None)

@@ -17,13 +17,16 @@ class GenerateSettings:
     out: Path
     """Dataset directory (created; rerun to resume)."""
     catalogue: str = "omnipush-sim"
-    """Object catalogue name (omnipush-sim, omnipush-sim:N for N objects, or a registered one)."""
+    """Object catalogue name (omnipush-sim, omnipush-sim:N for N objects, or a registered one), or
+    walkers: the procedural action-free KTH-like video benchmark (objects = the first N persons)."""
     split: Literal["seen", "unseen", "all"] = "all"
     """Objects to generate."""
     objects: int | tuple[int, ...] | None = field(default=None, metadata={"cli_type": int})
     """The first N objects of the split (an int; a tuple of ids from Python), or all."""
     pushes_per_object: int = 100
     """Stitched pushes per object (12 frames each)."""
+    frames_per_video: int = 40
+    """walkers only: frames per video (4 videos, one per scenario, per (person, motion) group)."""
     workers: int = 2
     """Worker processes (spawned; 1 runs in this process). The results do not depend on it."""
     seed: int = 0

@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from evf_rl._atomic import directory_lock
-from evf_rl.data.shards import ShardError, open_shard, read_manifest, shard_dir, write_manifest, write_shard
+from evf_rl.data.shard_io import existing_shard_entry
+from evf_rl.data.shards import read_manifest, write_manifest, write_shard
 
 __all__ = ["KTH_ACTIONS", "KTHError", "KTHVideo", "find_kth_videos", "prepare_kth", "read_sequences"]
 
@@ -185,20 +186,6 @@ def _group_arrays(videos: list[KTHVideo], image_size: int) -> tuple[dict[str, np
     return arrays, records
 
 
-def _valid(out: Path, oid: int, expect: dict[str, Any]) -> dict | None:
-    if not shard_dir(out, oid).exists():
-        return None
-    try:
-        shard = open_shard(out, oid, verify=True)
-    except ShardError as err:
-        log.warning("rewriting invalid shard: %s", err)
-        return None
-    if any(shard.meta.get(k) != v for k, v in expect.items()):
-        return None
-    size = sum(p.stat().st_size for p in shard.path.iterdir())
-    return {"object_id": oid, "num_frames": len(shard), "bytes": size, "sha256": dict(shard.meta["sha256"])}
-
-
 def prepare_kth(src: str | Path, out: str | Path, *, image_size: int = 64, progress: bool = True) -> dict:
     """Converts a local copy of KTH in ``src`` into a shard dataset in ``out`` (module docstring).
 
@@ -230,7 +217,7 @@ def prepare_kth(src: str | Path, out: str | Path, *, image_size: int = 64, progr
             person, action = vids[0].person, vids[0].action
             split = "seen" if person in TRAIN_PERSONS else "unseen"
             expect = {"image_size": image_size, "split": split, "files": [v.path.name for v in vids]}
-            entry = _valid(out, oid, expect)
+            entry = existing_shard_entry(out, oid, expect)
             if entry is None:
                 arrays, records = _group_arrays(vids, image_size)
                 spec = {"family": "kth", "person": person, "action": action}

@@ -335,3 +335,26 @@ def list_shards(root: str | os.PathLike) -> list[int]:
     return sorted(ids)
 
 
+def existing_shard_entry(root: str | os.PathLike, object_id: int, expect: Mapping[str, Any], *,
+                         spec: Mapping[str, Any] | None = None) -> dict | None:
+    """The manifest entry of a valid existing shard made with the same settings, or None.
+
+    A resuming writer keeps such a shard: it is present, its checksums verify, every ``expect`` item
+    equals its ``meta.json``'s (and ``spec``, when given, its spec). Otherwise (missing, corrupt or
+    made otherwise: logged) it is to be written again.
+    """
+    if not shard_dir(root, object_id).exists():
+        return None
+    try:
+        shard = open_shard(root, object_id, verify=True)
+    except ShardError as err:
+        logger.warning("rewriting invalid shard: %s", err)
+        return None
+    bad = [key for key, value in expect.items() if shard.meta.get(key) != value]
+    if spec is not None and shard.spec != dict(spec):
+        bad.append("spec")
+    if bad:
+        logger.warning("rewriting shard %s: its %s differ from this run's", shard.path, bad)
+        return None
+    size = sum(p.stat().st_size for p in shard.path.iterdir())
+    return {"object_id": object_id, "num_frames": len(shard), "bytes": size, "sha256": dict(shard.meta["sha256"])}
