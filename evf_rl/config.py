@@ -9,7 +9,8 @@ Presets (``preset(name, model=...)``):
 - ``cpu``: the strongest model that trains on 2 CPU cores within an hour (64x64 frames); its measured
   speed is in the README.
 - ``kth``: the paper's KTH settings (10 context + 10 predicted frames of action-free 64x64 video,
-  the support set the query group's other videos), widths and schedule as ``paper``.
+  the support set the query group's other videos), widths and schedule as ``paper``; ``kth-cpu``:
+  the same protocol at the ``cpu`` preset's sizes.
 - ``paper``: the paper's Omnipush settings (64x64, 2 context + 10 predicted frames, support of 5,
   batch of 8 from one object, Adam 1e-3, SAVP widths ngf=32, z 8, context 5, β = γ = 1e-3 with the
   KL warm-up of the reference code).
@@ -329,7 +330,18 @@ def _kth() -> TrainConfig:
     return cfg
 
 
-PRESETS = {"debug": _debug, "cpu": _cpu, "paper": _paper, "kth": _kth}
+def _kth_cpu() -> TrainConfig:
+    # The kth protocol (10 + 10 frames, support = the group's other videos) at the cpu preset's
+    # sizes (32 px, ngf 8), for the procedural walkers benchmark on 2 CPU cores.
+    cfg = _cpu()
+    cfg.model.context_frames = 10
+    cfg.data = DataConfig(clip_length=20, support_size=3, support_length=20, batch_size=8, support_exclude="video")
+    cfg.optim.steps = 1200
+    cfg.preset = "kth-cpu"
+    return cfg
+
+
+PRESETS = {"debug": _debug, "cpu": _cpu, "paper": _paper, "kth": _kth, "kth-cpu": _kth_cpu}
 
 
 def preset(name: str, *, model: Literal["evf", "savp", "oracle"] = "evf") -> TrainConfig:
@@ -374,7 +386,7 @@ class TrainSettings:
     """Dataset directory (evf-rl generate --out)."""
     out: Path
     """Run directory (checkpoint, logs, GIFs)."""
-    preset: Literal["debug", "cpu", "paper", "kth"] | None = None
+    preset: Literal["debug", "cpu", "paper", "kth", "kth-cpu"] | None = None
     """Named configuration (default cpu; with --resume: the run's saved config.json)."""
     model: Literal["evf", "savp", "oracle"] | None = None
     """World model kind (default evf; oracle: c = the true hidden properties, the upper bound)."""
