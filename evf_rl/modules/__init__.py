@@ -7,12 +7,13 @@ from __future__ import annotations
 
 from evf_rl.modules.convlstm import ConvLSTMCell
 from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
+from evf_rl.modules.factory import make_world_model, two_stage_world_model
+from evf_rl.modules.parts import ContextEncoder, ContextualPredictor
 from evf_rl.modules.tracking import TrackingExperienceEncoder, object_track_features
 from evf_rl.modules.video_predictor import (
     VideoPredictor,
     scheduled_sampling_probability,
 )
-from evf_rl.modules.factory import make_world_model, two_stage_world_model
 from evf_rl.modules.world_model import EVFWorldModel
 
 __all__ = [
@@ -24,6 +25,8 @@ __all__ = [
     "TrackingExperienceEncoder",
     "object_track_features",
     "EVFWorldModel",
+    "ContextEncoder",
+    "ContextualPredictor",
     "make_world_model",
     "two_stage_world_model",
 ]
