@@ -20,6 +20,9 @@ RESULTS   ?= results
 EVAL_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu $(RUNS)/evf-teacher-cpu
 MAML_RUN  ?= $(RUNS)/savp-maml-cpu
 LONG_RUNS ?= $(RUNS)/savp-cpu-8k $(RUNS)/oracle-cpu-8k
+RUNS_12K  ?= $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(RUNS)/evf-2stage-cpu-12k
+WALKERS   ?= data/walkers
+WALKER_RUNS ?= $(RUNS)/walkers-savp-cpu $(RUNS)/walkers-evf-cpu
 TRACK_RUN ?= $(RUNS)/evf-track-cpu
 PLAN_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu
 SAMPLES   ?= 10
@@ -78,6 +81,15 @@ results: $(STAMP)
 	# EVF with the tracking experience encoder (evf-rl train --experience-encoder track), beside SAVP and the oracle
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(TRACK_RUN) $(RUNS)/evf-2stage-cpu --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-track
+	# the budget lever again: SAVP and the oracle trained on to 12000 steps, and the two-stage EVF on the 12k oracle
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 2 \
+	    --save-run $(RUNS)/evf-2stage-cpu-12k --oracle-run $(RUNS)/oracle-cpu-12k > $(RESULTS)/.probe-query-12k.txt
+	mv $(RESULTS)/.probe-query-12k.txt $(RESULTS)/encoder_probe_query_12k.txt
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS_12K) --split unseen --samples $(SAMPLES) \
+	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-12k
+	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
+	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
+	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/savp-cpu $(TRACK_RUN) $(RUNS)/evf-2stage-cpu --methods SAVP EVF $(PLAN_ARGS) --support dataset \
 	    --threads 2 --out $(RESULTS)/control-track
@@ -88,13 +100,15 @@ results: $(STAMP)
 	# EVF with no support at all (c = 0), the third row of the curve over pushes
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/evf-cpu --methods EVF $(PLAN_ARGS) --support none \
 	    --threads 2 --out $(RESULTS)/control-nosupport
-	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \
+	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) $(RUNS_12K) $(WALKER_RUNS) \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
 	    --section "SAVP-F and SAVP-MAML with SAVP-MAML's inner rule (evf-rl evaluate)" $(RESULTS)/prediction-maml \
 	    --section "SAVP and the oracle at 8000 steps (evf-rl evaluate)" $(RESULTS)/prediction-8k \
 	    --section "EVF with the tracking experience encoder (evf-rl evaluate)" $(RESULTS)/prediction-track \
+	    --section "SAVP, the oracle and the two-stage EVF at 12000 steps (evf-rl evaluate)" $(RESULTS)/prediction-12k \
+	    --section "Action-free adaptation on walkers (evf-rl evaluate)" $(RESULTS)/walkers \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \
 	    --section "The probe in the query's frame: the tracking encoder (benchmarks/probe_experience_encoder.py --frame query)" \
