@@ -110,7 +110,6 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
     # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import (
         FRAMES_PER_PUSH,
-        PUSH_SPEED,
         VIEW_SIZE,
         PushingPhysics,
         push_actions,
@@ -130,16 +129,11 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
         physics.advance((0.0, 0.0))  # the object settles while the pusher moves to the next start
         recentred = recentre_if_drifted(physics)
         direction, start = sample_push(physics, rng)
-        physics.set_pusher(start)
         segment_start[first] = push == 0 or recentred
         action[first:first + f - 1] = push_actions(start, direction, steps=f - 1)
         if push > 0:  # the interval before this push teleports the pusher to its start
             action[first - 1] = np.r_[np.clip(start / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
-        velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
-        for t in range(f):
-            if t:
-                physics.advance(velocity)
-            poses[first + t], pusher[first + t] = physics.object_pose(), physics.pusher_pos()
+        poses[first:first + f], pusher[first:first + f] = physics.execute_push(start, direction, frames=f)
     pusher32 = pusher.astype(np.float32)
     action[-1] = np.r_[np.clip(pusher32[-1] / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
     arrays = {"action": action, "object_pose": poses.astype(np.float32), "pusher_pos": pusher32,

@@ -307,6 +307,24 @@ class PushingPhysics(dm_mujoco.Physics):
         self.set_pusher_velocity(velocity)
         self.step(FRAME_SUBSTEPS)
 
+    def execute_push(self, start, direction: float, *, frames: int = FRAMES_PER_PUSH
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """One push, the library's only push loop: the pusher teleported to ``start``, then driven
+        along ``direction`` at ``PUSH_SPEED`` for ``frames - 1`` frame intervals.
+
+        Returns:
+            ``(object poses [frames, 3], pusher positions [frames, 2])`` at every frame, the first
+            before the pusher moves.
+        """
+        self.set_pusher(start)
+        velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
+        poses, pusher = np.empty((frames, 3)), np.empty((frames, 2))
+        for t in range(frames):
+            if t:
+                self.advance(velocity)
+            poses[t], pusher[t] = self.object_pose(), self.pusher_pos()
+        return poses, pusher
+
     # ----------------------------------------------------------------- diagnostics
     def penetration(self) -> dict[str, float]:
         """Deepest current penetration (metres, >= 0) of object-floor and pusher-object contacts."""

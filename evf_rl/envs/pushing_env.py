@@ -58,7 +58,6 @@ from evf_rl.envs.objects import PROPERTY_NAMES, ObjectSpec  # noqa: E402
 from evf_rl.envs.objects import catalogue as get_catalogue
 from evf_rl.envs.pushing import (  # noqa: E402
     FRAMES_PER_PUSH,
-    PUSH_SPEED,
     VIEW_SIZE,
     PushingPhysics,
     push_action_to_metres,
@@ -350,17 +349,10 @@ class PushingEnv(EnvBase):
         if self._pushed:
             self._physics.advance((0.0, 0.0))
         start = self.push_start(direction, offset)
-        self._physics.set_pusher(start)
         actions = np.zeros((FRAMES_PER_PUSH, 4), np.float32)
         actions[:-1] = push_actions(start, direction)
-        velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
-        poses, pusher = [], []
-        for t in range(FRAMES_PER_PUSH):
-            if t:
-                self._physics.advance(velocity)
-            poses.append(self._physics.object_pose())
-            pusher.append(self._physics.pusher_pos())
-        frames = self._renderer.render(np.stack(poses), np.stack(pusher))  # all frames of the push in one call
+        poses, pusher = self._physics.execute_push(start, direction)
+        frames = self._renderer.render(poses, pusher)  # all frames of the push in one call
         actions[-1, :2] = np.clip(pusher[-1] / (VIEW_SIZE / 2), -1, 1)
         self._pushed = True
         return self._observation(frames, poses, pusher, actions)

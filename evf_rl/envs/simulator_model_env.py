@@ -21,9 +21,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
 from evf_rl.envs.pushing import (
-    FRAMES_PER_PUSH,
     MAX_PUSH_OFFSET,
-    PUSH_SPEED,
     PushingPhysics,
     pusher_mask_from_xy,
     ray_push_start,
@@ -148,10 +146,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
             p.advance((0.0, 0.0))
         start = ray_push_start(p, direction, offset)
         if start is not None:  # an object out of reach stays put (the pusher is parked)
-            p.set_pusher(start)
-            velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
-            for _ in range(FRAMES_PER_PUSH - 1):
-                p.advance(velocity)
+            p.execute_push(start, direction)
         return p.get_state().copy(), p.object_pose(), p.pusher_pos()
 
     def _simulate(self, td: TensorDictBase) -> TensorDictBase:
