@@ -39,8 +39,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train an EVF or SAVP world model with the set-level ELBO")
     # light: config and settings import no torch, so `evf-rl --help` still starts at once
-    from evf_rl.config import TrainSettings
     from evf_rl.settings import add_arguments_from
+    from evf_rl.train_settings import TrainSettings
 
     add_arguments_from(p, TrainSettings)
     p.set_defaults(func=_cmd_train)
@@ -48,9 +48,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.config import TrainSettings
     from evf_rl.evaluation.plots import preview_gif
     from evf_rl.settings import settings_from_arguments
+    from evf_rl.train_settings import TrainSettings
     from evf_rl.training import NonFiniteLossError, train
 
     settings = settings_from_arguments(TrainSettings, args)

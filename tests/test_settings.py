@@ -94,7 +94,8 @@ def test_run_control_refuses_an_unknown_setting_by_name(tmp_path):
 
 
 def test_train_settings_override_only_what_is_given(tmp_path):
-    from evf_rl.config import TrainSettings, preset
+    from evf_rl.config import preset
+    from evf_rl.train_settings import TrainSettings
 
     parser = _parser(TrainSettings)
     base = settings_from_arguments(TrainSettings, parser.parse_args(["--data", "d", "--out", str(tmp_path)]))
@@ -115,7 +116,8 @@ def test_train_settings_override_only_what_is_given(tmp_path):
 def test_train_settings_resume_the_saved_config_and_refuse_a_different_preset(tmp_path):
     import json
 
-    from evf_rl.config import TrainSettings, preset
+    from evf_rl.config import preset
+    from evf_rl.train_settings import TrainSettings
 
     saved = preset("debug", model="savp")
     saved.optim.lr = 3e-4

@@ -1,0 +1,114 @@
+"""The settings of ``evf-rl train``: :class:`TrainSettings`, overrides of single
+:class:`~evf_rl.config.TrainConfig` fields on a preset or a saved run (the command's options are
+derived from it, :mod:`evf_rl.settings`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from evf_rl.config import TrainConfig, config_from_dict, preset
+
+__all__ = ["TrainSettings"]
+
+
+
+def _to(target: str) -> dict[str, str]:
+    return {"target": target}
+
+
+@dataclass(kw_only=True)
+class TrainSettings:
+    """What ``evf-rl train`` takes: the data, the run directory, a preset (or the run's saved config
+    with ``resume``) and overrides of single :class:`TrainConfig` fields.
+
+    Every override defaults to ``None``: the preset's (or the saved run's) value stays. The
+    command's options are derived from these fields (:mod:`evf_rl.settings`); :meth:`to_config`
+    builds the :class:`TrainConfig`.
+    """
+
+    data: Path
+    """Dataset directory (evf-rl generate --out)."""
+    out: Path
+    """Run directory (checkpoint, logs, GIFs)."""
+    preset: Literal["debug", "cpu", "paper", "kth", "kth-cpu"] | None = None
+    """Named configuration (default cpu; with --resume: the run's saved config.json)."""
+    model: Literal["evf", "savp", "oracle"] | None = None
+    """World model kind (default evf; oracle: c = the true hidden properties, the upper bound)."""
+    resume: bool = False
+    """Continue from RUN/checkpoint.pt with RUN/config.json (options given override it)."""
+    steps: int | None = None
+    """Total optimisation steps (default: the preset's)."""
+    init_from: Path | None = None
+    """Start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; without it,
+    training and meta-training start from scratch)."""
+    conditioning: Literal["concat", "film"] | None = field(default=None, metadata=_to("model.conditioning"))
+    """How the generator takes [a, z, c]: the paper's concatenation or FiLM (default: the preset's)."""
+    context_query: bool | None = field(default=None, metadata=_to("model.context_query"))
+    """EVF: the experience encoder also reads the query's context frames."""
+    experience_encoder: Literal["conv", "track"] | None = field(default=None,
+                                                                 metadata=_to("model.experience_encoder"))
+    """EVF: E(c|S)'s perception, the paper's conv net on pixels or a fixed object segmentation's
+    moments (TrackingExperienceEncoder)."""
+    oracle_frame: Literal["image", "object"] | None = field(default=None, metadata=_to("model.oracle_frame"))
+    """Oracle (and the teacher head's target): centre-of-mass offset in the image or object frame."""
+    property_weight: float | None = field(default=None, metadata=_to("loss.property_weight"))
+    """EVF teacher-student option: weight of regressing the true hidden properties from c."""
+    seed: int | None = field(default=None, metadata=_to("seed"))
+    """Override the preset's seed."""
+    device: str | None = field(default=None, metadata=_to("device"))
+    """cpu, cuda, cuda:1 ... (default: CUDA when available)."""
+    threads: int | None = field(default=None, metadata=_to("threads"))
+    """Torch CPU threads."""
+    logger: Literal["csv", "tensorboard"] | None = field(default=None, metadata=_to("log.logger"))
+    """TorchRL logger backend."""
+    meta: Literal["none", "maml", "fomaml"] | None = field(default=None, metadata=_to("meta.algorithm"))
+    """Meta-train with MAML (second order) or first-order MAML: the SAVP-MAML baseline."""
+    inner_steps: int | None = field(default=None, metadata=_to("meta.inner_steps"))
+    """MAML inner Adam steps, the test-time adaptation rule (default 50; fewer on a CPU: evaluate reads
+    the rule from the checkpoint)."""
+    inner_lr: float | None = field(default=None, metadata=_to("meta.inner_lr"))
+    """MAML inner Adam learning rate (default 5e-4)."""
+    objects_per_batch: int | None = field(default=None, metadata=_to("data.objects_per_batch"))
+    """Objects (tasks) per batch (default: the preset's 1; meta-training from a preset: 4)."""
+    precision: Literal["fp32", "bf16"] | None = field(default=None, metadata=_to("precision"))
+    """bf16: the forward pass under torch.autocast (default fp32)."""
+    grad_accumulation: int | None = field(default=None, metadata=_to("optim.grad_accumulation"))
+    """Micro-batches per step (the same global batch in less memory); under torchrun the batch is
+    split over the processes instead (torchrun --nproc_per_node N -m evf_rl train ...)."""
+
+    def to_config(self) -> TrainConfig:
+        """The run's :class:`TrainConfig`: the saved one when resuming (if present), else the preset's,
+        with every override that is set.
+
+        Raises:
+            ValueError: ``preset`` / ``model`` differ from a saved run being resumed, or an override is
+                out of range.
+        """
+        saved = Path(self.out) / "config.json"
+        resuming = self.resume and saved.exists()
+        if resuming:
+            cfg = config_from_dict(json.loads(saved.read_text()))
+            for flag, given, saved_value in (("--preset", self.preset, cfg.preset), ("--model", self.model, cfg.model.kind)):
+                if given is not None and given != saved_value:
+                    raise ValueError(f"{flag} {given} differs from the run's {saved} ({saved_value}); "
+                                     f"drop {flag} to resume the saved run")
+        else:
+            cfg = preset(self.preset or "cpu", model=self.model or "evf")
+        if self.grad_accumulation is not None and self.grad_accumulation < 1:
+            raise ValueError(f"grad_accumulation must be >= 1, got {self.grad_accumulation}")
+        for f in dataclasses.fields(self):
+            target, value = f.metadata.get("target"), getattr(self, f.name)
+            if target is None or value is None:
+                continue
+            *path, name = target.split(".")
+            section = cfg
+            for part in path:
+                section = getattr(section, part)
+            setattr(section, name, value)
+        if self.objects_per_batch is None and self.meta not in (None, "none") and not resuming:
+            cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
+        return cfg
