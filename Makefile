@@ -100,7 +100,8 @@ results: $(STAMP)
 	# EVF with no support at all (c = 0), the third row of the curve over pushes
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/evf-cpu --methods EVF $(PLAN_ARGS) --support none \
 	    --threads 2 --out $(RESULTS)/control-nosupport
-	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) $(RUNS_12K) $(WALKER_RUNS) \
+	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \
+	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(WALKER_RUNS) \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
