@@ -99,7 +99,8 @@ def _appearance(spec: dict) -> str | None:
 
 def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed: int,
                    objects: Sequence[int]) -> tuple[dict[int, int | None], dict[int, int | None]]:
-    """Per evaluated object: its look-alike twin and a seeded random other object (not a twin).
+    """Per evaluated object: its look-alike twin and a seeded random other object (not a twin; for
+    video groups whose spec names a ``"person"``, a group of another person).
 
     Only objects of the split with room for a support set qualify; ``None`` where there is none.
     """
@@ -113,6 +114,9 @@ def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed
         twins = [t for t in ids if t != o and key is not None and look[t] == key]
         twin_of[o] = twins[0] if twins else None
         others = [t for t in ids if t != o and t not in twins]
+        person = dataset.spec(o).get("person")  # video groups (KTH, walkers): another person's videos
+        if person is not None:
+            others = [t for t in others if dataset.spec(t).get("person") != person]
         rng = np.random.default_rng([int(seed), int(o), 4])
         random_of[o] = int(others[rng.integers(len(others))]) if others else None
     return twin_of, random_of
