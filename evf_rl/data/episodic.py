@@ -348,9 +348,12 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
     def _excluded(self, oid: int, start: int) -> tuple[int, int]:
         """The window a query at ``start`` keeps support clips out of (``support_exclude``)."""
         stop = start + self.clip_length
-        if self.support_exclude == "query":
-            return start, stop
-        runs = self._video_runs[oid]  # [R, 2] [begin, end) of equal push_index
+        return (start, stop) if self.support_exclude == "query" else self.video_span(oid, start, stop)
+
+    def video_span(self, object_id: int, start: int, stop: int) -> tuple[int, int]:
+        """``[begin, end)`` of the videos (runs of equal ``push_index``) that frames ``[start, stop)``
+        touch; needs ``support_exclude="video"``."""
+        runs = self._video_runs[self._check_object(object_id)]  # [R, 2] [begin, end) of equal push_index
         first = int(np.searchsorted(runs[:, 0], start, side="right")) - 1
         last = int(np.searchsorted(runs[:, 0], stop - 1, side="right")) - 1
         return int(runs[first, 0]), int(runs[last, 1])

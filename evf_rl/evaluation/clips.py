@@ -59,6 +59,8 @@ def select_clips(
         # Queries: a uniform draw among sets of pairwise disjoint L-frame clips (inside segments)
         # outside the span of the support clips; as many as fit, up to clips_per_object.
         span = (int(s_starts[0]), int(s_starts[-1]) + support_length) if support_size else None
+        if span is not None and getattr(dataset, "support_exclude", "query") == "video":
+            span = dataset.video_span(oid, *span)  # queries only from videos the support set does not touch
         rng = np.random.default_rng([int(seed), int(oid)])
         chosen = np.zeros(0, np.int64)
         for n in range(clips_per_object, 0, -1):

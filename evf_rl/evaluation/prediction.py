@@ -213,6 +213,7 @@ def _open_dataset(s: EvaluateSettings, models: list[_Method], K: int, notes: lis
     # frames are area-downsampled at load when the models are smaller than the stored data
     dataset = EpisodicDataset(s.data, split=s.split, clip_length=C + K, support_size=0,
                               support_length=support_length, with_actions=True, seed=s.seed,
+                              support_exclude=s.support_exclude,
                               image_size=sizes.pop() if sizes else None)
     for m in models:
         if m.model.image_size != dataset.image_size or m.model.action_dim != dataset.action_dim:

@@ -36,6 +36,9 @@ class EvaluateSettings:
     """M, support videos per object (EVF's context, SAVP-F's finetuning data)."""
     support_length: int | None = None
     """Frames per support video (default: the runs' training value, the max if they differ)."""
+    support_exclude: Literal["query", "video"] = "query"
+    """What the query clips keep out of: the support clips (query), or every video they touch (video:
+    KTH's protocol, the support set is the group's other videos)."""
     finetune_steps: int = 50
     """Adam steps of the SAVP-F / SAVP-MAML adaptation (the paper: 50)."""
     finetune_lr: float = 5e-4

@@ -145,3 +145,23 @@ def test_kth_preset_is_the_papers_action_free_setting():
     cfg = preset("kth", model="evf")
     assert (cfg.model.context_frames, cfg.data.clip_length, cfg.model.image_size) == (10, 20, 64)
     assert cfg.data.support_exclude == "video" and cfg.data.support_size == 3
+
+
+def test_evaluation_queries_avoid_the_support_sets_videos(kth_src, tmp_path):
+    from evf_rl.data.shards import open_shard
+    from evf_rl.evaluation.clips import select_clips
+
+    out = tmp_path / "kth"
+    prepare_kth(kth_src, out, image_size=16, progress=False)
+    boxing = KTH_ACTIONS.index("boxing")
+    video = np.asarray(open_shard(out, boxing).arrays["push_index"])
+    for exclude, may_share in (("query", True), ("video", False)):
+        ds = EpisodicDataset(out, split="seen", clip_length=3, support_size=0, support_exclude=exclude)
+        shared = False
+        for seed in range(10):
+            support, queries, _ = select_clips(ds, clip_length=3, support_size=1, support_length=3,
+                                               clips_per_object=2, seed=seed)
+            s_videos = {int(v) for s in support[boxing] for v in video[s:s + 3]}
+            q_videos = {int(v) for q in queries[boxing] for v in video[q:q + 3]}
+            shared |= bool(s_videos & q_videos)
+        assert shared == may_share  # with "video", never a query in a video the support set touches
