@@ -152,20 +152,12 @@ def worker(args) -> dict:
     return {"peak_mb": max(peak, 0) / 2**20}
 
 
-def _trained_problem(args, index: int):
-    """A trained run's push-mode env and the ``index``-th real planning problem (module docstring)."""
+def _trained_problems(args) -> list:
+    """A trained run's push-mode env and ``--icem-seeds`` real planning problems (module docstring)."""
     from pathlib import Path
-
-    import numpy as np
-    import torch
-    from tensordict import TensorDict
 
     from evf_rl.checkpoints import load_world_model
     from evf_rl.data.shards import list_shards, open_shard
-    from evf_rl.envs.pushing import MAX_PUSH_OFFSET
-    from evf_rl.envs.video_model_env import VideoModelEnv
-    from evf_rl.modules.planners.mpc import MaskPushStart, object_mask
-    from evf_rl.pixels import downsample_mask, downsample_pixels
 
     wm = load_world_model(Path(args.icem_run) / "checkpoint.pt", device=args.device).eval()
     if wm.context_dim > 0:
@@ -173,7 +165,20 @@ def _trained_problem(args, index: int):
                          f"context_dim={wm.context_dim}")
     shards = [open_shard(args.icem_data, i) for i in list_shards(args.icem_data)]
     unseen = [s for s in shards if s.split == "unseen"] or shards
-    shard = unseen[index % len(unseen)]
+    return [_problem(args, wm, unseen[i % len(unseen)], i) for i in range(args.icem_seeds)]
+
+
+def _problem(args, wm, shard, index: int):
+    """The ``index``-th problem: the 2 frames before a seeded push of ``shard``, its outcome as the goal."""
+    import numpy as np
+    import torch
+    from tensordict import TensorDict
+
+    from evf_rl.envs.pushing import MAX_PUSH_OFFSET
+    from evf_rl.envs.video_model_env import VideoModelEnv
+    from evf_rl.modules.planners.mpc import MaskPushStart, object_mask
+    from evf_rl.pixels import downsample_mask, downsample_pixels
+
     fpp = int(shard.meta["frames_per_push"])
     seg = np.asarray(shard.arrays["segment_start"])
     tc, span = wm.context_frames, args.horizon * fpp
@@ -199,7 +204,7 @@ def icem_sample_ratio(args) -> tuple[float, dict]:
 
     torch.set_num_threads(args.threads)
     if args.icem_run is not None:
-        problems = [_trained_problem(args, i) for i in range(args.icem_seeds)]
+        problems = _trained_problems(args)
     else:
         problems = [_build(args)] * args.icem_seeds
 

@@ -8,9 +8,9 @@ Reference: paper §4 (Omnipush data; support sets of the same object).
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
 
+from evf_rl._lazy import lazy_names
 from evf_rl.data.shards import (
     ARRAY_DTYPES,
     ARRAY_NAMES,
@@ -70,8 +70,4 @@ __all__ = [
     "GenerateSettings",
 ]
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+lazy_names(globals(), _LAZY)

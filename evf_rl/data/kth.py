@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from evf_rl._atomic import directory_lock
-from evf_rl.data.shard_io import existing_shard_entry
+from evf_rl.data.shard_io import existing_shard_entry, video_shard_arrays
 from evf_rl.data.shards import read_manifest, write_manifest, write_shard
 
 __all__ = ["KTH_ACTIONS", "KTHError", "KTHVideo", "find_kth_videos", "prepare_kth", "read_sequences"]
@@ -172,17 +172,7 @@ def _group_arrays(videos: list[KTHVideo], image_size: int) -> tuple[dict[str, np
             start += b - a
         records.append({"file": video.path.name, "scenario": video.scenario, "start": first,
                         "frames": start - first, "ranges": [[a + 1, b] for a, b in windows]})
-    pix = np.concatenate(pixels)
-    n = len(pix)
-    arrays = {
-        "pixels": pix,
-        "action": np.zeros((n, 0), np.float32),
-        "object_pose": np.zeros((n, 3), np.float32),
-        "pusher_pos": np.zeros((n, 2), np.float32),
-        "pusher_mask": np.zeros((n, 1, image_size, image_size), bool),
-        "push_index": np.concatenate(video_index),
-        "segment_start": np.concatenate(segment_start),
-    }
+    arrays = video_shard_arrays(np.concatenate(pixels), np.concatenate(video_index), np.concatenate(segment_start))
     return arrays, records
 
 

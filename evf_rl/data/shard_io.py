@@ -358,3 +358,15 @@ def existing_shard_entry(root: str | os.PathLike, object_id: int, expect: Mappin
         return None
     size = sum(p.stat().st_size for p in shard.path.iterdir())
     return {"object_id": object_id, "num_frames": len(shard), "bytes": size, "sha256": dict(shard.meta["sha256"])}
+
+
+def video_shard_arrays(pixels: np.ndarray, video_index: np.ndarray, segment_start: np.ndarray) -> dict[str, np.ndarray]:
+    """A shard's arrays for action-free video (KTH, walkers): ``pixels`` ``[N, 3, S, S]``, the video of
+    each frame in ``push_index``, ``segment_start``; no actions (``[N, 0]``), and zero poses, pusher
+    positions and pusher masks."""
+    n, s = len(pixels), pixels.shape[-1]
+    return {
+        "pixels": pixels, "action": np.zeros((n, 0), np.float32), "object_pose": np.zeros((n, 3), np.float32),
+        "pusher_pos": np.zeros((n, 2), np.float32), "pusher_mask": np.zeros((n, 1, s, s), bool),
+        "push_index": np.asarray(video_index, np.int32), "segment_start": np.asarray(segment_start, bool),
+    }

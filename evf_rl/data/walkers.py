@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from evf_rl._atomic import directory_lock
-from evf_rl.data.shard_io import existing_shard_entry
+from evf_rl.data.shard_io import existing_shard_entry, video_shard_arrays
 from evf_rl.data.shards import read_manifest, write_manifest, write_shard
 
 __all__ = ["WALKER_MOTIONS", "WalkerStyle", "generate_walkers", "person_styles", "render_video"]
@@ -104,10 +104,10 @@ def _pose(motion: str, style: WalkerStyle, t: int, phase: float) -> tuple[float,
     return 0.0, legs, arms
 
 
-def _draw(segments: list, head: tuple[np.ndarray, float], size: int, width: float) -> np.ndarray:
-    """Coverage ``[S, S]`` in [0, 1] of thick segments and a disc (1-pixel anti-aliasing)."""
-    c = (np.arange(size) + 0.5) / size
-    px = np.stack(np.meshgrid(c, 1.0 - c), -1)  # [S, S, 2], y up
+def _draw(segments: list, head: tuple[np.ndarray, float], px: np.ndarray, width: float) -> np.ndarray:
+    """Coverage ``[S, S]`` in [0, 1] of thick segments and a disc at pixel centres ``px`` ``[S, S, 2]``
+    (1-pixel anti-aliasing)."""
+    size = px.shape[0]
     dist = np.full((size, size), np.inf)
     for a, b in segments:
         ab = b - a
@@ -141,6 +141,7 @@ def render_video(style: WalkerStyle, motion: str, scenario: int, *, frames: int 
     else:
         start = 0.5 + float(rng.uniform(-0.1, 0.1))
     c = (np.arange(image_size) + 0.5) / image_size
+    px = np.stack(np.meshgrid(c, 1.0 - c), -1)  # [S, S, 2] pixel centres, y up
     background = bg + texture * np.sin(2 * math.pi * (3 * c[None, :] + 2 * c[:, None]) + float(rng.uniform(0, 6)))
     ground = 0.5 - 0.45 * height
     out = np.empty((frames, image_size, image_size), np.float32)
@@ -155,7 +156,7 @@ def render_video(style: WalkerStyle, motion: str, scenario: int, *, frames: int 
         for arm in arms:
             segs += _limb(neck, [direction * a for a in arm], [upper, fore])
         head = (neck + np.array([0.0, 0.09 * height]), 0.075 * height)
-        cover = _draw(segs, head, image_size, width=0.045 * height)
+        cover = _draw(segs, head, px, width=0.045 * height)
         out[t] = background * (1 - cover) + fg * cover
     gray = np.clip(np.round(out * 255), 0, 255).astype(np.uint8)
     return np.repeat(gray[:, None], 3, axis=1)
@@ -169,14 +170,9 @@ def _group_arrays(style: WalkerStyle, motion: str, *, frames: int, image_size: i
         videos.append(render_video(style, motion, scenario, frames=frames, image_size=image_size, rng=rng))
         records.append({"scenario": scenario, "start": k * frames, "frames": frames})
     pix = np.concatenate(videos)
-    n = len(pix)
-    starts = np.zeros(n, bool)
+    starts = np.zeros(len(pix), bool)
     starts[::frames] = True
-    return {
-        "pixels": pix, "action": np.zeros((n, 0), np.float32), "object_pose": np.zeros((n, 3), np.float32),
-        "pusher_pos": np.zeros((n, 2), np.float32), "pusher_mask": np.zeros((n, 1, image_size, image_size), bool),
-        "push_index": np.repeat(np.arange(NUM_SCENARIOS, dtype=np.int32), frames), "segment_start": starts,
-    }, records
+    return video_shard_arrays(pix, np.repeat(np.arange(NUM_SCENARIOS), frames), starts), records
 
 
 def generate_walkers(out: str | Path, *, persons: int = NUM_PERSONS, frames: int = 40, image_size: int = 64,

@@ -16,7 +16,7 @@ The toy envs, the GL reference renderer and the dm_control ``PushTask`` live in 
 
 from __future__ import annotations
 
-import importlib
+from evf_rl._lazy import lazy_names
 
 _EXPORTS = {
     "objects": ("FAMILIES", "Catalogue", "ObjectSpec", "catalogue", "catalogue_names", "footprint_parts"),
@@ -29,16 +29,4 @@ _EXPORTS = {
                         "push_frame_actions"),
     "simulator_model_env": ("SimulatorModelEnv",),
 }
-_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
-
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name: str):
-    if name in _WHERE:
-        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+lazy_names(globals(), {name: module for module, names in _EXPORTS.items() for name in names})

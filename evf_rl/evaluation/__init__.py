@@ -15,7 +15,7 @@ Reference: paper §4 (evaluation protocol).
 
 from __future__ import annotations
 
-import importlib
+from evf_rl._lazy import lazy_names
 
 _EXPORTS: dict[str, str] = {
     # metrics
@@ -63,17 +63,4 @@ _EXPORTS: dict[str, str] = {
     "video_grid_gif": "plots",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+lazy_names(globals(), _EXPORTS)

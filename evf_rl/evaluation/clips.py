@@ -108,17 +108,18 @@ def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed
     """
     ids = [int(o) for o in dataset.object_ids
            if len(_support_starts(dataset, o, support_size, support_length)) == support_size]
-    look = {o: _appearance(dataset.spec(o)) for o in ids}
+    specs = {o: dataset.spec(o) for o in {*ids, *(int(o) for o in objects)}}
+    look = {o: _appearance(specs[o]) for o in ids}
     twin_of: dict[int, int | None] = {}
     random_of: dict[int, int | None] = {}
     for o in objects:
-        key = _appearance(dataset.spec(o))
+        key = _appearance(specs[o])
         twins = [t for t in ids if t != o and key is not None and look[t] == key]
         twin_of[o] = twins[0] if twins else None
         others = [t for t in ids if t != o and t not in twins]
-        person = dataset.spec(o).get("person")  # video groups (KTH, walkers): another person's videos
+        person = specs[o].get("person")  # video groups (KTH, walkers): another person's videos
         if person is not None:
-            others = [t for t in others if dataset.spec(t).get("person") != person]
+            others = [t for t in others if specs[t].get("person") != person]
         rng = np.random.default_rng([int(seed), int(o), 4])
         random_of[o] = int(others[rng.integers(len(others))]) if others else None
     return twin_of, random_of

@@ -12,23 +12,11 @@ Names are imported lazily (MuJoCo and GL start only when a name that needs them 
 
 from __future__ import annotations
 
-import importlib
+from evf_rl._lazy import lazy_names
 
 _EXPORTS = {
     "toy": ("QuadraticToyEnv", "ToyVideoPredictor", "ToyVideoWorldModel"),
     "gl_renderer": ("TiledRenderer",),
     "push_task": ("PushTask", "make_environment"),
 }
-_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
-
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name: str):
-    if name in _WHERE:
-        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+lazy_names(globals(), {name: module for module, names in _EXPORTS.items() for name in names})
