@@ -24,12 +24,29 @@ RUNS_12K  ?= $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(RUNS)/evf-2stage-cpu-
 WALKERS   ?= data/walkers
 WALKER_RUNS ?= $(RUNS)/walkers-savp-cpu $(RUNS)/walkers-evf-cpu
 TRACK_RUN ?= $(RUNS)/evf-track-cpu
-PLAN_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu
-SAMPLES   ?= 10
-# every unseen object once (20 episodes per method), goals 9 cm away, a reduced CEM budget (a CPU
-# replans a learned model in ~10 s at 64 x 2 samples; the paper's 200 x 3 would take ~4 h here)
-PLAN_ARGS ?= --task reposition --split unseen --seeds 1 --objects-per-seed 20 --num-candidates 64 --top-k 6 \
-             --optim-steps 2 --max-pushes 4 --support dataset online
+# visual MPC at the paper's protocol: CEM with 200 samples refit to 10 (3 iterations), replanning after
+# every push; every unseen object once (20 episodes per method), goals 9 cm away. The EVF is the
+# two-stage one (the 4k oracle's generator and an encoder trained to regress its c).
+PLAN_SAVP ?= $(RUNS)/savp-cpu
+PLAN_ORACLE ?= $(RUNS)/oracle-cpu
+PLAN_EVF  ?= $(RUNS)/evf-2stage-cpu
+PLAN_BUDGET ?= --num-candidates 200 --top-k 10 --optim-steps 3
+PLAN_ARGS ?= --task reposition --split unseen --seeds 1 --objects-per-seed 20 --max-pushes 4 $(PLAN_BUDGET)
+TRACK_ARGS ?= --task track --split unseen --seeds 4 --objects-per-seed 1 --track-pushes 10 $(PLAN_BUDGET)
+# the tracking-encoder comparison keeps the reduced budget (64 samples refit to 6, 2 iterations)
+REDUCED_PLAN_ARGS ?= --task reposition --split unseen --seeds 1 --objects-per-seed 20 --num-candidates 64 \
+             --top-k 6 --optim-steps 2 --max-pushes 4
+
+# $(call plan_in_parallel,ARGS,OUT,EVF-SUPPORT-MODES): one `evf-rl plan` per model, one thread each, in
+# parallel; their methods share the same episodes and merge into OUT's one table
+define plan_in_parallel
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(PLAN_SAVP) --methods no-motion SAVP simulator \
+	    --threads 1 --out $(2) & p1=$$!; \
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(PLAN_ORACLE) --methods oracle --threads 1 --out $(2) & p2=$$!; \
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(PLAN_EVF) --methods EVF --support $(3) --threads 1 \
+	    --out $(2) & p3=$$!; \
+	wait $$p1; r1=$$?; wait $$p2; r2=$$?; wait $$p3; r3=$$?; test "$$r1$$r2$$r3" = 000
+endef
 
 .PHONY: demo test test-slow install clean results
 
@@ -90,16 +107,17 @@ results: $(STAMP)
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
-	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) $(PLAN_ARGS) --threads 2 --out $(RESULTS)/control
-	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/savp-cpu $(TRACK_RUN) $(RUNS)/evf-2stage-cpu --methods SAVP EVF $(PLAN_ARGS) --support dataset \
-	    --threads 2 --out $(RESULTS)/control-track
+	$(call plan_in_parallel,$(PLAN_ARGS),$(RESULTS)/control,dataset)
+	# EVF's support set grown online from the episode's own pushes, and no support (c = 0): the same table
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_EVF) --methods EVF $(PLAN_ARGS) --support online \
+	    --threads 1 --out $(RESULTS)/control & p1=$$!; \
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_EVF) --methods EVF $(PLAN_ARGS) --support none \
+	    --threads 1 --out $(RESULTS)/control & p2=$$!; \
+	wait $$p1; r1=$$?; wait $$p2; r2=$$?; test "$$r1$$r2" = 00
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
-	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_RUNS) --task track --split unseen --seeds 4 \
-	    --objects-per-seed 1 --track-pushes 10 --num-candidates 64 --top-k 6 --optim-steps 2 --threads 2 \
-	    --out $(RESULTS)/control
-	# EVF with no support at all (c = 0), the third row of the curve over pushes
-	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(RUNS)/evf-cpu --methods EVF $(PLAN_ARGS) --support none \
-	    --threads 2 --out $(RESULTS)/control-nosupport
+	$(call plan_in_parallel,$(TRACK_ARGS),$(RESULTS)/control,dataset)
+	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_SAVP) $(TRACK_RUN) $(PLAN_EVF) --methods SAVP EVF \
+	    $(REDUCED_PLAN_ARGS) --support dataset --threads 2 --out $(RESULTS)/control-track
 	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \
 	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(WALKER_RUNS) \
 	    --command "make results" \
@@ -114,9 +132,9 @@ results: $(STAMP)
 	        $(RESULTS)/encoder_probe.txt \
 	    --section "The probe in the query's frame: the tracking encoder (benchmarks/probe_experience_encoder.py --frame query)" \
 	        $(RESULTS)/encoder_probe_query.txt \
-	    --section "Visual MPC on unseen objects (evf-rl plan)" $(RESULTS)/control \
-	    --section "Visual MPC: EVF without a support set (evf-rl plan --support none)" $(RESULTS)/control-nosupport \
-	    --section "Visual MPC: EVF with the tracking encoder (evf-rl plan)" $(RESULTS)/control-track
+	    --section "Visual MPC on unseen objects, the paper's CEM budget (evf-rl plan)" $(RESULTS)/control \
+	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
+	        $(RESULTS)/control-track
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info .pytest_cache

@@ -10,6 +10,7 @@ import functools
 import inspect
 import os
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -34,22 +35,33 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
+def _younger_than(path: Path, seconds: float) -> bool:
+    try:
+        return time.time() - path.stat().st_mtime < seconds
+    except OSError:
+        return False
+
+
 @contextlib.contextmanager
-def directory_lock(root: str | os.PathLike, *, purpose: str) -> Iterator[Path]:
+def directory_lock(root: str | os.PathLike, *, purpose: str, wait_s: float = 0.0) -> Iterator[Path]:
     """Holds ``root/.lock`` (the holder's pid) while a command writes ``root``.
 
-    A second writer refuses with a ``FileExistsError`` that names the holder. A lock left by a
-    process that no longer runs (``kill -9``) is taken over, and the temporary files of that dead
-    writer (``root/.*.tmp``, from :func:`atomic_write`) are removed.
+    A second writer waits up to ``wait_s`` seconds for the holder, then refuses with a
+    ``FileExistsError`` that names the holder. A lock left by a process that no longer runs
+    (``kill -9``) is taken over, and the temporary files of that dead writer (``root/.*.tmp``,
+    from :func:`atomic_write`) are removed.
 
     Args:
         root: the output directory (created if missing).
         purpose: what is writing, for the message (e.g. ``"evf-rl train"``).
+        wait_s: how long to wait for a live holder (0: refuse at once).
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     lock = root / LOCK_NAME
-    for _ in range(3):
+    deadline = time.monotonic() + wait_s
+    attempts = 0
+    while attempts < 3:
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
@@ -57,11 +69,18 @@ def directory_lock(root: str | os.PathLike, *, purpose: str) -> Iterator[Path]:
                 holder = int(lock.read_text().split()[0])
             except (OSError, ValueError, IndexError):
                 holder = None
+                if _younger_than(lock, 5.0):  # just created: its holder has not written its pid yet
+                    time.sleep(0.05)
+                    continue
             if holder is not None and holder != os.getpid() and pid_alive(holder):
+                if time.monotonic() < deadline:
+                    time.sleep(0.2)
+                    continue
                 raise FileExistsError(
                     f"{root} is being written by process {holder} (lock {lock}); wait for it to finish or "
                     f"use another output directory ({purpose})") from None
             lock.unlink(missing_ok=True)  # stale: its process is gone
+            attempts += 1
             continue
         with os.fdopen(fd, "w") as f:
             f.write(f"{os.getpid()} {purpose}\n")

@@ -76,6 +76,28 @@ def test_a_second_writer_refuses_and_a_stale_lock_is_taken_over(tmp_path):
     assert _leftovers(tmp_path) == []
 
 
+def test_a_waiting_writer_takes_the_lock_once_its_holder_releases_it(tmp_path):
+    holder = subprocess.Popen([sys.executable, "-c", "import time, sys; from evf_rl._atomic import directory_lock\n"
+                               f"with directory_lock({str(tmp_path)!r}, purpose='test'):\n"
+                               "    print('held', flush=True); time.sleep(1.5)\n"
+                               "print('released', flush=True); time.sleep(30)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        t0 = time.monotonic()
+        with pytest.raises(FileExistsError, match=f"process {holder.pid}"):  # waits 0.3 s, then refuses
+            with directory_lock(tmp_path, purpose="impatient", wait_s=0.3):
+                pass
+        assert time.monotonic() - t0 >= 0.3
+        with directory_lock(tmp_path, purpose="patient", wait_s=20.0):
+            # the holder is still alive: the lock was released, not taken over as stale
+            assert holder.poll() is None
+            assert (tmp_path / LOCK_NAME).read_text().split()[0] == str(os.getpid())
+        assert holder.stdout.readline().strip() == "released"
+    finally:
+        holder.kill()
+        holder.wait()
+
+
 @pytest.mark.slow
 def test_train_killed_then_resumed_equals_uninterrupted(tiny_dataset, tmp_path):
     script = ("import sys; from evf_rl.config import preset; from evf_rl.training import train\n"

@@ -232,3 +232,45 @@ def test_support_modes_paired_comparisons_and_the_curve_over_pushes(tmp_path, ru
     assert (out / "reposition_seen_per_push.png").stat().st_size > 1000
     with pytest.raises(ValueError, match="support_modes"):
         run_control(runs=[runs["evf"]], out=out, support_modes=("telepathy",), quick=True)
+
+
+def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path, runs):
+    """Methods run by separate calls (in turn, in parallel, or on other machines) share one table."""
+    from evf_rl.evaluation.control import merge_control_results
+
+    common = dict(runs=[runs["evf"], runs["savp"]], task="reposition", split="seen", seeds=2, quick=True, seed=0,
+                  progress=False, stop_early=False)
+    out = tmp_path / "control"
+    first = run_control(out=out, methods=("SAVP",), **common)
+    assert first["comparisons"] == {"reference": "SAVP"}  # nothing to compare with yet
+    second = run_control(out=out, methods=("EVF", "no-motion"), support_modes=("none",), **common)
+    methods = second["methods"]
+    assert set(methods) == {"SAVP", "EVF (no support)", "no-motion"}
+    # the first call's episodes are kept as they were, and every call ran the same episodes
+    finals = {m: np.array([e["final_mm"] for e in methods[m]["episodes"]]) for m in methods}
+    np.testing.assert_allclose(finals["SAVP"], [e["final_mm"] for e in first["methods"]["SAVP"]["episodes"]])
+    starts = {m: [e["start_pose"] for e in methods[m]["episodes"]] for m in methods}
+    assert starts["SAVP"] == starts["EVF (no support)"] == starts["no-motion"]
+    # paired comparisons over all methods, the support modes joined, the wall times summed
+    comp = second["comparisons"]
+    assert comp["reference"] == "SAVP" and set(comp) == {"reference", "EVF (no support)", "no-motion"}
+    assert comp["no-motion"]["ratio"] == pytest.approx(finals["no-motion"].mean() / finals["SAVP"].mean())
+    assert second["settings"]["support_modes"] == ["dataset", "none"]
+    assert second["wall_s"] > first["wall_s"]
+    saved = json.loads((out / "results.json").read_text())
+    assert set(saved["results"]["reposition"]["seen"]["methods"]) == set(methods)
+    assert "| SAVP | mean |" in (out / "results.md").read_text()
+    assert {p.name for p in out.glob("*.gif")} == {"reposition_seen_savp.gif", "reposition_seen_evf-no-support.gif",
+                                                    "reposition_seen_no-motion.gif"}
+    assert not (out / ".lock").exists()
+
+    # another machine's output directory merges the same way, GIFs included
+    merged = merge_control_results(tmp_path / "merged", out)
+    assert merged["comparisons"] == comp
+    assert {p.name for p in (tmp_path / "merged").glob("*.gif")} == {p.name for p in out.glob("*.gif")}
+    with pytest.raises(FileNotFoundError, match="results.json"):
+        merge_control_results(tmp_path / "merged", tmp_path / "nothing")
+
+    # other episodes (another seed) replace the table instead of joining it
+    third = run_control(out=out, methods=("no-motion",), **{**common, "seed": 7})
+    assert list(third["methods"]) == ["no-motion"] and third["seeds"] == [7, 8]

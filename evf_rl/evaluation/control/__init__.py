@@ -43,7 +43,9 @@ Methods (the model is the only thing that differs):
 
 Outputs (``out/``): ``results.json`` (per task, split and method: the episodes, mean/median mm, the
 seeds, the planner settings, ms per replan, wall time; runs into the same ``out`` with another split
-or task are merged), ``results.md`` (Table 1 layout) and one GIF per method/task/split (rows
+or task are merged, and so are calls with other methods on the same episodes, in turn or in
+parallel: :func:`merge_entries`; :func:`merge_control_results` joins output directories written
+elsewhere), ``results.md`` (Table 1 layout) and one GIF per method/task/split (rows
 ``executed``, ``imagined``, ``goal``: one column per push, the imagined frame being the model's
 prediction of the push it chose).
 
@@ -54,6 +56,7 @@ Reference: EVF paper §Real World Pushing and Table 1.
 """
 
 from evf_rl.evaluation.control.cli import add_arguments, main
+from evf_rl.evaluation.control.report import merge_control_results, merge_entries
 from evf_rl.evaluation.control.runner import run_control
 from evf_rl.evaluation.control.settings import (
     CONTROL_METHODS,
@@ -69,5 +72,7 @@ __all__ = [
     "PlanSettings",
     "add_arguments",
     "main",
+    "merge_control_results",
+    "merge_entries",
     "run_control",
 ]

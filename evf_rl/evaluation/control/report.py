@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -11,10 +12,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl._atomic import atomic_write_text, directory_lock
 from evf_rl.evaluation.control.episodes import _slug
 from evf_rl.evaluation.control.settings import CONTROL_METHODS
-from evf_rl.evaluation.statistics import bootstrap_ci
+from evf_rl.evaluation.statistics import (
+    bootstrap_ci,
+    paired_bootstrap_ci,
+    paired_ratio_ci,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -42,6 +47,24 @@ def _aggregate(task: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
     replans = [e["ms_per_replan"] for e in episodes if e["replans"]]
     out["ms_per_replan"] = float(np.mean(replans)) if replans else 0.0
     out["ms_per_episode"] = float(1e3 * np.mean([e["wall_s"] for e in episodes]))
+    return out
+
+
+def _comparisons(methods: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Every method against SAVP on the same episodes: mean-error ratio and difference, paired CIs."""
+
+    base = next((label for label, v in methods.items() if v.get("base") == "SAVP"), None)
+    if base is None:
+        return {}
+    ref = [e["final_mm"] for e in methods[base]["episodes"]]
+    out: dict[str, Any] = {"reference": base}
+    for label, v in methods.items():
+        final = [e["final_mm"] for e in v["episodes"]]
+        if label == base or len(final) != len(ref) or len(ref) < 2:
+            continue
+        ratio, lo, hi = paired_ratio_ci(final, ref) if sum(ref) > 0 else (math.nan, math.nan, math.nan)
+        diff = paired_bootstrap_ci(final, ref)
+        out[label] = {"ratio": ratio, "ratio_ci": [lo, hi], "diff_mm": diff.mean, "diff_ci": [diff.ci_low, diff.ci_high]}
     return out
 
 
@@ -109,30 +132,77 @@ def _markdown(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+# what makes two calls' episodes the same ones (the support modes may differ: they add EVF rows)
+_EPISODE_KEYS = ("task", "split", "seeds", "objects", "catalogue", "data", "image_size")
+
+
+def _episode_protocol(entry: dict[str, Any]) -> Any:
+    settings = {k: v for k, v in entry["settings"].items() if k != "support_modes"}
+    return json.loads(json.dumps([settings] + [entry.get(k) for k in _EPISODE_KEYS]))
+
+
+def merge_entries(old: dict[str, Any] | None, new: dict[str, Any]) -> dict[str, Any]:
+    """``new`` (one call's task/split) merged into ``old`` when both ran the same episodes.
+
+    Same episodes: the same task, split, seeds, objects, data, image size and protocol settings
+    (the support modes aside). Then the methods are joined (``new`` replaces a label both have),
+    the EVF support plans and modes are joined, the paired comparisons against SAVP are recomputed
+    over all methods and ``wall_s`` is the calls' sum. Otherwise ``new`` replaces ``old``.
+    """
+    if old is None or _episode_protocol(old) != _episode_protocol(new):
+        if old is not None:
+            logger.warning("control %s/%s: other episodes or protocol than the table in this directory; its "
+                           "methods %s are replaced", new["task"], new["split"], sorted(old["methods"]))
+        return new
+    methods = {label: v for label, v in old["methods"].items() if label not in new["methods"]}
+    methods.update(new["methods"])
+    modes = list(dict.fromkeys([*old["settings"].get("support_modes", ()), *new["settings"]["support_modes"]]))
+    sources = [src for src in (old.get("support_source"), new.get("support_source")) if src and src != "no support"]
+    merged = {**new, "methods": methods, "settings": {**new["settings"], "support_modes": modes},
+              "support": {k: {**old.get("support", {}).get(k, {}), **new["support"].get(k, {})}
+                          for k in ("size", "length")},
+              "support_source": "; ".join(dict.fromkeys(sources)) or "no support",
+              "wall_s": float(old.get("wall_s", 0.0)) + float(new["wall_s"])}
+    merged["comparisons"] = _comparisons(methods)
+    return merged
+
+
 def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]]) -> dict[str, Any]:
-    """Writes one task/split's GIFs, and ``results.json`` / ``results.md`` merged with earlier ones."""
+    """Writes one task/split's GIFs, and ``results.json`` / ``results.md`` merged with earlier ones.
+
+    Holds ``out``'s lock only while it reads, merges and writes, so calls with other methods on the
+    same episodes may run in parallel into one ``out`` (:func:`merge_entries`)."""
+    with directory_lock(out, purpose="evf-rl plan (results)", wait_s=600.0):
+        return _merge_and_write(out, entry, videos)
+
+
+def _read_results(json_path: Path) -> dict[str, Any]:
+    if json_path.is_file():
+        try:
+            return json.loads(json_path.read_text()).get("results", {})
+        except (ValueError, OSError):
+            logger.warning("%s: unreadable, overwritten", json_path)
+    return {}
+
+
+def _merge_and_write(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]]) -> dict[str, Any]:
     # lazy: matplotlib loads only when a figure is drawn
     from evf_rl.evaluation.plots import video_grid_gif
 
     task, split = entry["task"], entry["split"]
-    files: dict[str, str] = {}
-    gifs = {label: out / f"{task}_{split}_{_slug(label)}.gif" for label in videos}
+    json_path, md_path = out / "results.json", out / "results.md"
+    results = _read_results(json_path)
+    entry = merge_entries(results.get(task, {}).get(split), entry)
+    results.setdefault(task, {})[split] = entry
+    gifs = {label: out / f"{task}_{split}_{_slug(label)}.gif" for label in entry["methods"]}
     curve = out / f"{task}_{split}_per_push.png"
-    files.update({f"gif:{label}": str(path) for label, path in gifs.items()})
+    files = {f"gif:{label}": str(path) for label, path in gifs.items() if label in videos or path.is_file()}
     if task == "reposition":
         files["curve"] = str(curve)
-    json_path, md_path = out / "results.json", out / "results.md"
-    merged: dict[str, Any] = {"results": {}}
-    if json_path.is_file():
-        try:
-            merged["results"] = json.loads(json_path.read_text()).get("results", {})
-        except (ValueError, OSError):
-            logger.warning("%s: unreadable, overwritten", json_path)
-    merged["results"].setdefault(task, {})[split] = entry
     summary = {label: {k: v[k] for k in ("mean_mm", "median_mm", "final_mm", "ms_per_replan") if k in v}
                for label, v in entry["methods"].items()}
     files.update(results=str(json_path), table=str(md_path))
-    result = {**entry, "summary": summary, "files": files, "results": merged["results"]}
+    result = {**entry, "summary": summary, "files": files, "results": results}
     atomic_write_text(json_path, json.dumps(result, indent=2))  # the numbers first, then the pictures
     atomic_write_text(md_path, _markdown(result))
     logger.info("control %s/%s: %s", task, split, summary)
@@ -147,6 +217,34 @@ def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str,
             _plot_per_push(entry, curve)
         except Exception as err:  # noqa: BLE001
             logger.warning("control curve %s not written: %s", curve, err)
+    return result
+
+
+def merge_control_results(out: str | os.PathLike, *sources: str | os.PathLike) -> dict[str, Any]:
+    """Joins the ``results.json`` of other ``evf-rl plan`` output directories into ``out``.
+
+    For calls that ran on other machines or into other directories: every task/split of every
+    source is merged into ``out`` as if that call had written there (:func:`merge_entries`), and
+    its GIFs are copied. Returns ``out``'s results dict (the last merged entry at the top level).
+
+    Raises:
+        FileNotFoundError: a source has no ``results.json``.
+    """
+    import shutil
+
+    out = Path(out)
+    result: dict[str, Any] = {}
+    for src in map(Path, sources):
+        if not (src / "results.json").is_file():
+            raise FileNotFoundError(f"{src}: no results.json (not an evf-rl plan output directory)")
+        for task, splits in _read_results(src / "results.json").items():
+            for split, entry in splits.items():
+                with directory_lock(out, purpose="evf-rl plan (merge)", wait_s=600.0):
+                    for label in entry["methods"]:
+                        gif = src / f"{task}_{split}_{_slug(label)}.gif"
+                        if gif.is_file():
+                            shutil.copyfile(gif, out / gif.name)
+                    result = _merge_and_write(out, entry, videos={})
     return result
 
 

@@ -14,7 +14,6 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from evf_rl._atomic import directory_lock
 from evf_rl.checkpoints import resolve_device
 from evf_rl.data import EpisodicDataset
 from evf_rl.data.shards import read_manifest
@@ -28,7 +27,7 @@ from evf_rl.evaluation.control.episodes import (
     _seed,
     _wrap,
 )
-from evf_rl.evaluation.control.report import _aggregate, _write_results
+from evf_rl.evaluation.control.report import _aggregate, _comparisons, _write_results
 from evf_rl.evaluation.control.settings import (
     _DEFAULTS,
     _PROTOCOL,
@@ -39,7 +38,6 @@ from evf_rl.evaluation.control.settings import (
 )
 from evf_rl.evaluation.methods import Method as _Method
 from evf_rl.evaluation.methods import methods_from_runs
-from evf_rl.evaluation.statistics import paired_bootstrap_ci, paired_ratio_ci
 from evf_rl.pixels import downsample_pixels
 
 # ------------------------------------------------------------------------------------ methods
@@ -172,8 +170,7 @@ def run_control(settings: PlanSettings | None = None, /, *, make_env: Callable[.
     _check(s)
     if s.threads is not None:
         torch.set_num_threads(s.threads)
-    with directory_lock(s.out, purpose="evf-rl plan"):
-        return _run(s, make_env)
+    return _run(s, make_env)  # out's lock is held only while the results are merged and written
 
 
 def _check(s: PlanSettings) -> None:
@@ -225,7 +222,7 @@ def _support_plan(methods: list[_Method], protocol: ControlSettings, dataset: An
 
 
 def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]:
-    """:func:`run_control` once its settings are checked and ``out`` is locked."""
+    """:func:`run_control` once its settings are checked."""
     from tqdm.auto import tqdm
 
     # lazy: MuJoCo and dm_control load only when a simulation runs
@@ -317,24 +314,6 @@ def _with_support_modes(methods: list[_Method], modes: Sequence[str]) -> list[_M
             out += [replace(m, label=m.label + suffix[mode], support_mode=mode) for mode in modes]
         else:
             out.append(m)
-    return out
-
-
-def _comparisons(methods: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Every method against SAVP on the same episodes: mean-error ratio and difference, paired CIs."""
-
-    base = next((label for label, v in methods.items() if v.get("base") == "SAVP"), None)
-    if base is None:
-        return {}
-    ref = [e["final_mm"] for e in methods[base]["episodes"]]
-    out: dict[str, Any] = {"reference": base}
-    for label, v in methods.items():
-        final = [e["final_mm"] for e in v["episodes"]]
-        if label == base or len(final) != len(ref) or len(ref) < 2:
-            continue
-        ratio, lo, hi = paired_ratio_ci(final, ref) if sum(ref) > 0 else (math.nan, math.nan, math.nan)
-        diff = paired_bootstrap_ci(final, ref)
-        out[label] = {"ratio": ratio, "ratio_ci": [lo, hi], "diff_mm": diff.mean, "diff_ci": [diff.ci_low, diff.ci_high]}
     return out
 
 

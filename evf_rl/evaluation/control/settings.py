@@ -88,7 +88,9 @@ class PlanSettings(ControlSettings):
     """Number of seeds (seed, seed + 1, ...; paper: 5); each draws objects_per_seed objects and their
     start/goal poses."""
     out: Path
-    """Output directory (results of several calls merge there)."""
+    """Output directory. Calls into the same one merge there: another task or split adds a table,
+    other methods on the same episodes (same seeds, objects and protocol) add rows to it, in turn or
+    in parallel processes."""
     methods: tuple[str, ...] | None = None
     """Subset of no-motion, SAVP, EVF, oracle, simulator, or run labels (default: all available)."""
     data: Path | None = None
