@@ -22,7 +22,7 @@ MAML_RUN  ?= $(RUNS)/savp-maml-cpu
 LONG_RUNS ?= $(RUNS)/savp-cpu-8k $(RUNS)/oracle-cpu-8k
 RUNS_12K  ?= $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(RUNS)/evf-2stage-cpu-12k
 WALKERS   ?= data/walkers
-WALKER_RUNS ?= $(RUNS)/walkers-savp-cpu $(RUNS)/walkers-evf-cpu
+WALKER_RUNS ?= $(RUNS)/walkers-savp-cpu $(RUNS)/walkers-evf-cpu $(RUNS)/walkers-oracle-cpu
 TRACK_RUN ?= $(RUNS)/evf-track-cpu
 # visual MPC at the paper's protocol: CEM with 200 samples refit to 10 (3 iterations), replanning after
 # every push; every unseen object once (20 episodes per method), goals 9 cm away. The EVF is the

@@ -73,3 +73,30 @@ def test_the_swap_partner_of_a_video_group_is_another_persons(tmp_path):
     assert all(t is None for t in twin_of.values())  # no look-alikes among video groups
     for o, r in random_of.items():
         assert r is not None and ds.spec(r)["person"] != ds.spec(o)["person"]
+
+
+def test_cli_trains_and_evaluates_action_free_evf_and_the_style_oracle(tmp_path):
+    """walkers through the normal commands: EVF and the oracle (c = the person's true style), no actions."""
+    import json
+
+    data = tmp_path / "walkers"
+    generate_dataset(data, catalogue="walkers", objects=18, frames_per_video=12, image_size=32, progress=False)
+    run = [sys.executable, "-m", "evf_rl.cli"]
+    for kind, extra in (("evf", []), ("oracle", ["--oracle-frame", "object"])):
+        done = subprocess.run([*run, "train", "--data", str(data), "--model", kind, "--preset", "debug", "--steps", "2",
+                               "--threads", "1", *extra, "--out", str(tmp_path / kind)], capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, done.stderr[-3000:]
+    config = json.loads((tmp_path / "oracle" / "config.json").read_text())
+    assert config["model"]["kind"] == "oracle" and config["model"]["oracle_frame"] == "object"
+    done = subprocess.run([*run, "evaluate", "--data", str(data), "--runs", str(tmp_path / "evf"), str(tmp_path / "oracle"),
+                           "--split", "unseen", "--samples", "2", "--horizon", "3", "--clips-per-object", "1",
+                           "--support-size", "1", "--support-length", "5", "--finetune-steps", "0", "--threads", "1",
+                           "--no-progress", "--out", str(tmp_path / "eval")], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert {"EVF", "oracle", "copy-last-frame"} <= set(results["methods"])
+    # the 2 test persons' 12 groups; the swap gives each one the other person's context (videos or style)
+    assert len(results["clips"]) == 12
+    assert {"EVF", "oracle"} <= set(results["swap"]["methods"])
+    assert len(results["swap"]["random_of"]) == 12 and all(v is not None for v in results["swap"]["random_of"].values())

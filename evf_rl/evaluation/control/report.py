@@ -260,6 +260,7 @@ def _plot_per_push(entry: dict[str, Any], path: Path) -> None:
         curve = v.get("mean_mm_per_push")
         if curve:
             ax.plot(range(len(curve)), curve, marker="o", label=f"{label} (n={v['num_episodes']})")
+    ax.set_xticks(range(max((len(v.get("mean_mm_per_push") or ()) for v in entry["methods"].values()), default=1)))
     ax.set_xlabel("pushes executed")
     ax.set_ylabel("mean distance to the goal (mm)")
     ax.set_title(f"re-positioning, {entry['split']} objects")
