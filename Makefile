@@ -24,6 +24,7 @@ RUNS_12K  ?= $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(RUNS)/evf-2stage-cpu-
 WALKERS   ?= data/walkers
 WALKER_RUNS ?= $(RUNS)/walkers-savp-cpu $(RUNS)/walkers-evf-cpu $(RUNS)/walkers-oracle-cpu
 TRACK_RUN ?= $(RUNS)/evf-track-cpu
+SAMPLES   ?= 10
 # visual MPC at the paper's protocol: CEM with 200 samples refit to 10 (3 iterations), replanning after
 # every push; every unseen object once (20 episodes per method), goals 9 cm away. The EVF is the
 # two-stage one (the 4k oracle's generator and an encoder trained to regress its c).
@@ -102,6 +103,10 @@ results: $(STAMP)
 	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 2 \
 	    --save-run $(RUNS)/evf-2stage-cpu-12k --oracle-run $(RUNS)/oracle-cpu-12k > $(RESULTS)/.probe-query-12k.txt
 	mv $(RESULTS)/.probe-query-12k.txt $(RESULTS)/encoder_probe_query_12k.txt
+	# the information bound against the amount of experience: the privileged state probe with 10 and 20 support videos
+	for n in 10 20; do $(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query \
+	    --variants state --support-size $$n || exit 1; done > $(RESULTS)/.probe-support.txt
+	mv $(RESULTS)/.probe-support.txt $(RESULTS)/encoder_probe_support.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS_12K) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-12k
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
@@ -132,6 +137,8 @@ results: $(STAMP)
 	        $(RESULTS)/encoder_probe.txt \
 	    --section "The probe in the query's frame: the tracking encoder (benchmarks/probe_experience_encoder.py --frame query)" \
 	        $(RESULTS)/encoder_probe_query.txt \
+	    --section "The information bound against the number of support videos (probe_experience_encoder.py --variants state --support-size N)" \
+	        $(RESULTS)/encoder_probe_support.txt \
 	    --section "Visual MPC on unseen objects, the paper's CEM budget (evf-rl plan)" $(RESULTS)/control \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
 	        $(RESULTS)/control-track

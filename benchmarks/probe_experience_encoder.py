@@ -10,7 +10,8 @@ seen R² beside an unseen R² near 0). An encoder that cannot beat predicting th
 cannot give the generator a useful c through the ELBO either: the bottleneck is perception, not the
 generator or the objective.
 
-Variants, all at the ``cpu`` preset's widths and support set (3 videos × 10 frames at 32 px):
+Variants, all at the ``cpu`` preset's widths and support set (3 videos × 10 frames at 32 px;
+``--support-size`` / ``--support-length`` change it):
 
 * ``paper``: the paper's encoder (per-frame convs, an LSTM over time, mean over the videos);
 * ``actions``: the same, reading the support actions beside the frame features;
@@ -191,6 +192,7 @@ def save_two_stage_run(encoder: nn.Module, head: nn.Linear, args) -> None:
     model = two_stage_world_model(oracle, encoder)
     config = config_from_dict(state["config"])
     config.model.kind, config.model.experience_encoder, config.model.context_query = "evf", "track", True
+    config.data.support_size, config.data.support_length = args.support_size, args.support_length  # as trained
     out = Path(args.save_run)
     out.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out / CHECKPOINT_NAME, model=model, optimizer=None, step=int(state["step"]), config=config)
@@ -220,6 +222,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--oracle-run", default=None, help="the trained oracle run --save-run takes the generator from")
     p.add_argument("--image-size", type=int, default=None,
                    help="frame size the encoder sees (default: the cpu preset's 32; 64: the stored frames)")
+    p.add_argument("--support-size", type=int, default=None,
+                   help="support videos per set (default: the cpu preset's 3); --save-run records it")
+    p.add_argument("--support-length", type=int, default=None,
+                   help="frames per support video (default: the cpu preset's 10); --save-run records it")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = preset("cpu", model="evf")
@@ -227,6 +233,12 @@ def main(argv: list[str] | None = None) -> None:
     widths = dict(conv_channels=tuple(mc.encoder_conv_channels), feature_dim=mc.encoder_feature_dim,
                   hidden_dim=mc.encoder_hidden_dim)
     args.image_size = args.image_size or cfg.model.image_size
+    for name in ("support_size", "support_length"):
+        value = getattr(args, name) or getattr(cfg.data, name)
+        if value < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+        setattr(args, name, value)
+        setattr(cfg.data, name, value)
     args.context_dim = cfg.model.context_dim
     kwargs = dict(clip_length=cfg.data.clip_length, support_size=cfg.data.support_size,
                   support_length=cfg.data.support_length, with_actions=True, with_support_pose=True, seed=args.seed,
