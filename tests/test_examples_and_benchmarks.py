@@ -119,6 +119,11 @@ def test_probe_experience_encoder_prints_the_r2_line_last(tmp_path):
     lines = out.strip().splitlines()
     assert lines[-1].startswith("probe_r2=") and "state_r2=" in lines[-1] and "best=paper" in lines[-1]
     assert any(line.startswith("state ") for line in lines) and any(line.startswith("paper ") for line in lines)
+    # a bigger support set than the preset's, as the information-bound rows of make results use it
+    out = _run([str(ROOT / "benchmarks" / "probe_experience_encoder.py"), "--data", "data", "--steps", "2",
+                "--eval-batches", "1", "--batch-size", "2", "--variants", "state", "--support-size", "4"],
+               cwd=tmp_path, timeout=600)
+    assert "support 4 x 10 frames" in out and out.strip().splitlines()[-1].startswith("probe_r2=")
 
 
 def test_bench_soak_prints_the_rss_growth_last(tmp_path):
