@@ -107,6 +107,13 @@ results: $(STAMP)
 	for n in 10 20; do $(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query \
 	    --variants state --support-size $$n || exit 1; done > $(RESULTS)/.probe-support.txt
 	mv $(RESULTS)/.probe-support.txt $(RESULTS)/encoder_probe_support.txt
+	# ... and the two-stage EVF whose tracking encoder learned from 10 support videos, evaluated with 10
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 2 \
+	    --support-size 10 --save-run $(RUNS)/evf-2stage-cpu-s10 --oracle-run $(RUNS)/oracle-cpu > $(RESULTS)/.probe-s10.txt
+	mv $(RESULTS)/.probe-s10.txt $(RESULTS)/encoder_probe_track_s10.txt
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-2stage-cpu \
+	    $(RUNS)/evf-2stage-cpu-s10 --methods SAVP oracle EVF --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --support-size 10 --threads 2 --out $(RESULTS)/prediction-support10
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS_12K) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-12k
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
@@ -139,6 +146,9 @@ results: $(STAMP)
 	        $(RESULTS)/encoder_probe_query.txt \
 	    --section "The information bound against the number of support videos (probe_experience_encoder.py --variants state --support-size N)" \
 	        $(RESULTS)/encoder_probe_support.txt \
+	    --section "The tracking encoder trained on 10 support videos (probe_experience_encoder.py --support-size 10)" \
+	        $(RESULTS)/encoder_probe_track_s10.txt \
+	    --section "Two-stage EVFs with 10 support videos (evf-rl evaluate --support-size 10)" $(RESULTS)/prediction-support10 \
 	    --section "Visual MPC on unseen objects, the paper's CEM budget (evf-rl plan)" $(RESULTS)/control \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
 	        $(RESULTS)/control-track
