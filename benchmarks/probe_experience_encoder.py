@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> None:
                   hidden_dim=mc.encoder_hidden_dim)
     args.image_size = args.image_size or cfg.model.image_size
     for name in ("support_size", "support_length"):
-        value = getattr(args, name) or getattr(cfg.data, name)
+        value = getattr(cfg.data, name) if getattr(args, name) is None else getattr(args, name)
         if value < 1:
             raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {value}")
         setattr(args, name, value)

@@ -146,14 +146,15 @@ def merge_entries(old: dict[str, Any] | None, new: dict[str, Any]) -> dict[str, 
 
     Same episodes: the same task, split, seeds, objects, data, image size and protocol settings
     (the support modes aside). Then the methods are joined (``new`` replaces a label both have),
-    the EVF support plans and modes are joined, the paired comparisons against SAVP are recomputed
-    over all methods and ``wall_s`` is the calls' sum. Otherwise ``new`` replaces ``old``.
+    the EVF support plans and modes are joined and ``wall_s`` is the calls' sum. Otherwise ``new``
+    replaces ``old``. Either way the paired comparisons against SAVP are computed over the
+    returned entry's methods.
     """
     if old is None or _episode_protocol(old) != _episode_protocol(new):
         if old is not None:
             logger.warning("control %s/%s: other episodes or protocol than the table in this directory; its "
                            "methods %s are replaced", new["task"], new["split"], sorted(old["methods"]))
-        return new
+        return {**new, "comparisons": _comparisons(new["methods"])}
     methods = {label: v for label, v in old["methods"].items() if label not in new["methods"]}
     methods.update(new["methods"])
     modes = list(dict.fromkeys([*old["settings"].get("support_modes", ()), *new["settings"]["support_modes"]]))
@@ -256,11 +257,13 @@ def _plot_per_push(entry: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    pushes = 1
     for label, v in entry["methods"].items():
         curve = v.get("mean_mm_per_push")
         if curve:
             ax.plot(range(len(curve)), curve, marker="o", label=f"{label} (n={v['num_episodes']})")
-    ax.set_xticks(range(max((len(v.get("mean_mm_per_push") or ()) for v in entry["methods"].values()), default=1)))
+            pushes = max(pushes, len(curve))
+    ax.set_xticks(range(pushes))
     ax.set_xlabel("pushes executed")
     ax.set_ylabel("mean distance to the goal (mm)")
     ax.set_title(f"re-positioning, {entry['split']} objects")

@@ -27,7 +27,7 @@ from evf_rl.evaluation.control.episodes import (
     _seed,
     _wrap,
 )
-from evf_rl.evaluation.control.report import _aggregate, _comparisons, _write_results
+from evf_rl.evaluation.control.report import _aggregate, _write_results
 from evf_rl.evaluation.control.settings import (
     _DEFAULTS,
     _PROTOCOL,
@@ -301,7 +301,6 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
                                    "run": str(m.run) if m.run is not None else None, "base": m.base}
                          for m in all_methods},
              "wall_s": time.perf_counter() - t_all}
-    entry["comparisons"] = _comparisons(entry["methods"])
     return _write_results(out, entry, videos)
 
 
