@@ -45,6 +45,8 @@ class TrainSettings:
     init_from: Path | None = None
     """Start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; without it,
     training and meta-training start from scratch)."""
+    ngf: int | None = field(default=None, metadata=_to("model.ngf"))
+    """Generator width: ConvLSTM channels (ngf, 2ngf, 4ngf | 2ngf, ngf) (default: the preset's; cpu 8)."""
     conditioning: Literal["concat", "film"] | None = field(default=None, metadata=_to("model.conditioning"))
     """How the generator takes [a, z, c]: the paper's concatenation or FiLM (default: the preset's)."""
     context_query: bool | None = field(default=None, metadata=_to("model.context_query"))
@@ -57,6 +59,9 @@ class TrainSettings:
     """Oracle (and the teacher head's target): centre-of-mass offset in the image or object frame."""
     property_weight: float | None = field(default=None, metadata=_to("loss.property_weight"))
     """EVF teacher-student option: weight of regressing the true hidden properties from c."""
+    motion_weight: float | None = field(default=None, metadata=_to("loss.motion_weight"))
+    """Motion-weighted reconstruction: each pixel whose ground truth moves (the pusher excluded)
+    counts 1 + w times (default 0: the plain loss)."""
     seed: int | None = field(default=None, metadata=_to("seed"))
     """Override the preset's seed."""
     device: str | None = field(default=None, metadata=_to("device"))

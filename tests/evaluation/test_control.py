@@ -274,3 +274,44 @@ def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path,
     # other episodes (another seed) replace the table instead of joining it
     third = run_control(out=out, methods=("no-motion",), **{**common, "seed": 7})
     assert list(third["methods"]) == ["no-motion"] and third["seeds"] == [7, 8]
+
+
+def _load_benchmark(name: str):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_control_cost_probe_compares_imagined_and_real_pushes(tmp_path, runs, capsys):
+    probe = _load_benchmark("probe_control_cost")
+    # its statistics on hand-computed cases
+    assert probe._rank_corr(np.array([1, 2, 3, 4]), np.array([10, 20, 30, 40])) == pytest.approx(1.0)
+    assert probe._rank_corr(np.array([1, 2, 3]), np.array([3, 2, 1])) == pytest.approx(-1.0)
+    # ties get their mean rank: ranks (0, 1.5, 1.5, 3) against (0, 1, 2, 3)
+    assert probe._rank_corr(np.array([1, 2, 2, 3]), np.array([1, 2, 3, 4])) == pytest.approx(
+        np.corrcoef([0, 1.5, 1.5, 3], [0, 1, 2, 3])[0, 1])
+    assert math.isnan(probe._rank_corr(np.ones(3), np.arange(3)))
+    frames = torch.full((2, 3, 8, 8), 0.5)
+    frames[:, :, 2:4, 2:4] = 0.9  # a 2 x 2 object, 0.4 from the table
+    pusher = torch.zeros(2, 1, 8, 8, dtype=torch.bool)
+    pusher[1, 0, 3, 3] = True  # grown by a pixel, it hides the whole object
+    np.testing.assert_allclose(probe._ink(frames, pusher), [1.6, 0.0], atol=1e-6)
+    # the probe on a real control result: SAVP's episodes, a coarse grid of pushes
+    out = tmp_path / "control"
+    run_control(runs=[runs["savp"]], task="reposition", split="unseen", seeds=1, out=out, methods=("SAVP",),
+                quick=True, seed=0, progress=False, objects_per_seed=1)
+    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--directions", "4",
+                "--offsets", "0"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1].startswith("pick_ink_ratio_failed=") and "real_cost_rank=" in lines[-1]
+    (row,) = [line for line in lines if line.startswith(f"| {runs['savp']} |")]
+    *_, n, real_dist, pred_real, pred_ink, ink, at_pick, at_real, at_best, _ = row.split("|")
+    assert int(n) == 1 and float(ink) > 0
+    assert float(at_best) <= min(float(at_pick), float(at_real))  # the grid's best is a lower bound
+    with pytest.raises(SystemExit, match="EVF"):  # a run whose method the result lacks
+        probe.main(["--results", str(out / "results.json"), "--runs", str(runs["evf"])])

@@ -194,3 +194,34 @@ def test_parallel_envs_run_episodes_with_different_goals():
         assert roll["action"].shape == (2, 2, 2) and torch.isfinite(roll["next", "goal_distance"]).all()
     finally:
         env.close()
+
+
+def test_imagine_shows_what_each_push_does_and_leaves_the_plan_alone():
+    # the simulator ceiling imagines by simulating: its imagined frame is the real env's next frame
+    env = TransformedEnv(PushingEnv(image_size=64, object_id=52, seed=0), InitTracker())
+    start = TensorDict({"init_object_pose": torch.tensor([0.0, 0.0, 0.4]), "goal_pose": torch.tensor([0.04, 0.0, 0.4])},
+                       [])
+    td = env.reset(start.clone())
+    ceiling = VisualMPCPolicy.simulator_ceiling(image_size=32, render_size=64, **SMALL)
+    actions = torch.tensor([[0.0, 0.0], [0.5, 0.3], [-0.75, -0.5]])
+    seen = ceiling.imagine(td, actions)
+    assert seen.batch_size == (3,) and seen["pixels"].shape == (3, 3, 32, 32)
+    for a, frame in zip(actions, seen["pixels"]):
+        real = env.reset(start.clone())
+        real["action"] = a.clone()
+        nxt = env.step(real)["next"]["pixels"].float().div(255)
+        off = (frame - torch.nn.functional.avg_pool2d(nxt, 2)).abs().amax(0) > 2 / 255
+        assert off.float().mean() < 0.01  # the same frame up to a few edge pixels of the pusher
+    assert seen["reward"].argmax() == 0  # of the three, pushing straight toward +x (the goal) scores best
+    # a learned model: the plan after imagine() is the plan without it (no warm start, no state kept)
+    obs = env.reset(start.clone())
+    plans = []
+    for look_first in (False, True):
+        policy = VisualMPCPolicy(_tiny(), seed=3, **SMALL)
+        if look_first:
+            assert policy.imagine(obs, actions[:, None])["reward"].shape == (3,)  # [N, H, 2] plans too
+        plans.append(policy(obs.clone())["action"])
+    torch.testing.assert_close(plans[0], plans[1], rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"\[N, 2\]"):
+        policy.imagine(obs, torch.zeros(3))
+    env.close()

@@ -319,6 +319,40 @@ class VisualMPCPolicy(TensorDictModuleBase):
             stop = torch.tensor([float(reward.sum()) < self._still_reward(td)])
         return plans[choice, 0], roll["next", "pixels"][choice, 0].float(), reward, stop
 
+    @torch.no_grad()
+    def imagine(self, tensordict: TensorDictBase, actions: torch.Tensor) -> TensorDict:
+        """What the model imagines each of ``actions`` does from this observation: for inspecting a plan.
+
+        The start is built as for planning (context window, c from the current support set or the
+        oracle's observations, push starts on the observed mask, the goal image), but nothing of the
+        policy's episode state changes: no warm start, no online support is recorded.
+
+        Args:
+            tensordict: one observation of the env (batch ``[]``), with the policy's ``in_keys``.
+            actions: ``[N, 2]`` pushes (one each) or ``[N, H, 2]`` plans, in the env's push unit.
+
+        Returns:
+            TensorDict ``[N]``: ``"pixels"`` ``[3, S, S]`` the imagined frame at the end of the plan
+            (float in [0, 1]; the simulator: its rendering) and ``"reward"``, the summed predicted
+            reward (the planner's objective, the masked pixel L2 to the goal).
+        """
+        if tensordict.batch_dims:
+            raise ValueError(f"imagine: one observation (batch []), got batch {list(tensordict.batch_size)}")
+        _check_keys(tensordict, self.in_keys)
+        plans = actions[:, None] if actions.ndim == 2 else actions
+        if plans.ndim != 3 or plans.shape[-1] != 2:
+            raise ValueError(f"imagine: actions must be [N, 2] or [N, H, 2], got {list(actions.shape)}")
+        state = dict(self._state.get(0, {"episodes": 0, "prev_mean": None, "online": []}))
+        saved = self._last_reset
+        start = self._simulator_start(tensordict) if self.simulator is not None else self._model_start(tensordict,
+                                                                                                       state)
+        self._last_reset = saved
+        n = plans.shape[0]
+        roll = self.planner.imagine(start.exclude(self.planner.action_key).expand(n).clone(),
+                                    plans.to(self.device).float())
+        return TensorDict({"pixels": to_float_pixels(roll["next", "pixels"][:, -1]).float().cpu(),
+                           "reward": roll["next", "reward"].reshape(n, -1).sum(-1).cpu()}, [n])
+
     def _still_reward(self, td: TensorDictBase) -> float:
         """The predicted reward of not pushing for one push (the simulator: the observed frame's)."""
 

@@ -1,0 +1,188 @@
+"""Why does visual MPC push an object away from its goal? The planner's cost under the model against reality.
+
+Visual MPC scores each candidate push by the masked pixel L2 between the model's imagined frame and
+the goal image (the paper's objective). A push can be chosen badly for two reasons, and this probe
+separates them at the first push of each re-positioning episode of an ``evf-rl plan`` result:
+
+* **the cost itself is uninformative**: on the *real* outcome of each push, the pixel cost barely
+  ranks pushes by their distance to the goal (e.g. while the object and the goal do not overlap,
+  every miss costs about the same). Column ``real~dist``: the Spearman rank correlation of the real
+  frame's reward with minus the distance to the goal after the push;
+* **the model's imagination is exploited**: the planner picks the pushes whose *imagined* frame
+  scores best, and a frame in which the model draws the object fainter or blurrier is nearer the
+  goal image in L2 whenever the object and the goal do not overlap. Column ``pred~ink``: the rank
+  correlation of the predicted reward with the imagined object's "ink" (the summed per-pixel
+  deviation from the table colour, the pusher masked out); ``ink@pick``: the imagined ink of the
+  model's best push over the real ink of the same push (1: drawn as it is; < 1: faded).
+  ``pred~real``: the rank correlation of the predicted reward with the real one.
+
+Every push of a grid (``--directions`` directions × the offsets ``--offsets``, in the env's push
+unit) is imagined by each run (:meth:`VisualMPCPolicy.imagine`, the planner's own start: context
+window, c, push starts on the observed mask) and executed in :class:`PushingEnv` from the same
+start. The episodes are grouped by whether that run's episode in the result ended farther from the
+goal than it started. ``mm@pick`` is the distance after the model's best push, ``mm@real`` after the
+push that the real frames score best (what a perfect model with this cost would pick) and
+``mm@best`` the grid's best distance.
+
+Usage: ``python benchmarks/probe_control_cost.py --results results/control/results.json
+--runs runs/savp-cpu runs/oracle-cpu runs/evf-2stage-cpu --data data/omnipush-sim``. The last line
+is ``pick_ink_ratio_failed=<mean ink@pick, failed episodes, all runs> pick_ink_ratio_other=<the same,
+the other episodes> real_cost_rank=<mean real~dist>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tqdm import tqdm
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+# the names evf-rl plan gives each model kind's method row
+METHOD_NAMES = {"savp": "SAVP", "oracle": "oracle", "evf": "EVF"}
+
+
+def _rank_corr(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation (ties get their mean rank; NaN for a constant input)."""
+    def ranks(x: np.ndarray) -> np.ndarray:
+        order = np.argsort(x, kind="stable")
+        r = np.empty(len(x))
+        r[order] = np.arange(len(x))
+        for v in np.unique(x):  # mean rank of ties
+            tie = x == v
+            r[tie] = r[tie].mean()
+        return r
+
+    ra, rb = ranks(np.asarray(a, float)), ranks(np.asarray(b, float))
+    if ra.std() == 0 or rb.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def _ink(frames: torch.Tensor, pusher: torch.Tensor) -> np.ndarray:
+    """Summed per-pixel deviation from the table colour (the frame border's median), pusher masked.
+
+    Args:
+        frames: ``[N, 3, S, S]`` float in [0, 1].
+        pusher: ``[N, 1, S, S]`` bool, True on the pusher (grown by a pixel before it is removed).
+    """
+    border = torch.cat([frames[..., 0, :], frames[..., -1, :], frames[..., :, 0], frames[..., :, -1]], dim=-1)
+    table = border.median(dim=-1).values[..., None, None]
+    grown = torch.nn.functional.max_pool2d(pusher.float(), 3, 1, 1).bool()
+    deviation = (frames - table).abs().amax(dim=-3, keepdim=True) * ~grown
+    return deviation.sum(dim=(-3, -2, -1)).numpy()
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--results", type=Path, default=Path("results/control/results.json"),
+                   help="an evf-rl plan --task reposition result: its episodes' objects, starts and goals")
+    p.add_argument("--runs", nargs="+", type=Path, required=True, help="trained runs (savp, oracle or evf)")
+    p.add_argument("--data", type=Path, default=None, help="dataset for EVF's support set (3 clips of 10 frames)")
+    p.add_argument("--objects", nargs="*", type=int, default=None, help="only these episodes' objects")
+    p.add_argument("--directions", type=int, default=24)
+    p.add_argument("--offsets", nargs="+", type=float, default=[-2 / 3, 0.0, 2 / 3])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    from evf_rl.envs import PushingEnv
+    from evf_rl.envs.video_model_env import masked_l2_reward
+    from evf_rl.modules.planners import VisualMPCPolicy
+    from evf_rl.pixels import downsample_mask, downsample_pixels
+    from evf_rl.training import load_world_model
+
+    result = json.loads(args.results.read_text())
+    if result.get("task") != "reposition":
+        raise SystemExit(f"{args.results}: expected a re-positioning result (task 'reposition'), got {result.get('task')!r}")
+    models = {}
+    for run in args.runs:
+        wm = load_world_model(run).eval()
+        name = METHOD_NAMES.get(getattr(wm, "kind", ""), None)
+        if name not in result["methods"]:
+            raise SystemExit(f"{run}: its method {name!r} is not in {args.results} ({sorted(result['methods'])})")
+        models[str(run)] = (wm, {e["object_id"]: e for e in result["methods"][name]["episodes"]})
+    reference = next(iter(models.values()))[1]
+    objects = sorted(reference) if args.objects is None else args.objects
+    missing = [o for o in objects if o not in reference]
+    if missing:
+        raise SystemExit(f"--objects {missing}: no episode of these objects in {args.results}")
+    support = None
+    if args.data is not None:
+        from evf_rl.data import EpisodicDataset
+
+        support = EpisodicDataset(args.data, split=result["split"], clip_length=10, support_size=3,
+                                  support_length=10, seed=args.seed)
+
+    dirs = torch.linspace(-1.0, 1.0, args.directions + 1)[:-1]
+    actions = torch.cartesian_prod(dirs, torch.tensor(args.offsets, dtype=torch.float32))  # [N, 2]
+    env = PushingEnv(image_size=int(result["settings"].get("render_size", 64)), seed=args.seed)
+    rows = []  # (run, failed, real~dist, pred~real, pred~ink, ink@pick, mm@pick, mm@real, mm@best)
+    for oid in tqdm(objects, desc="episodes"):
+        ep = reference[oid]
+        start = TensorDict({"object_id": torch.tensor(oid),
+                            "init_object_pose": torch.tensor(ep["start_pose"], dtype=torch.float32),
+                            "goal_pose": torch.tensor(ep["goal_pose"], dtype=torch.float32)}, [])
+        obs = env.reset(start.clone())
+        obs["is_init"] = torch.ones(1, dtype=torch.bool)
+        real_frames, real_masks, dist = [], [], []
+        for a in actions:  # the real outcome of every push of the grid, from the same start
+            td = env.reset(start.clone())
+            td["action"] = a.clone()
+            nxt = env.step(td)["next"]
+            real_frames.append(nxt["pixels"]), real_masks.append(nxt["pusher_mask"])
+            dist.append(float(nxt["goal_distance"]))
+        dist = np.array(dist)
+        for run, (wm, episodes) in models.items():
+            s = wm.image_size
+            shrink = obs["pixels"].shape[-1] // s
+            frames = downsample_pixels(torch.stack(real_frames), shrink).float().div(255)
+            masks = downsample_mask(torch.stack(real_masks), shrink).bool()
+            goal = downsample_pixels(obs["goal_pixels"], shrink).float().div(255)
+            real_r = masked_l2_reward(frames, goal.expand_as(frames), masks).reshape(-1).numpy()
+            policy = VisualMPCPolicy(wm, planning_horizon=1, seed=args.seed)
+            if support is not None and getattr(wm, "kind", "") == "evf":
+                starts = support.support_for(oid, size=3, length=10, generator=np.random.default_rng(args.seed))
+                batch = support.load([oid], [int(starts[0])], [starts], clip_length=10, support_length=10)
+                policy.set_support((batch["support", "pixels"][0], batch["support", "action"][0]))
+            seen = policy.imagine(obs, actions)
+            pred_r = seen["reward"].numpy()
+            pred_ink, real_ink = _ink(seen["pixels"], masks), _ink(frames, masks)
+            pick, real_pick = int(pred_r.argmax()), int(real_r.argmax())
+            failed = episodes[oid]["final_mm"] > episodes[oid]["initial_mm"]
+            rows.append((run, failed, _rank_corr(real_r, -dist), _rank_corr(pred_r, real_r),
+                         _rank_corr(pred_r, pred_ink), pred_ink[pick] / max(real_ink[pick], 1e-6),
+                         dist[pick], dist[real_pick], dist.min()))
+            print(f"{run} object {oid} ({'failed' if failed else 'other'}): real~dist {rows[-1][2]:+.2f} "
+                  f"pred~real {rows[-1][3]:+.2f} pred~ink {rows[-1][4]:+.2f} ink@pick {rows[-1][5]:.2f} "
+                  f"mm@pick {dist[pick]:.0f} mm@real {dist[real_pick]:.0f} mm@best {dist.min():.0f} "
+                  f"(start {ep['initial_mm']:.0f})", flush=True)
+    env.close()
+
+    print(f"\nfirst push of each episode, {len(actions)} pushes per episode ({args.directions} directions x "
+          f"offsets {[round(o, 2) for o in args.offsets]}); episodes grouped by the run's control result in "
+          f"{args.results}")
+    print("| run | episodes | n | real~dist | pred~real | pred~ink | ink@pick | mm@pick | mm@real | mm@best |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for run in models:
+        for label, want in (("failed", True), ("other", False)):
+            sel = np.array([r[2:] for r in rows if r[0] == run and r[1] == want], float)
+            if len(sel) == 0:
+                continue
+            m = np.nanmean(sel, axis=0)
+            print(f"| {run} | {label} | {len(sel)} | {m[0]:+.2f} | {m[1]:+.2f} | {m[2]:+.2f} | {m[3]:.2f} | "
+                  f"{m[4]:.0f} | {m[5]:.0f} | {m[6]:.0f} |")
+    ink = {want: [r[5] for r in rows if r[1] == want] or [float("nan")] for want in (True, False)}
+    print(f"pick_ink_ratio_failed={np.mean(ink[True]):.3f} pick_ink_ratio_other={np.mean(ink[False]):.3f} "
+          f"real_cost_rank={float(np.nanmean([r[2] for r in rows])):.3f}")
+
+
+if __name__ == "__main__":
+    main()
