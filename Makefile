@@ -21,6 +21,10 @@ EVAL_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/evf-cpu $(RUNS)/evf-tea
 MAML_RUN  ?= $(RUNS)/savp-maml-cpu
 LONG_RUNS ?= $(RUNS)/savp-cpu-8k $(RUNS)/oracle-cpu-8k
 RUNS_12K  ?= $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(RUNS)/evf-2stage-cpu-12k
+# the generator levers, each a SAVP and an oracle trained side by side for 4000 steps: the motion-weighted
+# reconstruction (evf-rl train --motion-weight 10) and a wider generator (--ngf 16)
+MOTION_RUNS ?= $(RUNS)/savp-mw-cpu $(RUNS)/oracle-mw-cpu
+WIDE_RUNS ?= $(RUNS)/savp-ngf16-cpu $(RUNS)/oracle-ngf16-cpu
 WALKERS   ?= data/walkers
 WALKER_RUNS ?= $(RUNS)/walkers-savp-cpu $(RUNS)/walkers-evf-cpu $(RUNS)/walkers-oracle-cpu
 TRACK_RUN ?= $(RUNS)/evf-track-cpu
@@ -116,6 +120,10 @@ results: $(STAMP)
 	    --clips-per-object 4 --support-size 10 --threads 2 --out $(RESULTS)/prediction-support10
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS_12K) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-12k
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(MOTION_RUNS) --split unseen --samples $(SAMPLES) \
+	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-motion
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(WIDE_RUNS) --split unseen --samples $(SAMPLES) \
+	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ngf16
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
@@ -126,12 +134,16 @@ results: $(STAMP)
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_EVF) --methods EVF $(PLAN_ARGS) --support none \
 	    --threads 1 --out $(RESULTS)/control & p2=$$!; \
 	wait $$p1; r1=$$?; wait $$p2; r2=$$?; test "$$r1$$r2" = 00
+	# why learned models push some objects away: the pixel cost on imagined against real pushes, at the first push
+	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control/results.json --data $(DATA) \
+	    --runs $(PLAN_SAVP) $(PLAN_ORACLE) $(PLAN_EVF) > $(RESULTS)/.control-cost.txt
+	mv $(RESULTS)/.control-cost.txt $(RESULTS)/control_cost.txt
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
 	$(call plan_in_parallel,$(TRACK_ARGS),$(RESULTS)/control,dataset)
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_SAVP) $(TRACK_RUN) $(PLAN_EVF) --methods SAVP EVF \
 	    $(REDUCED_PLAN_ARGS) --support dataset --threads 2 --out $(RESULTS)/control-track
 	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \
-	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(WALKER_RUNS) \
+	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(MOTION_RUNS) $(WIDE_RUNS) $(WALKER_RUNS) \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -139,6 +151,9 @@ results: $(STAMP)
 	    --section "SAVP and the oracle at 8000 steps (evf-rl evaluate)" $(RESULTS)/prediction-8k \
 	    --section "EVF with the tracking experience encoder (evf-rl evaluate)" $(RESULTS)/prediction-track \
 	    --section "SAVP, the oracle and the two-stage EVF at 12000 steps (evf-rl evaluate)" $(RESULTS)/prediction-12k \
+	    --section "SAVP and the oracle with the motion-weighted reconstruction (train --motion-weight 10)" \
+	        $(RESULTS)/prediction-motion \
+	    --section "SAVP and the oracle with a wider generator (train --ngf 16)" $(RESULTS)/prediction-ngf16 \
 	    --section "Action-free adaptation on walkers (evf-rl evaluate)" $(RESULTS)/walkers \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \
@@ -150,6 +165,8 @@ results: $(STAMP)
 	        $(RESULTS)/encoder_probe_track_s10.txt \
 	    --section "Two-stage EVFs with 10 support videos (evf-rl evaluate --support-size 10)" $(RESULTS)/prediction-support10 \
 	    --section "Visual MPC on unseen objects, the paper's CEM budget (evf-rl plan)" $(RESULTS)/control \
+	    --section "Why learned models push objects away: the planner's cost on imagined and real pushes (benchmarks/probe_control_cost.py)" \
+	        $(RESULTS)/control_cost.txt \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
 	        $(RESULTS)/control-track
 
