@@ -124,6 +124,12 @@ results: $(STAMP)
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-motion
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(WIDE_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ngf16
+	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
+	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
+	    "oracle-mw-cpu savp-mw-cpu"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
+	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 || exit 1; \
+	done > $(RESULTS)/.context-hedge.txt
+	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
@@ -154,6 +160,8 @@ results: $(STAMP)
 	    --section "SAVP and the oracle with the motion-weighted reconstruction (train --motion-weight 10)" \
 	        $(RESULTS)/prediction-motion \
 	    --section "SAVP and the oracle with a wider generator (train --ngf 16)" $(RESULTS)/prediction-ngf16 \
+	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
+	        $(RESULTS)/context_hedge.txt \
 	    --section "Action-free adaptation on walkers (evf-rl evaluate)" $(RESULTS)/walkers \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \

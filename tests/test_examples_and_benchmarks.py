@@ -177,3 +177,30 @@ def test_bench_planner_icem_on_a_trained_run_plans_real_problems(tmp_path, tiny_
     costs = dict(item.rsplit(" ", 1) for item in lines[-2].split(": ", 1)[1].split(", "))
     assert {"cem", "cem_best_sample"} <= set(costs) and all(0 <= float(v) < 1e3 for v in costs.values())
     assert lines[-1].startswith("icem_sample_ratio=")
+
+
+def test_probe_context_hedge_scores_own_twin_and_averaged_properties(tmp_path):
+    from evf_rl.config import preset
+    from evf_rl.data.generate import generate_dataset
+    from evf_rl.training import train
+
+    # two look-alike twins in each split (the catalogue makes every shape twice)
+    generate_dataset(tmp_path / "data", objects=[0, 1, 50, 51], pushes_per_object=8, workers=1, seed=0, image_size=32,
+                     progress=False)
+    for kind in ("oracle", "savp"):
+        cfg = preset("debug", model=kind)
+        cfg.log.gif_every = 0
+        train(cfg, data=tmp_path / "data", out=tmp_path / kind, steps=2, progress=False)
+    out = _run([str(ROOT / "benchmarks" / "probe_context_hedge.py"), "--data", "data", "--oracle", "oracle",
+                "--savp", "savp", "--horizon", "4", "6", "--clips-per-object", "2", "--support-size", "2"],
+               cwd=tmp_path, timeout=600)
+    lines = out.strip().splitlines()
+    assert lines[-1].startswith("own_minus_hedge=") and lines[-1].endswith("(2 + 4 frames)")
+    assert sum("clips of 2 unseen objects with a twin" in line for line in lines) == 2  # one block per horizon
+    for name in ("own - hedge", "own - twin", "own - SAVP", "hedge - SAVP"):
+        assert sum(line.startswith(f"{name}:") for line in lines) == 2
+    # the twins' properties differ, so the hedge is not the own prediction: the two are a finite PSNR apart
+    assert 0 < float(lines[-1].split("own_vs_twin_psnr=")[1].split()[0]) < 100
+    with pytest.raises(AssertionError, match="expected an oracle run"):
+        _run([str(ROOT / "benchmarks" / "probe_context_hedge.py"), "--data", "data", "--oracle", "savp"],
+             cwd=tmp_path, timeout=600)
