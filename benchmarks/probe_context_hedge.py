@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> None:
                 scores[h, name].extend(_psnr(pred, target, h).tolist())
             scores[h, "own vs twin"].extend(_psnr(preds["twin"], preds["own"], h).tolist())
 
-    boot = dict(num_resamples=10_000, confidence=0.95, seed=args.seed)
+    boot = {"num_resamples": 10_000, "confidence": 0.95, "seed": args.seed}
     diffs = {}
     for h in args.horizon:
         print(f"\n{len(scores[h, 'own'])} clips of {len(objects)} {args.split} objects with a twin, {C} + {h} frames, "
