@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"{a} - {b}: {stats.mean:+.2f} dB [{stats.ci_low:+.2f}, {stats.ci_high:+.2f}]")
     h = args.horizon[0]
     print(f"own_minus_hedge={diffs[h, 'own - hedge']:.3f} hedge_minus_savp={diffs.get((h, 'hedge - SAVP'), float('nan')):.3f} "
-          f"own_vs_twin_psnr={np.mean(scores[h, 'own vs twin']):.3f} (2 + {h} frames)")
+          f"own_vs_twin_psnr={np.mean(scores[h, 'own vs twin']):.3f} ({C} + {h} frames)")
 
 
 if __name__ == "__main__":

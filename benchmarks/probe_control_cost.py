@@ -66,17 +66,16 @@ def _rank_corr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _ink(frames: torch.Tensor, pusher: torch.Tensor) -> np.ndarray:
-    """Summed per-pixel deviation from the table colour (the frame border's median), pusher masked.
+    """Summed per-pixel deviation from the table colour (:func:`table_deviation`), outside the pusher
+    (grown by a pixel, as :func:`object_mask` removes it).
 
     Args:
         frames: ``[N, 3, S, S]`` float in [0, 1].
-        pusher: ``[N, 1, S, S]`` bool, True on the pusher (grown by a pixel before it is removed).
+        pusher: ``[N, 1, S, S]`` bool, True on the pusher.
     """
-    border = torch.cat([frames[..., 0, :], frames[..., -1, :], frames[..., :, 0], frames[..., :, -1]], dim=-1)
-    table = border.median(dim=-1).values[..., None, None]
-    grown = torch.nn.functional.max_pool2d(pusher.float(), 3, 1, 1).bool()
-    deviation = (frames - table).abs().amax(dim=-3, keepdim=True) * ~grown
-    return deviation.sum(dim=(-3, -2, -1)).numpy()
+    from evf_rl.modules.planners import object_mask, table_deviation
+
+    return (table_deviation(frames) * object_mask(frames, pusher, threshold=0.0)).sum(dim=(-3, -2, -1)).numpy()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -124,6 +123,8 @@ def main(argv: list[str] | None = None) -> None:
     dirs = torch.linspace(-1.0, 1.0, args.directions + 1)[:-1]
     actions = torch.cartesian_prod(dirs, torch.tensor(args.offsets, dtype=torch.float32))  # [N, 2]
     env = PushingEnv(image_size=int(result["settings"].get("render_size", 64)), seed=args.seed)
+    # imagine() leaves a policy's state alone: one policy per run serves every episode
+    policies = {run: VisualMPCPolicy(wm, planning_horizon=1, seed=args.seed) for run, (wm, _) in models.items()}
     rows = []  # (run, failed, real~dist, pred~real, pred~ink, ink@pick, mm@pick, mm@real, mm@best)
     for oid in tqdm(objects, desc="episodes"):
         ep = reference[oid]
@@ -140,21 +141,24 @@ def main(argv: list[str] | None = None) -> None:
             real_frames.append(nxt["pixels"]), real_masks.append(nxt["pusher_mask"])
             dist.append(float(nxt["goal_distance"]))
         dist = np.array(dist)
+        real = {}  # model size -> the real frames, pusher masks, rewards and ink at that size
         for run, (wm, episodes) in models.items():
-            s = wm.image_size
-            shrink = obs["pixels"].shape[-1] // s
-            frames = downsample_pixels(torch.stack(real_frames), shrink).float().div(255)
-            masks = downsample_mask(torch.stack(real_masks), shrink).bool()
-            goal = downsample_pixels(obs["goal_pixels"], shrink).float().div(255)
-            real_r = masked_l2_reward(frames, goal.expand_as(frames), masks).reshape(-1).numpy()
-            policy = VisualMPCPolicy(wm, planning_horizon=1, seed=args.seed)
+            if wm.image_size not in real:
+                shrink = obs["pixels"].shape[-1] // wm.image_size
+                frames = downsample_pixels(torch.stack(real_frames), shrink).float().div(255)
+                masks = downsample_mask(torch.stack(real_masks), shrink).bool()
+                goal = downsample_pixels(obs["goal_pixels"], shrink).float().div(255)
+                real[wm.image_size] = (masks, masked_l2_reward(frames, goal.expand_as(frames), masks).reshape(-1).numpy(),
+                                       _ink(frames, masks))
+            masks, real_r, real_ink = real[wm.image_size]
+            policy = policies[run]
             if support is not None and getattr(wm, "kind", "") == "evf":
                 starts = support.support_for(oid, size=3, length=10, generator=np.random.default_rng(args.seed))
                 batch = support.load([oid], [int(starts[0])], [starts], clip_length=10, support_length=10)
                 policy.set_support((batch["support", "pixels"][0], batch["support", "action"][0]))
             seen = policy.imagine(obs, actions)
             pred_r = seen["reward"].numpy()
-            pred_ink, real_ink = _ink(seen["pixels"], masks), _ink(frames, masks)
+            pred_ink = _ink(seen["pixels"], masks)
             pick, real_pick = int(pred_r.argmax()), int(real_r.argmax())
             failed = episodes[oid]["final_mm"] > episodes[oid]["initial_mm"]
             rows.append((run, failed, _rank_corr(real_r, -dist), _rank_corr(pred_r, real_r),

@@ -17,6 +17,7 @@ from evf_rl.modules.planners.mpc import (
            mask_centroid,
            object_mask,
 )
+from evf_rl.modules.planners.perception import table_deviation
 
 __all__ = ["CEMResult", "MaskPushStart", "VisualCEMPlanner", "VisualMPCPolicy", "cem_optimize", "colored_noise",
-           "mask_centroid", "object_mask"]
+           "mask_centroid", "object_mask", "table_deviation"]

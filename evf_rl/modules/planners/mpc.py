@@ -342,7 +342,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         plans = actions[:, None] if actions.ndim == 2 else actions
         if plans.ndim != 3 or plans.shape[-1] != 2:
             raise ValueError(f"imagine: actions must be [N, 2] or [N, H, 2], got {list(actions.shape)}")
-        state = dict(self._state.get(0, {"episodes": 0, "prev_mean": None, "online": []}))
+        state = dict(self._state.get(0, {}))  # a copy: a context computed here is not cached for planning
         saved = self._last_reset
         start = self._simulator_start(tensordict) if self.simulator is not None else self._model_start(tensordict,
                                                                                                        state)
