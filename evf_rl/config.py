@@ -121,6 +121,10 @@ class DataConfig:
     """Query clips per optimisation step."""
     objects_per_batch: int = 1
     """Objects a batch is drawn from (1 = the paper's batch of 8 from one object)."""
+    pair_twins: bool = False
+    """Draw the objects as look-alike pairs sharing their query starts (objects_per_batch even; data
+    generated with ``--paired-twins N``): the twins' different futures under the same push pay for
+    using the context."""
     support_actions: bool = False
     """Feed support actions to the experience encoder (the paper learns from observations: off)."""
     support_exclude: Literal["query", "video"] = "query"

@@ -78,7 +78,10 @@ class TrainSettings:
     inner_lr: float | None = field(default=None, metadata=_to("meta.inner_lr"))
     """MAML inner Adam learning rate (default 5e-4)."""
     objects_per_batch: int | None = field(default=None, metadata=_to("data.objects_per_batch"))
-    """Objects (tasks) per batch (default: the preset's 1; meta-training from a preset: 4)."""
+    """Objects (tasks) per batch (default: the preset's 1; meta-training from a preset: 4; --pair-twins: 2)."""
+    pair_twins: bool | None = field(default=None, metadata=_to("data.pair_twins"))
+    """Batches of look-alike twins under the same pushes (data from evf-rl generate --paired-twins N):
+    half of each batch from one object, half from its twin, with the same query starts."""
     precision: Literal["fp32", "bf16"] | None = field(default=None, metadata=_to("precision"))
     """bf16: the forward pass under torch.autocast (default fp32)."""
     grad_accumulation: int | None = field(default=None, metadata=_to("optim.grad_accumulation"))
@@ -116,4 +119,6 @@ class TrainSettings:
             setattr(section, name, value)
         if self.objects_per_batch is None and self.meta not in (None, "none") and not resuming:
             cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
+        if self.objects_per_batch is None and self.pair_twins and not resuming:
+            cfg.data.objects_per_batch = 2  # one look-alike pair
         return cfg

@@ -111,6 +111,10 @@ def test_train_settings_override_only_what_is_given(tmp_path):
     expected.loss.motion_weight, expected.model.ngf = 4.0, 12
     assert cfg == expected
     assert TrainSettings(data="d", out=tmp_path, meta="fomaml").to_config().data.objects_per_batch == 4
+    paired = settings_from_arguments(TrainSettings, parser.parse_args(
+        ["--data", "d", "--out", str(tmp_path), "--pair-twins"])).to_config().data
+    assert paired.pair_twins and paired.objects_per_batch == 2  # one look-alike pair per batch
+    assert TrainSettings(data="d", out=tmp_path, pair_twins=True, objects_per_batch=4).to_config().data.objects_per_batch == 4
     with pytest.raises(ValueError, match="grad_accumulation"):
         TrainSettings(data="d", out=tmp_path, grad_accumulation=0).to_config()
 

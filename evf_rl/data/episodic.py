@@ -38,6 +38,11 @@ Sampling rules:
 - ``objects_per_batch=1`` (default; the paper's batches of 8 from one object) draws all B items from
   one object; ``K > 1`` draws K distinct objects and splits B among them as evenly as possible
   (items grouped by object).
+- ``pair_twins=True`` (with an even K) draws K/2 look-alike pairs (objects of equal
+  :meth:`~evf_rl.envs.ObjectSpec.appearance`) and gives both twins of a pair the same query start
+  frames. On data pushed alike (``evf-rl generate --paired-twins N``) the twins' clips then start at
+  the same pose under the same push, so the only explanation of their different futures is the
+  hidden properties: a training signal that pays for using the context.
 - ``|D|`` (``"dataset_size"``) is the number of trajectories of the object, the "trajectories" of
   the set-level ELBO's ``γ/|D|`` term: one trajectory is one recorded push, so |D| is
   ``sum over segments of floor(segment_length / F)`` with F the shard's ``"frames_per_push"``
@@ -106,6 +111,9 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         with_actions: include ``("support", "action")``.
         with_support_pose: include ``("support", "object_pose")``.
         objects_per_batch: K distinct objects per batch (1: the whole batch from one object).
+        pair_twins: draw the K objects as K/2 look-alike pairs whose items share their query starts
+            (K even; every pair's objects must have been pushed alike, ``evf-rl generate
+            --paired-twins N``). Objects without a twin in the split are not drawn.
         batch_size: B of the batches yielded by iteration (``sample`` takes its own).
         seed: seed of the sampling generator (None: fresh entropy). Same seed, same batches.
         device: device of the returned batches (default CPU).
@@ -162,6 +170,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         with_actions: bool = True,
         with_support_pose: bool = False,
         objects_per_batch: int = 1,
+        pair_twins: bool = False,
         batch_size: int = 8,
         seed: int | None = None,
         device: torch.device | str | None = None,
@@ -207,7 +216,34 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
                 f"objects_per_batch={self.objects_per_batch} exceeds the {self.num_objects} objects of split {split!r}"
             )
         self._check_lengths()
+        self.pair_twins = bool(pair_twins)
+        self._twin_pairs = self._find_twin_pairs() if self.pair_twins else []
         logger.debug("opened %r", self)
+
+    def _find_twin_pairs(self) -> list[tuple[int, int]]:
+        """The split's look-alike pairs, checked to have been pushed alike (same segments, same starts)."""
+        k = self.objects_per_batch
+        if k % 2:
+            raise ValueError(f"pair_twins=True draws look-alike pairs: objects_per_batch must be even, got {k}")
+        by_look: dict[str, list[int]] = {}
+        for oid in self.object_ids:
+            spec = self._meta[oid].get("spec", {})
+            if spec.get("family") not in FAMILIES or "params" not in spec:
+                raise ValueError(f"pair_twins=True: object {oid} of {self.path} has no pushing-object spec "
+                                 f"to find its look-alike twin by")
+            by_look.setdefault(ObjectSpec.from_dict(spec).appearance(), []).append(oid)
+        pairs = [(g[i], g[j]) for g in by_look.values() for i in range(len(g)) for j in range(i + 1, len(g))]
+        for a, b in pairs:
+            alike = [self._meta[o].get("paired_twins", 0) for o in (a, b)]
+            if not alike[0] or alike[0] != alike[1] or not np.array_equal(self._segments[a], self._segments[b]):
+                raise ValueError(
+                    f"pair_twins=True: look-alike objects {a} and {b} of {self.path} were not pushed alike "
+                    f"(their shards record paired_twins {alike}); generate the data with `evf-rl generate --paired-twins N`"
+                )
+        if len(pairs) < k // 2:
+            raise ValueError(f"pair_twins=True needs {k // 2} look-alike pairs in split {self.split!r} of "
+                             f"{self.path}, found {len(pairs)}")
+        return pairs
 
     def _open_split(self, *, verify: bool) -> None:
         """Opens the split's shards: their metadata and segments (pixels stay on disk)."""
@@ -334,16 +370,36 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         if b < k:
             raise ValueError(f"batch_size={b} is smaller than objects_per_batch={k}")
         rng = self._resolve_rng(generator)
-        chosen = rng.choice(np.asarray(self.object_ids), size=k, replace=False)
-        counts = [len(c) for c in np.array_split(np.arange(b), k)]
-        oids = np.repeat(chosen, counts).astype(np.int64)
-        qs = np.empty(b, np.int64)
+        if self.pair_twins:
+            oids, qs = self._draw_twin_queries(b, rng)
+        else:
+            chosen = rng.choice(np.asarray(self.object_ids), size=k, replace=False)
+            counts = [len(c) for c in np.array_split(np.arange(b), k)]
+            oids = np.repeat(chosen, counts).astype(np.int64)
+            qs = np.empty(b, np.int64)
+            for i, oid in enumerate(oids):
+                starts = self._query_starts(int(oid))
+                qs[i] = starts[rng.integers(len(starts))]
         ss = np.empty((b, self.support_size), np.int64)
         for i, oid in enumerate(oids):
-            starts = self._query_starts(int(oid))
-            qs[i] = starts[rng.integers(len(starts))]
             ss[i] = self.support_for(int(oid), exclude=self._excluded(int(oid), int(qs[i])), generator=rng)
         return oids, qs, ss
+
+    def _draw_twin_queries(self, b: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """K/2 look-alike pairs, each pair's items split evenly between the twins with shared starts."""
+        pairs = len(self._twin_pairs)
+        counts = [len(c) for c in np.array_split(np.arange(b), self.objects_per_batch // 2)]
+        if any(n % 2 for n in counts):
+            raise ValueError(f"pair_twins=True: batch_size={b} must split into an even number of items per "
+                             f"pair ({self.objects_per_batch // 2} pairs)")
+        oids, qs = [], []
+        for pair, n in zip(rng.choice(pairs, size=len(counts), replace=False), counts):
+            a, twin = self._twin_pairs[int(pair)]
+            starts = self._query_starts(a)
+            shared = starts[rng.integers(len(starts), size=n // 2)]
+            oids += [a] * (n // 2) + [twin] * (n // 2)
+            qs += [*shared, *shared]
+        return np.asarray(oids, np.int64), np.asarray(qs, np.int64)
 
     def _excluded(self, oid: int, start: int) -> tuple[int, int]:
         """The window a query at ``start`` keeps support clips out of (``support_exclude``)."""

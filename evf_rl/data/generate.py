@@ -31,6 +31,7 @@ import multiprocessing
 import os
 import platform
 import sys
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -58,11 +59,17 @@ __all__ = ["GenerateSettings", "add_arguments", "generate_dataset", "main", "mer
 
 logger = logging.getLogger(__name__)
 
-_COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "pushes_per_object")
+_COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "pushes_per_object", "paired_twins")
+# what a manifest or shard written before a setting existed means by its absence
+_DEFAULTS = {"paired_twins": 0}
+
+
+def _setting(record: dict, key: str) -> Any:
+    return record.get(key, _DEFAULTS.get(key))
 
 
 def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int, seed: int,
-                     image_size: int, renderer=None) -> dict[int, dict[str, np.ndarray]]:
+                     image_size: int, renderer=None, paired_twins: int = 0) -> dict[int, dict[str, np.ndarray]]:
     """Simulates and renders ``num_pushes`` stitched random pushes of each object.
 
     Each object is simulated on its own physics model from its own seed, its poses and pusher
@@ -76,6 +83,12 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
         image_size: S.
         renderer: a :class:`~evf_rl.envs.rendering.RasterRenderer` of ``image_size`` to reuse (its
             objects are replaced); one is created if None.
+        paired_twins: N > 0 pushes look-alike objects alike: every N pushes the object is placed
+            at rest (a new segment) at a pose drawn, with those N pushes, from the stream
+            ``SeedSequence([seed, key, segment])`` that every object of its appearance shares (key: a
+            checksum of :meth:`~evf_rl.envs.ObjectSpec.appearance`). Twins then start each segment at
+            the same pose with the same first push, and diverge only through their hidden properties.
+            0: the object's own stitched pushes, re-centred only when it drifts away.
 
     Returns:
         ``{object_id: arrays}`` with the shard arrays of :data:`evf_rl.data.shards.ARRAY_DTYPES`,
@@ -91,8 +104,8 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
         raise ValueError(f"simulate_objects: renderer must have image_size={image_size}, got {renderer.image_size}")
     result = {}
     for oid, spec in items:
-        arrays, poses, pusher = _simulate_one(spec, np.random.default_rng(np.random.SeedSequence([seed, oid])),
-                                              num_pushes, image_size)
+        rng = np.random.default_rng(np.random.SeedSequence([seed, oid]))
+        arrays, poses, pusher = _simulate_one(spec, rng, num_pushes, image_size, paired_twins=paired_twins, seed=seed)
         renderer.set_objects([spec])
         arrays["pixels"] = renderer.render(poses, pusher)
         arrays["pusher_mask"] = pusher_mask_np(arrays["pusher_pos"], image_size)
@@ -100,12 +113,18 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
     return result
 
 
-def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, image_size: int
-                  ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+def _twin_stream(seed: int, spec: ObjectSpec, segment: int) -> np.random.Generator:
+    """The random stream that every object looking like ``spec`` shares for one paired segment."""
+    key = zlib.crc32(spec.appearance().encode())
+    return np.random.default_rng(np.random.SeedSequence([seed, key, segment]))
+
+
+def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, image_size: int, *,
+                  paired_twins: int = 0, seed: int = 0) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
     """One object's stitched pushes: ``(arrays without pixels and mask, poses [N, 3], pusher [N, 2])``.
 
     The poses and pusher positions are returned in float64 for rendering; the arrays hold them as
-    float32.
+    float32. ``paired_twins``: see :func:`simulate_objects`.
     """
     # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import (
@@ -114,6 +133,7 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
         PushingPhysics,
         push_actions,
         recentre_if_drifted,
+        recentre_radius,
         sample_push,
     )
 
@@ -127,7 +147,15 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
     for push in range(num_pushes):
         first = push * f
         physics.advance((0.0, 0.0))  # the object settles while the pusher moves to the next start
-        recentred = recentre_if_drifted(physics)
+        if paired_twins:
+            recentred = push % paired_twins == 0  # a new segment: placed where its twins are placed
+            if recentred:
+                rng = _twin_stream(seed, spec, push // paired_twins)
+                r = 0.5 * recentre_radius(spec) * math.sqrt(rng.uniform())
+                angle = rng.uniform(-math.pi, math.pi)
+                physics.set_object_pose((r * math.cos(angle), r * math.sin(angle), rng.uniform(-math.pi, math.pi)))
+        else:
+            recentred = recentre_if_drifted(physics)
         direction, start = sample_push(physics, rng)
         segment_start[first] = push == 0 or recentred
         action[first:first + f - 1] = push_actions(start, direction, steps=f - 1)
@@ -153,6 +181,7 @@ class _Job:
     num_pushes: int
     seed: int
     image_size: int
+    paired_twins: int = 0
 
 
 def _run_job(job: _Job) -> tuple[int, dict]:
@@ -160,9 +189,11 @@ def _run_job(job: _Job) -> tuple[int, dict]:
     from evf_rl.envs.pushing import FRAMES_PER_PUSH
 
     arrays = simulate_objects([(job.object_id, ObjectSpec.from_dict(job.spec))], num_pushes=job.num_pushes,
-                              seed=job.seed, image_size=job.image_size)[job.object_id]
+                              seed=job.seed, image_size=job.image_size, paired_twins=job.paired_twins)[job.object_id]
     meta = {"spec": job.spec, "split": job.split, "num_pushes": job.num_pushes, "frames_per_push": FRAMES_PER_PUSH,
             "image_size": job.image_size, "seed": job.seed, "num_recentres": int(arrays["segment_start"].sum()) - 1}
+    if job.paired_twins:  # recorded only when set: shards written before the setting stay valid
+        meta["paired_twins"] = job.paired_twins
     return job.object_id, write_shard(job.out, job.object_id, arrays, meta).manifest_entry()
 
 
@@ -232,9 +263,9 @@ def generate_dataset(out: str | os.PathLike | GenerateSettings, /, **overrides: 
 
 
 def _walkers(s: GenerateSettings) -> dict:
-    if s.split != "all" or s.num_shards != 1 or not isinstance(s.objects, (int, type(None))):
+    if s.split != "all" or s.num_shards != 1 or s.paired_twins or not isinstance(s.objects, (int, type(None))):
         raise ValueError("generate_dataset: the walkers catalogue takes objects=N persons only (not split, "
-                         "object ids or num_shards)")
+                         "object ids, num_shards or paired_twins)")
     return generate_walkers(s.out, persons=s.objects or NUM_PERSONS, frames=s.frames_per_video,
                             image_size=s.image_size, seed=s.seed, progress=s.progress)
 
@@ -255,6 +286,8 @@ def _selected_ids(cat: Any, s: GenerateSettings) -> list[int]:
     if s.num_shards < 1 or not 0 <= s.shard_index < s.num_shards:
         raise ValueError(f"generate_dataset: need num_shards >= 1 and 0 <= shard_index < num_shards, got "
                          f"num_shards={s.num_shards}, shard_index={s.shard_index}")
+    if s.paired_twins < 0:
+        raise ValueError(f"generate_dataset: paired_twins must be >= 0 (0: stitched pushes), got {s.paired_twins}")
     if s.pushes_per_object < 1 or s.workers < 1 or s.image_size < 8:
         raise ValueError(f"generate_dataset: need pushes_per_object >= 1, workers >= 1, image_size >= 8; got "
                          f"{s.pushes_per_object}, {s.workers}, {s.image_size}")
@@ -269,9 +302,12 @@ def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
     out, split, seed, image_size, pushes_per_object = Path(s.out), s.split, s.seed, s.image_size, s.pushes_per_object
     settings = {"catalogue": s.catalogue, "split": split, "seed": seed, "image_size": image_size,
                 "frames_per_push": FRAMES_PER_PUSH, "pushes_per_object": pushes_per_object}
+    if s.paired_twins:
+        settings["paired_twins"] = s.paired_twins
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
-        clash = {k: (manifest.get(k), settings[k]) for k in _COMPAT_KEYS if manifest.get(k) != settings[k]}
+        clash = {k: (_setting(manifest, k), _setting(settings, k)) for k in _COMPAT_KEYS
+                 if _setting(manifest, k) != _setting(settings, k)}
         if clash:
             raise ValueError(f"generate_dataset: {out} holds a dataset made with other settings "
                              f"(key: (existing, requested)) {clash}; use another --out")
@@ -281,7 +317,7 @@ def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
     clean_stale_tmp(out)
     split_of = {i: name for name in ("seen", "unseen") if name in cat.splits for i in cat.split(name)}
     expect = {"seed": seed, "num_pushes": pushes_per_object, "image_size": image_size,
-              "frames_per_push": FRAMES_PER_PUSH}
+              "frames_per_push": FRAMES_PER_PUSH, **({"paired_twins": s.paired_twins} if s.paired_twins else {})}
     todo = []
     for oid in ids:
         entry = existing_shard_entry(out, oid, expect, spec=cat.objects[oid].to_dict())
@@ -293,7 +329,8 @@ def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
     manifest["object_ids"] = sorted(set(manifest.get("object_ids", [])) | set(ids))
     write_manifest(out, manifest)
     logger.info("generate_dataset: %d of %d shards valid, generating %d", len(ids) - len(todo), len(ids), len(todo))
-    jobs = [_Job(str(out), o, cat.objects[o].to_dict(), split_of.get(o, split), pushes_per_object, seed, image_size)
+    jobs = [_Job(str(out), o, cat.objects[o].to_dict(), split_of.get(o, split), pushes_per_object, seed, image_size,
+                 s.paired_twins)
             for o in _schedule(todo, [_physics_cost(cat.objects[o]) for o in todo])]
     from tqdm.auto import (
         tqdm,  # here, not at import: the spawned workers do not need it (0.1 s each)
@@ -348,13 +385,14 @@ def merge_datasets(out: str | os.PathLike, sources: Sequence[str | os.PathLike],
     manifests = [read_manifest(src) for src in sources]
     first = manifests[0]
     for src, m in zip(sources[1:], manifests[1:]):
-        clash = {k: (first.get(k), m.get(k)) for k in _COMPAT_KEYS if m.get(k) != first.get(k)}
+        clash = {k: (_setting(first, k), _setting(m, k)) for k in _COMPAT_KEYS if _setting(m, k) != _setting(first, k)}
         if clash:
             raise ValueError(f"merge_datasets: {src} was generated with other settings than {sources[0]} "
                              f"(key: (first, this)) {clash}")
     if (out / "manifest.json").exists():
         existing = read_manifest(out)
-        clash = {k: (existing.get(k), first.get(k)) for k in _COMPAT_KEYS if existing.get(k) != first.get(k)}
+        clash = {k: (_setting(existing, k), _setting(first, k)) for k in _COMPAT_KEYS
+                 if _setting(existing, k) != _setting(first, k)}
         if clash:
             raise ValueError(f"merge_datasets: {out} holds a dataset made with other settings {clash}")
     merged = {k: first[k] for k in (*_COMPAT_KEYS, "format", "format_version") if k in first}

@@ -25,6 +25,11 @@ class GenerateSettings:
     """The first N objects of the split (an int; a tuple of ids from Python), or all."""
     pushes_per_object: int = 100
     """Stitched pushes per object (12 frames each)."""
+    paired_twins: int = 0
+    """Push look-alike twins alike: every N pushes each object is placed at rest at a pose drawn,
+    with the next N pushes, from a stream its twin shares, so the twins' clips start alike and
+    differ only by the hidden properties (EpisodicDataset(pair_twins=True) batches them together).
+    0: every object's own stitched pushes."""
     frames_per_video: int = 40
     """walkers only: frames per video (4 videos, one per scenario, per (person, motion) group)."""
     workers: int = 2

@@ -207,6 +207,7 @@ def _dataset(config: TrainConfig, data: str | Path) -> EpisodicDataset:
         # MAML adapts on the support clips as training clips, so it needs their actions
         with_actions=dc.support_actions or config.meta.algorithm != "none",
         objects_per_batch=dc.objects_per_batch,
+        pair_twins=dc.pair_twins,
         support_exclude=dc.support_exclude,
         seed=config.seed,
         image_size=config.model.image_size,  # frames are area-downsampled when the model is smaller

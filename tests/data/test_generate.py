@@ -154,3 +154,67 @@ def test_parts_generated_apart_merge_into_the_single_run(baseline, tmp_path):
         merge_datasets(tmp_path / "bad", [parts[0], other])
     with pytest.raises(ValueError, match="shard_index"):
         generate_dataset(tmp_path / "x", num_shards=2, shard_index=2, **KW)
+
+
+@pytest.fixture(scope="module")
+def paired(tmp_path_factory):
+    """Two look-alike pairs pushed alike, re-placed every 2 of 4 pushes."""
+    root = tmp_path_factory.mktemp("paired")
+    pairs = catalogue().look_alike_pairs()[:2]
+    generate_dataset(root, objects=[o for pair in pairs for o in pair], pushes_per_object=4, image_size=16,
+                     seed=5, paired_twins=2, progress=False, workers=1)
+    return root, pairs, load(root)
+
+
+def test_paired_twins_start_every_segment_alike_and_then_diverge(paired):
+    root, pairs, data = paired
+    f = FRAMES_PER_PUSH
+    assert read_manifest(root)["paired_twins"] == 2
+    for a, b in pairs:
+        assert open_shard(root, a).meta["paired_twins"] == 2
+        for x in (a, b):
+            np.testing.assert_array_equal(np.flatnonzero(data[x]["segment_start"]), [0, 2 * f])
+        for first in (0, 2 * f):  # the same pose and the same first push, from the stream the twins share
+            np.testing.assert_array_equal(data[a]["object_pose"][first], data[b]["object_pose"][first])
+            np.testing.assert_array_equal(data[a]["pixels"][first], data[b]["pixels"][first])
+            np.testing.assert_array_equal(data[a]["action"][first:first + f - 1], data[b]["action"][first:first + f - 1])
+        # ... and the hidden properties move them apart within the push
+        gap = np.abs(data[a]["object_pose"][f - 1, :2] - data[b]["object_pose"][f - 1, :2]).max()
+        assert gap > 1e-3, (a, b, gap)
+    (a, _), (c, _) = pairs  # other shapes draw from other streams
+    assert not np.array_equal(data[a]["object_pose"][0], data[c]["object_pose"][0])
+
+
+def test_paired_twins_is_a_setting_of_the_dataset(paired, tmp_path):
+    root, pairs, _ = paired
+    with pytest.raises(ValueError, match="paired_twins"):
+        generate_dataset(root, objects=[o for pair in pairs for o in pair], pushes_per_object=4, image_size=16,
+                         seed=5, progress=False, workers=1)
+    with pytest.raises(ValueError, match="paired_twins must be >= 0"):
+        generate_dataset(tmp_path / "bad", objects=1, paired_twins=-1, progress=False)
+
+
+def test_pair_twins_batches_look_alike_pairs_under_the_same_pushes(paired, baseline):
+    from evf_rl.data import EpisodicDataset
+
+    root, pairs, data = paired
+    ds = EpisodicDataset(root, split="all", clip_length=6, support_size=1, objects_per_batch=2, pair_twins=True,
+                         batch_size=8, seed=0)
+    drawn = set()
+    for _ in range(10):
+        td = ds.sample()
+        oid, start = td["object_id"].numpy(), td["query", "start"].numpy()
+        assert tuple(sorted(set(oid))) in pairs and list(oid[:4]) == [oid[0]] * 4 and list(oid[4:]) == [oid[4]] * 4
+        np.testing.assert_array_equal(start[:4], start[4:])  # the twins' clips start at the same frames
+        # within a segment's first push (frames 0-10 of its 24) the twins are pushed exactly alike
+        first_push = start[:4] % (2 * FRAMES_PER_PUSH) + 6 <= FRAMES_PER_PUSH - 1
+        np.testing.assert_array_equal(td["query", "action"][:4][first_push], td["query", "action"][4:][first_push])
+        drawn.add(tuple(sorted(set(oid))))
+    assert drawn == set(pairs)
+    with pytest.raises(ValueError, match="objects_per_batch must be even"):
+        EpisodicDataset(root, split="all", clip_length=6, support_size=1, objects_per_batch=1, pair_twins=True)
+    with pytest.raises(ValueError, match="even number of items"):
+        ds.sample(7)
+    # objects 0 and 1 look alike, but the baseline pushed each its own way
+    with pytest.raises(ValueError, match="were not pushed alike"):
+        EpisodicDataset(baseline[0], split="all", clip_length=6, support_size=1, objects_per_batch=2, pair_twins=True)
