@@ -153,6 +153,9 @@ class LossConfig:
     property_weight: float = 0.0
     """EVF teacher-student option: weight of the MSE of a head regressing the true hidden properties
     from c during training (0 = off; > 0 gives the model that head). Never used at test time."""
+    twin_weight: float = 0.0
+    """Weight of the twin-difference term (batches from ``data.pair_twins``): the predicted difference
+    between twins pushed alike must match the true one (0 = off)."""
 
 
 @dataclass

@@ -62,6 +62,9 @@ class TrainSettings:
     motion_weight: float | None = field(default=None, metadata=_to("loss.motion_weight"))
     """Motion-weighted reconstruction: each pixel whose ground truth moves (the pusher excluded)
     counts 1 + w times (default 0: the plain loss)."""
+    twin_weight: float | None = field(default=None, metadata=_to("loss.twin_weight"))
+    """With --pair-twins: weight of the twin-difference term, the predicted difference between the twins'
+    futures against the true one (default 0: off)."""
     seed: int | None = field(default=None, metadata=_to("seed"))
     """Override the preset's seed."""
     device: str | None = field(default=None, metadata=_to("device"))
@@ -121,4 +124,8 @@ class TrainSettings:
             cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
         if self.objects_per_batch is None and self.pair_twins and not resuming:
             cfg.data.objects_per_batch = 2  # one look-alike pair
+        if cfg.loss.twin_weight > 0 and not cfg.data.pair_twins:
+            raise ValueError("--twin-weight needs --pair-twins: the term compares the twins of a paired batch")
+        if cfg.loss.twin_weight > 0 and cfg.optim.grad_accumulation > 1:
+            raise ValueError("--twin-weight cannot split a paired batch into micro-batches (--grad-accumulation 1)")
         return cfg

@@ -115,6 +115,11 @@ def test_train_settings_override_only_what_is_given(tmp_path):
         ["--data", "d", "--out", str(tmp_path), "--pair-twins"])).to_config().data
     assert paired.pair_twins and paired.objects_per_batch == 2  # one look-alike pair per batch
     assert TrainSettings(data="d", out=tmp_path, pair_twins=True, objects_per_batch=4).to_config().data.objects_per_batch == 4
+    assert TrainSettings(data="d", out=tmp_path, pair_twins=True, twin_weight=1.0).to_config().loss.twin_weight == 1.0
+    with pytest.raises(ValueError, match="--twin-weight needs --pair-twins"):
+        TrainSettings(data="d", out=tmp_path, twin_weight=1.0).to_config()
+    with pytest.raises(ValueError, match="micro-batches"):
+        TrainSettings(data="d", out=tmp_path, pair_twins=True, twin_weight=1.0, grad_accumulation=2).to_config()
     with pytest.raises(ValueError, match="grad_accumulation"):
         TrainSettings(data="d", out=tmp_path, grad_accumulation=0).to_config()
 

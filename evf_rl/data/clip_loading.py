@@ -130,6 +130,8 @@ class ClipLoader:
             td.set(self.object_properties_key, torch.from_numpy(props))
         td.set(self.query_key, query)
         td.set(self.support_key, support)
+        if getattr(self, "pair_twins", False):
+            td.set(self.twin_index_key, torch.from_numpy(self._twin_index(oids, qs)))
         if self.device is not None:
             td = td.to(self.device)
         return td

@@ -18,6 +18,8 @@ key                                shape / dtype                   meaning
 ``("query", "start")``             ``[B]`` int64                   first frame of the clip in the shard
 ``"object_properties"``            ``[B, P]`` float32              the object's true hidden properties
                                                                    (oracle context; absent when P = 0)
+``"twin_index"``                   ``[B]`` int64                   the batch index of the item's twin
+                                                                   clip, -1 if none (``pair_twins=True``)
 ``("support", "pixels")``          ``[B, M, T_s, 3, H, W]`` uint8  M other clips of the same object
 ``("support", "action")``          ``[B, M, T_s, 4]`` float32      only with ``with_actions=True``
 ``("support", "object_pose")``     ``[B, M, T_s, 3]`` float32      only with ``with_support_pose=True``
@@ -125,7 +127,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             paper's pushing protocol) or ``"video"`` (every frame sharing a ``push_index`` with the
             query: for KTH the query's whole video, so that the support set is the group's other
             videos, as in the paper's KTH protocol).
-        object_id_key, dataset_size_key, query_key, support_key: output keys.
+        object_id_key, dataset_size_key, query_key, support_key, twin_index_key: output keys.
 
     Raises:
         ValueError: an unknown split, a split without objects, a clip longer than some object's
@@ -182,6 +184,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         object_properties_key: NestedKey = "object_properties",
         query_key: NestedKey = "query",
         support_key: NestedKey = "support",
+        twin_index_key: NestedKey = "twin_index",
     ) -> None:
         super().__init__()
         if split not in SPLITS:
@@ -207,6 +210,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         self.object_properties_key = object_properties_key
         self.query_key = query_key
         self.support_key = support_key
+        self.twin_index_key = twin_index_key
         self._rng = np.random.default_rng(seed)
 
         self._open_split(verify=verify)
@@ -352,6 +356,20 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             The batch TensorDict of the module docstring, batch size ``[B]``.
         """
         return self.load(*self.draw(batch_size, generator=generator))
+
+    def _twin_index(self, object_ids: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        """``[B]``: each item's twin clip in the batch (the twin object's clip at the same start, matched
+        in order), -1 where there is none."""
+        twin_of = {o: t for a, b in self._twin_pairs for o, t in ((a, b), (b, a))}
+        index = np.full(len(object_ids), -1, np.int64)
+        for i, (oid, start) in enumerate(zip(object_ids.tolist(), starts.tolist())):
+            if index[i] >= 0 or oid not in twin_of:
+                continue
+            for j in range(i + 1, len(object_ids)):
+                if index[j] < 0 and object_ids[j] == twin_of[oid] and starts[j] == start:
+                    index[i], index[j] = j, i
+                    break
+        return index
 
     def draw(
         self, batch_size: int | None = None, *, generator: np.random.Generator | int | None = None

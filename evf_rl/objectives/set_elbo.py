@@ -21,6 +21,12 @@ between frames t and t+1 (max over channels of ``|I_{t+1} - I_t| > 0.02`` in [0,
 the batch holds a pusher mask, that the pusher does not cover at frame t+1. The term stays a mean
 over all pixels (the weights are not renormalised), so ``w = 0`` is exactly the plain loss.
 
+Optional twin-difference term (``twin_weight = w_t > 0``, for batches of look-alike twins pushed
+alike, ``EpisodicDataset(pair_twins=True)``): for each pair ``(i, j)`` of the batch's
+``"twin_index"``, ``w_t · mean |(x̂_i - x̂_j) - (x_i - x_j)|`` over the predicted frames and pixels. The
+twins' clips start alike, so their true difference is what the hidden properties do; the term
+pays the generator for drawing that difference, which a model can only do through its context.
+
 Reference: EVF paper §Variational Auto-encoders Over Sets (Eq. objective) and §Stochastic Lower
 Bound; SAVP ``generator_loss_fn`` for the normalisation.
 """
@@ -90,16 +96,20 @@ class SetELBOLoss(LossModule):
             ``loss_property``, the MSE between the model's ``property_pred`` (a head on c) and the true
             hidden properties ``property_target``; needs a model built with ``property_dim > 0``.
             0 (default): off.
+        twin_weight: weight of ``loss_twin``, the twin-difference term of the module docstring;
+            needs the batch's ``twin_index`` (``EpisodicDataset(pair_twins=True)``). 0 (default): off.
 
     Returns (forward):
         TensorDict with ``loss_reconstruction``, ``loss_kl_z``, ``loss_kl_context`` (exactly 0 for
-        SAVP), ``loss_property`` and ``property_mse`` (only with ``property_weight > 0``) and detached diagnostics ``psnr`` (posterior reconstruction, max 1), ``kl_z_raw``,
+        SAVP), ``loss_property`` and ``property_mse`` (only with ``property_weight > 0``), ``loss_twin`` (only with
+        ``twin_weight > 0``) and detached diagnostics ``psnr`` (posterior reconstruction, max 1), ``kl_z_raw``,
         ``kl_context_raw``, ``beta`` (the current β).
 
     Keys (``_AcceptedKeys``): ``pixels``, ``pred_pixels``, ``z_loc``, ``z_scale``, ``context_loc``,
     ``context_scale``, ``dataset_size`` (``[B]``, read only when the model has a context and γ > 0),
     ``pusher_mask`` (``[B, T, 1, H, W]`` bool, optional, read only with ``motion_weight > 0``),
-    ``property_pred`` / ``property_target`` (read only with ``property_weight > 0``).
+    ``property_pred`` / ``property_target`` (read only with ``property_weight > 0``), ``twin_index``
+    (``[B]`` int64, read only with ``twin_weight > 0``).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -131,6 +141,7 @@ class SetELBOLoss(LossModule):
                 motion-weighted reconstruction reads it, to leave the robot's own motion unweighted).
             property_pred, property_target: the teacher head's regression of the true hidden
                 properties from c and its target ``[B, P]`` (read only with ``property_weight > 0``).
+            twin_index: the batch index of each item's twin clip ``[B]`` (read only with ``twin_weight > 0``).
         """
 
         pixels: NestedKey = ("query", "pixels")
@@ -143,6 +154,7 @@ class SetELBOLoss(LossModule):
         pusher_mask: NestedKey = ("query", "pusher_mask")
         property_pred: NestedKey = ("context", "property_pred")
         property_target: NestedKey = ("context", "property_target")
+        twin_index: NestedKey = "twin_index"
 
     default_keys = _AcceptedKeys
     _WM_KEY_ATTRS = {
@@ -161,10 +173,12 @@ class SetELBOLoss(LossModule):
         reconstruction: Literal["l1", "l2"] = "l1",
         motion_weight: float = 0.0,
         property_weight: float = 0.0,
+        twin_weight: float = 0.0,
     ) -> None:
         super().__init__()
-        if property_weight < 0:
-            raise ValueError(f"property_weight must be >= 0, got {property_weight}")
+        if property_weight < 0 or twin_weight < 0:
+            raise ValueError(f"property_weight and twin_weight must be >= 0, got {property_weight}, {twin_weight}")
+        self.twin_weight = float(twin_weight)
         if property_weight > 0 and getattr(world_model, "property_head", None) is None:
             raise ValueError("property_weight > 0 needs a world model built with property_dim > 0 (a teacher head)")
         self.property_weight = float(property_weight)
@@ -203,13 +217,16 @@ class SetELBOLoss(LossModule):
             keys.append(self.tensor_keys.pusher_mask)
         if self.property_weight > 0:
             keys.append(getattr(self.world_model, "properties_key", "object_properties"))
+        if self.twin_weight > 0:
+            keys.append(self.tensor_keys.twin_index)
         return list(dict.fromkeys(keys))
 
     @property
     def out_keys(self) -> list[str]:
         """The entries of the returned TensorDict; training sums those that start with ``loss_``."""
         keys = ["loss_reconstruction", "loss_kl_z", "loss_kl_context", "psnr", "kl_z_raw", "kl_context_raw", "beta"]
-        return (["loss_property", "property_mse"] if self.property_weight > 0 else []) + keys
+        return ((["loss_property", "property_mse"] if self.property_weight > 0 else [])
+                + (["loss_twin"] if self.twin_weight > 0 else []) + keys)
 
     def set_step(self, step: int) -> None:
         """Set the training step that drives the β warm-up and scheduled sampling."""
@@ -246,6 +263,36 @@ class SetELBOLoss(LossModule):
                                  f"got {list(mask.shape)}")
             moving = moving & ~mask[:, 1:T].bool()
         return moving
+
+    def twin_difference(self, td: TensorDictBase, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """``mean |(x̂_i - x̂_j) - (x_i - x_j)|`` over the batch's twin pairs ``(i, j)``, frames and pixels.
+
+        Args:
+            td: the batch, holding ``twin_index`` ``[B]`` (each item's twin's batch index).
+            pred, target: predicted and true frames 1..T-1, ``[B, T-1, C, H, W]``.
+
+        Raises:
+            ValueError: ``twin_index`` is missing, not ``[B]``, or does not pair the items (out of
+                range, or i's twin's twin is not i: e.g. a paired batch split into micro-batches).
+        """
+        key = self.tensor_keys.twin_index
+        if key not in td.keys(include_nested=True):
+            raise ValueError(f"SetELBOLoss: twin_weight > 0 needs the batch's {key!r}, written by "
+                             f"EpisodicDataset(pair_twins=True)")
+        twin = td.get(key).to(torch.int64)
+        b = pred.shape[0]
+        items = torch.arange(b, device=twin.device)
+        paired = twin >= 0  # -1: an item without its twin in the batch
+        if twin.shape != (b,) or bool((twin >= b).any()) or not torch.equal(twin[twin[paired]], items[paired]):
+            raise ValueError(f"SetELBOLoss: {key!r} must pair the {b} items of the batch (i's twin's twin is i), "
+                             f"got {twin.tolist()}; a paired batch cannot be split into micro-batches")
+        first = items[paired & (items < twin)]
+        if len(first) == 0:
+            raise ValueError(f"SetELBOLoss: {key!r} pairs no items of the batch: twin_weight > 0 needs batches of "
+                             f"twins pushed alike")
+        partner = twin[first].to(pred.device)
+        first = first.to(pred.device)
+        return ((pred[first] - pred[partner]) - (target[first] - target[partner])).abs().mean()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Compute the loss terms for a batch ``[B]`` (see the class docstring)."""
@@ -291,6 +338,9 @@ class SetELBOLoss(LossModule):
         if self.property_weight > 0:  # teacher-student: c must predict the true hidden properties
             regression = (self._read(td, "property_pred") - self._read(td, "property_target")).pow(2).mean()
             extra = {"loss_property": self.property_weight * regression, "property_mse": regression.detach()}
+
+        if self.twin_weight > 0:
+            extra["loss_twin"] = self.twin_weight * self.twin_difference(tensordict, pred, target)
 
         with torch.no_grad():
             mse = err.pow(2).mean(dim=(-3, -2, -1)).clamp_min(1e-10)  # [B, T-1]

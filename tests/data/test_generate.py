@@ -209,6 +209,7 @@ def test_pair_twins_batches_look_alike_pairs_under_the_same_pushes(paired, basel
         # within a segment's first push (frames 0-10 of its 24) the twins are pushed exactly alike
         first_push = start[:4] % (2 * FRAMES_PER_PUSH) + 6 <= FRAMES_PER_PUSH - 1
         np.testing.assert_array_equal(td["query", "action"][:4][first_push], td["query", "action"][4:][first_push])
+        np.testing.assert_array_equal(td["twin_index"], [4, 5, 6, 7, 0, 1, 2, 3])  # for SetELBOLoss(twin_weight=)
         drawn.add(tuple(sorted(set(oid))))
     assert drawn == set(pairs)
     with pytest.raises(ValueError, match="objects_per_batch must be even"):

@@ -338,3 +338,26 @@ def test_declared_keys_are_what_it_reads_and_writes(kind):
     missing = loss.in_keys[-1]
     with pytest.raises((KeyError, ValueError)):
         loss(only_in.exclude(missing))
+
+
+def test_twin_difference_pays_for_drawing_the_twins_apart():
+    # 4 clips of 2 frames (1 predicted) of 1x1x1 "images": twins (0, 2) and (1, 3); targets 0, 0.5, 0.4, 0.1
+    target = torch.tensor([0.0, 0.5, 0.4, 0.1]).reshape(4, 1, 1, 1, 1)
+    frames = torch.cat([torch.zeros(4, 1, 1, 1, 1), target], dim=1)
+    td = TensorDict({"query": {"pixels": frames}, "twin_index": torch.tensor([2, 3, 0, 1])}, [4])
+    hedge = torch.tensor([0.2, 0.3, 0.2, 0.3]).reshape(4, 1, 1, 1, 1)  # each pair's average: no difference drawn
+    wm = _FixedModel(hedge, torch.zeros(4, 1, 1), torch.ones(4, 1, 1))
+    out = SetELBOLoss(wm, beta=0.0, twin_weight=2.0)(td)
+    # |0 - (0 - 0.4)| = 0.4 and |0 - (0.5 - 0.1)| = 0.4, once per pair
+    assert out["loss_twin"].item() == pytest.approx(2.0 * 0.4)
+    assert "loss_twin" in SetELBOLoss(wm, twin_weight=2.0).out_keys and "twin_index" in SetELBOLoss(wm, twin_weight=1.0).in_keys
+    # a prediction off by the same amount for both twins draws their difference exactly: no twin term
+    shifted = _FixedModel(target + 0.1, torch.zeros(4, 1, 1), torch.ones(4, 1, 1))
+    assert SetELBOLoss(shifted, beta=0.0, twin_weight=2.0)(td)["loss_twin"].item() == pytest.approx(0.0, abs=1e-7)
+    assert "loss_twin" not in SetELBOLoss(wm, beta=0.0)(td).keys()
+    with pytest.raises(ValueError, match="must pair"):  # half a paired batch (a micro-batch)
+        SetELBOLoss(_FixedModel(hedge[:2], torch.zeros(2, 1, 1), torch.ones(2, 1, 1)), twin_weight=1.0)(td[:2])
+    with pytest.raises(ValueError, match="pair_twins=True"):
+        SetELBOLoss(wm, twin_weight=1.0)(td.exclude("twin_index"))
+    with pytest.raises(ValueError, match="twin_weight must be >= 0"):
+        SetELBOLoss(wm, twin_weight=-1.0)
