@@ -20,6 +20,20 @@ def tiny_dataset(tmp_path_factory):
                                    pushes_per_object=4, image_size=32, seed=0)
 
 
+@pytest.fixture(scope="session")
+def paired_twins_dataset(tmp_path_factory):
+    """``(root, pairs)``: the first two look-alike pairs of omnipush-sim pushed alike (generate
+    --paired-twins 2), 4 pushes of 32x32 frames each."""
+    from evf_rl.data.generate import generate_dataset
+    from evf_rl.envs.objects import catalogue
+
+    root = tmp_path_factory.mktemp("paired")
+    pairs = catalogue().look_alike_pairs()[:2]
+    generate_dataset(root, objects=[o for pair in pairs for o in pair], pushes_per_object=4, image_size=32,
+                     seed=5, paired_twins=2, progress=False, workers=1)
+    return root, pairs
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():
     """One intra-op thread for the whole session (module fixtures included): tiny convolutions run

@@ -46,6 +46,15 @@ def test_debug_training_writes_checkpoint_and_logs(tiny_dataset, tmp_path, kind)
         assert k in result.final_metrics
 
 
+def test_twins_pushed_alike_train_with_the_twin_difference_term(paired_twins_dataset, tmp_path):
+    cfg = _debug("oracle", steps=2)
+    cfg.data.objects_per_batch, cfg.data.pair_twins, cfg.loss.twin_weight = 2, True, 1.0
+    cfg.data.train_split = cfg.data.eval_split = "seen"
+    result = train(cfg, data=paired_twins_dataset[0], out=tmp_path / "run", progress=False)
+    assert result.steps == 2 and result.final_metrics["loss_twin"] > 0
+    assert load_checkpoint(tmp_path / "run")["config"]["data"]["pair_twins"]
+
+
 def test_resume_ends_with_the_same_weights(tiny_dataset, tmp_path):
     straight = train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "a", progress=False)
     train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "b", steps=2, progress=False)

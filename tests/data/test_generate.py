@@ -157,12 +157,8 @@ def test_parts_generated_apart_merge_into_the_single_run(baseline, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def paired(tmp_path_factory):
-    """Two look-alike pairs pushed alike, re-placed every 2 of 4 pushes."""
-    root = tmp_path_factory.mktemp("paired")
-    pairs = catalogue().look_alike_pairs()[:2]
-    generate_dataset(root, objects=[o for pair in pairs for o in pair], pushes_per_object=4, image_size=16,
-                     seed=5, paired_twins=2, progress=False, workers=1)
+def paired(paired_twins_dataset):
+    root, pairs = paired_twins_dataset
     return root, pairs, load(root)
 
 
@@ -188,7 +184,7 @@ def test_paired_twins_start_every_segment_alike_and_then_diverge(paired):
 def test_paired_twins_is_a_setting_of_the_dataset(paired, tmp_path):
     root, pairs, _ = paired
     with pytest.raises(ValueError, match="paired_twins"):
-        generate_dataset(root, objects=[o for pair in pairs for o in pair], pushes_per_object=4, image_size=16,
+        generate_dataset(root, objects=[o for pair in pairs for o in pair], pushes_per_object=4, image_size=32,
                          seed=5, progress=False, workers=1)
     with pytest.raises(ValueError, match="paired_twins must be >= 0"):
         generate_dataset(tmp_path / "bad", objects=1, paired_twins=-1, progress=False)
