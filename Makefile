@@ -25,6 +25,11 @@ RUNS_12K  ?= $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(RUNS)/evf-2stage-cpu-
 # reconstruction (evf-rl train --motion-weight 10) and a wider generator (--ngf 16)
 MOTION_RUNS ?= $(RUNS)/savp-mw-cpu $(RUNS)/oracle-mw-cpu
 WIDE_RUNS ?= $(RUNS)/savp-ngf16-cpu $(RUNS)/oracle-ngf16-cpu
+# twins pushed alike (evf-rl generate --paired-twins 2 --out data/omnipush-sim-paired): SAVP and the oracle trained on
+# batches of one look-alike pair (--pair-twins), the oracle also with the twin-difference term (--twin-weight 1), and
+# the two-stage EVF on that oracle; beside the cpu-preset pair, every model scored on the same unseen clips of $(DATA)
+PAIRED_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-cpu $(RUNS)/savp-paired-cpu $(RUNS)/oracle-paired-cpu \
+             $(RUNS)/oracle-twin-cpu $(RUNS)/evf-2stage-twin-cpu
 WALKERS   ?= data/walkers
 WALKER_RUNS ?= $(RUNS)/walkers-savp-cpu $(RUNS)/walkers-evf-cpu $(RUNS)/walkers-oracle-cpu
 TRACK_RUN ?= $(RUNS)/evf-track-cpu
@@ -124,9 +129,16 @@ results: $(STAMP)
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-motion
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(WIDE_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ngf16
+	# the two-stage EVF on the oracle trained on twins pushed alike with the twin-difference term
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 2 \
+	    --save-run $(RUNS)/evf-2stage-twin-cpu --oracle-run $(RUNS)/oracle-twin-cpu > $(RESULTS)/.probe-twin.txt
+	mv $(RESULTS)/.probe-twin.txt $(RESULTS)/encoder_probe_twin.txt
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
+	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
-	    "oracle-mw-cpu savp-mw-cpu"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
+	    "oracle-mw-cpu savp-mw-cpu" "oracle-paired-cpu savp-paired-cpu" "oracle-twin-cpu savp-paired-cpu" \
+	    "oracle-twin-cpu savp-cpu"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 || exit 1; \
 	done > $(RESULTS)/.context-hedge.txt
 	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
@@ -149,7 +161,8 @@ results: $(STAMP)
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_SAVP) $(TRACK_RUN) $(PLAN_EVF) --methods SAVP EVF \
 	    $(REDUCED_PLAN_ARGS) --support dataset --threads 2 --out $(RESULTS)/control-track
 	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \
-	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(MOTION_RUNS) $(WIDE_RUNS) $(WALKER_RUNS) \
+	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(MOTION_RUNS) $(WIDE_RUNS) $(RUNS)/savp-paired-cpu \
+	    $(RUNS)/oracle-paired-cpu $(RUNS)/oracle-twin-cpu $(WALKER_RUNS) \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -160,6 +173,10 @@ results: $(STAMP)
 	    --section "SAVP and the oracle with the motion-weighted reconstruction (train --motion-weight 10)" \
 	        $(RESULTS)/prediction-motion \
 	    --section "SAVP and the oracle with a wider generator (train --ngf 16)" $(RESULTS)/prediction-ngf16 \
+	    --section "Twins pushed alike: train --pair-twins, --twin-weight 1, and the two-stage EVF on that oracle (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-paired \
+	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
+	        $(RESULTS)/encoder_probe_twin.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
 	        $(RESULTS)/context_hedge.txt \
 	    --section "Action-free adaptation on walkers (evf-rl evaluate)" $(RESULTS)/walkers \
