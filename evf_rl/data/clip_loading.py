@@ -13,6 +13,7 @@ from tensordict import TensorDict
 
 from evf_rl.data.episodic_index import _as_int
 from evf_rl.data.shards import Shard, open_shard
+from evf_rl.data.twins import twin_index
 from evf_rl.pixels import downsample_mask, downsample_pixels
 
 __all__ = ["ClipLoader"]
@@ -131,7 +132,7 @@ class ClipLoader:
         td.set(self.query_key, query)
         td.set(self.support_key, support)
         if getattr(self, "pair_twins", False):
-            td.set(self.twin_index_key, torch.from_numpy(self._twin_index(oids, qs)))
+            td.set(self.twin_index_key, torch.from_numpy(twin_index(self._twin_pairs, oids, qs)))
         if self.device is not None:
             td = td.to(self.device)
         return td

@@ -86,6 +86,7 @@ from evf_rl.data.clip_loading import ClipLoader
 from evf_rl.data.episodic_index import EpisodicIndex, _as_int
 from evf_rl.data.intervals import _segments
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
+from evf_rl.data.twins import draw_twin_queries, look_alike_pairs
 from evf_rl.envs.objects import FAMILIES, ObjectSpec
 from evf_rl.pixels import (  # re-exported: the dataset's downsampling
     downsample_mask,
@@ -221,33 +222,13 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             )
         self._check_lengths()
         self.pair_twins = bool(pair_twins)
-        self._twin_pairs = self._find_twin_pairs() if self.pair_twins else []
+        if self.pair_twins and self.objects_per_batch % 2:
+            raise ValueError(f"pair_twins=True draws look-alike pairs: objects_per_batch must be even, "
+                             f"got {self.objects_per_batch}")
+        self._twin_pairs = (look_alike_pairs(self.object_ids, self._meta, self._segments,
+                                             pairs_needed=self.objects_per_batch // 2,
+                                             where=f"split {split!r} of {self.path}") if self.pair_twins else [])
         logger.debug("opened %r", self)
-
-    def _find_twin_pairs(self) -> list[tuple[int, int]]:
-        """The split's look-alike pairs, checked to have been pushed alike (same segments, same starts)."""
-        k = self.objects_per_batch
-        if k % 2:
-            raise ValueError(f"pair_twins=True draws look-alike pairs: objects_per_batch must be even, got {k}")
-        by_look: dict[str, list[int]] = {}
-        for oid in self.object_ids:
-            spec = self._meta[oid].get("spec", {})
-            if spec.get("family") not in FAMILIES or "params" not in spec:
-                raise ValueError(f"pair_twins=True: object {oid} of {self.path} has no pushing-object spec "
-                                 f"to find its look-alike twin by")
-            by_look.setdefault(ObjectSpec.from_dict(spec).appearance(), []).append(oid)
-        pairs = [(g[i], g[j]) for g in by_look.values() for i in range(len(g)) for j in range(i + 1, len(g))]
-        for a, b in pairs:
-            alike = [self._meta[o].get("paired_twins", 0) for o in (a, b)]
-            if not alike[0] or alike[0] != alike[1] or not np.array_equal(self._segments[a], self._segments[b]):
-                raise ValueError(
-                    f"pair_twins=True: look-alike objects {a} and {b} of {self.path} were not pushed alike "
-                    f"(their shards record paired_twins {alike}); generate the data with `evf-rl generate --paired-twins N`"
-                )
-        if len(pairs) < k // 2:
-            raise ValueError(f"pair_twins=True needs {k // 2} look-alike pairs in split {self.split!r} of "
-                             f"{self.path}, found {len(pairs)}")
-        return pairs
 
     def _open_split(self, *, verify: bool) -> None:
         """Opens the split's shards: their metadata and segments (pixels stay on disk)."""
@@ -357,20 +338,6 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         """
         return self.load(*self.draw(batch_size, generator=generator))
 
-    def _twin_index(self, object_ids: np.ndarray, starts: np.ndarray) -> np.ndarray:
-        """``[B]``: each item's twin clip in the batch (the twin object's clip at the same start, matched
-        in order), -1 where there is none."""
-        twin_of = {o: t for a, b in self._twin_pairs for o, t in ((a, b), (b, a))}
-        index = np.full(len(object_ids), -1, np.int64)
-        for i, (oid, start) in enumerate(zip(object_ids.tolist(), starts.tolist())):
-            if index[i] >= 0 or oid not in twin_of:
-                continue
-            for j in range(i + 1, len(object_ids)):
-                if index[j] < 0 and object_ids[j] == twin_of[oid] and starts[j] == start:
-                    index[i], index[j] = j, i
-                    break
-        return index
-
     def draw(
         self, batch_size: int | None = None, *, generator: np.random.Generator | int | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -389,7 +356,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             raise ValueError(f"batch_size={b} is smaller than objects_per_batch={k}")
         rng = self._resolve_rng(generator)
         if self.pair_twins:
-            oids, qs = self._draw_twin_queries(b, rng)
+            oids, qs = draw_twin_queries(self._twin_pairs, self._query_starts, num_pairs=k // 2, batch_size=b, rng=rng)
         else:
             chosen = rng.choice(np.asarray(self.object_ids), size=k, replace=False)
             counts = [len(c) for c in np.array_split(np.arange(b), k)]
@@ -402,22 +369,6 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         for i, oid in enumerate(oids):
             ss[i] = self.support_for(int(oid), exclude=self._excluded(int(oid), int(qs[i])), generator=rng)
         return oids, qs, ss
-
-    def _draw_twin_queries(self, b: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """K/2 look-alike pairs, each pair's items split evenly between the twins with shared starts."""
-        pairs = len(self._twin_pairs)
-        counts = [len(c) for c in np.array_split(np.arange(b), self.objects_per_batch // 2)]
-        if any(n % 2 for n in counts):
-            raise ValueError(f"pair_twins=True: batch_size={b} must split into an even number of items per "
-                             f"pair ({self.objects_per_batch // 2} pairs)")
-        oids, qs = [], []
-        for pair, n in zip(rng.choice(pairs, size=len(counts), replace=False), counts):
-            a, twin = self._twin_pairs[int(pair)]
-            starts = self._query_starts(a)
-            shared = starts[rng.integers(len(starts), size=n // 2)]
-            oids += [a] * (n // 2) + [twin] * (n // 2)
-            qs += [*shared, *shared]
-        return np.asarray(oids, np.int64), np.asarray(qs, np.int64)
 
     def _excluded(self, oid: int, start: int) -> tuple[int, int]:
         """The window a query at ``start`` keeps support clips out of (``support_exclude``)."""

@@ -31,7 +31,6 @@ import multiprocessing
 import os
 import platform
 import sys
-import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -50,6 +49,7 @@ from evf_rl.data.shards import (
     write_manifest,
     write_shard,
 )
+from evf_rl.data.twins import start_pose, twin_stream
 from evf_rl.data.walkers import NUM_PERSONS, generate_walkers
 from evf_rl.envs.objects import ObjectSpec
 from evf_rl.envs.objects import catalogue as get_catalogue
@@ -84,11 +84,9 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
         renderer: a :class:`~evf_rl.envs.rendering.RasterRenderer` of ``image_size`` to reuse (its
             objects are replaced); one is created if None.
         paired_twins: N > 0 pushes look-alike objects alike: every N pushes the object is placed
-            at rest (a new segment) at a pose drawn, with those N pushes, from the stream
-            ``SeedSequence([seed, key, segment])`` that every object of its appearance shares (key: a
-            checksum of :meth:`~evf_rl.envs.ObjectSpec.appearance`). Twins then start each segment at
-            the same pose with the same first push, and diverge only through their hidden properties.
-            0: the object's own stitched pushes, re-centred only when it drifts away.
+            at rest (a new segment) at a pose drawn, with those N pushes, from the stream its twins
+            share (:func:`evf_rl.data.twins.twin_stream`), so twins start each segment at the same pose
+            with the same first push. 0: the object's own stitched pushes, re-centred when it drifts.
 
     Returns:
         ``{object_id: arrays}`` with the shard arrays of :data:`evf_rl.data.shards.ARRAY_DTYPES`,
@@ -111,12 +109,6 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
         arrays["pusher_mask"] = pusher_mask_np(arrays["pusher_pos"], image_size)
         result[oid] = arrays
     return result
-
-
-def _twin_stream(seed: int, spec: ObjectSpec, segment: int) -> np.random.Generator:
-    """The random stream that every object looking like ``spec`` shares for one paired segment."""
-    key = zlib.crc32(spec.appearance().encode())
-    return np.random.default_rng(np.random.SeedSequence([seed, key, segment]))
 
 
 def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, image_size: int, *,
@@ -150,10 +142,8 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
         if paired_twins:
             recentred = push % paired_twins == 0  # a new segment: placed where its twins are placed
             if recentred:
-                rng = _twin_stream(seed, spec, push // paired_twins)
-                r = 0.5 * recentre_radius(spec) * math.sqrt(rng.uniform())
-                angle = rng.uniform(-math.pi, math.pi)
-                physics.set_object_pose((r * math.cos(angle), r * math.sin(angle), rng.uniform(-math.pi, math.pi)))
+                rng = twin_stream(seed, spec, push // paired_twins)
+                physics.set_object_pose(start_pose(rng, 0.5 * recentre_radius(spec)))
         else:
             recentred = recentre_if_drifted(physics)
         direction, start = sample_push(physics, rng)
