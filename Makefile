@@ -135,6 +135,9 @@ results: $(STAMP)
 	mv $(RESULTS)/.probe-twin.txt $(RESULTS)/encoder_probe_twin.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
+	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu-s1 $(RUNS)/oracle-twin-cpu-s1 --methods SAVP oracle \
+	    --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired-s1
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
 	    "oracle-mw-cpu savp-mw-cpu" "oracle-paired-cpu savp-paired-cpu" "oracle-twin-cpu savp-paired-cpu" \
@@ -162,7 +165,7 @@ results: $(STAMP)
 	    $(REDUCED_PLAN_ARGS) --support dataset --threads 2 --out $(RESULTS)/control-track
 	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \
 	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(MOTION_RUNS) $(WIDE_RUNS) $(RUNS)/savp-paired-cpu \
-	    $(RUNS)/oracle-paired-cpu $(RUNS)/oracle-twin-cpu $(WALKER_RUNS) \
+	    $(RUNS)/oracle-paired-cpu $(RUNS)/oracle-twin-cpu $(RUNS)/savp-cpu-s1 $(RUNS)/oracle-twin-cpu-s1 $(WALKER_RUNS) \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -175,6 +178,8 @@ results: $(STAMP)
 	    --section "SAVP and the oracle with a wider generator (train --ngf 16)" $(RESULTS)/prediction-ngf16 \
 	    --section "Twins pushed alike: train --pair-twins, --twin-weight 1, and the two-stage EVF on that oracle (evf-rl evaluate)" \
 	        $(RESULTS)/prediction-paired \
+	    --section "The twin-trained oracle and the cpu SAVP trained again with seed 1 (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-paired-s1 \
 	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
