@@ -131,7 +131,7 @@ class ClipLoader:
             td.set(self.object_properties_key, torch.from_numpy(props))
         td.set(self.query_key, query)
         td.set(self.support_key, support)
-        if getattr(self, "pair_twins", False):
+        if self.pair_twins:
             td.set(self.twin_index_key, torch.from_numpy(twin_index(self._twin_pairs, oids, qs)))
         if self.device is not None:
             td = td.to(self.device)

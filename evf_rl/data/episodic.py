@@ -201,6 +201,10 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             self.clip_length if support_length is None else _as_int(support_length, "support_length", minimum=1)
         )
         self.objects_per_batch = _as_int(objects_per_batch, "objects_per_batch", minimum=1)
+        self.pair_twins = bool(pair_twins)
+        if self.pair_twins and self.objects_per_batch % 2:
+            raise ValueError(f"pair_twins=True draws look-alike pairs: objects_per_batch must be even, "
+                             f"got {self.objects_per_batch}")
         self.batch_size = _as_int(batch_size, "batch_size", minimum=1)
         self.with_actions = bool(with_actions)
         self.with_support_pose = bool(with_support_pose)
@@ -221,10 +225,6 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
                 f"objects_per_batch={self.objects_per_batch} exceeds the {self.num_objects} objects of split {split!r}"
             )
         self._check_lengths()
-        self.pair_twins = bool(pair_twins)
-        if self.pair_twins and self.objects_per_batch % 2:
-            raise ValueError(f"pair_twins=True draws look-alike pairs: objects_per_batch must be even, "
-                             f"got {self.objects_per_batch}")
         self._twin_pairs = (look_alike_pairs(self.object_ids, self._meta, self._segments,
                                              pairs_needed=self.objects_per_batch // 2,
                                              where=f"split {split!r} of {self.path}") if self.pair_twins else [])

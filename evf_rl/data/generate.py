@@ -64,8 +64,10 @@ _COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "
 _DEFAULTS = {"paired_twins": 0}
 
 
-def _setting(record: dict, key: str) -> Any:
-    return record.get(key, _DEFAULTS.get(key))
+def _clashes(a: dict, b: dict) -> dict[str, tuple[Any, Any]]:
+    """``{key: (a's, b's)}`` for the settings of :data:`_COMPAT_KEYS` in which two manifests differ."""
+    values = {k: (a.get(k, _DEFAULTS.get(k)), b.get(k, _DEFAULTS.get(k))) for k in _COMPAT_KEYS}
+    return {k: v for k, v in values.items() if v[0] != v[1]}
 
 
 def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int, seed: int,
@@ -296,8 +298,7 @@ def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
         settings["paired_twins"] = s.paired_twins
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
-        clash = {k: (_setting(manifest, k), _setting(settings, k)) for k in _COMPAT_KEYS
-                 if _setting(manifest, k) != _setting(settings, k)}
+        clash = _clashes(manifest, settings)
         if clash:
             raise ValueError(f"generate_dataset: {out} holds a dataset made with other settings "
                              f"(key: (existing, requested)) {clash}; use another --out")
@@ -375,14 +376,13 @@ def merge_datasets(out: str | os.PathLike, sources: Sequence[str | os.PathLike],
     manifests = [read_manifest(src) for src in sources]
     first = manifests[0]
     for src, m in zip(sources[1:], manifests[1:]):
-        clash = {k: (_setting(first, k), _setting(m, k)) for k in _COMPAT_KEYS if _setting(m, k) != _setting(first, k)}
+        clash = _clashes(first, m)
         if clash:
             raise ValueError(f"merge_datasets: {src} was generated with other settings than {sources[0]} "
                              f"(key: (first, this)) {clash}")
     if (out / "manifest.json").exists():
         existing = read_manifest(out)
-        clash = {k: (_setting(existing, k), _setting(first, k)) for k in _COMPAT_KEYS
-                 if _setting(existing, k) != _setting(first, k)}
+        clash = _clashes(existing, first)
         if clash:
             raise ValueError(f"merge_datasets: {out} holds a dataset made with other settings {clash}")
     merged = {k: first[k] for k in (*_COMPAT_KEYS, "format", "format_version") if k in first}

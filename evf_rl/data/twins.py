@@ -11,6 +11,7 @@ and names each item's twin (:func:`twin_index`, the ``"twin_index"`` key read by
 
 from __future__ import annotations
 
+import itertools
 import math
 import zlib
 from collections.abc import Callable, Mapping, Sequence
@@ -57,7 +58,7 @@ def look_alike_pairs(object_ids: Sequence[int], meta: Mapping[int, dict], segmen
             raise ValueError(f"pair_twins=True: object {oid} of {where} has no pushing-object spec "
                              f"to find its look-alike twin by")
         by_look.setdefault(ObjectSpec.from_dict(spec).appearance(), []).append(oid)
-    pairs = [(g[i], g[j]) for g in by_look.values() for i in range(len(g)) for j in range(i + 1, len(g))]
+    pairs = [pair for group in by_look.values() for pair in itertools.combinations(group, 2)]
     for a, b in pairs:
         alike = [meta[o].get("paired_twins", 0) for o in (a, b)]
         if not alike[0] or alike[0] != alike[1] or not np.array_equal(segments[a], segments[b]):

@@ -340,7 +340,7 @@ class SetELBOLoss(LossModule):
             extra = {"loss_property": self.property_weight * regression, "property_mse": regression.detach()}
 
         if self.twin_weight > 0:
-            extra["loss_twin"] = self.twin_weight * self.twin_difference(tensordict, pred, target)
+            extra["loss_twin"] = self.twin_weight * self.twin_difference(td, pred, target)
 
         with torch.no_grad():
             mse = err.pow(2).mean(dim=(-3, -2, -1)).clamp_min(1e-10)  # [B, T-1]
