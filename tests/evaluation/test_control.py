@@ -315,3 +315,34 @@ def test_the_control_cost_probe_compares_imagined_and_real_pushes(tmp_path, runs
     assert float(at_best) <= min(float(at_pick), float(at_real))  # the grid's best is a lower bound
     with pytest.raises(SystemExit, match="EVF"):  # a run whose method the result lacks
         probe.main(["--results", str(out / "results.json"), "--runs", str(runs["evf"])])
+
+
+def test_a_stopped_call_resumes_from_its_finished_episodes(tmp_path, runs, monkeypatch):
+    """Every finished episode is journalled; a rerun of the same call runs only what is left."""
+    from evf_rl.evaluation.control import runner
+
+    common = dict(runs=[runs["savp"]], task="reposition", split="seen", seeds=2, quick=True, seed=0,
+                  progress=False, stop_early=False, methods=("SAVP",))
+    whole = run_control(out=tmp_path / "whole", **common)
+    calls = []
+    original = runner._run_episode
+
+    def stopped_after_one(*args, **kwargs):
+        if calls:
+            raise KeyboardInterrupt  # the call is stopped during its second episode
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    out = tmp_path / "resumed"
+    monkeypatch.setattr(runner, "_run_episode", stopped_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        run_control(out=out, **common)
+    assert len(list(out.glob(".plan-journal-*.pt"))) == 1 and not (out / "results.json").exists()
+    counted = []
+    monkeypatch.setattr(runner, "_run_episode", lambda *a, **k: counted.append(1) or original(*a, **k))
+    resumed = run_control(out=out, **common)
+    assert len(counted) == 1  # the first episode came from the journal
+    finals = [e["final_mm"] for e in resumed["methods"]["SAVP"]["episodes"]]
+    assert finals == pytest.approx([e["final_mm"] for e in whole["methods"]["SAVP"]["episodes"]])
+    assert not list(out.glob(".plan-journal-*.pt"))  # the journal goes once the results are written
+    assert (out / "reposition_seen_savp.gif").exists()

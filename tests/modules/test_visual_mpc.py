@@ -225,3 +225,20 @@ def test_imagine_shows_what_each_push_does_and_leaves_the_plan_alone():
     with pytest.raises(ValueError, match=r"\[N, 2\]"):
         policy.imagine(obs, torch.zeros(3))
     env.close()
+
+
+def test_an_object_out_of_view_stops_the_policy_instead_of_failing(env):
+    td = TransformedEnv(env, InitTracker()).reset()
+    policy = VisualMPCPolicy(_tiny(), **SMALL)
+    seen = policy(td.clone())
+    assert not bool(seen["mpc_stop"].any()) and policy.out_of_view == 0
+    # the object pushed out of the frame: paint its pixels with the table's colour
+    gone = td.clone()
+    mask = object_mask(gone["pixels"], gone["pusher_mask"])[0]
+    table = gone["pixels"][:, 0, 0].clone()  # a corner of the table
+    gone["pixels"][:, mask] = table[:, None]
+    assert not object_mask(gone["pixels"], gone["pusher_mask"]).any()
+    out = policy(gone)
+    assert bool(out["mpc_stop"].all()) and policy.out_of_view == 1
+    assert out["action"].shape == seen["action"].shape
+    assert policy.last_imagined.shape == (3, 32, 32)

@@ -47,6 +47,7 @@ def _aggregate(task: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
     replans = [e["ms_per_replan"] for e in episodes if e["replans"]]
     out["ms_per_replan"] = float(np.mean(replans)) if replans else 0.0
     out["ms_per_episode"] = float(1e3 * np.mean([e["wall_s"] for e in episodes]))
+    out["out_of_view"] = sum(bool(e.get("out_of_view", False)) for e in episodes)  # ended: object left the view
     return out
 
 

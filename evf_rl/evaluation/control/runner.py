@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
 import time
@@ -14,6 +16,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from evf_rl._atomic import atomic_torch_save
 from evf_rl.checkpoints import resolve_device
 from evf_rl.data import EpisodicDataset
 from evf_rl.data.shards import read_manifest
@@ -77,7 +80,7 @@ def _run_episode(policy: Any, episode: _Episode, *, env: Any, task: str, seed: i
                  shrink: int = 1) -> dict[str, Any]:
     """One episode: the policy sees the env's observation (images, its own pusher) and pushes."""
     t0 = time.perf_counter()
-    stopped_at = None
+    stopped_at, out_of_view = None, False
     executed_pushes = 0
     goal = episode.goal_poses
     td = env.reset(TensorDict({"object_id": torch.tensor(episode.object_id),
@@ -87,6 +90,7 @@ def _run_episode(policy: Any, episode: _Episode, *, env: Any, task: str, seed: i
         policy.reset()
         policy.seed = seed
         policy.choices = {"elite_mean": 0, "best_sample": 0}
+        lost_before = policy.out_of_view
         if episode.support is not None:
             policy.set_support(episode.support)
     frame = downsample_pixels(td["pixels"], shrink)
@@ -101,11 +105,13 @@ def _run_episode(policy: Any, episode: _Episode, *, env: Any, task: str, seed: i
         t = time.perf_counter()
         td = policy(td)
         replan_ms.append(1e3 * (time.perf_counter() - t))
-        if stop_early and bool(td["mpc_stop"].any()):
+        lost = policy.out_of_view > lost_before
+        if lost or (stop_early and bool(td["mpc_stop"].any())):
             # the model predicts that its best push makes things worse than staying put: the episode
             # ends (MPC's no-op). A tie (pixel L2 is flat while the object and the goal do not overlap)
-            # keeps pushing.
-            stopped_at = k
+            # keeps pushing. An object out of view leaves a learned model nothing to plan from: the
+            # episode ends there too, the object where it was pushed.
+            stopped_at, out_of_view = k, lost
             break
         td = env.step(td)["next"]
         td["is_init"] = torch.zeros(1, dtype=torch.bool)
@@ -127,7 +133,7 @@ def _run_episode(policy: Any, episode: _Episode, *, env: Any, task: str, seed: i
     return {
         "seed": seed, "object_id": episode.object_id, "start_pose": episode.start_pose.tolist(),
         "goal_pose": goal[-1].tolist(), "final_pose": poses_np[-1].tolist(), **errors,
-        "pushes": executed_pushes, "stopped_at": stopped_at,
+        "pushes": executed_pushes, "stopped_at": stopped_at, "out_of_view": out_of_view,
         "replans": len(replan_ms),
         "executed_plan": dict(policy.choices) if policy is not None else {"elite_mean": 0, "best_sample": 0},
         "ms_per_replan": float(np.mean(replan_ms)) if replan_ms else 0.0,
@@ -257,7 +263,9 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
                                                                      count=protocol.objects_per_seed)]
     policies: dict[str, Any] = {}
     episodes: dict[str, list[dict[str, Any]]] = {m.label: [] for m in all_methods}
-    videos: dict[str, dict[str, torch.Tensor]] = {}
+    # every finished episode goes to a journal, so that a call stopped part-way resumes where it stopped
+    journal = out / f".plan-journal-{_journal_key(s, protocol, all_methods)}.pt"
+    done = torch.load(journal, weights_only=False) if journal.exists() else {"episodes": {}, "videos": {}}
     try:
         env.set_object(plan[0][1])
         for m in all_methods:
@@ -269,6 +277,11 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
             env.set_object(oid)
             base = _make_episode(env, task=s.task, seed=sd, oid=oid, settings=protocol, k=k)
             for m in all_methods:
+                previous = done["episodes"].get(m.label, {}).get(f"{sd}:{oid}")
+                if previous is not None:  # finished by an earlier, interrupted call
+                    episodes[m.label].append(previous)
+                    bar.update(1)
+                    continue
                 episode = base
                 if m.label in sup_size and m.support_mode == "dataset":
                     rng = np.random.default_rng(_seed(sd, oid, 4))
@@ -281,8 +294,12 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
                     episode = replace(base, support=support)
                 result = _run_episode(policies[m.label], episode, env=env, task=s.task, seed=_seed(sd, oid, 5),
                                       stop_early=protocol.stop_early and s.task == "reposition", shrink=k)
-                videos.setdefault(m.label, result.pop("_video"))
+                video = result.pop("_video")
+                if m.label not in done["videos"]:
+                    done["videos"][m.label] = video
                 episodes[m.label].append(result)
+                done["episodes"].setdefault(m.label, {})[f"{sd}:{oid}"] = result
+                atomic_torch_save(done, journal)
                 bar.update(1)
                 bar.set_postfix(method=m.label, final_mm=f"{result['final_mm']:.1f}")
         bar.close()
@@ -301,7 +318,18 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
                                    "run": str(m.run) if m.run is not None else None, "base": m.base}
                          for m in all_methods},
              "wall_s": time.perf_counter() - t_all}
-    return _write_results(out, entry, videos)
+    videos = {m.label: done["videos"][m.label] for m in all_methods if m.label in done["videos"]}
+    written = _write_results(out, entry, videos)
+    journal.unlink(missing_ok=True)
+    return written
+
+
+def _journal_key(s: PlanSettings, protocol: Any, methods: Sequence[_Method]) -> str:
+    """What makes two calls' episodes the same: the task, the episodes drawn, the protocol and the methods."""
+    what = {"task": s.task, "split": s.split, "seed": s.seed, "seeds": s.seeds, "catalogue": s.catalogue,
+            "data": str(s.data), "protocol": asdict(protocol),
+            "methods": [(m.label, str(m.run) if m.run is not None else None) for m in methods]}
+    return hashlib.sha1(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
 def _with_support_modes(methods: list[_Method], modes: Sequence[str]) -> list[_Method]:

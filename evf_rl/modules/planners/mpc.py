@@ -75,7 +75,9 @@ class VisualMPCPolicy(TensorDictModuleBase):
         noop_check: also score not pushing (the model imagining a still pusher for one push; the
             simulator: the observed frame) and write ``stop_key`` True where the chosen push is
             predicted to end farther from the goal than staying put (e.g. to end an episode: every
-            action is a ~5 cm push).
+            action is a ~5 cm push). ``stop_key`` is also True, whatever ``noop_check``, where the
+            object is not in view (its pixel mask is empty, e.g. pushed out of the frame): a learned
+            model has nothing to plan from, so the action written there (zeros) must not be executed.
         execute: ``"mean"`` runs the elite mean's first push (as TorchRL's CEM), ``"best"`` the best
             sampled plan's, ``"better"`` (default) whichever of the two the model scores higher (the
             elite mean of candidates that straddle the direction's wrap at ±pi points elsewhere).
@@ -153,13 +155,14 @@ class VisualMPCPolicy(TensorDictModuleBase):
             self.image_size = world_model.image_size
         self.execute, self.seed, self.noop_check = execute, seed, noop_check
         self.choices = {"elite_mean": 0, "best_sample": 0}  # which plan was executed, over all calls
+        self.out_of_view = 0  # observations without the object in view (no plan: stop_key True), over all calls
         self.online_support, self.max_support, self.support_length = online_support, max_support, support_length
         self.keys = {"push": push_key, "pixels": pixels_key, "pusher_mask": pusher_mask_key, "goal": goal_key,
                      "is_init": is_init_key, "action": action_key, "properties": properties_key,
                      "object_pose": object_pose_key, "pusher_pos": pusher_pos_key, "stop": stop_key}
         self.in_keys = [unravel_key((push_key, pixels_key)), unravel_key((push_key, action_key)),
                         unravel_key(pixels_key), unravel_key(goal_key)]
-        self.out_keys = [action_key] + ([stop_key] if noop_check else [])
+        self.out_keys = [action_key, stop_key]
         self.start_fn = MaskPushStart()
         self.still_env = None
         if simulator is not None:
@@ -304,7 +307,13 @@ class VisualMPCPolicy(TensorDictModuleBase):
         if self.simulator is not None:
             start = self._simulator_start(td)
         else:
-            start = self._model_start(td, state)
+            mask = object_mask(td.get(k["pixels"]), td.get(k["pusher_mask"], None))
+            if not bool(mask.any()):  # the object left the view: a learned model has nothing to plan from
+                self.out_of_view += 1
+                frame = to_float_pixels(self._resize(td.get(k["pixels"]))).float().to(self.device)
+                return (torch.zeros(2, device=self.device), frame, torch.zeros(1, device=self.device),
+                        torch.tensor([True]))
+            start = self._model_start(td, state, mask)
         self.planner._prev_mean = state["prev_mean"]
         self.planner(start)
         state["prev_mean"] = self.planner._prev_mean
@@ -314,7 +323,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         choice = {"mean": 0, "best": 1, "better": int(returns.argmax())}[self.execute]
         self.choices["elite_mean" if choice == 0 else "best_sample"] += 1
         reward = roll["next", "reward"][choice, 0]
-        stop = None
+        stop = torch.tensor([False])
         if self.noop_check:
             stop = torch.tensor([float(reward.sum()) < self._still_reward(td)])
         return plans[choice, 0], roll["next", "pixels"][choice, 0].float(), reward, stop
@@ -388,7 +397,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         return self.simulator.reset(TensorDict({"sim_state": td.get("sim_state"), "sim_pushed": td.get("sim_pushed"),
                                                 "goal_pixels": goal}, []))
 
-    def _model_start(self, td: TensorDictBase, state: dict) -> TensorDictBase:
+    def _model_start(self, td: TensorDictBase, state: dict, mask: torch.Tensor | None = None) -> TensorDictBase:
         k = self.keys
         push = td.get(k["push"])
         tc = self.wm.context_frames
@@ -397,7 +406,9 @@ class VisualMPCPolicy(TensorDictModuleBase):
             frames = torch.cat([frames[:1].expand(tc - frames.shape[0], *frames.shape[1:]), frames])
             actions = torch.cat([actions[:1].expand(tc - actions.shape[0], -1), actions])
         frames, actions = self._resize(frames[-tc:]), actions[-tc:].float()
-        centre = self.start_fn.observe(object_mask(td.get(k["pixels"]), td.get(k["pusher_mask"], None)))
+        if mask is None:
+            mask = object_mask(td.get(k["pixels"]), td.get(k["pusher_mask"], None))
+        centre = self.start_fn.observe(mask)
         goal = self._resize(td.get(k["goal"]))
         reset = TensorDict({"context_pixels": frames, "context_action": actions, "goal_pixels": goal,
                             "push_centre": centre.float()}, []).to(self.device)
@@ -420,8 +431,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         self.last_imagined = torch.stack(frames).cpu().reshape(*bs, *frames[0].shape)
         self.last_imagined_reward = torch.stack(rewards).cpu().reshape(*bs, -1)
         tensordict.set(self.keys["action"], action)
-        if self.noop_check:
-            tensordict.set(self.keys["stop"], torch.stack(stops).reshape(*bs, 1).to(out_device))
+        tensordict.set(self.keys["stop"], torch.stack(stops).reshape(*bs, 1).to(out_device))
         return tensordict
 
 
