@@ -138,10 +138,14 @@ results: $(STAMP)
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu-s1 $(RUNS)/oracle-twin-cpu-s1 --methods SAVP oracle \
 	    --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired-s1
+	# ... and both pairs trained on to 6000 steps (evf-rl train --resume --steps 6000)
+	for s in "" "-s1"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu$$s-6k \
+	    $(RUNS)/oracle-twin-cpu$$s-6k --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-twin-6k$$s || exit 1; done
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
 	    "oracle-mw-cpu savp-mw-cpu" "oracle-paired-cpu savp-paired-cpu" "oracle-twin-cpu savp-paired-cpu" \
-	    "oracle-twin-cpu savp-cpu"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
+	    "oracle-twin-cpu savp-cpu" "oracle-twin-cpu-6k savp-cpu-6k"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 || exit 1; \
 	done > $(RESULTS)/.context-hedge.txt
 	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
@@ -166,6 +170,7 @@ results: $(STAMP)
 	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \
 	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(MOTION_RUNS) $(WIDE_RUNS) $(RUNS)/savp-paired-cpu \
 	    $(RUNS)/oracle-paired-cpu $(RUNS)/oracle-twin-cpu $(RUNS)/savp-cpu-s1 $(RUNS)/oracle-twin-cpu-s1 $(WALKER_RUNS) \
+	    $(RUNS)/savp-cpu-6k $(RUNS)/oracle-twin-cpu-6k $(RUNS)/savp-cpu-s1-6k $(RUNS)/oracle-twin-cpu-s1-6k \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -180,6 +185,9 @@ results: $(STAMP)
 	        $(RESULTS)/prediction-paired \
 	    --section "The twin-trained oracle and the cpu SAVP trained again with seed 1 (evf-rl evaluate)" \
 	        $(RESULTS)/prediction-paired-s1 \
+	    --section "The twin-trained oracle and the cpu SAVP trained on to 6000 steps, seed 0 (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-twin-6k \
+	    --section "The same pair trained on to 6000 steps, seed 1 (evf-rl evaluate)" $(RESULTS)/prediction-twin-6k-s1 \
 	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
