@@ -159,6 +159,15 @@ results: $(STAMP)
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_EVF) --methods EVF $(PLAN_ARGS) --support none \
 	    --threads 1 --out $(RESULTS)/control & p2=$$!; \
 	wait $$p1; r1=$$?; wait $$p2; r2=$$?; test "$$r1$$r2" = 00
+	# the same protocol with the twin-trained oracle and the two-stage EVF on it (and the cpu SAVP), 5 processes
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --runs $(RUNS)/savp-cpu --methods no-motion SAVP simulator \
+	    --threads 1 --out $(RESULTS)/control-twin & p1=$$!; \
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --runs $(RUNS)/oracle-twin-cpu --methods oracle --threads 1 \
+	    --out $(RESULTS)/control-twin & p2=$$!; \
+	for m in dataset online none; do $(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) \
+	    --runs $(RUNS)/evf-2stage-twin-cpu --methods EVF --support $$m --threads 1 --out $(RESULTS)/control-twin & \
+	    p="$$p $$!"; done; \
+	r=0; for pid in $$p1 $$p2 $$p; do wait $$pid || r=1; done; test $$r = 0
 	# why learned models push some objects away: the pixel cost on imagined against real pushes, at the first push
 	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control/results.json --data $(DATA) \
 	    --runs $(PLAN_SAVP) $(PLAN_ORACLE) $(PLAN_EVF) > $(RESULTS)/.control-cost.txt
@@ -203,6 +212,7 @@ results: $(STAMP)
 	        $(RESULTS)/encoder_probe_track_s10.txt \
 	    --section "Two-stage EVFs with 10 support videos (evf-rl evaluate --support-size 10)" $(RESULTS)/prediction-support10 \
 	    --section "Visual MPC on unseen objects, the paper's CEM budget (evf-rl plan)" $(RESULTS)/control \
+	    --section "Visual MPC with the twin-trained oracle and its two-stage EVF (evf-rl plan)" $(RESULTS)/control-twin \
 	    --section "Why learned models push objects away: the planner's cost on imagined and real pushes (benchmarks/probe_control_cost.py)" \
 	        $(RESULTS)/control_cost.txt \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
