@@ -346,3 +346,17 @@ def test_a_stopped_call_resumes_from_its_finished_episodes(tmp_path, runs, monke
     assert finals == pytest.approx([e["final_mm"] for e in whole["methods"]["SAVP"]["episodes"]])
     assert not list(out.glob(".plan-journal-*.pt"))  # the journal goes once the results are written
     assert (out / "reposition_seen_savp.gif").exists()
+
+
+def test_an_episode_ends_when_the_object_leaves_the_view(tmp_path, runs, monkeypatch):
+    """A learned model cannot plan without the object in view: the episode ends, counted, the call goes on."""
+    from evf_rl.modules.planners import mpc
+
+    monkeypatch.setattr(mpc, "object_mask", lambda pixels, pusher_mask=None: torch.zeros_like(pixels[..., :1, :, :],
+                                                                                              dtype=torch.bool))
+    res = run_control(runs=[runs["savp"]], task="reposition", split="seen", seeds=1, out=tmp_path, quick=True,
+                      methods=("SAVP",), progress=False, stop_early=False)
+    savp = res["methods"]["SAVP"]
+    assert savp["out_of_view"] == savp["num_episodes"] >= 1
+    assert all(e["out_of_view"] and e["pushes"] == 0 and e["stopped_at"] == 0 for e in savp["episodes"])
+    assert all(e["final_mm"] == pytest.approx(e["initial_mm"]) for e in savp["episodes"])
