@@ -47,15 +47,16 @@ TRACK_ARGS ?= --task track --split unseen --seeds 4 --objects-per-seed 1 --track
 REDUCED_PLAN_ARGS ?= --task reposition --split unseen --seeds 1 --objects-per-seed 20 --num-candidates 64 \
              --top-k 6 --optim-steps 2 --max-pushes 4
 
-# $(call plan_in_parallel,ARGS,OUT,EVF-SUPPORT-MODES): one `evf-rl plan` per model, one thread each, in
-# parallel; their methods share the same episodes and merge into OUT's one table
+# $(call plan_in_parallel,ARGS,OUT,EVF-SUPPORT-MODES,SAVP-RUN,ORACLE-RUN,EVF-RUN): one `evf-rl plan` per model
+# (and per EVF support mode), one thread each, in parallel; their methods share the same episodes and merge into
+# OUT's one table
 define plan_in_parallel
-	$(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(PLAN_SAVP) --methods no-motion SAVP simulator \
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(4) --methods no-motion SAVP simulator \
 	    --threads 1 --out $(2) & p1=$$!; \
-	$(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(PLAN_ORACLE) --methods oracle --threads 1 --out $(2) & p2=$$!; \
-	$(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(PLAN_EVF) --methods EVF --support $(3) --threads 1 \
-	    --out $(2) & p3=$$!; \
-	wait $$p1; r1=$$?; wait $$p2; r2=$$?; wait $$p3; r3=$$?; test "$$r1$$r2$$r3" = 000
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(5) --methods oracle --threads 1 --out $(2) & p2=$$!; \
+	for m in $(3); do $(PY) -m evf_rl.cli plan --data $(DATA) $(1) --runs $(6) --methods EVF --support $$m \
+	    --threads 1 --out $(2) & p="$$p $$!"; done; \
+	r=0; for pid in $$p1 $$p2 $$p; do wait $$pid || r=1; done; test $$r = 0
 endef
 
 .PHONY: demo test test-slow install clean results
@@ -152,28 +153,17 @@ results: $(STAMP)
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
-	$(call plan_in_parallel,$(PLAN_ARGS),$(RESULTS)/control,dataset)
-	# EVF's support set grown online from the episode's own pushes, and no support (c = 0): the same table
-	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_EVF) --methods EVF $(PLAN_ARGS) --support online \
-	    --threads 1 --out $(RESULTS)/control & p1=$$!; \
-	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_EVF) --methods EVF $(PLAN_ARGS) --support none \
-	    --threads 1 --out $(RESULTS)/control & p2=$$!; \
-	wait $$p1; r1=$$?; wait $$p2; r2=$$?; test "$$r1$$r2" = 00
+	# EVF with dataset support, its support set grown online from the episode's own pushes, and no support (c = 0)
+	$(call plan_in_parallel,$(PLAN_ARGS),$(RESULTS)/control,dataset online none,$(PLAN_SAVP),$(PLAN_ORACLE),$(PLAN_EVF))
 	# the same protocol with the twin-trained oracle and the two-stage EVF on it (and the cpu SAVP), 5 processes
-	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --runs $(RUNS)/savp-cpu --methods no-motion SAVP simulator \
-	    --threads 1 --out $(RESULTS)/control-twin & p1=$$!; \
-	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --runs $(RUNS)/oracle-twin-cpu --methods oracle --threads 1 \
-	    --out $(RESULTS)/control-twin & p2=$$!; \
-	for m in dataset online none; do $(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) \
-	    --runs $(RUNS)/evf-2stage-twin-cpu --methods EVF --support $$m --threads 1 --out $(RESULTS)/control-twin & \
-	    p="$$p $$!"; done; \
-	r=0; for pid in $$p1 $$p2 $$p; do wait $$pid || r=1; done; test $$r = 0
+	$(call plan_in_parallel,$(PLAN_ARGS),$(RESULTS)/control-twin,dataset online none,$(RUNS)/savp-cpu,\
+	    $(RUNS)/oracle-twin-cpu,$(RUNS)/evf-2stage-twin-cpu)
 	# why learned models push some objects away: the pixel cost on imagined against real pushes, at the first push
 	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control/results.json --data $(DATA) \
 	    --runs $(PLAN_SAVP) $(PLAN_ORACLE) $(PLAN_EVF) > $(RESULTS)/.control-cost.txt
 	mv $(RESULTS)/.control-cost.txt $(RESULTS)/control_cost.txt
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
-	$(call plan_in_parallel,$(TRACK_ARGS),$(RESULTS)/control,dataset)
+	$(call plan_in_parallel,$(TRACK_ARGS),$(RESULTS)/control,dataset,$(PLAN_SAVP),$(PLAN_ORACLE),$(PLAN_EVF))
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_SAVP) $(TRACK_RUN) $(PLAN_EVF) --methods SAVP EVF \
 	    $(REDUCED_PLAN_ARGS) --support dataset --threads 2 --out $(RESULTS)/control-track
 	$(PY) -m evf_rl.cli report --out $(RESULTS) --runs $(EVAL_RUNS) $(MAML_RUN) $(LONG_RUNS) $(TRACK_RUN) \

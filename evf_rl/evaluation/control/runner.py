@@ -30,7 +30,7 @@ from evf_rl.evaluation.control.episodes import (
     _seed,
     _wrap,
 )
-from evf_rl.evaluation.control.report import _aggregate, _write_results
+from evf_rl.evaluation.control.report import _aggregate, _episode_protocol, _write_results
 from evf_rl.evaluation.control.settings import (
     _DEFAULTS,
     _PROTOCOL,
@@ -261,10 +261,13 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
     seed_list = [s.seed + i for i in range(s.seeds)]
     plan = [(sd, oid) for sd in seed_list for oid in _choose_objects(ids, seed=sd, split=s.split,
                                                                      count=protocol.objects_per_seed)]
+    # which episodes these are (what merge_entries compares); with the methods, it names this call's journal
+    drawn = {"task": s.task, "split": s.split, "seeds": seed_list, "settings": asdict(protocol),
+             "image_size": S, "catalogue": s.catalogue, "data": str(s.data) if s.data is not None else None,
+             "objects": sorted({oid for _, oid in plan})}
     policies: dict[str, Any] = {}
-    episodes: dict[str, list[dict[str, Any]]] = {m.label: [] for m in all_methods}
     # every finished episode goes to a journal, so that a call stopped part-way resumes where it stopped
-    journal = out / f".plan-journal-{_journal_key(s, protocol, all_methods)}.pt"
+    journal = out / f".plan-journal-{_journal_key(drawn, all_methods)}.pt"
     done = torch.load(journal, weights_only=False) if journal.exists() else {"episodes": {}, "videos": {}}
     try:
         env.set_object(plan[0][1])
@@ -277,9 +280,7 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
             env.set_object(oid)
             base = _make_episode(env, task=s.task, seed=sd, oid=oid, settings=protocol, k=k)
             for m in all_methods:
-                previous = done["episodes"].get(m.label, {}).get(f"{sd}:{oid}")
-                if previous is not None:  # finished by an earlier, interrupted call
-                    episodes[m.label].append(previous)
+                if f"{sd}:{oid}" in done["episodes"].get(m.label, {}):  # finished by an earlier, stopped call
                     bar.update(1)
                     continue
                 episode = base
@@ -294,10 +295,7 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
                     episode = replace(base, support=support)
                 result = _run_episode(policies[m.label], episode, env=env, task=s.task, seed=_seed(sd, oid, 5),
                                       stop_early=protocol.stop_early and s.task == "reposition", shrink=k)
-                video = result.pop("_video")
-                if m.label not in done["videos"]:
-                    done["videos"][m.label] = video
-                episodes[m.label].append(result)
+                done["videos"].setdefault(m.label, result.pop("_video"))
                 done["episodes"].setdefault(m.label, {})[f"{sd}:{oid}"] = result
                 atomic_torch_save(done, journal)
                 bar.update(1)
@@ -309,27 +307,23 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
                 policy.simulator.close()
         env.close()
 
-    entry = {"task": s.task, "split": s.split, "seeds": seed_list, "settings": asdict(protocol),
-             "protocol": _PROTOCOL,
+    episodes = {m.label: [done["episodes"][m.label][f"{sd}:{oid}"] for sd, oid in plan] for m in all_methods}
+    entry = {**drawn, "protocol": _PROTOCOL,
              "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
-             "image_size": S, "catalogue": s.catalogue, "data": str(s.data) if s.data is not None else None,
-             "device": str(dev), "objects": sorted({oid for _, oid in plan}),
+             "device": str(dev),
              "methods": {m.label: {**_aggregate(s.task, episodes[m.label]),
                                    "run": str(m.run) if m.run is not None else None, "base": m.base}
                          for m in all_methods},
              "wall_s": time.perf_counter() - t_all}
-    videos = {m.label: done["videos"][m.label] for m in all_methods if m.label in done["videos"]}
-    written = _write_results(out, entry, videos)
+    written = _write_results(out, entry, {m.label: done["videos"][m.label] for m in all_methods})
     journal.unlink(missing_ok=True)
     return written
 
 
-def _journal_key(s: PlanSettings, protocol: Any, methods: Sequence[_Method]) -> str:
-    """What makes two calls' episodes the same: the task, the episodes drawn, the protocol and the methods."""
-    what = {"task": s.task, "split": s.split, "seed": s.seed, "seeds": s.seeds, "catalogue": s.catalogue,
-            "data": str(s.data), "protocol": asdict(protocol),
-            "methods": [(m.label, str(m.run) if m.run is not None else None) for m in methods]}
-    return hashlib.sha1(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:12]
+def _journal_key(drawn: dict[str, Any], methods: Sequence[_Method]) -> str:
+    """A call's journal name: the episodes drawn (as :func:`merge_entries` compares them) and its methods."""
+    what = [_episode_protocol(drawn), [(m.label, str(m.run) if m.run is not None else None) for m in methods]]
+    return hashlib.sha1(json.dumps(what, default=str).encode()).hexdigest()[:12]
 
 
 def _with_support_modes(methods: list[_Method], modes: Sequence[str]) -> list[_Method]:
