@@ -61,7 +61,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         return 2
     try:
         result = train(cfg, data=settings.data, out=settings.out, resume=settings.resume, steps=settings.steps,
-                       init_from=settings.init_from, preview_writer=preview_gif)
+                       init_from=settings.init_from, preview_writer=preview_gif,
+                       progress=settings.progress)
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 3

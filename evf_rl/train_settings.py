@@ -90,6 +90,9 @@ class TrainSettings:
     grad_accumulation: int | None = field(default=None, metadata=_to("optim.grad_accumulation"))
     """Micro-batches per step (the same global batch in less memory); under torchrun the batch is
     split over the processes instead (torchrun --nproc_per_node N -m evf_rl train ...)."""
+    progress: bool | None = None
+    """tqdm bar over steps (default: only on a terminal; --progress also writes it to a redirected
+    log, e.g. under nohup)."""
 
     def to_config(self) -> TrainConfig:
         """The run's :class:`TrainConfig`: the saved one when resuming (if present), else the preset's,

@@ -113,9 +113,10 @@ def test_cli_train_debug_end_to_end(tiny_dataset, tmp_path):
     run = tmp_path / "cli"
     cmd = [sys.executable, "-m", "evf_rl.cli", "train", "--data", str(tiny_dataset), "--model", "evf",
            "--preset", "debug", "--out", str(run), "--steps", "3"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([*cmd, "--progress"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "trained evf (debug) for 3 steps" in proc.stdout
+    assert "3/3" in proc.stderr  # --progress draws the bar into a pipe too (default: only on a terminal)
     assert (run / CHECKPOINT_NAME).is_file() and (run / "summary.json").is_file()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert again.returncode == 2 and "--resume" in again.stderr
