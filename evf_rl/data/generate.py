@@ -62,11 +62,20 @@ logger = logging.getLogger(__name__)
 _COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "pushes_per_object", "paired_twins")
 # what a manifest or shard written before a setting existed means by its absence
 _DEFAULTS = {"paired_twins": 0}
+# the packages whose release changes the simulated data (the same seed gives other pushes, e.g. mujoco 4.1.0
+# against 4.2.0): recorded in every manifest, and a dataset is never completed or merged across them
+SIMULATOR_PACKAGES = ("mujoco", "dm_control")
 
 
 def _clashes(a: dict, b: dict) -> dict[str, tuple[Any, Any]]:
-    """``{key: (a's, b's)}`` for the settings of :data:`_COMPAT_KEYS` in which two manifests differ."""
+    """``{key: (a's, b's)}`` for the settings of :data:`_COMPAT_KEYS` in which two manifests differ,
+    and for the simulator's versions (:data:`SIMULATOR_PACKAGES`) where both manifests record them: another
+    MuJoCo release simulates the same command's pushes differently, so its shards are other data."""
     values = {k: (a.get(k, _DEFAULTS.get(k)), b.get(k, _DEFAULTS.get(k))) for k in _COMPAT_KEYS}
+    va, vb = a.get("versions", {}), b.get("versions", {})
+    for name in SIMULATOR_PACKAGES:
+        if va.get(name, "unknown") != "unknown" and vb.get(name, "unknown") != "unknown":
+            values[f"versions.{name}"] = (va[name], vb[name])
     return {k: v for k, v in values.items() if v[0] != v[1]}
 
 
@@ -209,14 +218,18 @@ def _schedule(object_ids: Sequence[int], costs: Sequence[float]) -> list[int]:
 
 
 def _versions() -> dict[str, str]:
-    import dm_control
+    from importlib.metadata import PackageNotFoundError, version
+
     import mujoco
 
     import evf_rl
 
-    return {"evf_rl": evf_rl.__version__, "mujoco": mujoco.__version__,
-            "dm_control": getattr(dm_control, "__version__", "unknown"), "numpy": np.__version__,
-            "python": platform.python_version()}
+    try:
+        dm_control = version("dm-control")  # the module has no __version__
+    except PackageNotFoundError:
+        dm_control = "unknown"
+    return {"evf_rl": evf_rl.__version__, "mujoco": mujoco.__version__, "dm_control": dm_control,
+            "numpy": np.__version__, "python": platform.python_version()}
 
 
 def generate_dataset(out: str | os.PathLike | GenerateSettings, /, **overrides: Any) -> dict:
@@ -296,15 +309,17 @@ def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
                 "frames_per_push": FRAMES_PER_PUSH, "pushes_per_object": pushes_per_object}
     if s.paired_twins:
         settings["paired_twins"] = s.paired_twins
+    versions = _versions()
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
-        clash = _clashes(manifest, settings)
+        clash = _clashes(manifest, {**settings, "versions": versions})
         if clash:
-            raise ValueError(f"generate_dataset: {out} holds a dataset made with other settings "
-                             f"(key: (existing, requested)) {clash}; use another --out")
+            raise ValueError(f"generate_dataset: {out} holds a dataset made with other settings or another "
+                             f"simulator (key: (existing, requested)) {clash}; use another --out (or install the "
+                             f"simulator it was made with)")
     else:
         manifest = {"format": "evf-rl-shards", "format_version": 1, **settings, "shards": {}}
-    manifest["versions"] = _versions()
+    manifest["versions"] = versions
     clean_stale_tmp(out)
     split_of = {i: name for name in ("seen", "unseen") if name in cat.splits for i in cat.split(name)}
     expect = {"seed": seed, "num_pushes": pushes_per_object, "image_size": image_size,

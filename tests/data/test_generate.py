@@ -99,6 +99,33 @@ def test_rerun_with_other_settings_is_refused(baseline):
         generate_dataset(root, workers=1, **{**KW, "image_size": 32})
 
 
+def test_a_dataset_is_never_completed_or_merged_across_simulator_releases(baseline, tmp_path):
+    """Another MuJoCo release simulates the same seed's pushes differently: its shards are other data."""
+    import json
+    from importlib.metadata import version
+
+    import mujoco
+
+    from evf_rl.data.generate import merge_datasets
+
+    root, _ = baseline
+    versions = read_manifest(root)["versions"]
+    assert versions["mujoco"] == mujoco.__version__ and versions["dm_control"] == version("dm-control")
+    older = tmp_path / "older"
+    shutil.copytree(root, older)
+    manifest = json.loads((older / "manifest.json").read_text())
+    manifest["versions"]["mujoco"] = "0.0.1"  # as written by another install
+    (older / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"versions\.mujoco.*0\.0\.1"):
+        generate_dataset(older, workers=1, **KW)
+    with pytest.raises(ValueError, match="versions.mujoco"):
+        merge_datasets(tmp_path / "merged", [root, older])
+    manifest["versions"]["mujoco"] = "unknown"  # not recorded: nothing to compare
+    (older / "manifest.json").write_text(json.dumps(manifest))
+    generate_dataset(older, workers=1, **KW)
+    assert read_manifest(older)["versions"]["mujoco"] == mujoco.__version__
+
+
 def test_workers_do_not_change_the_data(baseline, tmp_path):
     _, data = baseline
     generate_dataset(tmp_path / "w2", workers=2, **KW)
