@@ -37,6 +37,16 @@ def _run_row(run: Path) -> str:
         options.append(f"oracle_frame={model.get('oracle_frame', 'image')}")
     if summary.get("meta", "none") != "none":
         options.append(f"meta={summary['meta']}")
+    if kind == "evf" and model.get("experience_encoder", "conv") != "conv":
+        options.append(f"experience_encoder={model['experience_encoder']}")
+    # the training options that change a run, where set away from their defaults (absent in older configs)
+    loss, data = config.get("loss", {}), config.get("data", {})
+    if data.get("pair_twins"):
+        options.append("pair_twins")
+    options += [f"{name}={loss[name]:g}" for name in ("twin_weight", "motion_weight", "property_weight")
+                if loss.get(name, 0) > 0]
+    if config.get("seed", 0) != 0:
+        options.append(f"seed={config['seed']}")
     metrics = summary.get("final_metrics", {})
     kl_c = metrics.get("kl_context_raw")
     return (f"| `{run.name}` | {kind} | {', '.join(options)} | {summary.get('steps', '?')} | "

@@ -10,12 +10,12 @@ from evf_rl.cli import main as cli_main
 from evf_rl.evaluation.report import training_table, write_report
 
 
-def _run(path, kind, **model):
+def _run(path, kind, config=None, **model):
     path.mkdir(parents=True)
     (path / "summary.json").write_text(json.dumps({
         "steps": 40, "wall_time_s": 120.0, "sequences_per_s": 2.5, "parameters": 1234, "model": kind,
         "meta": "none", "final_metrics": {"kl_context_raw": 1.5}}))
-    (path / "config.json").write_text(json.dumps({"model": {"kind": kind, **model}}))
+    (path / "config.json").write_text(json.dumps({"model": {"kind": kind, **model}, **(config or {})}))
     return path
 
 
@@ -29,6 +29,17 @@ def test_training_table_lists_kind_options_and_speed(tmp_path):
     assert "oracle_frame=object" in lines[3] and lines[3].endswith("| – |")  # no KL(c) for the oracle
     with pytest.raises(FileNotFoundError, match="summary.json"):
         training_table([tmp_path / "nope"])
+
+
+def test_training_table_names_the_training_options_set_away_from_their_defaults(tmp_path):
+    twin = _run(tmp_path / "twin", "oracle", conditioning="film", oracle_frame="image",
+                config={"seed": 1, "data": {"pair_twins": True},
+                        "loss": {"twin_weight": 10.0, "motion_weight": 0.0, "property_weight": 0.0}})
+    plain = _run(tmp_path / "plain", "savp", conditioning="film",
+                 config={"seed": 0, "data": {"pair_twins": False}, "loss": {"twin_weight": 0.0}})
+    lines = training_table([twin, plain]).splitlines()
+    assert "| oracle | conditioning=film, oracle_frame=image, pair_twins, twin_weight=10, seed=1 |" in lines[2]
+    assert "| savp | conditioning=film | 40 |" in lines[3]
 
 
 def test_report_includes_sections_verbatim_and_links_pictures(tmp_path):
