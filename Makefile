@@ -143,10 +143,17 @@ results: $(STAMP)
 	for s in "" "-s1"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu$$s-6k \
 	    $(RUNS)/oracle-twin-cpu$$s-6k --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-twin-6k$$s || exit 1; done
+	# the twin-difference term ten times as heavy (train --pair-twins --twin-weight 10) against a cpu SAVP trained
+	# beside it, both at 4000 steps and trained on to 6000; both trained on data that mujoco 4.2.0 generated (before
+	# the simulator was pinned), scored on the same unseen clips of $(DATA) as every other model
+	for s in "" "-6k"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu-mujoco420$$s \
+	    $(RUNS)/oracle-twin10-cpu-mujoco420$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-twin10$$s || exit 1; done
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
 	    "oracle-mw-cpu savp-mw-cpu" "oracle-paired-cpu savp-paired-cpu" "oracle-twin-cpu savp-paired-cpu" \
-	    "oracle-twin-cpu savp-cpu" "oracle-twin-cpu-6k savp-cpu-6k"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
+	    "oracle-twin-cpu savp-cpu" "oracle-twin-cpu-6k savp-cpu-6k" \
+	    "oracle-twin10-cpu-mujoco420 savp-cpu-mujoco420" "oracle-twin10-cpu-mujoco420-6k savp-cpu-mujoco420-6k"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 || exit 1; \
 	done > $(RESULTS)/.context-hedge.txt
 	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
@@ -170,6 +177,8 @@ results: $(STAMP)
 	    $(RUNS)/savp-cpu-12k $(RUNS)/oracle-cpu-12k $(MOTION_RUNS) $(WIDE_RUNS) $(RUNS)/savp-paired-cpu \
 	    $(RUNS)/oracle-paired-cpu $(RUNS)/oracle-twin-cpu $(RUNS)/savp-cpu-s1 $(RUNS)/oracle-twin-cpu-s1 $(WALKER_RUNS) \
 	    $(RUNS)/savp-cpu-6k $(RUNS)/oracle-twin-cpu-6k $(RUNS)/savp-cpu-s1-6k $(RUNS)/oracle-twin-cpu-s1-6k \
+	    $(RUNS)/savp-cpu-mujoco420 $(RUNS)/oracle-twin10-cpu-mujoco420 $(RUNS)/savp-cpu-mujoco420-6k \
+	    $(RUNS)/oracle-twin10-cpu-mujoco420-6k \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -187,6 +196,9 @@ results: $(STAMP)
 	    --section "The twin-trained oracle and the cpu SAVP trained on to 6000 steps, seed 0 (evf-rl evaluate)" \
 	        $(RESULTS)/prediction-twin-6k \
 	    --section "The same pair trained on to 6000 steps, seed 1 (evf-rl evaluate)" $(RESULTS)/prediction-twin-6k-s1 \
+	    --section "The oracle with the twin-difference term at weight 10 against the cpu SAVP, 4000 steps (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-twin10 \
+	    --section "The same pair trained on to 6000 steps (evf-rl evaluate)" $(RESULTS)/prediction-twin10-6k \
 	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
