@@ -29,7 +29,6 @@ import logging
 import math
 import multiprocessing
 import os
-import platform
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,6 +38,7 @@ import numpy as np
 
 from evf_rl._atomic import directory_lock, locked_output
 from evf_rl.data.generate_settings import GenerateSettings
+from evf_rl.data.manifest import COMPAT_KEYS, dataset_versions, manifest_clashes
 from evf_rl.data.shard_io import existing_shard_entry
 from evf_rl.data.shards import (
     ShardError,
@@ -58,26 +58,6 @@ from evf_rl.settings import add_arguments_from, settings_from_arguments
 __all__ = ["GenerateSettings", "add_arguments", "generate_dataset", "main", "merge_datasets", "simulate_objects"]
 
 logger = logging.getLogger(__name__)
-
-_COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "pushes_per_object", "paired_twins")
-# what a manifest or shard written before a setting existed means by its absence
-_DEFAULTS = {"paired_twins": 0}
-# the packages whose release changes the simulated data (the same seed gives other pushes, e.g. mujoco 4.1.0
-# against 4.2.0): recorded in every manifest, and a dataset is never completed or merged across them
-SIMULATOR_PACKAGES = ("mujoco", "dm_control")
-
-
-def _clashes(a: dict, b: dict) -> dict[str, tuple[Any, Any]]:
-    """``{key: (a's, b's)}`` for the settings of :data:`_COMPAT_KEYS` in which two manifests differ,
-    and for the simulator's versions (:data:`SIMULATOR_PACKAGES`) where both manifests record them: another
-    MuJoCo release simulates the same command's pushes differently, so its shards are other data."""
-    values = {k: (a.get(k, _DEFAULTS.get(k)), b.get(k, _DEFAULTS.get(k))) for k in _COMPAT_KEYS}
-    va, vb = a.get("versions", {}), b.get("versions", {})
-    for name in SIMULATOR_PACKAGES:
-        if va.get(name, "unknown") != "unknown" and vb.get(name, "unknown") != "unknown":
-            values[f"versions.{name}"] = (va[name], vb[name])
-    return {k: v for k, v in values.items() if v[0] != v[1]}
-
 
 def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int, seed: int,
                      image_size: int, renderer=None, paired_twins: int = 0) -> dict[int, dict[str, np.ndarray]]:
@@ -217,21 +197,6 @@ def _schedule(object_ids: Sequence[int], costs: Sequence[float]) -> list[int]:
     return [oid for _, oid in sorted(zip(costs, object_ids), key=lambda c: (-c[0], c[1]))]
 
 
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    import mujoco
-
-    import evf_rl
-
-    try:
-        dm_control = version("dm-control")  # the module has no __version__
-    except PackageNotFoundError:
-        dm_control = "unknown"
-    return {"evf_rl": evf_rl.__version__, "mujoco": mujoco.__version__, "dm_control": dm_control,
-            "numpy": np.__version__, "python": platform.python_version()}
-
-
 def generate_dataset(out: str | os.PathLike | GenerateSettings, /, **overrides: Any) -> dict:
     """Generates (or completes) a pushing dataset.
 
@@ -309,10 +274,10 @@ def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
                 "frames_per_push": FRAMES_PER_PUSH, "pushes_per_object": pushes_per_object}
     if s.paired_twins:
         settings["paired_twins"] = s.paired_twins
-    versions = _versions()
+    versions = dataset_versions()
     if (out / "manifest.json").exists():
         manifest = read_manifest(out)
-        clash = _clashes(manifest, {**settings, "versions": versions})
+        clash = manifest_clashes(manifest, {**settings, "versions": versions})
         if clash:
             raise ValueError(f"generate_dataset: {out} holds a dataset made with other settings or another "
                              f"simulator (key: (existing, requested)) {clash}; use another --out (or install the "
@@ -391,16 +356,16 @@ def merge_datasets(out: str | os.PathLike, sources: Sequence[str | os.PathLike],
     manifests = [read_manifest(src) for src in sources]
     first = manifests[0]
     for src, m in zip(sources[1:], manifests[1:]):
-        clash = _clashes(first, m)
+        clash = manifest_clashes(first, m)
         if clash:
             raise ValueError(f"merge_datasets: {src} was generated with other settings than {sources[0]} "
                              f"(key: (first, this)) {clash}")
     if (out / "manifest.json").exists():
         existing = read_manifest(out)
-        clash = _clashes(existing, first)
+        clash = manifest_clashes(existing, first)
         if clash:
             raise ValueError(f"merge_datasets: {out} holds a dataset made with other settings {clash}")
-    merged = {k: first[k] for k in (*_COMPAT_KEYS, "format", "format_version") if k in first}
+    merged = {k: first[k] for k in (*COMPAT_KEYS, "format", "format_version") if k in first}
     merged.update(versions=first.get("versions", {}), shards={}, object_ids=[])
     origin: dict[str, Path] = {}
     for src, m in zip(sources, manifests):

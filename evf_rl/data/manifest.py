@@ -89,3 +89,42 @@ def write_manifest(root: str | os.PathLike, manifest: Mapping[str, Any]) -> Path
     return final
 
 
+# ------------------------------------------------------------------------------------ compatibility
+
+# the settings that make a dataset: a rerun or a merge with another value is refused
+COMPAT_KEYS = ("catalogue", "split", "seed", "image_size", "frames_per_push", "pushes_per_object", "paired_twins")
+# what a manifest or shard written before a setting existed means by its absence
+_DEFAULTS = {"paired_twins": 0}
+# the packages whose release changes the simulated data (the same seed gives other pushes, e.g. mujoco 4.1.0
+# against 4.2.0): recorded in every manifest, and a dataset is never completed or merged across them
+SIMULATOR_PACKAGES = ("mujoco", "dm_control")
+
+
+def manifest_clashes(a: dict, b: dict) -> dict[str, tuple[Any, Any]]:
+    """``{key: (a's, b's)}`` for the settings of :data:`COMPAT_KEYS` in which two manifests differ,
+    and for the simulator's versions (:data:`SIMULATOR_PACKAGES`) where both manifests record them: another
+    MuJoCo release simulates the same command's pushes differently, so its shards are other data."""
+    values = {k: (a.get(k, _DEFAULTS.get(k)), b.get(k, _DEFAULTS.get(k))) for k in COMPAT_KEYS}
+    va, vb = a.get("versions", {}), b.get("versions", {})
+    for name in SIMULATOR_PACKAGES:
+        if va.get(name, "unknown") != "unknown" and vb.get(name, "unknown") != "unknown":
+            values[f"versions.{name}"] = (va[name], vb[name])
+    return {k: v for k, v in values.items() if v[0] != v[1]}
+
+
+def dataset_versions() -> dict[str, str]:
+    """The releases a dataset is generated with (recorded in its manifest under ``"versions"``)."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    import mujoco
+    import numpy as np
+
+    import evf_rl
+
+    try:
+        dm_control = version("dm-control")  # the module has no __version__
+    except PackageNotFoundError:
+        dm_control = "unknown"
+    return {"evf_rl": evf_rl.__version__, "mujoco": mujoco.__version__, "dm_control": dm_control,
+            "numpy": np.__version__, "python": platform.python_version()}
