@@ -162,6 +162,7 @@ def test_two_stage_evf_example_runs(tmp_path, tiny_dataset):
     assert pred.shape[:2] == (2, 2) and torch.isfinite(pred).all()
 
 
+@pytest.mark.slow  # ~40-56 s: `make test` stays under 10 minutes; `make test-slow` runs it
 def test_bench_planner_icem_on_a_trained_run_plans_real_problems(tmp_path, tiny_dataset):
     from evf_rl.config import preset
     from evf_rl.training import train

@@ -149,6 +149,7 @@ def test_plan_killed_then_rerun_equals_uninterrupted(tmp_path):
     assert _leftovers(killed) == []
 
 
+@pytest.mark.slow  # ~40-56 s: `make test` stays under 10 minutes; `make test-slow` runs it
 def test_evaluate_killed_then_rerun_equals_uninterrupted(tiny_dataset, tmp_path):
     from evf_rl.config import preset
     from evf_rl.training import train
