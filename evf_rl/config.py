@@ -57,6 +57,8 @@ class ModelConfig:
     """Ground-truth frames the predictor is conditioned on."""
     conditioning: Literal["concat", "film"] = "concat"
     """How the generator takes ``[a, z, c]``: tiled concatenation (the paper) or concatenation plus FiLM."""
+    interaction_dim: int = 0
+    """Width of the generator's action-context interaction MLP, read by FiLM and the CDNA layer (0: none)."""
     context_query: bool = False
     """EVF only: the experience encoder also reads the query's context frames (c in the query's frame)."""
     oracle_frame: Literal["image", "object"] = "image"
@@ -89,6 +91,7 @@ class ModelConfig:
             z_dim=self.z_dim,
             context_frames=self.context_frames,
             conditioning=self.conditioning,
+            interaction_dim=self.interaction_dim,
             nef=self.nef,
             lstm_kernel_size=self.lstm_kernel_size,
             encoder_conv_channels=tuple(self.encoder_conv_channels),

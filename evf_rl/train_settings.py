@@ -49,6 +49,9 @@ class TrainSettings:
     """Generator width: ConvLSTM channels (ngf, 2ngf, 4ngf | 2ngf, ngf) (default: the preset's; cpu 8)."""
     conditioning: Literal["concat", "film"] | None = field(default=None, metadata=_to("model.conditioning"))
     """How the generator takes [a, z, c]: the paper's concatenation or FiLM (default: the preset's)."""
+    interaction_dim: int | None = field(default=None, metadata=_to("model.interaction_dim"))
+    """Width of an MLP over [a, z, c] whose output FiLM and the CDNA motion kernels also read, so that
+    how a push moves the object can depend on its context (default 0: none, SAVP's linear conditioning)."""
     context_query: bool | None = field(default=None, metadata=_to("model.context_query"))
     """EVF: the experience encoder also reads the query's context frames."""
     experience_encoder: Literal["conv", "track"] | None = field(default=None,

@@ -31,6 +31,8 @@ def _run_row(run: Path) -> str:
     model = config.get("model", {})
     kind = summary.get("model", model.get("kind", "?"))
     options = [f"conditioning={model.get('conditioning', 'concat')}"]
+    if model.get("interaction_dim", 0) > 0:
+        options.append(f"interaction_dim={model['interaction_dim']}")
     if kind == "evf":
         options.append(f"context_query={model.get('context_query', False)}")
     if kind == "oracle":

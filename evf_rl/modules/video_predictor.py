@@ -31,6 +31,14 @@ vector (feature-wise linear modulation, i.e. a conditional instance norm,
 ``IN(x) · (1 + γ(u)) + β(u)``; γ and β start at zero, so an untrained FiLM model equals the concat
 one), which normalisation cannot erase.
 
+Interaction (``interaction_dim = M > 0``, an addition to SAVP, off by default): FiLM and the CDNA
+layer are linear in ``[a_t, LSTM(z_t), c]``, so the action and the context enter the motion kernels
+and the norms' scale and shift as a sum: how strongly a push turns the object cannot depend on
+where its hidden weight sits. A two-layer MLP (``U → M → M``, ReLU, PyTorch's default init) over the
+same vector gives products of action and context; its output is appended to the vector that FiLM and
+the CDNA layer read (width ``U + M``). The tiled maps keep the ``U`` raw entries, so the convs cost
+the same.
+
 One deliberate addition to SAVP: the CDNA dense layer reads ``[flatten(enc2 state), cond]`` rather
 than the state alone. The instance norm after every conv and on the ConvLSTM gates removes a
 spatially constant input (the tiled conditioning) everywhere except near the zero-padded borders,
@@ -137,6 +145,8 @@ class VideoPredictor(nn.Module):
             in :meth:`rollout` with ``P(GT) = k / (k + exp(step / k))`` drawn per batch item.
         conditioning: ``"concat"`` (the paper's tiled concatenation) or ``"film"`` (concatenation
             plus FiLM of every conv block's instance norm; see the module docstring).
+        interaction_dim: ``M``, the width of the interaction MLP whose output FiLM and the CDNA layer
+            also read (see the module docstring); 0 (default): none, SAVP's linear conditioning.
 
     Examples:
         >>> g = VideoPredictor(action_dim=4, z_dim=2, context_dim=3, image_size=16, ngf=4)
@@ -162,10 +172,13 @@ class VideoPredictor(nn.Module):
         cdna_kernel_size: int = 5,
         schedule_sampling_k: float | None = None,
         conditioning: Literal["concat", "film"] = "concat",
+        interaction_dim: int = 0,
     ) -> None:
         super().__init__()
         if conditioning not in ("concat", "film"):
             raise ValueError(f"conditioning: expected 'concat' or 'film', got {conditioning!r}")
+        if interaction_dim < 0:
+            raise ValueError(f"interaction_dim must be >= 0, got {interaction_dim}")
         if image_size % 8 != 0 or image_size < 16:
             raise ValueError(f"image_size must be a multiple of 8 and >= 16, got {image_size}")
         if z_dim < 1:
@@ -176,10 +189,11 @@ class VideoPredictor(nn.Module):
         self.image_size, self.channels, self.ngf = image_size, channels, ngf
         self.num_cdna_kernels, self.cdna_kernel_size = num_cdna_kernels, cdna_kernel_size
         self.schedule_sampling_k, self.conditioning = schedule_sampling_k, conditioning
+        self.interaction_dim = interaction_dim
         U = action_dim + z_dim + context_dim
         self.cond_dim = U
         g, lk = ngf, lstm_kernel_size
-        fd = U if conditioning == "film" else 0
+        fd = U + interaction_dim if conditioning == "film" else 0  # FiLM reads [u, MLP(u)]
         self.z_lstm = nn.LSTMCell(z_dim, z_dim)
         self.enc0 = _ConvBlock(2 * channels + U, g, 5, "down", fd)
         self.enc1 = _ConvBlock(g + U, 2 * g, 3, "down", fd)
@@ -192,12 +206,21 @@ class VideoPredictor(nn.Module):
         )  # after enc0, enc1, enc2, dec0, dec1
         K, k = num_cdna_kernels, cdna_kernel_size
         bottom = image_size // 8
-        self.cdna = nn.Linear(4 * g * bottom * bottom + U, K * k * k)
+        self.cdna = nn.Linear(4 * g * bottom * bottom + U + interaction_dim, K * k * k)
         self.scratch_features = _ConvBlock(g, g, 3, "none", fd)
         self.scratch_out = nn.Conv2d(g, channels, 3, padding=1)
         self.mask_features = _ConvBlock(g, g, 3, "none", fd)
         self.mask_out = nn.Conv2d(g + (K + 3) * channels, K + 3, 3, padding=1)
+        self.interaction = None
+        if interaction_dim > 0:
+            self.interaction = nn.Sequential(
+                nn.Linear(U, interaction_dim), nn.ReLU(), nn.Linear(interaction_dim, interaction_dim)
+            )
         _init_savp(self)
+        if self.interaction is not None:  # the default init: SAVP's std 0.02 would start it near zero
+            for m in self.interaction:
+                if isinstance(m, nn.Linear):
+                    m.reset_parameters()
         for m in self.modules():  # FiLM starts as the identity: an untrained FiLM model is the concat one
             if isinstance(m, _ConvBlock) and m.film is not None:
                 nn.init.zeros_(m.film.weight)
@@ -225,6 +248,13 @@ class VideoPredictor(nn.Module):
         return {k: torch.zeros(*bs, *s, device=device, dtype=dtype) for k, s in self.state_shapes().items()}
 
     # ------------------------------------------------------------------------------------------ step
+    def modulation(self, cond: torch.Tensor) -> torch.Tensor:
+        """The vector FiLM and the CDNA layer read: ``cond`` ``[N, U]``, with the interaction MLP's
+        output appended when ``interaction_dim > 0`` (``[N, U + M]``)."""
+        if self.interaction is None:
+            return cond
+        return torch.cat([cond, self.interaction(cond)], dim=-1)
+
     def _cdna(self, frame: torch.Tensor, bottom: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """``K`` CDNA transforms of ``frame`` ``[N, C, H, W]`` -> ``[N, K, C, H, W]``."""
         N, C, H, W = frame.shape
@@ -278,7 +308,8 @@ class VideoPredictor(nn.Module):
         frame, first_frame = frame.reshape(N, C, H, W), first_frame.reshape(N, C, H, W)
         zh, zc = self.z_lstm(z.reshape(N, -1), (flat["z_lstm_h"], flat["z_lstm_c"]))
         parts = [action.reshape(N, -1), zh] + ([] if context is None else [context.reshape(N, -1)])
-        cond = torch.cat(parts, dim=-1)  # [N, U]
+        cond = torch.cat(parts, dim=-1)  # [N, U], tiled
+        mod = self.modulation(cond)  # read by FiLM and the CDNA layer
         new = {"z_lstm_h": zh, "z_lstm_c": zc}
 
         def lstm(i: int, x: torch.Tensor) -> torch.Tensor:
@@ -286,18 +317,18 @@ class VideoPredictor(nn.Module):
             new[f"convlstm{i}_h"], new[f"convlstm{i}_c"] = h, c
             return h
 
-        e0 = lstm(0, self.enc0(_tile(cond, torch.cat([frame, first_frame], 1)), cond))  # [N, g, S/2, S/2]
-        e1 = lstm(1, self.enc1(_tile(cond, e0), cond))  # [N, 2g, S/4, S/4]
-        e2 = lstm(2, self.enc2(_tile(cond, e1), cond))  # [N, 4g, S/8, S/8]
-        d0 = lstm(3, self.dec0(_tile(cond, e2), cond))  # [N, 2g, S/4, S/4]
-        d1 = lstm(4, self.dec1(_tile(cond, torch.cat([d0, e1], 1)), cond))  # [N, g, S/2, S/2]
-        d2 = self.dec2(_tile(cond, torch.cat([d1, e0], 1)), cond)  # [N, g, S, S]
+        e0 = lstm(0, self.enc0(_tile(cond, torch.cat([frame, first_frame], 1)), mod))  # [N, g, S/2, S/2]
+        e1 = lstm(1, self.enc1(_tile(cond, e0), mod))  # [N, 2g, S/4, S/4]
+        e2 = lstm(2, self.enc2(_tile(cond, e1), mod))  # [N, 4g, S/8, S/8]
+        d0 = lstm(3, self.dec0(_tile(cond, e2), mod))  # [N, 2g, S/4, S/4]
+        d1 = lstm(4, self.dec1(_tile(cond, torch.cat([d0, e1], 1)), mod))  # [N, g, S/2, S/2]
+        d2 = self.dec2(_tile(cond, torch.cat([d1, e0], 1)), mod)  # [N, g, S, S]
 
-        scratch = torch.sigmoid(self.scratch_out(self.scratch_features(d2, cond)))  # [N, C, S, S]
+        scratch = torch.sigmoid(self.scratch_out(self.scratch_features(d2, mod)))  # [N, C, S, S]
         candidates = torch.cat(
-            [self._cdna(frame, e2, cond), frame[:, None], first_frame[:, None], scratch[:, None]], dim=1
+            [self._cdna(frame, e2, mod), frame[:, None], first_frame[:, None], scratch[:, None]], dim=1
         )  # [N, K+3, C, S, S]
-        logits = self.mask_out(torch.cat([self.mask_features(d2, cond), candidates.flatten(1, 2)], 1))
+        logits = self.mask_out(torch.cat([self.mask_features(d2, mod), candidates.flatten(1, 2)], 1))
         masks = torch.softmax(logits, dim=1)  # [N, K+3, S, S]
         pred = (masks[:, :, None] * candidates).sum(1)  # [N, C, S, S]
         pred = pred.reshape(*lead, C, H, W)

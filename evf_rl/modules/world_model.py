@@ -101,6 +101,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             reparameterised draw per sample) or ``"mean"``. :meth:`observe` always samples.
         conditioning: the generator's use of ``[a, z, c]``: ``"concat"`` (the paper's) or ``"film"``
             (see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
+        interaction_dim: width of the generator's action-context interaction MLP, read by FiLM and the
+            CDNA layer (0, default: none; see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
         context_source: ``"encoder"`` (E_φ(c | S), EVF) or ``"oracle"`` (c = the batch's true hidden
             properties ``properties_key`` ``[B, Dc]``; no experience encoder, no KL(c)).
         oracle_frame: ``"image"`` (the oracle's first two entries turned by the yaw of
@@ -163,6 +165,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         schedule_sampling_k: float | None = None,
         context_mode: Literal["sample", "mean"] = "sample",
         conditioning: Literal["concat", "film"] = "concat",
+        interaction_dim: int = 0,
         context_source: Literal["encoder", "oracle"] = "encoder",
         oracle_frame: Literal["image", "object"] = "image",
         context_query: bool = False,
@@ -203,7 +206,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             "encoder_hidden_dim": encoder_hidden_dim, "lstm_kernel_size": lstm_kernel_size,
             "num_cdna_kernels": num_cdna_kernels, "cdna_kernel_size": cdna_kernel_size,
             "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode,
-            "conditioning": conditioning, "context_source": context_source, "oracle_frame": oracle_frame,
+            "conditioning": conditioning, "interaction_dim": interaction_dim, "context_source": context_source, "oracle_frame": oracle_frame,
             "context_query": context_query, "property_dim": property_dim,
             "experience_encoder": experience_encoder if isinstance(experience_encoder, str) else "custom", **keys,
         }  # fmt: skip
@@ -216,6 +219,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             action_dim=action_dim, z_dim=z_dim, context_dim=context_dim, image_size=image_size, channels=channels,
             ngf=ngf, lstm_kernel_size=lstm_kernel_size, num_cdna_kernels=num_cdna_kernels,
             cdna_kernel_size=cdna_kernel_size, schedule_sampling_k=schedule_sampling_k, conditioning=conditioning,
+            interaction_dim=interaction_dim,
         )  # fmt: skip
         self.frame_encoder = FrameEncoder(
             z_dim=z_dim, context_dim=context_dim, action_dim=action_dim if posterior_action else 0,

@@ -35,11 +35,13 @@ def test_training_table_names_the_training_options_set_away_from_their_defaults(
     twin = _run(tmp_path / "twin", "oracle", conditioning="film", oracle_frame="image",
                 config={"seed": 1, "data": {"pair_twins": True},
                         "loss": {"twin_weight": 10.0, "motion_weight": 0.0, "property_weight": 0.0}})
-    plain = _run(tmp_path / "plain", "savp", conditioning="film",
+    plain = _run(tmp_path / "plain", "savp", conditioning="film", interaction_dim=0,
                  config={"seed": 0, "data": {"pair_twins": False}, "loss": {"twin_weight": 0.0}})
     lines = training_table([twin, plain]).splitlines()
     assert "| oracle | conditioning=film, oracle_frame=image, pair_twins, twin_weight=10, seed=1 |" in lines[2]
     assert "| savp | conditioning=film | 40 |" in lines[3]
+    mixed = _run(tmp_path / "mixed", "savp", conditioning="film", interaction_dim=32)
+    assert "| savp | conditioning=film, interaction_dim=32 | 40 |" in training_table([mixed]).splitlines()[2]
 
 
 def test_report_includes_sections_verbatim_and_links_pictures(tmp_path):

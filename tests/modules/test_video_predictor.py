@@ -132,3 +132,48 @@ def test_validation():
         g.step(frames[:, 0, :, :8], frames[:, 0], action[:, 0], z[:, 0], context, state)
     with pytest.raises(ValueError, match="z"):
         g.rollout(frames, action, z[:, :2], context)
+
+
+@pytest.mark.parametrize("conditioning", ["concat", "film"])
+def test_interaction_lets_the_motion_kernels_depend_on_action_times_context(conditioning):
+    """Linear conditioning makes the action's and the context's effects on the CDNA kernels (and on
+    FiLM's scale) add up; the interaction MLP gives a non-zero mixed difference."""
+    gen = torch.Generator().manual_seed(3)
+    a1, a2 = torch.randn(2, 4, generator=gen), torch.randn(2, 4, generator=gen)
+    c1, c2 = torch.randn(2, 3, generator=gen), torch.randn(2, 3, generator=gen)
+    zh = torch.randn(2, 2, generator=gen)
+    bottom = torch.randn(2, 4 * 4, 2, 2, generator=gen)
+
+    def mixed_difference(g: VideoPredictor, layer) -> torch.Tensor:
+        def out(a, c):
+            return layer(g.modulation(torch.cat([a, zh, c], -1)))
+        return out(a1, c1) - out(a1, c2) - out(a2, c1) + out(a2, c2)
+
+    for dim in (0, 16):
+        g = _predictor(interaction_dim=dim, conditioning=conditioning)
+        with torch.no_grad():
+            kernels = mixed_difference(g, lambda u: g.cdna(torch.cat([bottom.flatten(1), u], 1)))
+            if conditioning == "film":
+                nn_init = torch.nn.init
+                nn_init.normal_(g.enc0.film.weight)  # trained FiLM weights are not zero
+                film = mixed_difference(g, g.enc0.film)
+        if dim == 0:
+            assert kernels.abs().max() < 1e-5
+            if conditioning == "film":
+                assert film.abs().max() < 1e-4
+        else:
+            assert kernels.abs().max() > 1e-3
+            if conditioning == "film":
+                assert film.abs().max() > 1e-2
+    assert g.cdna.in_features == 4 * 4 * 2 * 2 + g.cond_dim + 16
+
+
+def test_interaction_trains_and_keeps_the_tiled_width():
+    g0, g = _predictor(conditioning="film"), _predictor(conditioning="film", interaction_dim=8)
+    assert g.lstms[0].in_channels == g0.lstms[0].in_channels  # the tiled maps keep U entries
+    frames, action, z, context = _inputs()
+    g.rollout(frames, action, z, context).mean().backward()
+    params = list(g.interaction.parameters())
+    assert params and all(p.grad is not None and p.grad.abs().sum() > 0 for p in params)
+    with pytest.raises(ValueError, match="interaction_dim"):
+        VideoPredictor(action_dim=4, image_size=16, interaction_dim=-1)

@@ -274,6 +274,16 @@ def test_oracle_has_no_context_kl_and_round_trips_its_hparams():
 # ------------------------------------------------------------------ conditioning and query context
 
 
+def test_interaction_dim_reaches_the_generator_and_older_hparams_still_build():
+    oracle = _model("oracle", context_dim=4, conditioning="film", interaction_dim=8)
+    assert oracle.predictor.interaction[0].in_features == 4 + 2 + 4  # [a, LSTM(z), c]
+    again = make_world_model(**oracle.hparams)
+    assert again.hparams["interaction_dim"] == 8 and again.predictor.interaction is not None
+    again.load_state_dict(oracle.state_dict())
+    older = {k: v for k, v in _model("savp").hparams.items() if k != "interaction_dim"}  # saved before the option
+    assert make_world_model(**older).predictor.interaction is None
+
+
 def test_film_starts_as_concat_and_its_parameters_get_gradients():
     concat, film = _model("evf", conditioning="concat"), _model("evf", conditioning="film")
     missing, unexpected = film.load_state_dict(concat.state_dict(), strict=False)
