@@ -42,6 +42,9 @@ class TrainSettings:
     """Continue from RUN/checkpoint.pt with RUN/config.json (options given override it)."""
     steps: int | None = None
     """Total optimisation steps (default: the preset's)."""
+    lr: float | None = field(default=None, metadata=_to("optim.lr"))
+    """Adam learning rate (default: the preset's, cpu 1e-3); with --resume it replaces the saved run's
+    from the resumed step on (e.g. a last stretch at a lower rate)."""
     init_from: Path | None = None
     """Start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; without it,
     training and meta-training start from scratch)."""

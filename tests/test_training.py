@@ -152,6 +152,12 @@ def test_cli_resume_reads_the_runs_saved_config(tiny_dataset, tmp_path, capsys):
     assert state["step"] == 3 and state["config"]["model"]["oracle_frame"] == "object"
     assert main([*common, "--resume", "--model", "savp", "--steps", "4"]) == 2
     assert "--model savp differs" in capsys.readouterr().err
+    # a lower learning rate from the resumed step on: Adam's saved state keeps its moments, not its rate
+    assert load_checkpoint(run)["optimizer"]["param_groups"][0]["lr"] == 1e-3
+    assert main([*common, "--resume", "--lr", "1e-5", "--steps", "4"]) == 0
+    state = load_checkpoint(run)
+    assert state["step"] == 4 and state["optimizer"]["param_groups"][0]["lr"] == 1e-5
+    assert state["config"]["optim"]["lr"] == 1e-5 and state["optimizer"]["state"]
 
 
 def test_bf16_autocast_trains_finite_with_float32_weights(tiny_dataset, tmp_path):

@@ -246,7 +246,12 @@ def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path
                 f"{dict(model.hparams)}"
             )
         model.load_state_dict(state["model"])
+        lrs = [group["lr"] for group in optimizer.param_groups]  # the config's: it may lower the saved run's
         optimizer.load_state_dict(state["optimizer"])
+        for group, lr in zip(optimizer.param_groups, lrs):
+            if group["lr"] != lr:
+                log.info("learning rate %g -> %g from step %d", group["lr"], lr, state["step"])
+            group["lr"] = lr
         torch.set_rng_state(state["torch_rng"])
         if torch.cuda.is_available() and state["cuda_rng"]:
             torch.cuda.set_rng_state_all(state["cuda_rng"])
