@@ -149,14 +149,25 @@ results: $(STAMP)
 	for s in "" "-6k"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu-mujoco420$$s \
 	    $(RUNS)/oracle-twin10-cpu-mujoco420$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-twin10$$s || exit 1; done
+	# the action-context interaction MLP (train --interaction-dim 32) in both the SAVP and the twin-trained oracle
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-int32-cpu $(RUNS)/oracle-twin-int32-cpu \
+	    --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
+	    --out $(RESULTS)/prediction-interaction
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
 	    "oracle-mw-cpu savp-mw-cpu" "oracle-paired-cpu savp-paired-cpu" "oracle-twin-cpu savp-paired-cpu" \
 	    "oracle-twin-cpu savp-cpu" "oracle-twin-cpu-6k savp-cpu-6k" \
-	    "oracle-twin10-cpu-mujoco420 savp-cpu-mujoco420" "oracle-twin10-cpu-mujoco420-6k savp-cpu-mujoco420-6k"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
+	    "oracle-twin10-cpu-mujoco420 savp-cpu-mujoco420" "oracle-twin10-cpu-mujoco420-6k savp-cpu-mujoco420-6k" \
+	    "oracle-twin-int32-cpu savp-int32-cpu"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 || exit 1; \
 	done > $(RESULTS)/.context-hedge.txt
 	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
+	# ... and on the seen objects' clips: does the generator tell the twins apart on the objects it was trained on?
+	for pair in "oracle-twin-int32-cpu savp-int32-cpu"; do set -- $$pair; \
+	    echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 --split seen"; \
+	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 --split seen || exit 1; \
+	done > $(RESULTS)/.context-hedge-seen.txt
+	mv $(RESULTS)/.context-hedge-seen.txt $(RESULTS)/context_hedge_seen.txt
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
@@ -178,7 +189,7 @@ results: $(STAMP)
 	    $(RUNS)/oracle-paired-cpu $(RUNS)/oracle-twin-cpu $(RUNS)/savp-cpu-s1 $(RUNS)/oracle-twin-cpu-s1 $(WALKER_RUNS) \
 	    $(RUNS)/savp-cpu-6k $(RUNS)/oracle-twin-cpu-6k $(RUNS)/savp-cpu-s1-6k $(RUNS)/oracle-twin-cpu-s1-6k \
 	    $(RUNS)/savp-cpu-mujoco420 $(RUNS)/oracle-twin10-cpu-mujoco420 $(RUNS)/savp-cpu-mujoco420-6k \
-	    $(RUNS)/oracle-twin10-cpu-mujoco420-6k \
+	    $(RUNS)/oracle-twin10-cpu-mujoco420-6k $(RUNS)/savp-int32-cpu $(RUNS)/oracle-twin-int32-cpu \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -199,10 +210,14 @@ results: $(STAMP)
 	    --section "The oracle with the twin-difference term at weight 10 against the cpu SAVP, 4000 steps (evf-rl evaluate)" \
 	        $(RESULTS)/prediction-twin10 \
 	    --section "The same pair trained on to 6000 steps (evf-rl evaluate)" $(RESULTS)/prediction-twin10-6k \
+	    --section "SAVP and the twin-trained oracle with the interaction MLP, train --interaction-dim 32 (evf-rl evaluate)" \
+	    $(RESULTS)/prediction-interaction \
 	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
 	        $(RESULTS)/context_hedge.txt \
+	    --section "The same probe on the seen objects (benchmarks/probe_context_hedge.py --split seen)" \
+	        $(RESULTS)/context_hedge_seen.txt \
 	    --section "Action-free adaptation on walkers (evf-rl evaluate)" $(RESULTS)/walkers \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \
