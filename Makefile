@@ -149,16 +149,18 @@ results: $(STAMP)
 	for s in "" "-6k"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu-mujoco420$$s \
 	    $(RUNS)/oracle-twin10-cpu-mujoco420$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-twin10$$s || exit 1; done
-	# the action-context interaction MLP (train --interaction-dim 32) in both the SAVP and the twin-trained oracle
-	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-int32-cpu $(RUNS)/oracle-twin-int32-cpu \
-	    --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
-	    --out $(RESULTS)/prediction-interaction
+	# the action-context interaction MLP (train --interaction-dim 32) in both the SAVP and the twin-trained oracle, at
+	# 4000 steps, and both trained on for 1000 steps at the same rate (-5k) or at a tenth of it (-lr1e-4, --lr 1e-4)
+	for s in "" "-5k" "-lr1e-4"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-int32-cpu$$s \
+	    $(RUNS)/oracle-twin-int32-cpu$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-interaction$$s || exit 1; done
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
 	    "oracle-mw-cpu savp-mw-cpu" "oracle-paired-cpu savp-paired-cpu" "oracle-twin-cpu savp-paired-cpu" \
 	    "oracle-twin-cpu savp-cpu" "oracle-twin-cpu-6k savp-cpu-6k" \
 	    "oracle-twin10-cpu-mujoco420 savp-cpu-mujoco420" "oracle-twin10-cpu-mujoco420-6k savp-cpu-mujoco420-6k" \
-	    "oracle-twin-int32-cpu savp-int32-cpu"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
+	    "oracle-twin-int32-cpu savp-int32-cpu" "oracle-twin-int32-cpu-5k savp-int32-cpu-5k" \
+	    "oracle-twin-int32-cpu-lr1e-4 savp-int32-cpu-lr1e-4"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 || exit 1; \
 	done > $(RESULTS)/.context-hedge.txt
 	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
@@ -190,6 +192,8 @@ results: $(STAMP)
 	    $(RUNS)/savp-cpu-6k $(RUNS)/oracle-twin-cpu-6k $(RUNS)/savp-cpu-s1-6k $(RUNS)/oracle-twin-cpu-s1-6k \
 	    $(RUNS)/savp-cpu-mujoco420 $(RUNS)/oracle-twin10-cpu-mujoco420 $(RUNS)/savp-cpu-mujoco420-6k \
 	    $(RUNS)/oracle-twin10-cpu-mujoco420-6k $(RUNS)/savp-int32-cpu $(RUNS)/oracle-twin-int32-cpu \
+	    $(RUNS)/savp-int32-cpu-5k $(RUNS)/oracle-twin-int32-cpu-5k $(RUNS)/savp-int32-cpu-lr1e-4 \
+	    $(RUNS)/oracle-twin-int32-cpu-lr1e-4 \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -212,6 +216,9 @@ results: $(STAMP)
 	    --section "The same pair trained on to 6000 steps (evf-rl evaluate)" $(RESULTS)/prediction-twin10-6k \
 	    --section "SAVP and the twin-trained oracle with the interaction MLP, train --interaction-dim 32 (evf-rl evaluate)" \
 	    $(RESULTS)/prediction-interaction \
+	    --section "The same pair trained on 1000 steps at the same rate (evf-rl evaluate)" $(RESULTS)/prediction-interaction-5k \
+	    --section "The same pair trained on 1000 steps at a tenth of the rate, --lr 1e-4 (evf-rl evaluate)" \
+	    $(RESULTS)/prediction-interaction-lr1e-4 \
 	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
