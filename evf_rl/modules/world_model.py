@@ -53,10 +53,9 @@ def _check_options(*, context_mode: str, context_source: str, oracle_frame: str,
         )
     if context_frames < 1:
         raise ValueError(f"context_frames must be >= 1, got {context_frames}")
-    if context_dim < 0:
-        raise ValueError(f"context_dim must be >= 0, got {context_dim}")
-    if property_dim < 0:
-        raise ValueError(f"property_dim must be >= 0, got {property_dim}")
+    for name, value in (("context_dim", context_dim), ("property_dim", property_dim)):
+        if value < 0:
+            raise ValueError(f"{name} must be >= 0, got {value}")
 
 
 def _experience_encoder(choice: str | nn.Module, *, conv_channels: tuple[int, ...], **common: Any) -> nn.Module:
@@ -99,10 +98,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             (see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
         context_mode: how :meth:`imagine` picks c from E_φ(c | S): ``"sample"`` (default, one
             reparameterised draw per sample) or ``"mean"``. :meth:`observe` always samples.
-        conditioning: the generator's use of ``[a, z, c]``: ``"concat"`` (the paper's) or ``"film"``
-            (see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
-        interaction_dim: width of the generator's action-context interaction MLP, read by FiLM and the
-            CDNA layer (0, default: none; see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
+        conditioning, interaction_dim: the generator's use of ``[a, z, c]``, ``"concat"`` (the paper's) or
+            ``"film"``, and the width of its action-context MLP (0: none; see ``VideoPredictor``).
         context_source: ``"encoder"`` (E_φ(c | S), EVF) or ``"oracle"`` (c = the batch's true hidden
             properties ``properties_key`` ``[B, Dc]``; no experience encoder, no KL(c)).
         oracle_frame: ``"image"`` (the oracle's first two entries turned by the yaw of
@@ -205,8 +202,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             "encoder_conv_channels": encoder_conv_channels, "encoder_feature_dim": encoder_feature_dim,
             "encoder_hidden_dim": encoder_hidden_dim, "lstm_kernel_size": lstm_kernel_size,
             "num_cdna_kernels": num_cdna_kernels, "cdna_kernel_size": cdna_kernel_size,
-            "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode,
-            "conditioning": conditioning, "interaction_dim": interaction_dim, "context_source": context_source, "oracle_frame": oracle_frame,
+            "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode, "conditioning": conditioning,
+            "interaction_dim": interaction_dim, "context_source": context_source, "oracle_frame": oracle_frame,
             "context_query": context_query, "property_dim": property_dim,
             "experience_encoder": experience_encoder if isinstance(experience_encoder, str) else "custom", **keys,
         }  # fmt: skip
@@ -216,10 +213,9 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         self.context_source, self.oracle_frame = context_source, oracle_frame
         self.context_query = bool(context_query) and context_source == "encoder" and context_dim > 0
         self.predictor = VideoPredictor(
-            action_dim=action_dim, z_dim=z_dim, context_dim=context_dim, image_size=image_size, channels=channels,
-            ngf=ngf, lstm_kernel_size=lstm_kernel_size, num_cdna_kernels=num_cdna_kernels,
-            cdna_kernel_size=cdna_kernel_size, schedule_sampling_k=schedule_sampling_k, conditioning=conditioning,
-            interaction_dim=interaction_dim,
+            action_dim=action_dim, z_dim=z_dim, context_dim=context_dim, image_size=image_size, channels=channels, ngf=ngf,
+            lstm_kernel_size=lstm_kernel_size, num_cdna_kernels=num_cdna_kernels, cdna_kernel_size=cdna_kernel_size,
+            schedule_sampling_k=schedule_sampling_k, conditioning=conditioning, interaction_dim=interaction_dim,
         )  # fmt: skip
         self.frame_encoder = FrameEncoder(
             z_dim=z_dim, context_dim=context_dim, action_dim=action_dim if posterior_action else 0,
