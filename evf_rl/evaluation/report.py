@@ -47,6 +47,8 @@ def _run_row(run: Path) -> str:
         options.append("pair_twins")
     options += [f"{name}={loss[name]:g}" for name in ("twin_weight", "motion_weight", "property_weight")
                 if loss.get(name, 0) > 0]
+    if config.get("optim", {}).get("lr", 1e-3) != 1e-3:  # every preset's rate; a resumed run may lower it
+        options.append(f"lr={config['optim']['lr']:g}")
     if config.get("seed", 0) != 0:
         options.append(f"seed={config['seed']}")
     metrics = summary.get("final_metrics", {})
