@@ -165,10 +165,9 @@ results: $(STAMP)
 	done > $(RESULTS)/.context-hedge.txt
 	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
 	# ... and on the seen objects' clips: does the generator tell the twins apart on the objects it was trained on?
-	for pair in "oracle-twin-int32-cpu savp-int32-cpu"; do set -- $$pair; \
-	    echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 --split seen"; \
-	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 --split seen || exit 1; \
-	done > $(RESULTS)/.context-hedge-seen.txt
+	{ echo "== --oracle $(RUNS)/oracle-twin-int32-cpu --savp $(RUNS)/savp-int32-cpu --split seen" && \
+	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/oracle-twin-int32-cpu \
+	    --savp $(RUNS)/savp-int32-cpu --split seen; } > $(RESULTS)/.context-hedge-seen.txt
 	mv $(RESULTS)/.context-hedge-seen.txt $(RESULTS)/context_hedge_seen.txt
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \

@@ -154,8 +154,7 @@ def test_interaction_lets_the_motion_kernels_depend_on_action_times_context(cond
         with torch.no_grad():
             kernels = mixed_difference(g, lambda u: g.cdna(torch.cat([bottom.flatten(1), u], 1)))
             if conditioning == "film":
-                nn_init = torch.nn.init
-                nn_init.normal_(g.enc0.film.weight)  # trained FiLM weights are not zero
+                torch.nn.init.normal_(g.enc0.film.weight)  # trained FiLM weights are not zero
                 film = mixed_difference(g, g.enc0.film)
         if dim == 0:
             assert kernels.abs().max() < 1e-5
