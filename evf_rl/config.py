@@ -192,9 +192,15 @@ class OptimConfig:
     """Optimiser and schedule."""
 
     lr: float = 1e-3
-    """Adam learning rate."""
+    """Adam learning rate (before the first of ``lr_milestones``)."""
     steps: int = 1000
     """Total optimisation steps."""
+    lr_milestones: tuple[int, ...] = ()
+    """Steps from which the rate is multiplied by ``lr_decay`` once more (a step schedule). The rate is
+    a function of the step alone (:meth:`lr_at`), so a resumed run follows it exactly. Empty: a
+    constant rate."""
+    lr_decay: float = 0.1
+    """The factor applied at each of ``lr_milestones``."""
     grad_clip: float | None = 10.0
     """Global gradient-norm clip (None disables)."""
     grad_accumulation: int = 1
@@ -202,6 +208,18 @@ class OptimConfig:
     memory. With more than one micro-batch (or under ``torchrun``), each micro-batch's latent noise
     is seeded by ``(seed, step, micro-batch)``, so a run with ``N`` processes equals a one-process
     run with ``grad_accumulation=N``."""
+
+    def __post_init__(self) -> None:
+        self.lr_milestones = tuple(int(m) for m in self.lr_milestones)  # a JSON list from a saved config
+        if any(m < 1 for m in self.lr_milestones) or list(self.lr_milestones) != sorted(set(self.lr_milestones)):
+            raise ValueError(f"OptimConfig.lr_milestones: expected increasing steps >= 1, got {list(self.lr_milestones)}")
+        if not self.lr_decay > 0:
+            raise ValueError(f"OptimConfig.lr_decay: expected a factor > 0, got {self.lr_decay}")
+
+    def lr_at(self, step: int) -> float:
+        """The rate of the update at (0-based) ``step``: ``lr`` times ``lr_decay`` for each milestone
+        ``<= step``. With ``lr_milestones=(4000,)`` steps 0..3999 use ``lr`` and 4000 on ``lr * lr_decay``."""
+        return self.lr * self.lr_decay ** sum(step >= m for m in self.lr_milestones)
 
 
 @dataclass

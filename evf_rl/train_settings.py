@@ -45,6 +45,11 @@ class TrainSettings:
     lr: float | None = field(default=None, metadata=_to("optim.lr"))
     """Adam learning rate (default: the preset's, cpu 1e-3); with --resume it replaces the saved run's
     from the resumed step on (e.g. a last stretch at a lower rate)."""
+    lr_milestones: tuple[int, ...] | None = field(default=None, metadata=_to("optim.lr_milestones"))
+    """Steps from which the rate is multiplied by --lr-decay once more (default: none, a constant rate),
+    e.g. --steps 5000 --lr-milestones 4000: a last 1000 steps at a tenth of the rate."""
+    lr_decay: float | None = field(default=None, metadata=_to("optim.lr_decay"))
+    """The factor applied at each of --lr-milestones (default 0.1)."""
     init_from: Path | None = None
     """Start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; without it,
     training and meta-training start from scratch)."""
@@ -129,6 +134,7 @@ class TrainSettings:
             for part in path:
                 section = getattr(section, part)
             setattr(section, name, value)
+        cfg.optim = dataclasses.replace(cfg.optim)  # re-checks the schedule's overrides
         if self.objects_per_batch is None and self.meta not in (None, "none") and not resuming:
             cfg.data.objects_per_batch = 4  # a meta-batch of 4 tasks (objects), 2 query clips each
         if self.objects_per_batch is None and self.pair_twins and not resuming:

@@ -89,3 +89,20 @@ def test_a_config_saved_with_the_old_extra_dict_loads_into_the_typed_fields():
     model["extra"]["nef_typo"] = 3
     with pytest.raises(ValueError, match="nef_typo"):
         config_from_dict(d)
+
+
+def test_the_step_schedule_lowers_the_rate_at_each_milestone_and_survives_json():
+    from evf_rl.config import OptimConfig
+
+    optim = OptimConfig(lr=1e-3, lr_milestones=(4000, 4500), lr_decay=0.5)
+    assert [optim.lr_at(s) for s in (0, 3999, 4000, 4499, 4500, 9999)] == [1e-3, 1e-3, 5e-4, 5e-4, 2.5e-4, 2.5e-4]
+    assert OptimConfig(lr=2e-3).lr_at(10**6) == 2e-3  # no milestones: a constant rate
+    cfg = preset("cpu")
+    cfg.optim = OptimConfig(lr=1e-3, steps=5000, lr_milestones=(4000,))
+    back = config_from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert back.optim.lr_milestones == (4000,) and back.optim.lr_at(4000) == pytest.approx(1e-4)
+    for bad in ((4000, 3000), (0,), (10, 10)):
+        with pytest.raises(ValueError, match="lr_milestones"):
+            OptimConfig(lr_milestones=bad)
+    with pytest.raises(ValueError, match="lr_decay"):
+        OptimConfig(lr_decay=0.0)

@@ -70,6 +70,30 @@ def test_resume_ends_with_the_same_weights(tiny_dataset, tmp_path):
     assert sorted(steps) == sorted(set(steps))
 
 
+def test_lr_milestones_equal_a_resume_at_the_lower_rate(tiny_dataset, tmp_path):
+    """--lr-milestones 2 over 4 steps = 2 steps, then --resume --lr lr/10; without them the run differs."""
+    scheduled = _debug(steps=4)
+    scheduled.optim.lr_milestones = (2,)
+    a = train(scheduled, data=tiny_dataset, out=tmp_path / "scheduled", progress=False)
+    train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "resumed", steps=2, progress=False)
+    lowered = _debug(steps=4)
+    lowered.optim.lr = scheduled.optim.lr * 0.1
+    b = train(lowered, data=tiny_dataset, out=tmp_path / "resumed", resume=True, progress=False)
+    constant = train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "constant", progress=False)
+    wa, wb, wc = (load_checkpoint(r.checkpoint) for r in (a, b, constant))
+    for k, v in wa["model"].items():
+        assert torch.equal(v, wb["model"][k]), k
+    assert any(not torch.equal(v, wc["model"][k]) for k, v in wa["model"].items())
+    assert wa["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-4)
+    lr_rows = [line.split(",") for f in (tmp_path / "scheduled" / "logs").rglob("lr.csv")
+               for line in f.read_text().splitlines()]
+    assert [(int(s), float(v)) for s, v in lr_rows] == [(2, pytest.approx(1e-3)), (4, pytest.approx(1e-4))]
+    bad = _debug(steps=4)
+    bad.optim.lr_milestones = (3, 1)
+    with pytest.raises(ValueError, match="lr_milestones"):
+        train(bad, data=tiny_dataset, out=tmp_path / "bad", progress=False)
+
+
 def test_existing_run_needs_resume(tiny_dataset, tmp_path):
     train(_debug(steps=2), data=tiny_dataset, out=tmp_path / "r", progress=False)
     with pytest.raises(FileExistsError, match="resume"):

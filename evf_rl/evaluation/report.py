@@ -47,8 +47,11 @@ def _run_row(run: Path) -> str:
         options.append("pair_twins")
     options += [f"{name}={loss[name]:g}" for name in ("twin_weight", "motion_weight", "property_weight")
                 if loss.get(name, 0) > 0]
-    if config.get("optim", {}).get("lr", 1e-3) != 1e-3:  # every preset's rate; a resumed run may lower it
-        options.append(f"lr={config['optim']['lr']:g}")
+    optim = config.get("optim", {})
+    if optim.get("lr", 1e-3) != 1e-3:  # every preset's rate; a resumed run may lower it
+        options.append(f"lr={optim['lr']:g}")
+    if optim.get("lr_milestones"):
+        options.append(f"lr×{optim.get('lr_decay', 0.1):g} from step {'/'.join(map(str, optim['lr_milestones']))}")
     if config.get("seed", 0) != 0:
         options.append(f"seed={config['seed']}")
     metrics = summary.get("final_metrics", {})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 import json
@@ -124,6 +125,7 @@ def _train(
 
     out = Path(out)
     ckpt_path = out / CHECKPOINT_NAME
+    config.optim = dataclasses.replace(config.optim)  # re-checks fields set after construction (the schedule)
     world_size, rank = _distributed()
     lead = rank == 0  # only rank 0 writes checkpoints, logs, previews and summaries
     total_steps = _check_run(config, ckpt_path, resume=resume, steps=steps, world_size=world_size)
@@ -246,12 +248,7 @@ def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path
                 f"{dict(model.hparams)}"
             )
         model.load_state_dict(state["model"])
-        lrs = [group["lr"] for group in optimizer.param_groups]  # the config's: it may lower the saved run's
-        optimizer.load_state_dict(state["optimizer"])
-        for group, lr in zip(optimizer.param_groups, lrs):
-            if group["lr"] != lr:
-                log.info("learning rate %g -> %g from step %d", group["lr"], lr, state["step"])
-            group["lr"] = lr
+        optimizer.load_state_dict(state["optimizer"])  # its saved rate: the loop sets the config's schedule
         torch.set_rng_state(state["torch_rng"])
         if torch.cuda.is_available() and state["cuda_rng"]:
             torch.cuda.set_rng_state_all(state["cuda_rng"])
@@ -310,6 +307,11 @@ def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDatase
         collate_fn=EpisodicStorage.collate, batch_size=dc.batch_size,
     )
     for step in bar:
+        lr = config.optim.lr_at(step)  # the config's schedule, which may also lower a resumed run's rate
+        for group in optimizer.param_groups:
+            if group["lr"] != lr:
+                log.info("learning rate %g -> %g from step %d", group["lr"], lr, step)
+                group["lr"] = lr
         batch = buffer.sample().exclude("index")
         # pinned host memory and a non-blocking copy on CUDA (the next sample overlaps the transfer)
         batch = batch.pin_memory().to(device, non_blocking=True) if device.type == "cuda" else batch.to(device)
@@ -324,9 +326,10 @@ def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDatase
         done = step + 1
         if done % config.log.log_every == 0 or done == total_steps:
             final = {k: float(np.mean(v)) for k, v in window.items()}
-            for k, v in final.items():
-                if logger is not None:
+            if logger is not None:
+                for k, v in final.items():
                     logger.log_scalar(f"train/{k}", v, step=done)
+                logger.log_scalar("train/lr", lr, step=done)
             window = {}
             bar.set_postfix(loss=f"{final['loss']:.4f}", psnr=f"{final.get('psnr', math.nan):.2f}")
         if lead and (done % config.log.checkpoint_every == 0 or done == total_steps):

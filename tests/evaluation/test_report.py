@@ -42,6 +42,9 @@ def test_training_table_names_the_training_options_set_away_from_their_defaults(
     assert "| savp | conditioning=film | 40 |" in lines[3]
     mixed = _run(tmp_path / "mixed", "savp", conditioning="film", interaction_dim=32, config={"optim": {"lr": 1e-4}})
     assert "| savp | conditioning=film, interaction_dim=32, lr=0.0001 | 40 |" in training_table([mixed]).splitlines()[2]
+    stepped = _run(tmp_path / "stepped", "savp", conditioning="film",
+                   config={"optim": {"lr": 1e-3, "lr_milestones": [4000], "lr_decay": 0.1}})
+    assert "| savp | conditioning=film, lr×0.1 from step 4000 | 40 |" in training_table([stepped]).splitlines()[2]
 
 
 def test_report_includes_sections_verbatim_and_links_pictures(tmp_path):
