@@ -205,3 +205,26 @@ def test_probe_context_hedge_scores_own_twin_and_averaged_properties(tmp_path):
     with pytest.raises(AssertionError, match="expected an oracle run"):
         _run([str(ROOT / "benchmarks" / "probe_context_hedge.py"), "--data", "data", "--oracle", "savp"],
              cwd=tmp_path, timeout=600)
+
+
+def test_compare_evaluations_pairs_two_evaluations_clip_by_clip(tmp_path):
+    """A hand-computed case: per clip the oracle gains 1 and 3 dB, SAVP 0 and 1, so the lead gains 1.5."""
+    import json
+
+    def results(savp, oracle, clips=({"object_id": 50, "start": 0, "length": 22}, {"object_id": 51, "start": 9, "length": 22})):
+        per = {m: {"horizons": {"10": {"per_clip": {"psnr": {"single": v}}}}} for m, v in (("SAVP", savp), ("oracle", oracle))}
+        return {"clips": list(clips), "methods": per}
+
+    for name, r in (("before", results([30.0, 31.0], [30.5, 31.0])), ("after", results([30.0, 32.0], [31.5, 34.0])),
+                    ("other", results([30.0, 32.0], [31.5, 34.0], clips=({"object_id": 50, "start": 0, "length": 22},
+                                                                          {"object_id": 52, "start": 0, "length": 22})))):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(r))
+    script = str(ROOT / "benchmarks" / "compare_evaluations.py")
+    lines = _run([script, "--before", "before", "--after", "after"], cwd=tmp_path, timeout=120).strip().splitlines()
+    assert any(line.startswith("2 + 10  SAVP: after − before") and "+0.50 dB" in line for line in lines)
+    assert any(line.startswith("2 + 10  oracle: after − before") and "+2.00 dB" in line for line in lines)
+    assert lines[-1].startswith("lead_change=1.500 ")
+    proc = subprocess.run([sys.executable, script, "--before", "before", "--after", "other"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "score different clips (clip 1" in proc.stderr
