@@ -154,13 +154,27 @@ results: $(STAMP)
 	for s in "" "-5k" "-lr1e-4"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-int32-cpu$$s \
 	    $(RUNS)/oracle-twin-int32-cpu$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-interaction$$s || exit 1; done
+	# the twin-trained oracle and the cpu SAVP at 4000 steps (the retraining under the pinned simulator), trained on
+	# for 1000 steps at the same rate (-5k) or at a tenth of it (-lr1e-4: train --resume --lr 1e-4 --steps 5000; seed 1:
+	# --lr-milestones 4000, the same schedule),
+	# the low-rate stretch also to 6000 steps (-lr1e-4-6k), and seed 1's pair (prediction-paired-s1) with both stretches
+	for s in "-4k" "-5k" "-lr1e-4" "-lr1e-4-6k" "-s1-5k" "-s1-lr1e-4"; do r=$$s; [ $$s = -4k ] && r=; \
+	    $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu$$r $(RUNS)/oracle-twin-cpu$$r --methods SAVP \
+	    oracle --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
+	    --out $(RESULTS)/prediction-twin$$s || exit 1; done
+	# each low-rate stretch against its control, and each stretch against its start, clip by clip (the same clips)
+	for p in "interaction-5k interaction-lr1e-4" "twin-5k twin-lr1e-4" "twin-s1-5k twin-s1-lr1e-4" \
+	    "interaction interaction-5k" "twin-4k twin-5k" "paired-s1 twin-s1-5k" "twin-lr1e-4 twin-lr1e-4-6k"; do set -- $$p; echo "== $$1 -> $$2"; $(PY) benchmarks/compare_evaluations.py \
+	    --before $(RESULTS)/prediction-$$1 --after $(RESULTS)/prediction-$$2 || exit 1; done > $(RESULTS)/.lr-stretch.txt
+	mv $(RESULTS)/.lr-stretch.txt $(RESULTS)/lr_stretch.txt
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
 	    "oracle-mw-cpu savp-mw-cpu" "oracle-paired-cpu savp-paired-cpu" "oracle-twin-cpu savp-paired-cpu" \
 	    "oracle-twin-cpu savp-cpu" "oracle-twin-cpu-6k savp-cpu-6k" \
 	    "oracle-twin10-cpu-mujoco420 savp-cpu-mujoco420" "oracle-twin10-cpu-mujoco420-6k savp-cpu-mujoco420-6k" \
 	    "oracle-twin-int32-cpu savp-int32-cpu" "oracle-twin-int32-cpu-5k savp-int32-cpu-5k" \
-	    "oracle-twin-int32-cpu-lr1e-4 savp-int32-cpu-lr1e-4"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
+	    "oracle-twin-int32-cpu-lr1e-4 savp-int32-cpu-lr1e-4" "oracle-twin-cpu-5k savp-cpu-5k" \
+	    "oracle-twin-cpu-lr1e-4 savp-cpu-lr1e-4" "oracle-twin-cpu-lr1e-4-6k savp-cpu-lr1e-4-6k"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 || exit 1; \
 	done > $(RESULTS)/.context-hedge.txt
 	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
@@ -192,7 +206,9 @@ results: $(STAMP)
 	    $(RUNS)/savp-cpu-mujoco420 $(RUNS)/oracle-twin10-cpu-mujoco420 $(RUNS)/savp-cpu-mujoco420-6k \
 	    $(RUNS)/oracle-twin10-cpu-mujoco420-6k $(RUNS)/savp-int32-cpu $(RUNS)/oracle-twin-int32-cpu \
 	    $(RUNS)/savp-int32-cpu-5k $(RUNS)/oracle-twin-int32-cpu-5k $(RUNS)/savp-int32-cpu-lr1e-4 \
-	    $(RUNS)/oracle-twin-int32-cpu-lr1e-4 \
+	    $(RUNS)/oracle-twin-int32-cpu-lr1e-4 $(RUNS)/savp-cpu-5k $(RUNS)/oracle-twin-cpu-5k $(RUNS)/savp-cpu-lr1e-4 \
+	    $(RUNS)/oracle-twin-cpu-lr1e-4 $(RUNS)/savp-cpu-lr1e-4-6k $(RUNS)/oracle-twin-cpu-lr1e-4-6k \
+	    $(RUNS)/savp-cpu-s1-5k $(RUNS)/oracle-twin-cpu-s1-5k $(RUNS)/savp-cpu-s1-lr1e-4 $(RUNS)/oracle-twin-cpu-s1-lr1e-4 \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -218,6 +234,17 @@ results: $(STAMP)
 	    --section "The same pair trained on 1000 steps at the same rate (evf-rl evaluate)" $(RESULTS)/prediction-interaction-5k \
 	    --section "The same pair trained on 1000 steps at a tenth of the rate, --lr 1e-4 (evf-rl evaluate)" \
 	    $(RESULTS)/prediction-interaction-lr1e-4 \
+	    --section "The twin-trained oracle and the cpu SAVP at 4000 steps, retrained under the pinned simulator (evf-rl evaluate)" \
+	    $(RESULTS)/prediction-twin-4k \
+	    --section "The same pair trained on 1000 steps at the same rate (evf-rl evaluate)" $(RESULTS)/prediction-twin-5k \
+	    --section "The same pair trained on 1000 steps at a tenth of the rate, --lr-milestones 4000 (evf-rl evaluate)" \
+	    $(RESULTS)/prediction-twin-lr1e-4 \
+	    --section "The low-rate stretch to 6000 steps (evf-rl evaluate)" $(RESULTS)/prediction-twin-lr1e-4-6k \
+	    --section "Seed 1's pair trained on 1000 steps at the same rate (evf-rl evaluate)" $(RESULTS)/prediction-twin-s1-5k \
+	    --section "Seed 1's pair trained on 1000 steps at a tenth of the rate (evf-rl evaluate)" \
+	    $(RESULTS)/prediction-twin-s1-lr1e-4 \
+	    --section "Each low-rate stretch against its control, clip by clip (benchmarks/compare_evaluations.py)" \
+	    $(RESULTS)/lr_stretch.txt \
 	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
