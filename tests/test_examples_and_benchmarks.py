@@ -225,6 +225,13 @@ def test_compare_evaluations_pairs_two_evaluations_clip_by_clip(tmp_path):
     assert any(line.startswith("2 + 10  SAVP: after − before") and "+0.50 dB" in line for line in lines)
     assert any(line.startswith("2 + 10  oracle: after − before") and "+2.00 dB" in line for line in lines)
     assert lines[-1].startswith("lead_change=1.500 ")
-    proc = subprocess.run([sys.executable, script, "--before", "before", "--after", "other"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0 and "score different clips (clip 1" in proc.stderr
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("compare_evaluations", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    before, other = (json.loads((tmp_path / n / "results.json").read_text()) for n in ("before", "other"))
+    with pytest.raises(ValueError, match=r"score different clips \(clip 1"):
+        module.compare(before, other, reference="SAVP")
+    with pytest.raises(ValueError, match="--reference 'EVF' is not in both"):
+        module.compare(before, before, reference="EVF")
