@@ -174,7 +174,8 @@ results: $(STAMP)
 	    "oracle-twin10-cpu-mujoco420 savp-cpu-mujoco420" "oracle-twin10-cpu-mujoco420-6k savp-cpu-mujoco420-6k" \
 	    "oracle-twin-int32-cpu savp-int32-cpu" "oracle-twin-int32-cpu-5k savp-int32-cpu-5k" \
 	    "oracle-twin-int32-cpu-lr1e-4 savp-int32-cpu-lr1e-4" "oracle-twin-cpu-5k savp-cpu-5k" \
-	    "oracle-twin-cpu-lr1e-4 savp-cpu-lr1e-4" "oracle-twin-cpu-lr1e-4-6k savp-cpu-lr1e-4-6k"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
+	    "oracle-twin-cpu-lr1e-4 savp-cpu-lr1e-4" "oracle-twin-cpu-lr1e-4-6k savp-cpu-lr1e-4-6k" \
+	    "oracle-twin-cpu-s1 savp-cpu-s1" "oracle-twin-cpu-s1-5k savp-cpu-s1-5k" "oracle-twin-cpu-s1-lr1e-4 savp-cpu-s1-lr1e-4"; do set -- $$pair; echo "== --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/$$1 --savp $(RUNS)/$$2 || exit 1; \
 	done > $(RESULTS)/.context-hedge.txt
 	mv $(RESULTS)/.context-hedge.txt $(RESULTS)/context_hedge.txt
