@@ -154,14 +154,13 @@ results: $(STAMP)
 	for s in "" "-5k" "-lr1e-4"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-int32-cpu$$s \
 	    $(RUNS)/oracle-twin-int32-cpu$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-interaction$$s || exit 1; done
-	# the twin-trained oracle and the cpu SAVP at 4000 steps (the retraining under the pinned simulator), trained on
-	# for 1000 steps at the same rate (-5k) or at a tenth of it (-lr1e-4: train --resume --lr 1e-4 --steps 5000; seed 1:
-	# --lr-milestones 4000, the same schedule),
-	# the low-rate stretch also to 6000 steps (-lr1e-4-6k), and seed 1's pair (prediction-paired-s1) with both stretches
-	for s in "-4k" "-5k" "-lr1e-4" "-lr1e-4-6k" "-s1-5k" "-s1-lr1e-4"; do r=$$s; [ $$s = -4k ] && r=; \
-	    $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu$$r $(RUNS)/oracle-twin-cpu$$r --methods SAVP \
-	    oracle --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
-	    --out $(RESULTS)/prediction-twin$$s || exit 1; done
+	# the twin-trained oracle and the cpu SAVP at 4000 steps (the retraining under the pinned simulator, into -4k), trained
+	# on for 1000 steps at the same rate (-5k) or at a tenth of it (-lr1e-4: train --resume --lr 1e-4 --steps 5000; for
+	# seed 1 --lr-milestones 4000, the same schedule), the low-rate stretch also to 6000 steps (-lr1e-4-6k), and seed 1's
+	# pair (at 4000 steps: prediction-paired-s1) with both stretches
+	for s in "" "-5k" "-lr1e-4" "-lr1e-4-6k" "-s1-5k" "-s1-lr1e-4"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) \
+	    --runs $(RUNS)/savp-cpu$$s $(RUNS)/oracle-twin-cpu$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) \
+	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-twin$${s:--4k} || exit 1; done
 	# each low-rate stretch against its control, and each stretch against its start, clip by clip (the same clips)
 	for p in "interaction-5k interaction-lr1e-4" "twin-5k twin-lr1e-4" "twin-s1-5k twin-s1-lr1e-4" \
 	    "interaction interaction-5k" "twin-4k twin-5k" "paired-s1 twin-s1-5k" "twin-lr1e-4 twin-lr1e-4-6k"; do set -- $$p; echo "== $$1 -> $$2"; $(PY) benchmarks/compare_evaluations.py \

@@ -50,11 +50,13 @@ def compare(before: dict, after: dict, *, reference: str, methods: list[str] | N
     Raises:
         ValueError: the two evaluations score different clips, or share no horizon or method.
     """
-    if before["clips"] != after["clips"]:
-        diff = next(i for i, (a, b) in enumerate(zip(before["clips"], after["clips"])) if a != b) \
-            if len(before["clips"]) == len(after["clips"]) else None
-        where = f"clip {diff}: {before['clips'][diff]} against {after['clips'][diff]}" if diff is not None \
-            else f"{len(before['clips'])} against {len(after['clips'])} clips"
+    clips_b, clips_a = before["clips"], after["clips"]
+    if clips_b != clips_a:
+        if len(clips_b) != len(clips_a):
+            where = f"{len(clips_b)} against {len(clips_a)} clips"
+        else:
+            i = next(i for i, (b, a) in enumerate(zip(clips_b, clips_a)) if b != a)
+            where = f"clip {i}: {clips_b[i]} against {clips_a[i]}"
         raise ValueError(f"{names[0]} and {names[1]} score different clips ({where}): evaluate both with the "
                          "same data, split, seed and clips per object")
     shared = [m for m in before["methods"] if m in after["methods"]]
@@ -62,14 +64,14 @@ def compare(before: dict, after: dict, *, reference: str, methods: list[str] | N
         raise ValueError(f"--reference {reference!r} is not in both evaluations (they share {shared})")
     methods = methods or [m for m in shared if m != reference]
     missing = [m for m in methods if m not in shared]
-    if missing:
-        raise ValueError(f"methods {missing} are not in both evaluations (they share {shared})")
+    if missing or not methods:
+        raise ValueError(f"methods {missing or 'besides the reference'} are not in both evaluations (they share {shared})")
     horizons = [h for h in before["methods"][reference]["horizons"] if h in after["methods"][reference]["horizons"]]
     if not horizons:
         raise ValueError(f"{names[0]} and {names[1]} share no horizon")
     rows = []
     for h in horizons:
-        ref_b, ref_a = (_single(r, reference, h, n) for r, n in ((before, names[0]), (after, names[1])))
+        ref_b, ref_a = _single(before, reference, h, names[0]), _single(after, reference, h, names[1])
         rows.append({"horizon": h, "what": f"{reference}: after − before", "diff": paired_bootstrap_ci(ref_a, ref_b)})
         for m in methods:
             m_b, m_a = _single(before, m, h, names[0]), _single(after, m, h, names[1])
