@@ -191,6 +191,12 @@ results: $(STAMP)
 	# the same protocol with the twin-trained oracle and the two-stage EVF on it (and the cpu SAVP), 5 processes
 	$(call plan_in_parallel,$(PLAN_ARGS),$(RESULTS)/control-twin,dataset online none,$(RUNS)/savp-cpu,\
 	    $(RUNS)/oracle-twin-cpu,$(RUNS)/evf-2stage-twin-cpu)
+	# the same models and episodes planning with a cost that a faint drawing cannot lower (the object's image moments)
+	$(call plan_in_parallel,$(PLAN_ARGS) --cost moments,$(RESULTS)/control-moments,dataset,$(RUNS)/savp-cpu,\
+	    $(RUNS)/oracle-twin-cpu,$(RUNS)/evf-2stage-twin-cpu)
+	$(PY) benchmarks/compare_control.py --before $(RESULTS)/control-twin --after $(RESULTS)/control-moments \
+	    > $(RESULTS)/.control-costs.txt
+	mv $(RESULTS)/.control-costs.txt $(RESULTS)/control_costs.txt
 	# why learned models push some objects away: the pixel cost on imagined against real pushes, at the first push
 	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control/results.json --data $(DATA) \
 	    --runs $(PLAN_SAVP) $(PLAN_ORACLE) $(PLAN_EVF) > $(RESULTS)/.control-cost.txt
@@ -263,6 +269,8 @@ results: $(STAMP)
 	    --section "Two-stage EVFs with 10 support videos (evf-rl evaluate --support-size 10)" $(RESULTS)/prediction-support10 \
 	    --section "Visual MPC on unseen objects, the paper's CEM budget (evf-rl plan)" $(RESULTS)/control \
 	    --section "Visual MPC with the twin-trained oracle and its two-stage EVF (evf-rl plan)" $(RESULTS)/control-twin \
+	    --section "Visual MPC planning with the image-moment cost (evf-rl plan --cost moments)" $(RESULTS)/control-moments \
+	    --section "The two costs on the same episodes (benchmarks/compare_control.py)" $(RESULTS)/control_costs.txt \
 	    --section "Why learned models push objects away: the planner's cost on imagined and real pushes (benchmarks/probe_control_cost.py)" \
 	        $(RESULTS)/control_cost.txt \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \

@@ -24,6 +24,8 @@ goal than it started. ``mm@pick`` is the distance after the model's best push, `
 push that the real frames score best (what a perfect model with this cost would pick) and
 ``mm@best`` the grid's best distance.
 
+``--cost moments`` scores both with the image-moment cost instead (``evf-rl plan --cost moments``).
+
 Usage: ``python benchmarks/probe_control_cost.py --results results/control/results.json
 --runs runs/savp-cpu runs/oracle-cpu runs/evf-2stage-cpu --data data/omnipush-sim``. The last line
 is ``pick_ink_ratio_failed=<mean ink@pick, failed episodes, all runs> pick_ink_ratio_other=<the same,
@@ -87,13 +89,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--objects", nargs="*", type=int, default=None, help="only these episodes' objects")
     p.add_argument("--directions", type=int, default=24)
     p.add_argument("--offsets", nargs="+", type=float, default=[-2 / 3, 0.0, 2 / 3])
+    p.add_argument("--cost", default="pixel", choices=["pixel", "moments"],
+                   help="the planner's objective scored on the imagined and the real frames (evf-rl plan --cost)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
 
     from evf_rl.envs import PushingEnv
-    from evf_rl.envs.video_model_env import masked_l2_reward
+    from evf_rl.envs.rewards import resolve_reward
     from evf_rl.modules.planners import VisualMPCPolicy
     from evf_rl.pixels import downsample_mask, downsample_pixels
     from evf_rl.training import load_world_model
@@ -124,7 +128,9 @@ def main(argv: list[str] | None = None) -> None:
     actions = torch.cartesian_prod(dirs, torch.tensor(args.offsets, dtype=torch.float32))  # [N, 2]
     env = PushingEnv(image_size=int(result["settings"].get("render_size", 64)), seed=args.seed)
     # imagine() leaves a policy's state alone: one policy per run serves every episode
-    policies = {run: VisualMPCPolicy(wm, planning_horizon=1, seed=args.seed) for run, (wm, _) in models.items()}
+    cost = resolve_reward(args.cost)
+    policies = {run: VisualMPCPolicy(wm, planning_horizon=1, seed=args.seed, cost=cost)
+                for run, (wm, _) in models.items()}
     rows = []  # (run, failed, real~dist, pred~real, pred~ink, ink@pick, mm@pick, mm@real, mm@best)
     for oid in tqdm(objects, desc="episodes"):
         ep = reference[oid]
@@ -148,7 +154,7 @@ def main(argv: list[str] | None = None) -> None:
                 frames = downsample_pixels(torch.stack(real_frames), shrink).float().div(255)
                 masks = downsample_mask(torch.stack(real_masks), shrink).bool()
                 goal = downsample_pixels(obs["goal_pixels"], shrink).float().div(255)
-                real[wm.image_size] = (masks, masked_l2_reward(frames, goal.expand_as(frames), masks).reshape(-1).numpy(),
+                real[wm.image_size] = (masks, cost(frames, goal.expand_as(frames), masks).reshape(-1).numpy(),
                                        _ink(frames, masks))
             masks, real_r, real_ink = real[wm.image_size]
             policy = policies[run]
@@ -170,7 +176,7 @@ def main(argv: list[str] | None = None) -> None:
                   f"(start {ep['initial_mm']:.0f})", flush=True)
     env.close()
 
-    print(f"\nfirst push of each episode, {len(actions)} pushes per episode ({args.directions} directions x "
+    print(f"\ncost {args.cost}; first push of each episode, {len(actions)} pushes per episode ({args.directions} directions x "
           f"offsets {[round(o, 2) for o in args.offsets]}); episodes grouped by the run's control result in "
           f"{args.results}")
     print("| run | episodes | n | real~dist | pred~real | pred~ink | ink@pick | mm@pick | mm@real | mm@best |")

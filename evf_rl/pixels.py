@@ -1,4 +1,5 @@
-"""Pixel conventions shared by every layer: uint8 frames, float frames in [0, 1], integer downsampling.
+"""Pixel conventions shared by every layer: uint8 frames, float frames in [0, 1], integer downsampling,
+and the deviation from the table colour that finds the object in a frame.
 
 Frames are stored and passed around as uint8 ``[..., 3, S, S]``; models and metrics take float
 frames in [0, 1]. Smaller views of a frame are area averages (masks: max-pools), the same
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["downsample_mask", "downsample_pixels", "to_float_pixels"]
+__all__ = ["downsample_mask", "downsample_pixels", "table_deviation", "to_float_pixels"]
 
 
 def to_float_pixels(x: torch.Tensor) -> torch.Tensor:
@@ -45,3 +46,26 @@ def downsample_mask(mask: torch.Tensor, factor: int) -> torch.Tensor:
     lead = mask.shape[:-3]
     x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), factor)
     return x.bool().reshape(*lead, *x.shape[-3:])
+
+
+def table_deviation(pixels: torch.Tensor) -> torch.Tensor:
+    """Per pixel, the largest per-channel difference to the table colour, ``[..., 1, H, W]`` float.
+
+    The table colour is the per-channel median of the frame's border (the object is kept inside
+    the view), so no scene constant is needed.
+
+    Args:
+        pixels: ``[..., 3, H, W]`` uint8, or float in [0, 1].
+
+    Examples:
+        >>> frame = torch.full((3, 4, 4), 0.5)
+        >>> frame[:, 1, 1] = 0.9
+        >>> round(float(table_deviation(frame).sum()), 3)
+        0.4
+    """
+    x = to_float_pixels(pixels).float()
+    if x.ndim < 3 or x.shape[-3] != 3:
+        raise ValueError(f"pixels must be [..., 3, H, W], got {list(x.shape)}")
+    border = torch.cat([x[..., 0, :], x[..., -1, :], x[..., :, 0], x[..., :, -1]], dim=-1)  # [..., 3, 4W]
+    table = border.median(dim=-1).values[..., None, None]  # [..., 3, 1, 1]
+    return (x - table).abs().amax(dim=-3, keepdim=True)

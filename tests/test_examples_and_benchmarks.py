@@ -235,3 +235,39 @@ def test_compare_evaluations_pairs_two_evaluations_clip_by_clip(tmp_path):
         module.compare(before, other, reference="SAVP")
     with pytest.raises(ValueError, match="--reference 'EVF' is not in both"):
         module.compare(before, before, reference="EVF")
+
+
+def test_compare_control_pairs_two_plan_outputs_episode_by_episode(tmp_path):
+    """A hand-computed case over two episodes: SAVP 40/60 -> 30/50 mm, EVF 30/50 -> 10/20 mm, so EVF's ratio
+    to SAVP moves from 80/100 = 0.8 to 30/80 = 0.375."""
+    import json
+
+    def plan(savp, evf, cost, goal_x=0.05):
+        def episodes(finals):
+            return [{"seed": 0, "object_id": oid, "start_pose": [0.0, 0.0, 0.0], "goal_pose": [goal_x, 0.0, 0.0],
+                     "final_mm": f} for oid, f in zip((50, 51), finals)]
+        return {"task": "reposition", "split": "unseen", "settings": {"cost": cost},
+                "methods": {"SAVP": {"episodes": episodes(savp)}, "EVF": {"episodes": episodes(evf)}}}
+
+    for name, r in (("before", plan([40.0, 60.0], [30.0, 50.0], "pixel")),
+                    ("after", plan([30.0, 50.0], [10.0, 20.0], "moments")),
+                    ("other", plan([30.0, 50.0], [10.0, 20.0], "moments", goal_x=0.06))):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(r))
+    script = str(ROOT / "benchmarks" / "compare_control.py")
+    lines = _run([script, "--before", "before", "--after", "after"], cwd=tmp_path, timeout=120).strip().splitlines()
+    assert "cost pixel" in lines[0] and "cost moments" in lines[0]
+    assert any(line.startswith("| SAVP | 50.0 | 40.0 | -10.0 [") for line in lines)
+    assert any(line.startswith("| EVF | 40.0 | 15.0 | -25.0 [") and "| 0.80 [" in line and "| 0.38 [" in line
+               for line in lines)
+    assert lines[-1].startswith("ratio_change=-0.425 ") and lines[-1].endswith("method=EVF")
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("compare_control", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    before, other = (json.loads((tmp_path / n / "results.json").read_text()) for n in ("before", "other"))
+    with pytest.raises(ValueError, match=r"other episodes than SAVP in --before \(episode 0"):
+        module.compare(before, other)
+    with pytest.raises(ValueError, match="reference 'oracle' must be in both"):
+        module.compare(before, before, reference="oracle")

@@ -8,6 +8,8 @@ Names are imported lazily (MuJoCo, GL and TorchRL start only when a name that ne
 - :mod:`~evf_rl.envs.rendering`: the rasteriser shared by the generator and the envs.
 - :mod:`~evf_rl.envs.pushing_env`: :class:`PushingEnv` (TorchRL ``EnvBase``, one push per step).
 - :mod:`~evf_rl.envs.video_model_env`: ``VideoModelEnv`` (the world model as a TorchRL env).
+- :mod:`~evf_rl.envs.rewards`: the planner's objectives (``masked_l2_reward``, the paper's;
+  ``object_moments_reward``, which a faint drawing cannot lower).
 - :mod:`~evf_rl.envs.simulator_model_env`: ``SimulatorModelEnv`` (the simulator as the planner's model).
 
 The toy envs, the GL reference renderer and the dm_control ``PushTask`` live in :mod:`evf_rl.testing`.
@@ -25,8 +27,8 @@ _EXPORTS = {
                 "pusher_mask_from_xy", "pusher_mask_np", "ray_push_start", "sample_push"),
     "rendering": ("RasterRenderer", "shaded_rgb"),
     "pushing_env": ("PushingEnv",),
-    "video_model_env": ("VideoModelEnv", "circle_push_start", "masked_l2_reward", "physics_push_start_fn",
-                        "push_frame_actions"),
+    "video_model_env": ("VideoModelEnv", "circle_push_start", "physics_push_start_fn", "push_frame_actions"),
+    "rewards": ("REWARDS", "masked_l2_reward", "object_moments_reward", "resolve_reward"),
     "simulator_model_env": ("SimulatorModelEnv",),
 }
 lazy_names(globals(), {name: module for module, names in _EXPORTS.items() for name in names})

@@ -30,7 +30,7 @@ else, with ``goal_radius``, a goal drawn that far from the start with a random y
 initial pose, start and goal then lie on opposite sides of the view centre, ``goal_radius / 2`` from
 it, along a random direction; with one, a random direction that keeps the goal in view), else the
 view centre at the start yaw. Reward: the paper's objective, the masked pixel L2 of the
-last frame to the goal image (:func:`~evf_rl.envs.video_model_env.masked_l2_reward`, the pusher
+last frame to the goal image (:func:`~evf_rl.envs.rewards.masked_l2_reward`, the pusher
 masked, so 0 at best); the distance in mm is the ``"goal_distance"`` observation beside it. The env
 never terminates on its own.
 
@@ -67,7 +67,7 @@ from evf_rl.envs.pushing import (  # noqa: E402
     recentre_radius,
 )
 from evf_rl.envs.rendering import RasterRenderer  # noqa: E402
-from evf_rl.envs.video_model_env import masked_l2_reward
+from evf_rl.envs.rewards import masked_l2_reward
 from evf_rl.pixels import to_float_pixels  # noqa: E402
 
 __all__ = ["PushingEnv"]

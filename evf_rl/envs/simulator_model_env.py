@@ -1,7 +1,8 @@
 """The pushing simulator as a planner's model: the ceiling of the paper's Table 1.
 
 :class:`SimulatorModelEnv` is a TorchRL ``ModelBasedEnvBase`` with the push-level action and the
-masked-L2 reward of :class:`~evf_rl.envs.video_model_env.VideoModelEnv`, but each candidate push is
+reward of :class:`~evf_rl.envs.video_model_env.VideoModelEnv` (the masked pixel L2, or another
+objective of :mod:`~evf_rl.envs.rewards`), but each candidate push is
 simulated (from an exact copy of the physics state) and rendered instead of imagined, so a planner
 driving it differs from visual MPC with a learned model only in the model.
 
@@ -27,7 +28,7 @@ from evf_rl.envs.pushing import (
     ray_push_start,
 )
 from evf_rl.envs.rendering import RasterRenderer
-from evf_rl.envs.video_model_env import masked_l2_reward
+from evf_rl.envs.rewards import RewardFn, resolve_reward
 from evf_rl.pixels import downsample_pixels, to_float_pixels
 
 __all__ = ["MAX_OFFSET", "SimulatorModelEnv", "ray_push_start"]
@@ -54,9 +55,8 @@ class SimulatorModelEnv(ModelBasedEnvBase):
     """The pushing simulator used as the planner's model (the ceiling of Table 1).
 
     Same action space as :class:`~evf_rl.envs.video_model_env.VideoModelEnv` in ``"push"`` mode
-    (``[direction / pi, offset / max_offset]`` in ``[-1, 1]``), same reward
-    (:func:`~evf_rl.envs.video_model_env.masked_l2_reward` of the last frame of the push, pusher
-    masked out); each candidate is simulated from its own copy of the physics state (``sim_state``:
+    (``[direction / pi, offset / max_offset]`` in ``[-1, 1]``), same reward (``reward`` of the last
+    frame of the push, pusher masked out; default the masked pixel L2); each candidate is simulated from its own copy of the physics state (``sim_state``:
     ``qpos, qvel, act``) exactly as :class:`PushingEnv` executes a push (settling interval when the
     object was pushed before, ray-cast start, ``FRAMES_PER_PUSH - 1`` frames of straight push) and
     its final frame is drawn by the dataset's renderer (:class:`~evf_rl.envs.rendering.RasterRenderer`,
@@ -72,6 +72,9 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         render_size: rendering size, a multiple of S (frames are area-downsampled to S as the
             dataset's are); default S.
         max_offset: lateral offset in metres at action ±1.
+        reward: the objective, a name of :data:`~evf_rl.envs.rewards.REWARDS` or a callable
+            ``reward(pred, goal, pusher_mask, goal_mask) -> [..., 1]``; the attribute ``reward_fn``
+            holds the function.
         pixels_key, state_key, pushed_key, goal_key, goal_mask_key, action_key, reward_key: keys.
 
     Examples:
@@ -89,7 +92,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
     """
 
     def __init__(self, spec: Any, *, image_size: int = 64, render_size: int | None = None,
-                 max_offset: float = MAX_OFFSET,
+                 max_offset: float = MAX_OFFSET, reward: str | RewardFn = "pixel",
                  pixels_key: NestedKey = "pixels", state_key: NestedKey = "sim_state",
                  pushed_key: NestedKey = "sim_pushed", goal_key: NestedKey = "goal_pixels",
                  goal_mask_key: NestedKey = "goal_mask", action_key: NestedKey = "action",
@@ -103,6 +106,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
             raise ValueError(f"render_size={self.render_size} must be a multiple of image_size={image_size}")
         self._k = self.render_size // image_size
         self.max_offset = max_offset
+        self.reward_fn = resolve_reward(reward)
         self._renderer = RasterRenderer(image_size=self.render_size)
         self._physics = None
         self._set_spec(spec)
@@ -170,7 +174,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         goal = td.get(k["goal"]).reshape(n, 3, S, S).float()
         goal_mask = td.get(k["goal_mask"], None)
         goal_mask = goal_mask.reshape(n, 1, S, S) if goal_mask is not None else None
-        reward = masked_l2_reward(frame, goal, mask, goal_mask)
+        reward = self.reward_fn(frame, goal, mask, goal_mask)
         td.set(k["pixels"], frame.reshape(*bs, 3, S, S))
         td.set(k["state"], torch.from_numpy(np.stack(new_states)).reshape(*bs, -1))
         td.set(k["pushed"], torch.ones(*bs, 1, dtype=torch.bool))

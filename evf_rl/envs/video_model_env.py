@@ -2,7 +2,7 @@
 
 One env step imagines the frames of one action with the world model's step-wise API
 (``wm.predictor.step``) and scores the last imagined frame against a goal image with a pixel L2
-that ignores the pusher. Everything the next step needs is in ``observation_spec`` (current
+that ignores the pusher (or another objective, :mod:`~evf_rl.envs.rewards`). Everything the next step needs is in ``observation_spec`` (current
 frame, first frame, every recurrent tensor of ``wm.predictor.state_shapes()``, the context ``c``,
 the goal and its mask), because ``ModelBasedEnvBase._step`` silently drops every other key.
 
@@ -54,6 +54,7 @@ from evf_rl.envs.push_geometry import (
     physics_push_start_fn,
     push_frame_actions,
 )
+from evf_rl.envs.rewards import RewardFn, masked_l2_reward, resolve_reward
 from evf_rl.pixels import to_float_pixels
 
 __all__ = [
@@ -66,38 +67,6 @@ __all__ = [
 ]
 
 MaskFn = Callable[[torch.Tensor, int], torch.Tensor]
-
-
-def masked_l2_reward(
-    pred: torch.Tensor, goal: torch.Tensor, pusher_mask: torch.Tensor, goal_mask: torch.Tensor | None = None
-) -> torch.Tensor:
-    """``-sum((pred - goal)² over pixels outside the pusher) / (C H W)``, shape ``[..., 1]``.
-
-    Args:
-        pred: predicted frame ``[..., C, H, W]`` in [0, 1].
-        goal: goal image ``[..., C, H, W]`` in [0, 1].
-        pusher_mask: ``[..., 1, H, W]`` bool, True on the pusher (excluded).
-        goal_mask: ``[..., 1, H, W]`` bool, True where the goal counts (e.g. not on the pusher in the
-            goal image); ``None``: everywhere.
-
-    Returns:
-        The reward ``[..., 1]`` (0 at best). The denominator is fixed, so a masked pixel adds 0.
-
-    Examples:
-        >>> pred, goal = torch.zeros(3, 4, 4), torch.zeros(3, 4, 4)
-        >>> goal[:, 0, 0] = 1.0
-        >>> mask = torch.zeros(1, 4, 4, dtype=torch.bool)
-        >>> masked_l2_reward(pred, goal, mask).item(), masked_l2_reward(pred, goal, ~mask).item()
-        (-0.0625, -0.0)
-
-    Reference: EVF §Real World Pushing ("pixel-wise l2 loss, with the robot arm masked").
-    """
-    valid = ~pusher_mask
-    if goal_mask is not None:
-        valid = valid & goal_mask
-    C, H, W = pred.shape[-3:]
-    err = ((pred - goal) ** 2 * valid).flatten(-3).sum(-1, keepdim=True)
-    return -err / (C * H * W)
 
 
 def _to_float_pixels(x: torch.Tensor) -> torch.Tensor:
@@ -163,7 +132,7 @@ class _ImagineStep(TensorDictModuleBase):
         goal = _to_float_pixels(flat(td.get(c["goal_key"])))
         goal_mask = td.get(c["goal_mask_key"], None)
         goal_mask = flat(goal_mask) if goal_mask is not None else None
-        reward = masked_l2_reward(frame, goal, pusher, goal_mask)
+        reward = c["reward_fn"](frame, goal, pusher, goal_mask)
         td.set(c["pixels_key"], frame.reshape(*bs, *frame.shape[1:]))
         td.set(
             c["state_key"],
@@ -191,8 +160,9 @@ class VideoModelEnv(ModelBasedEnvBase):
     without these keys returns zeros (for spec checks). During imagination ``z`` is the prior mean
     (``z_mode="zero"``, deterministic) or a fresh prior sample per frame (``z_mode="sample"``).
 
-    Reward: :func:`masked_l2_reward` of the last imagined frame of the step, the pusher masked out
-    by ``mask_fn(pusher_xy, H)`` at the pusher position of that frame.
+    Reward: ``reward`` (default :func:`~evf_rl.envs.rewards.masked_l2_reward`, the paper's pixel L2) of
+    the last imagined frame of the step against the goal, the pusher masked out by
+    ``mask_fn(pusher_xy, H)`` at the pusher position of that frame.
 
     Args:
         world_model: an ``EVFWorldModel`` (or anything with its planning API, e.g.
@@ -209,6 +179,8 @@ class VideoModelEnv(ModelBasedEnvBase):
         mask_fn: ``(xy [n, 2] m, image_size) -> bool [n, 1, H, W]`` pusher mask
             (default ``pusher_mask_from_xy``).
         view_size: metres covered by the view.
+        reward: the planner's objective, a name of :data:`~evf_rl.envs.rewards.REWARDS` (``"pixel"``,
+            ``"moments"``) or ``reward(pred, goal, pusher_mask, goal_mask) -> [..., 1]``.
         pixels_key, first_pixels_key, state_key, context_key, goal_key, goal_mask_key,
         push_centre_key, action_key, reward_key: the env's keys.
         context_pixels_key, context_action_key, support_pixels_key, support_action_key: reset inputs.
@@ -243,6 +215,7 @@ class VideoModelEnv(ModelBasedEnvBase):
         generator: torch.Generator | None = None,
         mask_fn: MaskFn | None = None,
         view_size: float = VIEW_SIZE,
+        reward: str | RewardFn = "pixel",
         pixels_key: NestedKey = "pixels",
         first_pixels_key: NestedKey = "first_pixels",
         state_key: NestedKey = "predictor_state",
@@ -277,7 +250,7 @@ class VideoModelEnv(ModelBasedEnvBase):
             "pixels_key": pixels_key, "first_pixels_key": first_pixels_key, "state_key": state_key,
             "context_key": context_key, "goal_key": goal_key, "goal_mask_key": goal_mask_key,
             "push_centre_key": push_centre_key, "action_key": action_key, "reward_key": reward_key,
-            "state_names": list(state_shapes),
+            "state_names": list(state_shapes), "reward_fn": resolve_reward(reward),
         }  # fmt: skip
         super().__init__(_ImagineStep(cfg, world_model), device=device)
         self.cfg = cfg

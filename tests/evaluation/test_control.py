@@ -170,6 +170,25 @@ def test_reposition_stops_when_no_push_helps(tmp_path):
     assert len(ep["errors_mm"]) == 3
 
 
+def test_the_planner_cost_is_recorded_and_keeps_tables_apart(tmp_path):
+    common = dict(task="reposition", split="seen", seeds=1, num_candidates=8, top_k=2, optim_steps=1, max_pushes=1,
+                  objects_per_seed=1, image_size=S, progress=False)
+    pixel = run_control(out=tmp_path, methods=("no-motion",), **common)
+    assert pixel["settings"]["cost"] == "pixel" and "masked pixel L2" in pixel["protocol"]
+    # a table written before the cost was recorded counts as the pixel cost's: a pixel call joins it
+    saved = json.loads((tmp_path / "results.json").read_text())
+    for entry in (saved, saved["results"]["reposition"]["seen"]):
+        del entry["settings"]["cost"]
+    (tmp_path / "results.json").write_text(json.dumps(saved))
+    joined = run_control(out=tmp_path, methods=("simulator",), **common)
+    assert set(joined["methods"]) == {"no-motion", "simulator"}
+    # the same episodes planned with another objective are another table: it replaces this one
+    moments = run_control(out=tmp_path, methods=("simulator",), cost="moments", **common)
+    assert moments["settings"]["cost"] == "moments" and "image moments" in moments["protocol"]
+    assert list(moments["methods"]) == ["simulator"]
+    assert "cost moments" in (tmp_path / "results.md").read_text()
+
+
 def test_oracle_and_query_conditioned_evf_plan_with_their_own_context(tmp_path, monkeypatch):
     """The oracle takes c from the object's spec at the current yaw; a query-conditioned EVF re-encodes."""
     from evf_rl.config import preset
@@ -313,6 +332,11 @@ def test_the_control_cost_probe_compares_imagined_and_real_pushes(tmp_path, runs
     *_, n, real_dist, pred_real, pred_ink, ink, at_pick, at_real, at_best, _ = row.split("|")
     assert int(n) == 1 and float(ink) > 0
     assert float(at_best) <= min(float(at_pick), float(at_real))  # the grid's best is a lower bound
+    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--directions", "4",
+                "--offsets", "0", "--cost", "moments"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert any(line.startswith("cost moments; first push") for line in lines)
+    assert lines[-1].startswith("pick_ink_ratio_failed=")
     with pytest.raises(SystemExit, match="EVF"):  # a run whose method the result lacks
         probe.main(["--results", str(out / "results.json"), "--runs", str(runs["evf"])])
 

@@ -13,6 +13,7 @@ from torchrl.envs import InitTracker, SerialEnv, StepCounter, TransformedEnv
 
 from evf_rl.envs.pushing import MAX_PUSH_OFFSET, ray_push_start
 from evf_rl.envs.pushing_env import PushingEnv
+from evf_rl.envs.rewards import resolve_reward
 from evf_rl.modules import make_world_model
 from evf_rl.modules.planners import MaskPushStart, VisualMPCPolicy, mask_centroid, object_mask
 
@@ -58,10 +59,12 @@ def test_push_starts_from_the_mask_match_the_simulators_ray_cast(env):
             assert float(np.linalg.norm(g.numpy() - want)) < 1.5 * 0.3 / 64, (d, offset)
 
 
-def test_rollout_with_the_simulator_ceiling_reduces_the_goal_distance():
+@pytest.mark.parametrize("cost", ["pixel", "moments"])
+def test_rollout_with_the_simulator_ceiling_reduces_the_goal_distance(cost):
     env = TransformedEnv(PushingEnv(image_size=64, object_id=52, seed=0), InitTracker())
     policy = VisualMPCPolicy.simulator_ceiling(image_size=32, render_size=64, planning_horizon=1,
-                                               num_candidates=24, top_k=4, optim_steps=2)
+                                               num_candidates=24, top_k=4, optim_steps=2, cost=cost)
+    assert policy.simulator.reward_fn is resolve_reward(cost)  # the simulator plans with the policy's cost
     goal = torch.tensor([0.04, 0.0, 0.0])
     td = env.reset(TensorDict({"init_object_pose": torch.tensor([-0.01, 0.0, 0.0]), "goal_pose": goal}, []))
     start_mm = td["goal_distance"].item()
@@ -76,7 +79,11 @@ def test_rollout_with_a_learned_model_and_every_kind():
     env = TransformedEnv(PushingEnv(image_size=64, seed=0, goal_radius=0.05), InitTracker())
     for kind, extra in (("savp", {}), ("evf", {}), ("oracle", {"context_dim": 4})):
         wm = _tiny(kind, **extra)
-        policy = VisualMPCPolicy(wm, **SMALL)
+        cost = "moments" if kind == "evf" else "pixel"
+        policy = VisualMPCPolicy(wm, noop_check=kind == "evf", cost=cost, **SMALL)
+        # the planner, its not-pushing check and the plan comparison all score with the one cost
+        assert policy.model_env.cfg["reward_fn"] is policy.reward_fn is resolve_reward(cost)
+        assert policy.still_env is None or policy.still_env.cfg["reward_fn"] is policy.reward_fn
         roll = env.rollout(2, policy)
         assert roll["action"].shape == (2, 2) and roll["action"].abs().max() <= 1
         assert policy.last_imagined.shape == (3, 32, 32)

@@ -121,7 +121,7 @@ def _markdown(results: dict[str, Any]) -> str:
             lines.append(
                 f"*{title}, {split}*: seeds {entry['seeds']}, {s['objects_per_seed']} object(s) per seed, episodes "
                 f"{n}; CEM {s['num_candidates']} candidates, top {s['top_k']}, {s['optim_steps']} iteration(s), "
-                f"horizon {s['planning_horizon']} push(es); "
+                f"horizon {s['planning_horizon']} push(es); cost {s.get('cost', 'pixel')}; "
                 + (f"up to {s['max_pushes']} pushes"
                    + (" (stop when the best push is predicted to hurt)" if s.get("stop_early") else "")
                    + (f", goal {s['goal_pushes']} random push(es) away" if s.get("goal_pushes")
@@ -138,7 +138,7 @@ _EPISODE_KEYS = ("task", "split", "seeds", "objects", "catalogue", "data", "imag
 
 
 def _episode_protocol(entry: dict[str, Any]) -> Any:
-    settings = {k: v for k, v in entry["settings"].items() if k != "support_modes"}
+    settings = {"cost": "pixel", **{k: v for k, v in entry["settings"].items() if k != "support_modes"}}
     return json.loads(json.dumps([settings] + [entry.get(k) for k in _EPISODE_KEYS]))
 
 

@@ -33,7 +33,7 @@ from evf_rl.evaluation.control.episodes import (
 from evf_rl.evaluation.control.report import _aggregate, _episode_protocol, _write_results
 from evf_rl.evaluation.control.settings import (
     _DEFAULTS,
-    _PROTOCOL,
+    _protocol_text,
     _QUICK,
     CONTROL_TASKS,
     ControlSettings,
@@ -69,7 +69,8 @@ def _policy(method: _Method, *, settings: ControlSettings, image_size: int, devi
     if method.base == "no-motion":
         return None
     budget = dict(planning_horizon=settings.planning_horizon, optim_steps=settings.optim_steps,
-                  num_candidates=settings.num_candidates, top_k=settings.top_k, noop_check=settings.stop_early)
+                  num_candidates=settings.num_candidates, top_k=settings.top_k, noop_check=settings.stop_early,
+                  cost=settings.cost)
     if method.base == "simulator":
         return VisualMPCPolicy.simulator_ceiling(image_size=image_size, render_size=settings.render_size, **budget)
     return VisualMPCPolicy(method.model, z_mode=settings.z_mode, device=device,
@@ -308,7 +309,7 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
         env.close()
 
     episodes = {m.label: [done["episodes"][m.label][f"{sd}:{oid}"] for sd, oid in plan] for m in all_methods}
-    entry = {**drawn, "protocol": _PROTOCOL,
+    entry = {**drawn, "protocol": _protocol_text(protocol.cost),
              "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
              "device": str(dev),
              "methods": {m.label: {**_aggregate(s.task, episodes[m.label]),

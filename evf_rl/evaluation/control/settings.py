@@ -59,6 +59,11 @@ class ControlSettings:
     """EVF support clips (default: the run's training value)."""
     support_length: int | None = None
     """Frames per support clip (default: the run's training value)."""
+    cost: Literal["pixel", "moments"] = "pixel"
+    """The planner's objective for the last predicted frame of each push: the paper's masked pixel L2
+    to the goal image, or the distance between the object's and the goal's image moments (position
+    and orientation, evf_rl.envs.rewards.object_moments_reward), which a model cannot lower
+    by drawing the object faint (departs from the paper)."""
     z_mode: Literal["zero", "sample"] = "zero"
     """Latent z during planning: the prior mean (deterministic) or a sample per frame."""
     render_size: int | None = None
@@ -117,8 +122,17 @@ class PlanSettings(ControlSettings):
 _QUICK = {"num_candidates": 16, "top_k": 4, "optim_steps": 1, "max_pushes": 2, "objects_per_seed": 1,
           "track_pushes": 2}
 _DEFAULTS = ControlSettings()
+_COSTS = {"pixel": "masked pixel L2", "moments": "squared distance of the object's image moments (centroid and "
+                                                "orientation)"}
+
+
+def _protocol_text(cost: str) -> str:
+    """What ``results.json`` records under ``"protocol"``: the MPC loop in words."""
+    return _PROTOCOL.format(cost=_COSTS[cost])
+
+
 _PROTOCOL = ("VisualMPCPolicy: CEM over push actions [direction/pi, offset/0.03 m], push starts ray-cast on the "
-             "object's pixel mask; cost = masked pixel L2 of the last predicted frame of each push to the pusher-free "
+             "object's pixel mask; cost = {cost} of the last predicted frame of each push to the pusher-free "
              "goal image; executed plan = the better of the elite mean and the best sample (by the model's imagined "
              "reward); first push executed, then replan")
 

@@ -48,7 +48,8 @@ from evf_rl.envs.pushing import (
     VIEW_SIZE,
 )
 from evf_rl.envs.simulator_model_env import SimulatorModelEnv
-from evf_rl.envs.video_model_env import VideoModelEnv, masked_l2_reward
+from evf_rl.envs.rewards import RewardFn, resolve_reward
+from evf_rl.envs.video_model_env import VideoModelEnv
 from evf_rl.modules.planners.cem import VisualCEMPlanner
 from evf_rl.modules.planners.perception import MaskPushStart, mask_centroid, object_mask
 from evf_rl.pixels import downsample_mask, downsample_pixels, to_float_pixels
@@ -81,6 +82,10 @@ class VisualMPCPolicy(TensorDictModuleBase):
         execute: ``"mean"`` runs the elite mean's first push (as TorchRL's CEM), ``"best"`` the best
             sampled plan's, ``"better"`` (default) whichever of the two the model scores higher (the
             elite mean of candidates that straddle the direction's wrap at ±pi points elsewhere).
+        cost: the planner's objective for the last frame of each push against the goal: ``"pixel"``
+            (the paper's masked pixel L2), ``"moments"`` (the object's position and orientation from
+            image moments, which a faint drawing cannot lower; :mod:`~evf_rl.envs.rewards`) or a
+            callable ``reward(pred, goal, pusher_mask, goal_mask) -> [..., 1]``.
         z_mode: the latent during imagination (``"zero"``: the prior mean).
         seed: seeds the planner's samples (re-seeded with ``seed + episode`` at each episode start).
         device: where the model runs (default: the model's device).
@@ -120,6 +125,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         include_mean: bool = False,
         execute: Literal["mean", "best", "better"] = "better",
         noop_check: bool = False,
+        cost: str | RewardFn = "pixel",
         z_mode: Literal["zero", "sample"] = "zero",
         seed: int = 0,
         device: torch.device | str | None = None,
@@ -154,6 +160,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
             self.kind = getattr(world_model, "kind", "evf" if world_model.context_dim > 0 else "savp")
             self.image_size = world_model.image_size
         self.execute, self.seed, self.noop_check = execute, seed, noop_check
+        self.reward_fn = resolve_reward(cost)
         self.choices = {"elite_mean": 0, "best_sample": 0}  # which plan was executed, over all calls
         self.out_of_view = 0  # observations without the object in view (no plan: stop_key True), over all calls
         self.online_support, self.max_support, self.support_length = online_support, max_support, support_length
@@ -167,13 +174,15 @@ class VisualMPCPolicy(TensorDictModuleBase):
         self.still_env = None
         if simulator is not None:
             self.model_env = simulator
+            simulator.reward_fn = self.reward_fn  # the simulator plans with the same objective
             self._sim_object: int | None = None
         else:
             self.model_env = VideoModelEnv(world_model, start_fn=self.start_fn, max_offset=MAX_PUSH_OFFSET,
-                                           z_mode=z_mode, device=self.device,
+                                           z_mode=z_mode, device=self.device, reward=self.reward_fn,
                                            generator=torch.Generator(device=self.device).manual_seed(seed))
             if noop_check:  # the same model imagining a still pusher: its own cost of not pushing
-                self.still_env = VideoModelEnv(world_model, action_mode="frame", z_mode="zero", device=self.device)
+                self.still_env = VideoModelEnv(world_model, action_mode="frame", z_mode="zero", device=self.device,
+                                               reward=self.reward_fn)
         self._last_reset: TensorDict | None = None
         self.planner = VisualCEMPlanner(self.model_env, planning_horizon=planning_horizon, optim_steps=optim_steps,
                                         num_candidates=num_candidates, top_k=top_k, noise_beta=noise_beta,
@@ -199,7 +208,6 @@ class VisualMPCPolicy(TensorDictModuleBase):
             render_size: rendering size (a multiple of ``image_size``; default ``image_size``).
             **kwargs: the planner settings of the constructor.
         """
-
         spec = get_catalogue(catalogue).objects[0]
         sim = SimulatorModelEnv(spec, image_size=image_size, render_size=render_size)
         return cls(None, simulator=sim, catalogue=catalogue, **kwargs)
@@ -343,7 +351,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         Returns:
             TensorDict ``[N]``: ``"pixels"`` ``[3, S, S]`` the imagined frame at the end of the plan
             (float in [0, 1]; the simulator: its rendering) and ``"reward"``, the summed predicted
-            reward (the planner's objective, the masked pixel L2 to the goal).
+            reward (the planner's objective, ``cost``).
         """
         if tensordict.batch_dims:
             raise ValueError(f"imagine: one observation (batch []), got batch {list(tensordict.batch_size)}")
@@ -364,14 +372,13 @@ class VisualMPCPolicy(TensorDictModuleBase):
 
     def _still_reward(self, td: TensorDictBase) -> float:
         """The predicted reward of not pushing for one push (the simulator: the observed frame's)."""
-
         k = self.keys
         if self.still_env is None:  # the simulator: the scene stays as observed
             frame = to_float_pixels(self._resize(td.get(k["pixels"])))
             goal = to_float_pixels(self._resize(td.get(k["goal"])))
             mask = td.get(k["pusher_mask"])
             mask = downsample_mask(mask, mask.shape[-1] // self.image_size)
-            return float(masked_l2_reward(frame, goal, mask.bool()).sum())
+            return float(self.reward_fn(frame, goal, mask.bool()).sum())
         env = self.still_env
         cur = env.reset(self._last_reset)
         xy = td.get(k["pusher_pos"]).float().reshape(2).to(self.device) / (VIEW_SIZE / 2)
@@ -385,7 +392,6 @@ class VisualMPCPolicy(TensorDictModuleBase):
         return reward
 
     def _simulator_start(self, td: TensorDictBase) -> TensorDictBase:
-
         missing = [key for key in ("sim_state", "sim_pushed", "object_id") if key not in td.keys()]
         if missing:
             raise KeyError(f"VisualMPCPolicy.simulator_ceiling: needs the privileged observations {missing}")

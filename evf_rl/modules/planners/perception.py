@@ -9,32 +9,9 @@ import math
 import torch
 
 from evf_rl.envs.pushing import CONTACT_GAP, PUSHER_RADIUS, VIEW_SIZE
-from evf_rl.pixels import to_float_pixels
+from evf_rl.pixels import table_deviation, to_float_pixels
 
 __all__ = ["MaskPushStart", "mask_centroid", "object_mask", "table_deviation"]
-
-
-def table_deviation(pixels: torch.Tensor) -> torch.Tensor:
-    """Per pixel, the largest per-channel difference to the table colour, ``[..., 1, H, W]`` float.
-
-    The table colour is the per-channel median of the frame's border (the object is kept inside
-    the view), so no scene constant is needed.
-
-    Args:
-        pixels: ``[..., 3, H, W]`` uint8, or float in [0, 1].
-
-    Examples:
-        >>> frame = torch.full((3, 4, 4), 0.5)
-        >>> frame[:, 1, 1] = 0.9
-        >>> round(float(table_deviation(frame).sum()), 3)
-        0.4
-    """
-    x = to_float_pixels(pixels).float()
-    if x.ndim < 3 or x.shape[-3] != 3:
-        raise ValueError(f"pixels must be [..., 3, H, W], got {list(x.shape)}")
-    border = torch.cat([x[..., 0, :], x[..., -1, :], x[..., :, 0], x[..., :, -1]], dim=-1)  # [..., 3, 4W]
-    table = border.median(dim=-1).values[..., None, None]  # [..., 3, 1, 1]
-    return (x - table).abs().amax(dim=-3, keepdim=True)
 
 
 def object_mask(pixels: torch.Tensor, pusher_mask: torch.Tensor | None = None, *, threshold: float = 0.08,
