@@ -7,7 +7,8 @@ The loop is plain TorchRL: an env (``PushingEnv`` with ``InitTracker``, so the p
 starts), a policy (``VisualMPCPolicy``: CEM through the world model's imagination, from images
 alone), and ``env.rollout``. Goals come through the env (a random goal ``--goal-distance`` away at
 each reset, or a ``goal_pose`` in the reset TensorDict); the policy reads the goal image from the
-observation. An EVF model gets its support set from the dataset (``--data``) and, with
+observation. ``--cost moments`` plans with the distance between the object's image moments and the
+goal's instead of the paper's pixel L2 (a model cannot lower it by drawing the object faint). An EVF model gets its support set from the dataset (``--data``) and, with
 ``--online``, also from the pushes it executes. The script prints each episode's distance to the
 goal, before and after, in mm, and the simulator ceiling beside it (the same policy planning with
 the physics itself, privileged).
@@ -38,6 +39,8 @@ def main() -> None:
     parser.add_argument("--candidates", type=int, default=200, help="CEM samples (paper: 200)")
     parser.add_argument("--top-k", type=int, default=10, help="CEM elites (paper: 10)")
     parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--cost", default="pixel", choices=["pixel", "moments"],
+                        help="planner objective: the paper's masked pixel L2, or the object's image moments")
     parser.add_argument("--online", action="store_true", help="EVF: add the executed pushes to the support set")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -59,7 +62,8 @@ def main() -> None:
                          InitTracker())
 
     # 3. the policy: CEM through the model's imagination; and the simulator ceiling beside it
-    budget = dict(num_candidates=args.candidates, top_k=args.top_k, optim_steps=args.iterations, planning_horizon=1)
+    budget = dict(num_candidates=args.candidates, top_k=args.top_k, optim_steps=args.iterations, planning_horizon=1,
+                  cost=args.cost)
     policy = VisualMPCPolicy(wm, online_support=args.online, seed=args.seed, **budget)
     ceiling = VisualMPCPolicy.simulator_ceiling(image_size=wm.image_size, render_size=64, seed=args.seed, **budget)
     support_set = None

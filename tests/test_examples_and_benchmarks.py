@@ -86,7 +86,7 @@ def test_visual_mpc_example_runs(tmp_path):
     import re
 
     out = _run([str(ROOT / "examples" / "visual_mpc.py"), "--episodes", "2", "--candidates", "16", "--top-k", "4",
-                "--iterations", "1", "--pushes", "3"], cwd=tmp_path, timeout=600)
+                "--iterations", "1", "--pushes", "3", "--cost", "moments"], cwd=tmp_path, timeout=600)
     lines = [ln for ln in out.strip().splitlines() if ln.startswith("episode ")]
     assert len(lines) == 2
     for line in lines:
