@@ -202,9 +202,13 @@ class PushingEnv(EnvBase):
         return self._physics.pusher_pos()
 
     def set_object_pose(self, pose) -> None:
-        """Places the object at rest at ``pose = (x, y, yaw)``; the pusher is moved out of its way."""
+        """Places the object at rest at ``pose = (x, y, yaw)``; the pusher is moved out of its way.
+
+        The contact solver's warm start is cleared too, so what follows depends on the pose alone, not
+        on the pushes before it (e.g. another method's episode on the same object)."""
         self._physics.set_object_pose(np.asarray(pose, dtype=float))
         self._park_pusher()
+        self._physics.data.qacc_warmstart[:] = 0.0
         self._pushed = False
 
     def set_goal(self, pose) -> None:

@@ -98,6 +98,28 @@ def test_rollouts_are_reproducible():
     assert torch.equal(runs[0], runs[1])
 
 
+def test_an_episode_does_not_depend_on_the_pushes_before_its_reset():
+    """Methods share one env in `evf-rl plan`: each episode must play as in a fresh env (the contact
+    solver's warm start once carried over, moving this episode's pose by ~0.1 rad)."""
+    start = TensorDict({"init_object_pose": torch.tensor([-0.0237, 0.0234, 0.9]),
+                        "goal_pose": torch.tensor([0.05, 0.0, 0.0])}, [])
+    pushes = torch.tensor([[0.6, -0.2], [-0.9, 0.5], [0.2, 0.9]])
+
+    def episode(e):
+        td = e.reset(start.clone())
+        for a in pushes:
+            td = e.step(td.set("action", a))["next"]
+        return td["object_pose"]
+
+    fresh, used = PushingEnv(object_id=52, image_size=16, seed=0), PushingEnv(object_id=52, image_size=16, seed=0)
+    td = used.reset(TensorDict({"init_object_pose": torch.tensor([0.02, -0.01, 0.5])}, []))
+    for a in torch.tensor([[0.3, 0.4], [-0.6, -0.8]]):  # another episode's pushes first
+        td = used.step(td.set("action", a))["next"]
+    assert float(abs(used._physics.data.qacc_warmstart).max()) > 0
+    assert torch.equal(episode(fresh), episode(used))
+    fresh.close(), used.close()
+
+
 def test_goal_through_the_reset_tensordict(env):
     goal = torch.tensor([0.04, -0.02, 0.3])
     td = env.reset(TensorDict({"init_object_pose": torch.tensor([0.0, 0.0, 0.0]), "goal_pose": goal}, []))
