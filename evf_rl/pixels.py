@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["downsample_mask", "downsample_pixels", "table_deviation", "to_float_pixels"]
+__all__ = ["downsample_mask", "downsample_pixels", "grow_mask", "table_deviation", "to_float_pixels"]
 
 
 def to_float_pixels(x: torch.Tensor) -> torch.Tensor:
@@ -46,6 +46,22 @@ def downsample_mask(mask: torch.Tensor, factor: int) -> torch.Tensor:
     lead = mask.shape[:-3]
     x = torch.nn.functional.max_pool2d(mask.reshape(-1, *mask.shape[-3:]).float(), factor)
     return x.bool().reshape(*lead, *x.shape[-3:])
+
+
+def grow_mask(mask: torch.Tensor, pixels: int) -> torch.Tensor:
+    """Bool masks ``[..., 1, H, W]`` grown by ``pixels`` in every direction (a square dilation).
+
+    Examples:
+        >>> m = torch.zeros(1, 5, 5, dtype=torch.bool)
+        >>> m[0, 2, 2] = True
+        >>> int(grow_mask(m, 1).sum())
+        9
+    """
+    if pixels <= 0:
+        return mask.bool()
+    lead, k = mask.shape[:-3], 2 * pixels + 1
+    x = torch.nn.functional.max_pool2d(mask.bool().float().reshape(-1, 1, *mask.shape[-2:]), k, 1, pixels)
+    return x.bool().reshape(*lead, 1, *mask.shape[-2:])
 
 
 def table_deviation(pixels: torch.Tensor) -> torch.Tensor:

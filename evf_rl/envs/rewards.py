@@ -22,7 +22,7 @@ from collections.abc import Callable
 import torch
 
 from evf_rl.envs.scene import VIEW_SIZE
-from evf_rl.pixels import table_deviation
+from evf_rl.pixels import grow_mask, table_deviation
 
 __all__ = ["REWARDS", "RewardFn", "masked_l2_reward", "object_moments_reward", "resolve_reward"]
 
@@ -61,7 +61,7 @@ def masked_l2_reward(
     return -err / (C * H * W)
 
 
-def _moments(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _moments(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Total weight ``[...]``, centroid ``[..., 2]`` (x, y in metres) and the anisotropic part of the
     second central moments ``[..., 2]`` (``[(Sxx - Syy) / 2, Sxy]``, m²) and their trace ``[...]``."""
     H, W = weight.shape[-2:]
@@ -124,12 +124,7 @@ def object_moments_reward(
     if pred.shape[-3] != 3 or goal.shape[-3:] != pred.shape[-3:]:
         raise ValueError(f"object_moments_reward: pred and goal must be [..., 3, H, W] of one size, "
                          f"got {list(pred.shape)} and {list(goal.shape)}")
-    pusher = pusher_mask.bool().float()
-    if pusher_margin > 0:
-        lead, k = pusher.shape[:-3], 2 * pusher_margin + 1
-        pusher = torch.nn.functional.max_pool2d(pusher.reshape(-1, 1, *pusher.shape[-2:]), k, 1, pusher_margin)
-        pusher = pusher.reshape(*lead, 1, *pusher.shape[-2:])
-    valid = pusher < 0.5
+    valid = ~grow_mask(pusher_mask, pusher_margin)
     if goal_mask is not None:
         valid = valid & goal_mask.bool()
     wp = (table_deviation(pred) - floor).clamp_min(0) * valid

@@ -9,7 +9,7 @@ import math
 import torch
 
 from evf_rl.envs.pushing import CONTACT_GAP, PUSHER_RADIUS, VIEW_SIZE
-from evf_rl.pixels import table_deviation, to_float_pixels
+from evf_rl.pixels import grow_mask, table_deviation
 
 __all__ = ["MaskPushStart", "mask_centroid", "object_mask", "table_deviation"]
 
@@ -39,13 +39,7 @@ def object_mask(pixels: torch.Tensor, pusher_mask: torch.Tensor | None = None, *
     except ValueError as err:
         raise ValueError(f"object_mask: {err}") from None
     if pusher_mask is not None:
-        grown = pusher_mask.bool().float()
-        if pusher_margin > 0:
-            lead = grown.shape[:-3]
-            k = 2 * pusher_margin + 1
-            grown = torch.nn.functional.max_pool2d(grown.reshape(-1, 1, *grown.shape[-2:]), k, 1, pusher_margin)
-            grown = grown.reshape(*lead, 1, *grown.shape[-2:])
-        mask = mask & ~grown.bool()
+        mask = mask & ~grow_mask(pusher_mask, pusher_margin)
     return mask
 
 
