@@ -69,14 +69,15 @@ def _moments(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Te
     px = VIEW_SIZE / W
     xs = (torch.arange(W, device=w.device, dtype=w.dtype) + 0.5) * px - VIEW_SIZE / 2
     ys = VIEW_SIZE / 2 - (torch.arange(H, device=w.device, dtype=w.dtype) + 0.5) * px
-    total = w.sum((-2, -1))
+    cols, rows = w.sum(-2), w.sum(-1)  # [..., W], [..., H]
+    total = cols.sum(-1)
     norm = total.clamp_min(1e-12)
-    mx = (w.sum(-2) * xs).sum(-1) / norm
-    my = (w.sum(-1) * ys).sum(-1) / norm
+    mx = (cols * xs).sum(-1) / norm
+    my = (rows * ys).sum(-1) / norm
     dx = xs - mx[..., None]  # [..., W]
     dy = ys - my[..., None]  # [..., H]
-    sxx = (w.sum(-2) * dx**2).sum(-1) / norm
-    syy = (w.sum(-1) * dy**2).sum(-1) / norm
+    sxx = (cols * dx**2).sum(-1) / norm
+    syy = (rows * dy**2).sum(-1) / norm
     sxy = (w * dy[..., :, None] * dx[..., None, :]).sum((-2, -1)) / norm
     return total, torch.stack([mx, my], -1), torch.stack([(sxx - syy) / 2, sxy], -1), sxx + syy
 
