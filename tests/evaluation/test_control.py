@@ -182,8 +182,10 @@ def test_the_planner_cost_is_recorded_and_keeps_tables_apart(tmp_path):
     (tmp_path / "results.json").write_text(json.dumps(saved))
     joined = run_control(out=tmp_path, methods=("simulator",), **common)
     assert set(joined["methods"]) == {"no-motion", "simulator"}
-    # the same episodes planned with another objective are another table: it replaces this one
-    moments = run_control(out=tmp_path, methods=("simulator",), cost="moments", **common)
+    # the same episodes planned with another objective are another table: refused, or replacing this one
+    with pytest.raises(ValueError, match="settings.cost: 'pixel' in the table, 'moments'"):
+        run_control(out=tmp_path, methods=("simulator",), cost="moments", **common)
+    moments = run_control(out=tmp_path, methods=("simulator",), cost="moments", overwrite=True, **common)
     assert moments["settings"]["cost"] == "moments" and "image moments" in moments["protocol"]
     assert list(moments["methods"]) == ["simulator"]
     assert "cost moments" in (tmp_path / "results.md").read_text()
@@ -290,9 +292,25 @@ def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path,
     with pytest.raises(FileNotFoundError, match="results.json"):
         merge_control_results(tmp_path / "merged", tmp_path / "nothing")
 
-    # other episodes (another seed) replace the table instead of joining it
-    third = run_control(out=out, methods=("no-motion",), **{**common, "seed": 7})
-    assert list(third["methods"]) == ["no-motion"] and third["seeds"] == [7, 8]
+    # a call with no model among its methods plans at the runs' frame size, so it joins their table
+    third = run_control(out=out, methods=("simulator",), **common)
+    assert third["image_size"] == S and set(third["methods"]) == set(methods) | {"simulator"}
+
+    # other episodes (another seed) are refused before any planning, naming what differs; nothing is lost
+    before = (out / "results.json").read_text()
+    with pytest.raises(ValueError, match=r"seeds: \[0, 1\] in the table, \[7, 8\]"):
+        run_control(out=out, methods=("no-motion",), **{**common, "seed": 7})
+    other = run_control(out=tmp_path / "other", methods=("no-motion",), **{**common, "seed": 7})
+    with pytest.raises(ValueError, match="seeds"):
+        merge_control_results(out, tmp_path / "other")
+    assert (out / "results.json").read_text() == before
+    gif = "reposition_seen_no-motion.gif"
+    assert (out / gif).read_bytes() == (tmp_path / "merged" / gif).read_bytes() != (tmp_path / "other" / gif).read_bytes()
+    # ... unless the table is to be replaced
+    replaced = run_control(out=out, methods=("no-motion",), overwrite=True, **{**common, "seed": 7})
+    assert list(replaced["methods"]) == ["no-motion"] and replaced["seeds"] == [7, 8]
+    assert merge_control_results(tmp_path / "merged", tmp_path / "other", replace=True)["seeds"] == [7, 8]
+    assert other["seeds"] == [7, 8]
 
 
 def _load_benchmark(name: str):

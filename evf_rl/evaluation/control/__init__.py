@@ -45,7 +45,7 @@ Outputs (``out/``): ``results.json`` (per task, split and method: the episodes, 
 seeds, the planner settings, ms per replan, wall time; runs into the same ``out`` with another split
 or task are merged, and so are calls with other methods on the same episodes, in turn or in
 parallel: :func:`merge_entries`; :func:`merge_control_results` joins output directories written
-elsewhere), ``results.md`` (Table 1 layout) and one GIF per method/task/split (rows
+elsewhere; a table of other episodes is refused unless replaced, ``overwrite``), ``results.md`` (Table 1 layout) and one GIF per method/task/split (rows
 ``executed``, ``imagined``, ``goal``: one column per push, the imagined frame being the model's
 prediction of the push it chose).
 

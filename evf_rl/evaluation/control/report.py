@@ -142,19 +142,43 @@ def _episode_protocol(entry: dict[str, Any]) -> Any:
     return json.loads(json.dumps([settings] + [entry.get(k) for k in _EPISODE_KEYS]))
 
 
-def merge_entries(old: dict[str, Any] | None, new: dict[str, Any]) -> dict[str, Any]:
+def protocol_difference(old: dict[str, Any], new: dict[str, Any]) -> str | None:
+    """The first setting in which two task/split tables' episodes differ, in words; ``None`` when they are
+    the same episodes (what :func:`merge_entries` joins)."""
+    a, b = _episode_protocol(old), _episode_protocol(new)
+    names = ["settings"] + list(_EPISODE_KEYS)
+    for name, x, y in zip(names, a, b):
+        if name == "settings":
+            for key in sorted(set(x) | set(y)):
+                if x.get(key) != y.get(key):
+                    return f"settings.{key}: {x.get(key)!r} in the table, {y.get(key)!r} in the new one"
+        elif x != y:
+            return f"{name}: {x!r} in the table, {y!r} in the new one"
+    return None
+
+
+def merge_entries(old: dict[str, Any] | None, new: dict[str, Any], *, replace: bool = False) -> dict[str, Any]:
     """``new`` (one call's task/split) merged into ``old`` when both ran the same episodes.
 
     Same episodes: the same task, split, seeds, objects, data, image size and protocol settings
     (the support modes aside). Then the methods are joined (``new`` replaces a label both have),
     the EVF support plans and modes are joined and ``wall_s`` is the calls' sum. Otherwise ``new``
-    replaces ``old``. Either way the paired comparisons against SAVP are computed over the
-    returned entry's methods.
+    replaces ``old`` if ``replace``. Either way the paired comparisons against SAVP are computed
+    over the returned entry's methods.
+
+    Raises:
+        ValueError: the episodes differ and not ``replace``; the message names the first setting
+            that differs.
     """
-    if old is None or _episode_protocol(old) != _episode_protocol(new):
+    diff = None if old is None else protocol_difference(old, new)
+    if old is None or diff is not None:
         if old is not None:
-            logger.warning("control %s/%s: other episodes or protocol than the table in this directory; its "
-                           "methods %s are replaced", new["task"], new["split"], sorted(old["methods"]))
+            if not replace:
+                raise ValueError(f"control {new['task']}/{new['split']}: the table there (methods "
+                                 f"{sorted(old['methods'])}) ran other episodes or another protocol ({diff}); "
+                                 f"plan into another directory, or replace it (overwrite)")
+            logger.warning("control %s/%s: other episodes or protocol than the table in this directory (%s); its "
+                           "methods %s are replaced", new["task"], new["split"], diff, sorted(old["methods"]))
         return {**new, "comparisons": _comparisons(new["methods"])}
     methods = {label: v for label, v in old["methods"].items() if label not in new["methods"]}
     methods.update(new["methods"])
@@ -169,13 +193,14 @@ def merge_entries(old: dict[str, Any] | None, new: dict[str, Any]) -> dict[str, 
     return merged
 
 
-def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]]) -> dict[str, Any]:
+def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]], *,
+                   replace: bool = False) -> dict[str, Any]:
     """Writes one task/split's GIFs, and ``results.json`` / ``results.md`` merged with earlier ones.
 
     Holds ``out``'s lock only while it reads, merges and writes, so calls with other methods on the
     same episodes may run in parallel into one ``out`` (:func:`merge_entries`)."""
     with directory_lock(out, purpose="evf-rl plan (results)", wait_s=600.0):
-        return _merge_and_write(out, entry, videos)
+        return _merge_and_write(out, entry, videos, replace=replace)
 
 
 def _read_results(json_path: Path) -> dict[str, Any]:
@@ -187,14 +212,15 @@ def _read_results(json_path: Path) -> dict[str, Any]:
     return {}
 
 
-def _merge_and_write(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]]) -> dict[str, Any]:
+def _merge_and_write(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]], *,
+                     replace: bool = False) -> dict[str, Any]:
     # lazy: matplotlib loads only when a figure is drawn
     from evf_rl.evaluation.plots import video_grid_gif
 
     task, split = entry["task"], entry["split"]
     json_path, md_path = out / "results.json", out / "results.md"
     results = _read_results(json_path)
-    entry = merge_entries(results.get(task, {}).get(split), entry)
+    entry = merge_entries(results.get(task, {}).get(split), entry, replace=replace)
     results.setdefault(task, {})[split] = entry
     gifs = {label: out / f"{task}_{split}_{_slug(label)}.gif" for label in entry["methods"]}
     curve = out / f"{task}_{split}_per_push.png"
@@ -222,7 +248,8 @@ def _merge_and_write(out: Path, entry: dict[str, Any], videos: dict[str, dict[st
     return result
 
 
-def merge_control_results(out: str | os.PathLike, *sources: str | os.PathLike) -> dict[str, Any]:
+def merge_control_results(out: str | os.PathLike, *sources: str | os.PathLike, replace: bool = False
+                          ) -> dict[str, Any]:
     """Joins the ``results.json`` of other ``evf-rl plan`` output directories into ``out``.
 
     For calls that ran on other machines or into other directories: every task/split of every
@@ -231,6 +258,8 @@ def merge_control_results(out: str | os.PathLike, *sources: str | os.PathLike) -
 
     Raises:
         FileNotFoundError: a source has no ``results.json``.
+        ValueError: a source's table ran other episodes than ``out``'s table of that task and split,
+            and not ``replace`` (nothing of that table is copied).
     """
     import shutil
 
@@ -242,11 +271,15 @@ def merge_control_results(out: str | os.PathLike, *sources: str | os.PathLike) -
         for task, splits in _read_results(src / "results.json").items():
             for split, entry in splits.items():
                 with directory_lock(out, purpose="evf-rl plan (merge)", wait_s=600.0):
+                    old = _read_results(out / "results.json").get(task, {}).get(split)
+                    if old is not None and not replace and (diff := protocol_difference(old, entry)):
+                        raise ValueError(f"{src}: its {task}/{split} table ran other episodes than {out}'s ({diff}); "
+                                         "merge into another directory, or replace=True")
                     for label in entry["methods"]:
                         gif = src / f"{task}_{split}_{_slug(label)}.gif"
                         if gif.is_file():
                             shutil.copyfile(gif, out / gif.name)
-                    result = _merge_and_write(out, entry, videos={})
+                    result = _merge_and_write(out, entry, videos={}, replace=replace)
     return result
 
 

@@ -95,7 +95,11 @@ class PlanSettings(ControlSettings):
     out: Path
     """Output directory. Calls into the same one merge there: another task or split adds a table,
     other methods on the same episodes (same seeds, objects and protocol) add rows to it, in turn or
-    in parallel processes."""
+    in parallel processes. A table there of other episodes or protocol is refused, before any
+    planning, naming the first setting that differs (see overwrite)."""
+    overwrite: bool = False
+    """Replace a table in out whose episodes or protocol differ from this call's (its methods are
+    lost); without it such a call is refused."""
     methods: tuple[str, ...] | None = None
     """Subset of no-motion, SAVP, EVF, oracle, simulator, or run labels (default: all available)."""
     data: Path | None = None
