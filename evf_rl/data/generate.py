@@ -233,7 +233,8 @@ def generate_dataset(out: str | os.PathLike | GenerateSettings, /, **overrides: 
 
 
 def _walkers(s: GenerateSettings) -> dict:
-    if s.split != "all" or s.num_shards != 1 or s.paired_twins or not isinstance(s.objects, (int, type(None))):
+    if (s.split != "all" or s.num_shards != 1 or s.paired_twins or s.object_ids is not None
+            or not isinstance(s.objects, (int, type(None)))):
         raise ValueError("generate_dataset: the walkers catalogue takes objects=N persons only (not split, "
                          "object ids, num_shards or paired_twins)")
     return generate_walkers(s.out, persons=s.objects or NUM_PERSONS, frames=s.frames_per_video,
@@ -243,16 +244,22 @@ def _walkers(s: GenerateSettings) -> dict:
 def _selected_ids(cat: Any, s: GenerateSettings) -> list[int]:
     """The objects of ``s.split`` that ``s.objects`` and the part ``s.shard_index`` select (checked)."""
     ids = cat.split(s.split)
-    if isinstance(s.objects, int):
-        if s.objects < 1:
-            raise ValueError(f"generate_dataset: objects must be >= 1, got {s.objects}")
-        ids = ids[:s.objects]
-    elif s.objects is not None:
-        unknown = sorted(set(s.objects) - set(ids))
+    wanted = s.objects
+    if s.object_ids is not None:
+        if s.objects is not None:
+            raise ValueError(f"generate_dataset: give objects ({s.objects}) or object_ids ({list(s.object_ids)}), "
+                             f"not both")
+        wanted = tuple(s.object_ids)
+    if isinstance(wanted, int):
+        if wanted < 1:
+            raise ValueError(f"generate_dataset: objects must be >= 1, got {wanted}")
+        ids = ids[:wanted]
+    elif wanted is not None:
+        unknown = sorted(set(wanted) - set(ids))
         if unknown:
             raise ValueError(f"generate_dataset: object ids {unknown} are not in split {s.split!r} of "
                              f"{s.catalogue!r}")
-        ids = sorted(set(int(o) for o in s.objects))
+        ids = sorted(set(int(o) for o in wanted))
     if s.num_shards < 1 or not 0 <= s.shard_index < s.num_shards:
         raise ValueError(f"generate_dataset: need num_shards >= 1 and 0 <= shard_index < num_shards, got "
                          f"num_shards={s.num_shards}, shard_index={s.shard_index}")

@@ -23,6 +23,9 @@ class GenerateSettings:
     """Objects to generate."""
     objects: int | tuple[int, ...] | None = field(default=None, metadata={"cli_type": int})
     """The first N objects of the split (an int; a tuple of ids from Python), or all."""
+    object_ids: tuple[int, ...] | None = field(default=None, metadata={"nargs": "+"})
+    """These objects of the split, by id (e.g. a few look-alike pairs); instead of objects. Each
+    object's shard is the one a run over all objects writes (same seed: same checksums)."""
     pushes_per_object: int = 100
     """Stitched pushes per object (12 frames each)."""
     paired_twins: int = 0

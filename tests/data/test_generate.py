@@ -183,6 +183,23 @@ def test_parts_generated_apart_merge_into_the_single_run(baseline, tmp_path):
         generate_dataset(tmp_path / "x", num_shards=2, shard_index=2, **KW)
 
 
+def test_objects_chosen_by_id_are_the_shards_of_the_whole_run(baseline, tmp_path):
+    from evf_rl.cli import main as cli_main
+
+    root, data = baseline
+    one = catalogue().split("all")[1]
+    assert cli_main(["generate", "--out", str(tmp_path / "one"), "--object-ids", str(one), "--pushes-per-object", "3",
+                     "--image-size", "16", "--seed", "5", "--workers", "1", "--no-progress"]) == 0
+    chosen = read_manifest(tmp_path / "one")
+    assert chosen["object_ids"] == [one]
+    assert {k: e["sha256"] for k, e in chosen["shards"].items()} == \
+        {k: e["sha256"] for k, e in read_manifest(root)["shards"].items() if e["object_id"] == one}
+    with pytest.raises(ValueError, match="not both"):
+        generate_dataset(tmp_path / "x", object_ids=(one,), **KW)
+    with pytest.raises(ValueError, match=r"object ids \[999\]"):
+        generate_dataset(tmp_path / "x", object_ids=(999,), **{**KW, "objects": None})
+
+
 @pytest.fixture(scope="module")
 def paired(paired_twins_dataset):
     root, pairs = paired_twins_dataset
