@@ -40,6 +40,8 @@ SAMPLES   ?= 10
 PLAN_SAVP ?= $(RUNS)/savp-cpu
 PLAN_ORACLE ?= $(RUNS)/oracle-cpu
 PLAN_EVF  ?= $(RUNS)/evf-2stage-cpu
+# the look-alike pairs' data (twins pushed alike, as data/omnipush-sim-paired; the same shards, object by object)
+PAIRS_GEN ?= --paired-twins 2 --pushes-per-object 100 --workers 2 --no-progress
 PLAN_BUDGET ?= --num-candidates 200 --top-k 10 --optim-steps 3
 PLAN_ARGS ?= --task reposition --split unseen --seeds 1 --objects-per-seed 20 --max-pushes 4 $(PLAN_BUDGET)
 TRACK_ARGS ?= --task track --split unseen --seeds 4 --objects-per-seed 1 --track-pushes 10 $(PLAN_BUDGET)
@@ -183,6 +185,21 @@ results: $(STAMP)
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/oracle-twin-int32-cpu \
 	    --savp $(RUNS)/savp-int32-cpu --split seen; } > $(RESULTS)/.context-hedge-seen.txt
 	mv $(RESULTS)/.context-hedge-seen.txt $(RESULTS)/context_hedge_seen.txt
+	# can the generator use its context at all? The twin-trained oracle and SAVP trained on 2 look-alike pairs (a triangle
+	# and an L) and on the first 8 seen pairs (README: training commands), probed on their training clips and on new pushes
+	# of the same objects (seed 1), beside the 50-object pair on the same new pushes
+	$(PY) -m evf_rl.cli generate --out data/twin-pairs-2 --object-ids 6 7 10 11 $(PAIRS_GEN) --seed 0
+	$(PY) -m evf_rl.cli generate --out data/twin-pairs-8 --split seen --objects 16 $(PAIRS_GEN) --seed 0
+	$(PY) -m evf_rl.cli generate --out data/twin-pairs-2-new --object-ids 6 7 10 11 $(PAIRS_GEN) --pushes-per-object 40 --seed 1
+	$(PY) -m evf_rl.cli generate --out data/twin-pairs-8-new --split seen --objects 16 $(PAIRS_GEN) --pushes-per-object 40 --seed 1
+	for c in "twin-pairs-2 oracle-twin-pairs2 savp-pairs2" "twin-pairs-2-new oracle-twin-pairs2 savp-pairs2" \
+	    "twin-pairs-8 oracle-twin-pairs8 savp-pairs8" "twin-pairs-8-new oracle-twin-pairs8 savp-pairs8" \
+	    "twin-pairs-2-new oracle-twin-pairs8 savp-pairs8" "twin-pairs-8-new oracle-twin-cpu savp-cpu" \
+	    "twin-pairs-2-new oracle-twin-cpu savp-cpu"; do set -- $$c; \
+	    echo "== --data data/$$1 --oracle $(RUNS)/$$2 --savp $(RUNS)/$$3 --split seen --clips-per-object 25"; \
+	    $(PY) benchmarks/probe_context_hedge.py --data data/$$1 --oracle $(RUNS)/$$2 --savp $(RUNS)/$$3 --split seen \
+	    --clips-per-object 25 || exit 1; done > $(RESULTS)/.context-hedge-pairs.txt
+	mv $(RESULTS)/.context-hedge-pairs.txt $(RESULTS)/context_hedge_pairs.txt
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
@@ -215,6 +232,7 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-int32-cpu-lr1e-4 $(RUNS)/savp-cpu-5k $(RUNS)/oracle-twin-cpu-5k $(RUNS)/savp-cpu-lr1e-4 \
 	    $(RUNS)/oracle-twin-cpu-lr1e-4 $(RUNS)/savp-cpu-lr1e-4-6k $(RUNS)/oracle-twin-cpu-lr1e-4-6k \
 	    $(RUNS)/savp-cpu-s1-5k $(RUNS)/oracle-twin-cpu-s1-5k $(RUNS)/savp-cpu-s1-lr1e-4 $(RUNS)/oracle-twin-cpu-s1-lr1e-4 \
+	    $(RUNS)/savp-pairs2 $(RUNS)/oracle-twin-pairs2 $(RUNS)/savp-pairs8 $(RUNS)/oracle-twin-pairs8 \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -257,6 +275,8 @@ results: $(STAMP)
 	        $(RESULTS)/context_hedge.txt \
 	    --section "The same probe on the seen objects (benchmarks/probe_context_hedge.py --split seen)" \
 	        $(RESULTS)/context_hedge_seen.txt \
+	    --section "The oracle trained on a few look-alike pairs: its training clips and new pushes (benchmarks/probe_context_hedge.py)" \
+	        $(RESULTS)/context_hedge_pairs.txt \
 	    --section "Action-free adaptation on walkers (evf-rl evaluate)" $(RESULTS)/walkers \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \
