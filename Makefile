@@ -186,7 +186,8 @@ results: $(STAMP)
 	    --savp $(RUNS)/savp-int32-cpu --split seen; } > $(RESULTS)/.context-hedge-seen.txt
 	mv $(RESULTS)/.context-hedge-seen.txt $(RESULTS)/context_hedge_seen.txt
 	# can the generator use its context at all? The twin-trained oracle and SAVP trained on 2 look-alike pairs (a triangle
-	# and an L) and on the first 8 seen pairs (README: training commands), probed on their training clips and on new pushes
+	# and an L) and on the first 8 seen pairs (README: training commands; the 8 pairs also
+	# trained on to 5000 steps), probed on their training clips and on new pushes
 	# of the same objects (seed 1), beside the 50-object pair on the same new pushes
 	$(PY) -m evf_rl.cli generate --out data/twin-pairs-2 --object-ids 6 7 10 11 $(PAIRS_GEN) --seed 0
 	$(PY) -m evf_rl.cli generate --out data/twin-pairs-8 --split seen --objects 16 $(PAIRS_GEN) --seed 0
@@ -195,7 +196,9 @@ results: $(STAMP)
 	for c in "twin-pairs-2 oracle-twin-pairs2 savp-pairs2" "twin-pairs-2-new oracle-twin-pairs2 savp-pairs2" \
 	    "twin-pairs-8 oracle-twin-pairs8 savp-pairs8" "twin-pairs-8-new oracle-twin-pairs8 savp-pairs8" \
 	    "twin-pairs-2-new oracle-twin-pairs8 savp-pairs8" "twin-pairs-8-new oracle-twin-cpu savp-cpu" \
-	    "twin-pairs-2-new oracle-twin-cpu savp-cpu"; do set -- $$c; \
+	    "twin-pairs-2-new oracle-twin-cpu savp-cpu" "twin-pairs-8 oracle-twin-pairs8-5k savp-pairs8-5k" \
+	    "twin-pairs-8-new oracle-twin-pairs8-5k savp-pairs8-5k" "twin-pairs-2-new oracle-twin-pairs8-5k savp-pairs8-5k"; \
+	    do set -- $$c; \
 	    echo "== --data data/$$1 --oracle $(RUNS)/$$2 --savp $(RUNS)/$$3 --split seen --clips-per-object 25"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data data/$$1 --oracle $(RUNS)/$$2 --savp $(RUNS)/$$3 --split seen \
 	    --clips-per-object 25 || exit 1; done > $(RESULTS)/.context-hedge-pairs.txt
@@ -233,6 +236,7 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-cpu-lr1e-4 $(RUNS)/savp-cpu-lr1e-4-6k $(RUNS)/oracle-twin-cpu-lr1e-4-6k \
 	    $(RUNS)/savp-cpu-s1-5k $(RUNS)/oracle-twin-cpu-s1-5k $(RUNS)/savp-cpu-s1-lr1e-4 $(RUNS)/oracle-twin-cpu-s1-lr1e-4 \
 	    $(RUNS)/savp-pairs2 $(RUNS)/oracle-twin-pairs2 $(RUNS)/savp-pairs8 $(RUNS)/oracle-twin-pairs8 \
+	    $(RUNS)/savp-pairs8-5k $(RUNS)/oracle-twin-pairs8-5k \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
