@@ -45,9 +45,9 @@ Outputs (``out/``): ``results.json`` (per task, split and method: the episodes, 
 seeds, the planner settings, ms per replan, wall time; runs into the same ``out`` with another split
 or task are merged, and so are calls with other methods on the same episodes, in turn or in
 parallel: :func:`merge_entries`; :func:`merge_control_results` joins output directories written
-elsewhere; a table of other episodes is refused unless replaced, ``overwrite``), ``results.md`` (Table 1 layout) and one GIF per method/task/split (rows
-``executed``, ``imagined``, ``goal``: one column per push, the imagined frame being the model's
-prediction of the push it chose).
+elsewhere; a table of other episodes is refused unless replaced, :func:`refuse_other_episodes`),
+``results.md`` (Table 1 layout) and one GIF per method/task/split (rows ``executed``, ``imagined``,
+``goal``: one column per push, the imagined frame being the model's prediction of the push it chose).
 
 Dimension legend: ``N`` candidates, ``S`` image size, ``K`` pushes per episode, ``M`` support
 clips, ``T_s`` frames per support clip, ``Tc`` context frames.
@@ -56,7 +56,7 @@ Reference: EVF paper §Real World Pushing and Table 1.
 """
 
 from evf_rl.evaluation.control.cli import add_arguments, main
-from evf_rl.evaluation.control.report import merge_control_results, merge_entries
+from evf_rl.evaluation.control.report import merge_control_results, merge_entries, refuse_other_episodes
 from evf_rl.evaluation.control.runner import run_control
 from evf_rl.evaluation.control.settings import (
     CONTROL_METHODS,
@@ -74,5 +74,6 @@ __all__ = [
     "main",
     "merge_control_results",
     "merge_entries",
+    "refuse_other_episodes",
     "run_control",
 ]

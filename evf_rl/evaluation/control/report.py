@@ -157,6 +157,22 @@ def protocol_difference(old: dict[str, Any], new: dict[str, Any]) -> str | None:
     return None
 
 
+def refuse_other_episodes(out: str | os.PathLike, new: dict[str, Any]) -> None:
+    """Raises ``ValueError`` when ``out`` holds a table of ``new``'s task and split that ran other
+    episodes or another protocol, naming the first setting that differs (:func:`protocol_difference`)."""
+    old = _read_results(Path(out) / "results.json").get(new["task"], {}).get(new["split"])
+    if old is not None:
+        _refuse(old, new, where=Path(out))
+
+
+def _refuse(old: dict[str, Any], new: dict[str, Any], *, where: Path | None = None) -> None:
+    diff = protocol_difference(old, new)
+    if diff is not None:
+        raise ValueError(f"control {new['task']}/{new['split']}: the table in {where or 'this directory'} (methods "
+                         f"{sorted(old['methods'])}) ran other episodes or another protocol ({diff}); plan or merge "
+                         f"into another directory, or replace that table (evf-rl plan --overwrite, replace=True)")
+
+
 def merge_entries(old: dict[str, Any] | None, new: dict[str, Any], *, replace: bool = False) -> dict[str, Any]:
     """``new`` (one call's task/split) merged into ``old`` when both ran the same episodes.
 
@@ -174,9 +190,7 @@ def merge_entries(old: dict[str, Any] | None, new: dict[str, Any], *, replace: b
     if old is None or diff is not None:
         if old is not None:
             if not replace:
-                raise ValueError(f"control {new['task']}/{new['split']}: the table there (methods "
-                                 f"{sorted(old['methods'])}) ran other episodes or another protocol ({diff}); "
-                                 f"plan into another directory, or replace it (overwrite)")
+                _refuse(old, new)
             logger.warning("control %s/%s: other episodes or protocol than the table in this directory (%s); its "
                            "methods %s are replaced", new["task"], new["split"], diff, sorted(old["methods"]))
         return {**new, "comparisons": _comparisons(new["methods"])}
@@ -271,10 +285,8 @@ def merge_control_results(out: str | os.PathLike, *sources: str | os.PathLike, r
         for task, splits in _read_results(src / "results.json").items():
             for split, entry in splits.items():
                 with directory_lock(out, purpose="evf-rl plan (merge)", wait_s=600.0):
-                    old = _read_results(out / "results.json").get(task, {}).get(split)
-                    if old is not None and not replace and (diff := protocol_difference(old, entry)):
-                        raise ValueError(f"{src}: its {task}/{split} table ran other episodes than {out}'s ({diff}); "
-                                         "merge into another directory, or replace=True")
+                    if not replace:  # before any GIF is copied
+                        refuse_other_episodes(out, entry)
                     for label in entry["methods"]:
                         gif = src / f"{task}_{split}_{_slug(label)}.gif"
                         if gif.is_file():

@@ -30,8 +30,7 @@ from evf_rl.evaluation.control.episodes import (
     _seed,
     _wrap,
 )
-from evf_rl.evaluation.control.report import (_aggregate, _episode_protocol, _read_results, _write_results,
-                                              protocol_difference)
+from evf_rl.evaluation.control.report import _aggregate, _episode_protocol, _write_results, refuse_other_episodes
 from evf_rl.evaluation.control.settings import (
     _DEFAULTS,
     _protocol_text,
@@ -241,9 +240,8 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
     out.mkdir(parents=True, exist_ok=True)
     dev = resolve_device(s.device)
     protocol = _protocol(s)
-    available = _select_methods(s.runs, None, device=dev)
-    chosen = _select_methods(s.runs, s.methods, device=dev, available=available)
-    all_methods = _with_support_modes(chosen, protocol.support_modes)
+    available = _available_methods(s.runs, device=dev)
+    all_methods = _with_support_modes(_select_methods(available, s.methods), protocol.support_modes)
     # the frame size of the chosen models, else of all the runs given (a simulator-only call beside them)
     S = _model_size(all_methods if any(m.model is not None for m in all_methods) else available, s.image_size)
     ids = get_catalogue(s.catalogue).split(s.split)
@@ -270,7 +268,8 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
     drawn = {"task": s.task, "split": s.split, "seeds": seed_list, "settings": asdict(protocol),
              "image_size": S, "catalogue": s.catalogue, "data": str(s.data) if s.data is not None else None,
              "objects": sorted({oid for _, oid in plan})}
-    _check_table(out, drawn, overwrite=s.overwrite)  # before hours of planning, not after
+    if not s.overwrite:  # before hours of planning, not after
+        refuse_other_episodes(out, drawn)
     policies: dict[str, Any] = {}
     # every finished episode goes to a journal, so that a call stopped part-way resumes where it stopped
     journal = out / f".plan-journal-{_journal_key(drawn, all_methods)}.pt"
@@ -327,17 +326,6 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
     return written
 
 
-def _check_table(out: Path, drawn: dict[str, Any], *, overwrite: bool) -> None:
-    """Refuses a call whose episodes differ from those of ``out``'s table of its task and split."""
-    if overwrite or not (out / "results.json").is_file():
-        return
-    old = _read_results(out / "results.json").get(drawn["task"], {}).get(drawn["split"])
-    if old is not None and (diff := protocol_difference(old, drawn)):
-        raise ValueError(f"out={out}: its {drawn['task']}/{drawn['split']} table (methods {sorted(old['methods'])}) "
-                         f"ran other episodes or another protocol than this call ({diff}); choose another out, "
-                         f"or overwrite=True (evf-rl plan --overwrite) to replace that table")
-
-
 def _journal_key(drawn: dict[str, Any], methods: Sequence[_Method]) -> str:
     """A call's journal name: the episodes drawn (as :func:`merge_entries` compares them) and its methods."""
     what = [_episode_protocol(drawn), [(m.label, str(m.run) if m.run is not None else None) for m in methods]]
@@ -356,13 +344,14 @@ def _with_support_modes(methods: list[_Method], modes: Sequence[str]) -> list[_M
     return out
 
 
-def _select_methods(runs: Sequence[str | os.PathLike], methods: Sequence[str] | None, *, device: torch.device,
-                    available: list[_Method] | None = None) -> list[_Method]:
-    """no-motion, the runs' models and the simulator (or ``available``, loaded before), restricted to
-    ``methods`` (labels or kinds)."""
-    if available is None:
-        available = [_Method("no-motion", "no-motion")] + _methods_from_runs(runs, device=device) + \
-            [_Method("simulator", "simulator")]
+def _available_methods(runs: Sequence[str | os.PathLike], *, device: torch.device) -> list[_Method]:
+    """no-motion, the runs' models and the simulator."""
+    return [_Method("no-motion", "no-motion")] + _methods_from_runs(runs, device=device) + \
+        [_Method("simulator", "simulator")]
+
+
+def _select_methods(available: list[_Method], methods: Sequence[str] | None) -> list[_Method]:
+    """``available`` restricted to ``methods`` (labels or kinds)."""
     if methods is None:
         return available
     wanted = list(methods)
