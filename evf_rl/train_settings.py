@@ -53,6 +53,10 @@ class TrainSettings:
     init_from: Path | None = None
     """Start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; without it,
     training and meta-training start from scratch)."""
+    image_size: int | None = field(default=None, metadata=_to("model.image_size"))
+    """Frame side the model works at (default: the preset's; cpu 32); the dataset's frames are
+    area-downsampled to it, so it must divide their side (64 for evf-rl generate's data); the
+    generator takes multiples of 8 (16 with an experience encoder)."""
     ngf: int | None = field(default=None, metadata=_to("model.ngf"))
     """Generator width: ConvLSTM channels (ngf, 2ngf, 4ngf | 2ngf, ngf) (default: the preset's; cpu 8)."""
     conditioning: Literal["concat", "film"] | None = field(default=None, metadata=_to("model.conditioning"))
@@ -123,6 +127,9 @@ class TrainSettings:
                                      f"drop {flag} to resume the saved run")
         else:
             cfg = preset(self.preset or "cpu", model=self.model or "evf")
+        if resuming and self.image_size is not None and self.image_size != cfg.model.image_size:
+            raise ValueError(f"--image-size {self.image_size} differs from the run's {saved} "
+                             f"({cfg.model.image_size}): a checkpoint cannot change its frame size")
         if self.grad_accumulation is not None and self.grad_accumulation < 1:
             raise ValueError(f"grad_accumulation must be >= 1, got {self.grad_accumulation}")
         for f in dataclasses.fields(self):

@@ -103,12 +103,13 @@ def test_train_settings_override_only_what_is_given(tmp_path):
     s = settings_from_arguments(TrainSettings, parser.parse_args(
         ["--data", "d", "--out", str(tmp_path), "--preset", "debug", "--model", "oracle", "--conditioning", "concat",
          "--no-context-query", "--property-weight", "0.5", "--logger", "tensorboard", "--inner-lr", "0.01",
-         "--motion-weight", "4", "--ngf", "12", "--interaction-dim", "16"]))
+         "--motion-weight", "4", "--ngf", "12", "--interaction-dim", "16", "--image-size", "64"]))
     cfg = s.to_config()
     expected = preset("debug", model="oracle")
     expected.model.conditioning, expected.model.context_query = "concat", False
     expected.loss.property_weight, expected.log.logger, expected.meta.inner_lr = 0.5, "tensorboard", 0.01
     expected.loss.motion_weight, expected.model.ngf, expected.model.interaction_dim = 4.0, 12, 16
+    expected.model.image_size = 64
     assert cfg == expected
     assert TrainSettings(data="d", out=tmp_path, meta="fomaml").to_config().data.objects_per_batch == 4
     paired = settings_from_arguments(TrainSettings, parser.parse_args(
@@ -137,3 +138,6 @@ def test_train_settings_resume_the_saved_config_and_refuse_a_different_preset(tm
     assert TrainSettings(data="d", out=tmp_path, resume=True, seed=7).to_config().seed == 7
     with pytest.raises(ValueError, match="--preset cpu differs"):
         TrainSettings(data="d", out=tmp_path, resume=True, preset="cpu").to_config()
+    assert TrainSettings(data="d", out=tmp_path, resume=True, image_size=32).to_config() == saved  # the same size
+    with pytest.raises(ValueError, match="--image-size 64 differs"):
+        TrainSettings(data="d", out=tmp_path, resume=True, image_size=64).to_config()
