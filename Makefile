@@ -91,6 +91,9 @@ results: $(STAMP)
 	mkdir -p $(RESULTS)
 	$(PY) benchmarks/bench_adaptation_signal.py > $(RESULTS)/.signal.txt
 	mv $(RESULTS)/.signal.txt $(RESULTS)/adaptation_signal.txt
+	# the same figures at 64 px, the reference for the models trained at 64 px
+	$(PY) benchmarks/bench_adaptation_signal.py --measure-size 64 > $(RESULTS)/.signal64.txt
+	mv $(RESULTS)/.signal64.txt $(RESULTS)/adaptation_signal_64.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(EVAL_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction
 	# SAVP-MAML adapts with the rule it was meta-trained with (5 Adam steps at 5e-4); SAVP-F gets the same rule

@@ -26,6 +26,9 @@ The last line is ``twin_psnr32=<PSNR of the MSE pooled over all pushes, dB> frac
 followed on the same line by ``twin_psnr32_mean=<mean of the per-push PSNR>`` (which weighs the
 pushes where twins barely differ as much as the others; it is the higher, stricter figure).
 
+``--measure-size 64`` takes the same figures at 64 px (the last line's keys then read ``twin_psnr64``
+...), the reference for a model trained at 64 px.
+
 Usage: ``MUJOCO_GL=egl python benchmarks/bench_adaptation_signal.py [--pushes 8 --pairs 35 --chained 5]``
 """
 
@@ -44,8 +47,8 @@ from evf_rl.envs.pushing import MAX_PUSH_OFFSET, PUSH_DISTANCE, VIEW_SIZE, recen
 
 # torch, tensordict and the env are imported in main(): ``--help`` stays instant.
 
-SIZE = 32  # the resolution the figures are taken at
-MAX_DB = 60.0  # PSNR of a push whose 32 px frames are identical (MSE 0)
+SIZE = 32  # the resolution the figures are taken at (the target's; --measure-size changes it)
+MAX_DB = 60.0  # PSNR of a push whose measured frames are identical (MSE 0)
 _START_SPREAD = 0.02  # start positions uniform in +-2 cm around the view centre
 
 
@@ -73,15 +76,16 @@ def corners(spec, pose) -> np.ndarray:
     return verts @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2])
 
 
-def measure(push_a, push_b, spec, factor: int) -> tuple[float, float]:
-    """(MSE at 32 px over the frames after the first, largest vertex displacement in 32 px pixels)."""
+def measure(push_a, push_b, spec, factor: int, size: int = SIZE) -> tuple[float, float]:
+    """(MSE at ``size`` px over the frames after the first, largest vertex displacement in ``size`` px
+    pixels); ``factor`` is the render size over ``size``."""
     from evf_rl.pixels import downsample_pixels
 
     fa = downsample_pixels(push_a["pixels"][1:], factor).double() / 255.0
     fb = downsample_pixels(push_b["pixels"][1:], factor).double() / 255.0
     mse = float(((fa - fb) ** 2).mean())
     pa, pb = (p["object_pose"][-1].double().numpy() for p in (push_a, push_b))
-    disp = float(np.linalg.norm(corners(spec, pa) - corners(spec, pb), axis=1).max()) * SIZE / VIEW_SIZE
+    disp = float(np.linalg.norm(corners(spec, pa) - corners(spec, pb), axis=1).max()) * size / VIEW_SIZE
     return mse, disp
 
 
@@ -89,8 +93,8 @@ def psnr(mse) -> np.ndarray:
     return np.minimum(MAX_DB, 10 * np.log10(1.0 / np.maximum(np.asarray(mse, dtype=float), 1e-30)))
 
 
-def summary(mse: np.ndarray, disp: np.ndarray) -> str:
-    return (f"PSNR32 per-push mean {psnr(mse).mean():6.2f} dB, of mean MSE {float(psnr(mse.mean())):6.2f} dB; "
+def summary(mse: np.ndarray, disp: np.ndarray, size: int = SIZE) -> str:
+    return (f"PSNR{size} per-push mean {psnr(mse).mean():6.2f} dB, of mean MSE {float(psnr(mse.mean())):6.2f} dB; "
             f"max vertex displacement median {np.median(disp):5.2f} px, >= 1 px in {np.mean(disp >= 1):.3f}")
 
 
@@ -99,11 +103,15 @@ def main() -> None:
     parser.add_argument("--pushes", type=int, default=8, help="push sequences per look-alike pair")
     parser.add_argument("--pairs", type=int, default=None, help="only the first N pairs (quick runs)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--image-size", type=int, default=64, help="render size (a multiple of 32)")
+    parser.add_argument("--image-size", type=int, default=64, help="render size (a multiple of --measure-size)")
+    parser.add_argument("--measure-size", type=int, default=SIZE,
+                        help=f"the resolution the figures are taken at (default {SIZE}, the target's)")
     parser.add_argument("--chained", type=int, default=5, help="pushes per chained sequence (1: single pushes only)")
     args = parser.parse_args()
-    if args.image_size % SIZE or args.chained < 1 or args.pushes < 1:
-        parser.error(f"--image-size must be a multiple of {SIZE}; --chained and --pushes at least 1")
+    size = args.measure_size
+    if size < 1 or args.image_size % size or args.chained < 1 or args.pushes < 1:
+        parser.error(f"--image-size ({args.image_size}) must be a multiple of --measure-size ({size}); "
+                     "--chained and --pushes at least 1")
 
     import torch
     from tensordict import TensorDict
@@ -113,7 +121,7 @@ def main() -> None:
 
     cat = catalogue("omnipush-sim")
     pairs = cat.look_alike_pairs()[: args.pairs]
-    factor = args.image_size // SIZE
+    factor = args.image_size // size
     rng = np.random.default_rng(args.seed)
     env_a, env_b = (PushingEnv(catalogue="omnipush-sim", image_size=args.image_size) for _ in range(2))
     # (mse, disp) of every sequence's first push and of its last chained push; the family of each sequence
@@ -138,9 +146,9 @@ def main() -> None:
                 tds = [env.step(td.set("action", action))["next"] for env, td in zip((env_a, env_b), tds)]
                 still += int(np.hypot(*(env_a.object_pose()[:2] - before)) < 1e-3)
                 if k == 0:
-                    first.append(measure(tds[0]["push"], tds[1]["push"], spec, factor))
+                    first.append(measure(tds[0]["push"], tds[1]["push"], spec, factor, size))
                 if k == args.chained - 1 and args.chained > 1:
-                    last.append(measure(tds[0]["push"], tds[1]["push"], spec, factor))
+                    last.append(measure(tds[0]["push"], tds[1]["push"], spec, factor, size))
             families.append(spec.family)
             bar.update()
     bar.close()
@@ -150,20 +158,20 @@ def main() -> None:
     mse, disp = np.array(first).T
     fam = np.array(families)
     print(f"{len(pairs)} look-alike pairs x {args.pushes} pushes, rendered at {args.image_size} px, measured at "
-          f"{SIZE} px ({1000 * VIEW_SIZE / SIZE:.1f} mm/px), seed {args.seed}; {still} of "
+          f"{size} px ({1000 * VIEW_SIZE / size:.1f} mm/px), seed {args.seed}; {still} of "
           f"{len(first) * args.chained} pushes moved the first twin < 1 mm; "
-          f"{int((mse == 0).sum())} single pushes gave identical 32 px frames (PSNR capped at {MAX_DB:g} dB)")
+          f"{int((mse == 0).sum())} single pushes gave identical {size} px frames (PSNR capped at {MAX_DB:g} dB)")
     for f in FAMILIES:
         sel = fam == f
         if sel.any():
-            print(f"  {f:<8} ({sel.sum() // args.pushes:2d} pairs) {summary(mse[sel], disp[sel])}")
-    print(f"single push, all: {summary(mse, disp)}")
+            print(f"  {f:<8} ({sel.sum() // args.pushes:2d} pairs) {summary(mse[sel], disp[sel], size)}")
+    print(f"single push, all: {summary(mse, disp, size)}")
     if last:
         mse_c, disp_c = np.array(last).T
         print(f"chained, end of push {args.chained} (not the target; twin b needed a smaller offset in "
-              f"{shrunk} of {len(last) * (args.chained - 1)} later pushes): {summary(mse_c, disp_c)}")
-    print(f"twin_psnr32={float(psnr(mse.mean())):.2f} frac_ge1px={np.mean(disp >= 1):.3f} "
-          f"twin_psnr32_mean={psnr(mse).mean():.2f}")
+              f"{shrunk} of {len(last) * (args.chained - 1)} later pushes): {summary(mse_c, disp_c, size)}")
+    print(f"twin_psnr{size}={float(psnr(mse.mean())):.2f} frac_ge1px={np.mean(disp >= 1):.3f} "
+          f"twin_psnr{size}_mean={psnr(mse).mean():.2f}")
 
 
 if __name__ == "__main__":

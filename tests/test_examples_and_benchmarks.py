@@ -72,6 +72,31 @@ def test_bench_adaptation_signal_prints_the_twin_figures_last(tmp_path):
     assert lines[0].startswith("2 look-alike pairs x 2 pushes") and "chained, end of push 2" in out
 
 
+def test_bench_adaptation_signal_measures_at_the_size_asked():
+    import importlib.util
+
+    import numpy as np
+    import torch
+
+    from evf_rl.envs.objects import catalogue
+    from evf_rl.envs.pushing import VIEW_SIZE
+
+    spec_ = importlib.util.spec_from_file_location("bench_signal", ROOT / "benchmarks" / "bench_adaptation_signal.py")
+    bench = importlib.util.module_from_spec(spec_)
+    spec_.loader.exec_module(bench)
+    obj = catalogue("omnipush-sim").objects[0]
+    frames = torch.zeros(3, 64, 64, 3, dtype=torch.uint8)
+    other = frames.clone()
+    other[1:, :2, :2] = 255  # one 2x2 block of white in the frames after the first: one pixel at 32 px
+    a = {"pixels": frames, "object_pose": torch.tensor([[0.0, 0.0, 0.0]])}
+    b = {"pixels": other, "object_pose": torch.tensor([[VIEW_SIZE / 64, 0.0, 0.0]])}  # shifted by one 64 px pixel
+    mse64, disp64 = bench.measure(a, b, obj, 1, 64)
+    mse32, disp32 = bench.measure(a, b, obj, 2, 32)
+    assert mse64 == pytest.approx(4 / 4096) and mse32 == pytest.approx(1 / 1024)  # the same block, pooled alike
+    assert disp64 == pytest.approx(1.0) and disp32 == pytest.approx(0.5)  # pixels of the size asked
+    assert bench.summary(np.array([mse64]), np.array([disp64]), 64).startswith("PSNR64 per-push mean")
+
+
 def test_oracle_bound_example_runs(tmp_path):
     out = _run([str(ROOT / "examples" / "oracle_bound.py"), "--steps", "2", "--pairs", "1", "--pushes", "4",
                 "--data", "data", "--out", "runs/ob"], cwd=tmp_path, timeout=600)
