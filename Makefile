@@ -6,6 +6,8 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.evf-installed
 DEMO_OUT ?= runs/demo
 PYTEST_ARGS ?=
+# the suite runs on every core (pytest-xdist, one test file per worker); TEST_WORKERS=0 runs it in one process
+TEST_WORKERS ?= auto
 
 export MUJOCO_GL ?= egl
 export RL_WARNINGS ?= 0
@@ -82,10 +84,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)
+	$(PY) -m pytest -q -m slow -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 results: $(STAMP)
 	mkdir -p $(RESULTS)
