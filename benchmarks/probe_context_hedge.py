@@ -19,7 +19,9 @@ how far apart the generator draws the twins' futures.
 
 Usage: ``python benchmarks/probe_context_hedge.py --data data/omnipush-sim --oracle runs/oracle-cpu
 --savp runs/savp-cpu``. The clips, support sets and twins are those of ``evf-rl evaluate`` with the
-same ``--seed``, ``--clips-per-object``, ``--support-size`` and horizon. The last line is
+same ``--seed``, ``--clips-per-object``, ``--support-size`` and horizon. ``--score-size 32`` scores a
+64 px model's predictions and the ground truth area-averaged to 32 px, on the scale of a 32 px model's
+figures. The last line is
 ``own_minus_hedge=<dB> hedge_minus_savp=<dB, or nan without --savp> own_vs_twin_psnr=<dB>``.
 """
 
@@ -33,12 +35,21 @@ import torch
 from tqdm import tqdm
 
 
-def _psnr(pred: torch.Tensor, target: torch.Tensor, horizon: int) -> torch.Tensor:
+def _psnr(pred: torch.Tensor, target: torch.Tensor, horizon: int, factor: int = 1) -> torch.Tensor:
     """Per clip: the mean over the first ``horizon`` frames of the per-frame PSNR (``evf-rl evaluate``'s),
-    ``[B, K, 3, H, W]`` in [0, 1] -> ``[B]``."""
+    ``[B, K, 3, H, W]`` in [0, 1] -> ``[B]``; both area-averaged by ``factor`` first."""
     from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, psnr
 
-    return psnr(pred[:, :horizon], target[:, :horizon], max_db=DEFAULT_PSNR_MAX_DB).mean(-1)
+    pred, target = (_area(x[:, :horizon], factor) for x in (pred, target))
+    return psnr(pred, target, max_db=DEFAULT_PSNR_MAX_DB).mean(-1)
+
+
+def _area(frames: torch.Tensor, factor: int) -> torch.Tensor:
+    """``[B, K, 3, H, W]`` float frames area-averaged by ``factor`` (1: unchanged)."""
+    if factor == 1:
+        return frames
+    b, k = frames.shape[:2]
+    return torch.nn.functional.avg_pool2d(frames.flatten(0, 1), factor).unflatten(0, (b, k))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -54,6 +65,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--support-length", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--score-size", type=int, default=None,
+                   help="score at this frame size, predictions and ground truth area-averaged (default: the model's)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
 
@@ -68,6 +81,12 @@ def main(argv: list[str] | None = None) -> None:
     if getattr(oracle, "kind", None) != "oracle":
         raise SystemExit(f"--oracle {args.oracle}: expected an oracle run, got a {getattr(oracle, 'kind', '?')!r} run")
     savp = load_world_model(args.savp).eval() if args.savp is not None else None
+    size = int(oracle.image_size) if args.score_size is None else args.score_size
+    if savp is not None and int(savp.image_size) != int(oracle.image_size):
+        raise SystemExit(f"--savp {args.savp} works at {savp.image_size} px, --oracle {args.oracle} at {oracle.image_size}")
+    if size < 1 or oracle.image_size % size:
+        raise SystemExit(f"--score-size {size} must divide the models' frame size {oracle.image_size}")
+    factor = int(oracle.image_size) // size
     C, K = int(oracle.context_frames), max(args.horizon)
     L = C + K
     dataset = EpisodicDataset(args.data, split=args.split, clip_length=L, support_size=0,
@@ -99,14 +118,14 @@ def main(argv: list[str] | None = None) -> None:
         preds["hedge"] = 0.5 * (preds["own"] + preds["twin"])
         for h in args.horizon:
             for name, pred in preds.items():
-                scores[h, name].extend(_psnr(pred, target, h).tolist())
-            scores[h, "own vs twin"].extend(_psnr(preds["twin"], preds["own"], h).tolist())
+                scores[h, name].extend(_psnr(pred, target, h, factor).tolist())
+            scores[h, "own vs twin"].extend(_psnr(preds["twin"], preds["own"], h, factor).tolist())
 
     boot = {"num_resamples": 10_000, "confidence": 0.95, "seed": args.seed}
     diffs = {}
     for h in args.horizon:
         print(f"\n{len(scores[h, 'own'])} clips of {len(objects)} {args.split} objects with a twin, {C} + {h} frames, "
-              "one seeded sample each; single-sample PSNR:")
+              f"one seeded sample each; single-sample PSNR at {size} px:")
         for name in ("own", "twin", "hedge", "SAVP"):
             if scores[h, name]:
                 print(f"{name:>6}: {np.mean(scores[h, name]):.2f} dB")

@@ -72,18 +72,24 @@ def test_bench_adaptation_signal_prints_the_twin_figures_last(tmp_path):
     assert lines[0].startswith("2 look-alike pairs x 2 pushes") and "chained, end of push 2" in out
 
 
-def test_bench_adaptation_signal_measures_at_the_size_asked():
+def _benchmark_module(name: str):
+    """A script of benchmarks/ imported as a module (its functions, without running main)."""
     import importlib.util
 
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_adaptation_signal_measures_at_the_size_asked():
     import numpy as np
     import torch
 
     from evf_rl.envs.objects import catalogue
     from evf_rl.envs.pushing import VIEW_SIZE
 
-    spec_ = importlib.util.spec_from_file_location("bench_signal", ROOT / "benchmarks" / "bench_adaptation_signal.py")
-    bench = importlib.util.module_from_spec(spec_)
-    spec_.loader.exec_module(bench)
+    bench = _benchmark_module("bench_adaptation_signal")
     obj = catalogue("omnipush-sim").objects[0]
     frames = torch.zeros(3, 3, 64, 64, dtype=torch.uint8)  # [T, 3, S, S], as the env's ("push", "pixels")
     other = frames.clone()
@@ -218,10 +224,11 @@ def test_probe_context_hedge_scores_own_twin_and_averaged_properties(tmp_path):
         cfg.log.gif_every = 0
         train(cfg, data=tmp_path / "data", out=tmp_path / kind, steps=2, progress=False)
     out = _run([str(ROOT / "benchmarks" / "probe_context_hedge.py"), "--data", "data", "--oracle", "oracle",
-                "--savp", "savp", "--horizon", "4", "6", "--clips-per-object", "2", "--support-size", "2"],
-               cwd=tmp_path, timeout=600)
+                "--savp", "savp", "--horizon", "4", "6", "--clips-per-object", "2", "--support-size", "2",
+                "--score-size", "16"], cwd=tmp_path, timeout=600)
     lines = out.strip().splitlines()
     assert lines[-1].startswith("own_minus_hedge=") and lines[-1].endswith("(2 + 4 frames)")
+    assert sum("single-sample PSNR at 16 px" in line for line in lines) == 2  # the 32 px models, scored at 16
     assert sum("clips of 2 unseen objects with a twin" in line for line in lines) == 2  # one block per horizon
     for name in ("own - hedge", "own - twin", "own - SAVP", "hedge - SAVP"):
         assert sum(line.startswith(f"{name}:") for line in lines) == 2
@@ -230,6 +237,18 @@ def test_probe_context_hedge_scores_own_twin_and_averaged_properties(tmp_path):
     with pytest.raises(AssertionError, match="expected an oracle run"):
         _run([str(ROOT / "benchmarks" / "probe_context_hedge.py"), "--data", "data", "--oracle", "savp"],
              cwd=tmp_path, timeout=600)
+
+
+def test_probe_context_hedge_scores_at_the_size_asked():
+    import numpy as np
+    import torch
+
+    probe = _benchmark_module("probe_context_hedge")
+    target = torch.zeros(1, 2, 3, 4, 4)
+    pred = target.clone()
+    pred[:, :, :, 0, 0] = 1.0  # one wrong pixel in 16: MSE 1/16 at 4 px, (1/4)^2 / 4 = 1/64 at 2 px
+    assert probe._psnr(pred, target, 2).item() == pytest.approx(10 * np.log10(16))
+    assert probe._psnr(pred, target, 2, factor=2).item() == pytest.approx(10 * np.log10(64))
 
 
 def test_compare_evaluations_pairs_two_evaluations_clip_by_clip(tmp_path):
@@ -250,11 +269,7 @@ def test_compare_evaluations_pairs_two_evaluations_clip_by_clip(tmp_path):
     assert any(line.startswith("2 + 10  SAVP: after − before") and "+0.50 dB" in line for line in lines)
     assert any(line.startswith("2 + 10  oracle: after − before") and "+2.00 dB" in line for line in lines)
     assert lines[-1].startswith("lead_change=1.500 ")
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("compare_evaluations", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = _benchmark_module("compare_evaluations")
     before, other = (json.loads((tmp_path / n / "results.json").read_text()) for n in ("before", "other"))
     with pytest.raises(ValueError, match=r"score different clips \(clip 1"):
         module.compare(before, other, reference="SAVP")
@@ -286,11 +301,7 @@ def test_compare_control_pairs_two_plan_outputs_episode_by_episode(tmp_path):
     assert any(line.startswith("| EVF | 40.0 | 15.0 | -25.0 [") and "| 0.80 [" in line and "| 0.38 [" in line
                for line in lines)
     assert lines[-1].startswith("ratio_change=-0.425 ") and lines[-1].endswith("method=EVF")
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("compare_control", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = _benchmark_module("compare_control")
     before, other = (json.loads((tmp_path / n / "results.json").read_text()) for n in ("before", "other"))
     with pytest.raises(ValueError, match=r"other episodes than SAVP in --before \(episode 0"):
         module.compare(before, other)
