@@ -208,6 +208,15 @@ results: $(STAMP)
 	    $(PY) benchmarks/probe_context_hedge.py --data data/$$1 --oracle $(RUNS)/$$2 --savp $(RUNS)/$$3 --split seen \
 	    --clips-per-object 25 || exit 1; done > $(RESULTS)/.context-hedge-pairs.txt
 	mv $(RESULTS)/.context-hedge-pairs.txt $(RESULTS)/context_hedge_pairs.txt
+	# the same 8-pair commands at 64 px (train --image-size 64; 2000 steps, then on to 4000), scored at 64 px and,
+	# on the 32 px models' scale, at 32 px (--score-size 32)
+	for c in "twin-pairs-8 -64" "twin-pairs-8-new -64" "twin-pairs-2-new -64" \
+	    "twin-pairs-8 -64-4k" "twin-pairs-8-new -64-4k" "twin-pairs-2-new -64-4k"; do set -- $$c; for size in 64 32; do \
+	    echo "== --data data/$$1 --oracle $(RUNS)/oracle-twin-pairs8$$2 --savp $(RUNS)/savp-pairs8$$2 --split seen --clips-per-object 25 --score-size $$size"; \
+	    $(PY) benchmarks/probe_context_hedge.py --data data/$$1 --oracle $(RUNS)/oracle-twin-pairs8$$2 \
+	    --savp $(RUNS)/savp-pairs8$$2 --split seen --clips-per-object 25 --score-size $$size || exit 1; done; done \
+	    > $(RESULTS)/.context-hedge-pairs-64.txt
+	mv $(RESULTS)/.context-hedge-pairs-64.txt $(RESULTS)/context_hedge_pairs_64.txt
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
@@ -241,7 +250,8 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-cpu-lr1e-4 $(RUNS)/savp-cpu-lr1e-4-6k $(RUNS)/oracle-twin-cpu-lr1e-4-6k \
 	    $(RUNS)/savp-cpu-s1-5k $(RUNS)/oracle-twin-cpu-s1-5k $(RUNS)/savp-cpu-s1-lr1e-4 $(RUNS)/oracle-twin-cpu-s1-lr1e-4 \
 	    $(RUNS)/savp-pairs2 $(RUNS)/oracle-twin-pairs2 $(RUNS)/savp-pairs8 $(RUNS)/oracle-twin-pairs8 \
-	    $(RUNS)/savp-pairs8-5k $(RUNS)/oracle-twin-pairs8-5k \
+	    $(RUNS)/savp-pairs8-5k $(RUNS)/oracle-twin-pairs8-5k $(RUNS)/savp-pairs8-64 $(RUNS)/oracle-twin-pairs8-64 \
+	    $(RUNS)/savp-pairs8-64-4k $(RUNS)/oracle-twin-pairs8-64-4k \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -286,6 +296,9 @@ results: $(STAMP)
 	        $(RESULTS)/context_hedge_seen.txt \
 	    --section "The oracle trained on a few look-alike pairs: its training clips and new pushes (benchmarks/probe_context_hedge.py)" \
 	        $(RESULTS)/context_hedge_pairs.txt \
+	    --section "The same 8 pairs at 64 px (train --image-size 64), scored at 64 and at 32 px (probe_context_hedge.py --score-size)" \
+	        $(RESULTS)/context_hedge_pairs_64.txt \
+	    --section "Adaptation signal at 64 px (bench_adaptation_signal.py --measure-size 64)" $(RESULTS)/adaptation_signal_64.txt \
 	    --section "Action-free adaptation on walkers (evf-rl evaluate)" $(RESULTS)/walkers \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
 	        $(RESULTS)/encoder_probe.txt \
