@@ -22,6 +22,18 @@ __all__ = ["training_table", "write_report"]
 _PICTURES = (".png", ".gif")
 
 
+def _sizes_away_from_preset(config: dict) -> list[str]:
+    """``image_size=...`` / ``ngf=...`` where the run set them away from its named preset's."""
+    from evf_rl.config import PRESETS
+
+    name, model = config.get("preset"), config.get("model", {})
+    if name not in PRESETS:
+        return []
+    default = PRESETS[name]().model
+    return [f"{key}={model[key]}" for key in ("image_size", "ngf")
+            if key in model and model[key] != getattr(default, key)]
+
+
 def _run_row(run: Path) -> str:
     summary_path, config_path = run / "summary.json", run / "config.json"
     if not summary_path.exists():
@@ -31,6 +43,7 @@ def _run_row(run: Path) -> str:
     model = config.get("model", {})
     kind = summary.get("model", model.get("kind", "?"))
     options = [f"conditioning={model.get('conditioning', 'concat')}"]
+    options += _sizes_away_from_preset(config)
     if model.get("interaction_dim", 0) > 0:
         options.append(f"interaction_dim={model['interaction_dim']}")
     if kind == "evf":
