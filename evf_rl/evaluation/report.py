@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Sequence
 
 from evf_rl._atomic import atomic_write_text
+from evf_rl.config import PRESETS
 
 __all__ = ["training_table", "write_report"]
 
@@ -24,8 +25,6 @@ _PICTURES = (".png", ".gif")
 
 def _sizes_away_from_preset(config: dict) -> list[str]:
     """``image_size=...`` / ``ngf=...`` where the run set them away from its named preset's."""
-    from evf_rl.config import PRESETS
-
     name, model = config.get("preset"), config.get("model", {})
     if name not in PRESETS:
         return []
