@@ -76,11 +76,12 @@ def corners(spec, pose) -> np.ndarray:
     return verts @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2])
 
 
-def measure(push_a, push_b, spec, factor: int, size: int = SIZE) -> tuple[float, float]:
+def measure(push_a, push_b, spec, size: int = SIZE) -> tuple[float, float]:
     """(MSE at ``size`` px over the frames after the first, largest vertex displacement in ``size`` px
-    pixels); ``factor`` is the render size over ``size``."""
+    pixels); the frames are area-averaged from their render size to ``size``."""
     from evf_rl.pixels import downsample_pixels
 
+    factor = push_a["pixels"].shape[-1] // size
     fa = downsample_pixels(push_a["pixels"][1:], factor).double() / 255.0
     fb = downsample_pixels(push_b["pixels"][1:], factor).double() / 255.0
     mse = float(((fa - fb) ** 2).mean())
@@ -121,7 +122,6 @@ def main() -> None:
 
     cat = catalogue("omnipush-sim")
     pairs = cat.look_alike_pairs()[: args.pairs]
-    factor = args.image_size // size
     rng = np.random.default_rng(args.seed)
     env_a, env_b = (PushingEnv(catalogue="omnipush-sim", image_size=args.image_size) for _ in range(2))
     # (mse, disp) of every sequence's first push and of its last chained push; the family of each sequence
@@ -146,9 +146,9 @@ def main() -> None:
                 tds = [env.step(td.set("action", action))["next"] for env, td in zip((env_a, env_b), tds)]
                 still += int(np.hypot(*(env_a.object_pose()[:2] - before)) < 1e-3)
                 if k == 0:
-                    first.append(measure(tds[0]["push"], tds[1]["push"], spec, factor, size))
+                    first.append(measure(tds[0]["push"], tds[1]["push"], spec, size))
                 if k == args.chained - 1 and args.chained > 1:
-                    last.append(measure(tds[0]["push"], tds[1]["push"], spec, factor, size))
+                    last.append(measure(tds[0]["push"], tds[1]["push"], spec, size))
             families.append(spec.family)
             bar.update()
     bar.close()

@@ -39,17 +39,10 @@ def _psnr(pred: torch.Tensor, target: torch.Tensor, horizon: int, factor: int = 
     """Per clip: the mean over the first ``horizon`` frames of the per-frame PSNR (``evf-rl evaluate``'s),
     ``[B, K, 3, H, W]`` in [0, 1] -> ``[B]``; both area-averaged by ``factor`` first."""
     from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, psnr
+    from evf_rl.pixels import downsample_pixels
 
-    pred, target = (_area(x[:, :horizon], factor) for x in (pred, target))
+    pred, target = (downsample_pixels(x[:, :horizon], factor) for x in (pred, target))
     return psnr(pred, target, max_db=DEFAULT_PSNR_MAX_DB).mean(-1)
-
-
-def _area(frames: torch.Tensor, factor: int) -> torch.Tensor:
-    """``[B, K, 3, H, W]`` float frames area-averaged by ``factor`` (1: unchanged)."""
-    if factor == 1:
-        return frames
-    b, k = frames.shape[:2]
-    return torch.nn.functional.avg_pool2d(frames.flatten(0, 1), factor).unflatten(0, (b, k))
 
 
 def main(argv: list[str] | None = None) -> None:

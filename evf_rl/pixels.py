@@ -25,7 +25,8 @@ def to_float_pixels(x: torch.Tensor) -> torch.Tensor:
 
 
 def downsample_pixels(pixels: torch.Tensor, factor: int) -> torch.Tensor:
-    """Area-average uint8 frames ``[..., 3, S, S]`` by an integer ``factor`` (1: unchanged).
+    """Area-average frames ``[..., 3, S, S]`` by an integer ``factor`` (1: unchanged): uint8 frames are
+    rounded back to uint8, floating-point ones (e.g. predictions in [0, 1]) keep their values.
 
     Examples:
         >>> x = torch.tensor([[0, 255], [255, 255]], dtype=torch.uint8).expand(3, 2, 2)
@@ -36,6 +37,8 @@ def downsample_pixels(pixels: torch.Tensor, factor: int) -> torch.Tensor:
         return pixels
     lead = pixels.shape[:-3]
     x = torch.nn.functional.avg_pool2d(pixels.reshape(-1, *pixels.shape[-3:]).float(), factor)
+    if pixels.is_floating_point():
+        return x.to(pixels.dtype).reshape(*lead, *x.shape[-3:])
     return x.round_().clamp_(0, 255).to(torch.uint8).reshape(*lead, *x.shape[-3:])
 
 

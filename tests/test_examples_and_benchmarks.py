@@ -96,8 +96,8 @@ def test_bench_adaptation_signal_measures_at_the_size_asked():
     other[1:, :, 0, 0] = 255  # one white pixel in the frames after the first: a quarter-grey one at 32 px
     a = {"pixels": frames, "object_pose": torch.tensor([[0.0, 0.0, 0.0]])}
     b = {"pixels": other, "object_pose": torch.tensor([[VIEW_SIZE / 64, 0.0, 0.0]])}  # shifted by one 64 px pixel
-    mse64, disp64 = bench.measure(a, b, obj, 1, 64)
-    mse32, disp32 = bench.measure(a, b, obj, 2, 32)
+    mse64, disp64 = bench.measure(a, b, obj, 64)
+    mse32, disp32 = bench.measure(a, b, obj, 32)
     assert mse64 == pytest.approx(1 / 4096) and mse32 == pytest.approx((64 / 255) ** 2 / 1024)  # area-averaged
     assert disp64 == pytest.approx(1.0) and disp32 == pytest.approx(0.5)  # pixels of the size asked
     assert bench.summary(np.array([mse64]), np.array([disp64]), 64).startswith("PSNR64 per-push mean")
