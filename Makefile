@@ -217,6 +217,17 @@ results: $(STAMP)
 	    --savp $(RUNS)/savp-pairs8$$2 --split seen --clips-per-object 25 --score-size $$size || exit 1; done; done \
 	    > $(RESULTS)/.context-hedge-pairs-64.txt
 	mv $(RESULTS)/.context-hedge-pairs-64.txt $(RESULTS)/context_hedge_pairs_64.txt
+	# the twin-trained oracle and a SAVP at 64 px on all 50 seen objects (train --image-size 64 on data/omnipush-sim-paired,
+	# both --pair-twins; at 2000 steps and trained on to 4000), on the same 80 unseen clips as every other model
+	for s in "-2k" ""; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-paired-cpu-64$$s \
+	    $(RUNS)/oracle-twin-cpu-64$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-twin-64$${s:--4k} || exit 1; done
+	# ... and what their lead is made of, scored at 64 px and, on the 32 px models' scale, at 32 px
+	for s in "-2k" ""; do for size in 64 32; do \
+	    echo "== --oracle $(RUNS)/oracle-twin-cpu-64$$s --savp $(RUNS)/savp-paired-cpu-64$$s --score-size $$size"; \
+	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/oracle-twin-cpu-64$$s \
+	    --savp $(RUNS)/savp-paired-cpu-64$$s --score-size $$size || exit 1; done; done > $(RESULTS)/.context-hedge-64.txt
+	mv $(RESULTS)/.context-hedge-64.txt $(RESULTS)/context_hedge_64.txt
 	# action-free adaptation on the procedural walkers benchmark: 10 context frames, 30 predicted
 	$(PY) -m evf_rl.cli evaluate --data $(WALKERS) --runs $(WALKER_RUNS) --split unseen --samples $(SAMPLES) \
 	    --horizon 10 30 --clips-per-object 1 --support-size 3 --threads 2 --out $(RESULTS)/walkers
@@ -252,6 +263,7 @@ results: $(STAMP)
 	    $(RUNS)/savp-pairs2 $(RUNS)/oracle-twin-pairs2 $(RUNS)/savp-pairs8 $(RUNS)/oracle-twin-pairs8 \
 	    $(RUNS)/savp-pairs8-5k $(RUNS)/oracle-twin-pairs8-5k $(RUNS)/savp-pairs8-64 $(RUNS)/oracle-twin-pairs8-64 \
 	    $(RUNS)/savp-pairs8-64-4k $(RUNS)/oracle-twin-pairs8-64-4k \
+	    $(RUNS)/savp-paired-cpu-64-2k $(RUNS)/oracle-twin-cpu-64-2k $(RUNS)/savp-paired-cpu-64 $(RUNS)/oracle-twin-cpu-64 \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -298,6 +310,11 @@ results: $(STAMP)
 	        $(RESULTS)/context_hedge_pairs.txt \
 	    --section "The same 8 pairs at 64 px (train --image-size 64), scored at 64 and at 32 px (probe_context_hedge.py --score-size)" \
 	        $(RESULTS)/context_hedge_pairs_64.txt \
+	    --section "The twin-trained oracle and SAVP at 64 px on the 50 seen objects, 2000 steps (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-twin-64-2k \
+	    --section "The same pair trained on to 4000 steps (evf-rl evaluate)" $(RESULTS)/prediction-twin-64-4k \
+	    --section "What the 64 px oracle's lead is made of, scored at 64 and 32 px (probe_context_hedge.py --score-size)" \
+	        $(RESULTS)/context_hedge_64.txt \
 	    --section "Adaptation signal at 64 px (bench_adaptation_signal.py --measure-size 64)" $(RESULTS)/adaptation_signal_64.txt \
 	    --section "Action-free adaptation on walkers (evf-rl evaluate)" $(RESULTS)/walkers \
 	    --section "Can the experience encoder read the hidden properties? (benchmarks/probe_experience_encoder.py)" \
