@@ -218,12 +218,18 @@ results: $(STAMP)
 	    > $(RESULTS)/.context-hedge-pairs-64.txt
 	mv $(RESULTS)/.context-hedge-pairs-64.txt $(RESULTS)/context_hedge_pairs_64.txt
 	# the twin-trained oracle and a SAVP at 64 px on all 50 seen objects (train --image-size 64 on data/omnipush-sim-paired,
-	# both --pair-twins; at 2000 steps and trained on to 4000), on the same 80 unseen clips as every other model
-	for s in "-2k" ""; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-paired-cpu-64$$s \
+	# both --pair-twins; at 2000 steps, trained on to 4000, and copies trained on to 6000), on the same 80 unseen
+	# clips as every other model
+	for s in "-2k" "" "-6k"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-paired-cpu-64$$s \
 	    $(RUNS)/oracle-twin-cpu-64$$s --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-twin-64$${s:--4k} || exit 1; done
+	# ... each stretch against its start, clip by clip (the same clips)
+	for p in "twin-64-2k twin-64-4k" "twin-64-4k twin-64-6k"; do set -- $$p; echo "== $$1 -> $$2"; \
+	    $(PY) benchmarks/compare_evaluations.py --before $(RESULTS)/prediction-$$1 --after $(RESULTS)/prediction-$$2 \
+	    || exit 1; done > $(RESULTS)/.stretch-64.txt
+	mv $(RESULTS)/.stretch-64.txt $(RESULTS)/stretch_64.txt
 	# ... and what their lead is made of, scored at 64 px and, on the 32 px models' scale, at 32 px
-	for s in "-2k" ""; do for size in 64 32; do \
+	for s in "-2k" "" "-6k"; do for size in 64 32; do \
 	    echo "== --oracle $(RUNS)/oracle-twin-cpu-64$$s --savp $(RUNS)/savp-paired-cpu-64$$s --score-size $$size"; \
 	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/oracle-twin-cpu-64$$s \
 	    --savp $(RUNS)/savp-paired-cpu-64$$s --score-size $$size || exit 1; done; done > $(RESULTS)/.context-hedge-64.txt
@@ -264,6 +270,7 @@ results: $(STAMP)
 	    $(RUNS)/savp-pairs8-5k $(RUNS)/oracle-twin-pairs8-5k $(RUNS)/savp-pairs8-64 $(RUNS)/oracle-twin-pairs8-64 \
 	    $(RUNS)/savp-pairs8-64-4k $(RUNS)/oracle-twin-pairs8-64-4k \
 	    $(RUNS)/savp-paired-cpu-64-2k $(RUNS)/oracle-twin-cpu-64-2k $(RUNS)/savp-paired-cpu-64 $(RUNS)/oracle-twin-cpu-64 \
+	    $(RUNS)/savp-paired-cpu-64-6k $(RUNS)/oracle-twin-cpu-64-6k \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -313,6 +320,8 @@ results: $(STAMP)
 	    --section "The twin-trained oracle and SAVP at 64 px on the 50 seen objects, 2000 steps (evf-rl evaluate)" \
 	        $(RESULTS)/prediction-twin-64-2k \
 	    --section "The same pair trained on to 4000 steps (evf-rl evaluate)" $(RESULTS)/prediction-twin-64-4k \
+	    --section "Copies of the same pair trained on to 6000 steps (evf-rl evaluate)" $(RESULTS)/prediction-twin-64-6k \
+	    --section "Each 64 px stretch against its start, clip by clip (compare_evaluations.py)" $(RESULTS)/stretch_64.txt \
 	    --section "What the 64 px oracle's lead is made of, scored at 64 and 32 px (probe_context_hedge.py --score-size)" \
 	        $(RESULTS)/context_hedge_64.txt \
 	    --section "Adaptation signal at 64 px (bench_adaptation_signal.py --measure-size 64)" $(RESULTS)/adaptation_signal_64.txt \
