@@ -253,6 +253,8 @@ def test_support_modes_paired_comparisons_and_the_curve_over_pushes(tmp_path, ru
     assert (out / "reposition_seen_per_push.png").stat().st_size > 1000
     with pytest.raises(ValueError, match="support_modes"):
         run_control(runs=[runs["evf"]], out=out, support_modes=("telepathy",), quick=True)
+    with pytest.raises(ValueError, match="candidate_batch"):
+        run_control(runs=[runs["evf"]], out=out, candidate_batch=0, quick=True)
 
 
 def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path, runs):
@@ -292,9 +294,11 @@ def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path,
     with pytest.raises(FileNotFoundError, match="results.json"):
         merge_control_results(tmp_path / "merged", tmp_path / "nothing")
 
-    # a call with no model among its methods plans at the runs' frame size, so it joins their table
-    third = run_control(out=out, methods=("simulator",), **common)
+    # a call with no model among its methods plans at the runs' frame size, so it joins their table;
+    # imagining the candidates in chunks changes no plan, so it is not part of the protocol either
+    third = run_control(out=out, methods=("simulator",), candidate_batch=5, **common)
     assert third["image_size"] == S and set(third["methods"]) == set(methods) | {"simulator"}
+    assert "candidate_batch" not in third["settings"]
 
     # other episodes (another seed) are refused before any planning, naming what differs; nothing is lost
     before = (out / "results.json").read_text()

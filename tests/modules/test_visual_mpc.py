@@ -164,12 +164,35 @@ def test_online_support_grows_with_the_executed_pushes_and_restarts():
     env.close()
 
 
+def test_candidates_imagined_in_chunks_give_the_same_push(monkeypatch):
+    env = TransformedEnv(PushingEnv(image_size=64, seed=2, goal_radius=0.05), InitTracker())
+    td = env.reset()
+    wm = _tiny("evf")
+    support = torch.randint(0, 255, (2, 10, 3, 64, 64), dtype=torch.uint8)
+    budget = dict(planning_horizon=1, num_candidates=8, top_k=2, optim_steps=2)
+    whole = VisualMPCPolicy(wm, support=support, **budget)(td.clone())["action"]
+    chunked = VisualMPCPolicy(wm, support=support, candidate_batch=3, **budget)  # 8 = 3 + 3 + 2
+    seen = []
+    step = chunked.model_env.step
+
+    def spy(tensordict):
+        seen.append(tensordict.batch_size[-1])
+        return step(tensordict)
+
+    monkeypatch.setattr(chunked.model_env, "step", spy)
+    torch.testing.assert_close(chunked(td.clone())["action"], whole, rtol=0, atol=1e-6)
+    assert seen and max(seen) <= 3 and 2 in seen  # the candidates really went through in chunks
+    env.close()
+
+
 def test_bad_settings_and_inputs_are_refused():
     wm = _tiny()
     with pytest.raises(ValueError, match="exactly one"):
         VisualMPCPolicy()
     with pytest.raises(ValueError, match="execute"):
         VisualMPCPolicy(wm, execute="median")
+    with pytest.raises(ValueError, match="candidate_batch"):
+        VisualMPCPolicy(wm, candidate_batch=0)
     with pytest.raises(ValueError, match="support pixels"):
         VisualMPCPolicy(_tiny("evf"), support=torch.zeros(3, 32, 32))
     with pytest.raises(KeyError, match="missing observation keys"):

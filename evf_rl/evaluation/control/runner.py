@@ -61,7 +61,7 @@ def _methods_from_runs(runs: Sequence[str | os.PathLike], *, device: torch.devic
 
 
 def _policy(method: _Method, *, settings: ControlSettings, image_size: int, device: torch.device,
-            support_length: int = 10) -> Any:
+            support_length: int = 10, candidate_batch: int | None = None) -> Any:
     """The method's :class:`~evf_rl.modules.planners.VisualMPCPolicy` (None for no-motion)."""
     # lazy: the planners load MuJoCo and dm_control (push starts), needed only when an episode runs
     from evf_rl.modules.planners import VisualMPCPolicy
@@ -70,7 +70,7 @@ def _policy(method: _Method, *, settings: ControlSettings, image_size: int, devi
         return None
     budget = dict(planning_horizon=settings.planning_horizon, optim_steps=settings.optim_steps,
                   num_candidates=settings.num_candidates, top_k=settings.top_k, noop_check=settings.stop_early,
-                  cost=settings.cost)
+                  cost=settings.cost, candidate_batch=candidate_batch)
     if method.base == "simulator":
         return VisualMPCPolicy.simulator_ceiling(image_size=image_size, render_size=settings.render_size, **budget)
     return VisualMPCPolicy(method.model, z_mode=settings.z_mode, device=device,
@@ -187,6 +187,8 @@ def _check(s: PlanSettings) -> None:
         raise ValueError(f"split: expected 'seen' or 'unseen', got {s.split!r}")
     if s.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {s.seeds}")
+    if s.candidate_batch is not None and s.candidate_batch < 1:
+        raise ValueError(f"candidate_batch must be None or >= 1, got {s.candidate_batch}")
     bad = [m for m in s.support_modes if m not in ("dataset", "online", "none")]
     if bad or not s.support_modes:
         raise ValueError(f"support_modes: expected a non-empty subset of 'dataset', 'online', 'none', "
@@ -278,7 +280,7 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
         env.set_object(plan[0][1])
         for m in all_methods:
             policies[m.label] = _policy(m, settings=protocol, image_size=S, device=dev,
-                                        support_length=sup_len.get(m.label, 10))
+                                        support_length=sup_len.get(m.label, 10), candidate_batch=s.candidate_batch)
         bar = tqdm(total=len(plan) * len(all_methods), desc=f"plan {s.task}/{s.split}", unit="episode",
                    disable=False if s.progress else None if s.progress is None else True)
         for sd, oid in plan:

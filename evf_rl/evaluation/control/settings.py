@@ -115,6 +115,9 @@ class PlanSettings(ControlSettings):
     """cpu, cuda, ... (default: CUDA when available)."""
     threads: int | None = None
     """Torch CPU threads."""
+    candidate_batch: int | None = None
+    """Imagine the CEM candidates in chunks of this many (default: all at once): the same plans with a
+    lower peak memory, so not part of the protocol."""
     progress: bool | None = None
     """tqdm bar over episodes (default: only on a terminal)."""
 

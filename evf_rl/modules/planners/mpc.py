@@ -73,6 +73,9 @@ class VisualMPCPolicy(TensorDictModuleBase):
             length is unknown to the policy, so 10, the ``cpu`` preset's).
         planning_horizon, num_candidates, top_k, optim_steps: CEM settings (paper: 200 samples, top 10).
         noise_beta, keep_elites_frac, momentum, include_mean: iCEM options (see :class:`VisualCEMPlanner`).
+        candidate_batch: imagine the candidates in chunks of this many (``None``: all at once). The
+            plans are the same; only the peak memory is lower (a 64 px model imagining 200 two-push
+            candidates at once needs several GB).
         noop_check: also score not pushing (the model imagining a still pusher for one push; the
             simulator: the observed frame) and write ``stop_key`` True where the chosen push is
             predicted to end farther from the goal than staying put (e.g. to end an episode: every
@@ -123,6 +126,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         keep_elites_frac: float = 0.0,
         momentum: float = 0.0,
         include_mean: bool = False,
+        candidate_batch: int | None = None,
         execute: Literal["mean", "best", "better"] = "better",
         noop_check: bool = False,
         cost: str | RewardFn = "pixel",
@@ -187,7 +191,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
         self.planner = VisualCEMPlanner(self.model_env, planning_horizon=planning_horizon, optim_steps=optim_steps,
                                         num_candidates=num_candidates, top_k=top_k, noise_beta=noise_beta,
                                         keep_elites_frac=keep_elites_frac, momentum=momentum,
-                                        include_mean=include_mean, seed=seed)
+                                        include_mean=include_mean, candidate_batch=candidate_batch, seed=seed)
         self._given_support = self._as_support(support)
         self._state: dict[int, dict] = {}  # per batch element: warm start, online support, episode count
         self.last_imagined: torch.Tensor | None = None  # float [*B, 3, S, S]: the chosen push's imagined last frame
