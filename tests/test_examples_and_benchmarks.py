@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -32,6 +33,32 @@ def test_train_evf_example_runs(tmp_path):
     out = _run([str(ROOT / "examples" / "train_evf.py"), "--config", str(cfg), "--out", "runs/ex"], cwd=tmp_path)
     assert "trained 2 steps" in out and "psnr:" in out
     assert (tmp_path / "runs" / "ex" / "example.gif").stat().st_size > 0
+
+
+# what the README's two Python examples must still show; each is checked after they run
+README_CHECKS = """
+assert batch.batch_size == (8,) and batch["query", "pixels"].shape[:2] == (8, 12), batch
+assert batch["support", "pixels"].shape[:3] == (8, 5, 12), batch
+assert {"loss_reconstruction", "loss_kl_z", "loss_kl_context"} <= set(terms.keys()), list(terms.keys())
+assert imagined["query", "pred_pixels"].shape == (8, 10, 11, 3, 64, 64), imagined["query", "pred_pixels"].shape
+assert rollout.batch_size == (2,) and torch.isfinite(rollout["next", "goal_distance"]).all()
+print("readme examples ok")
+"""
+
+
+@pytest.mark.slow  # ~80 s; as written, its planning budget takes ~14 min on 2 cores
+def test_the_readme_python_examples_run_on_a_dataset_at_the_path_they_name(tmp_path):
+    _run(["-m", "evf_rl.cli", "generate", "--out", "data/omnipush-sim", "--objects", "4", "--pushes-per-object",
+          "12", "--no-progress"], cwd=tmp_path)
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    assert len(blocks) == 2 and "make_world_model" in blocks[0] and "VisualMPCPolicy" in blocks[1]
+    mpc = blocks[1]
+    for written, cut in {"num_candidates=200, top_k=10": "num_candidates=8, top_k=2, optim_steps=1",
+                         "env.rollout(5, policy)": "env.rollout(2, policy)"}.items():
+        assert written in mpc, f"the README's MPC example no longer has {written!r}: update this test's cut"
+        mpc = mpc.replace(written, cut)
+    (tmp_path / "readme.py").write_text(blocks[0] + mpc + README_CHECKS)
+    assert "readme examples ok" in _run(["readme.py"], cwd=tmp_path)
 
 
 @pytest.mark.slow

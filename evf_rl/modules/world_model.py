@@ -392,6 +392,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
 
         The number of predicted frames is ``T - 1`` with ``T = tensordict[action_key].shape[1]``, which
         may exceed the training length; ``pixels_key`` needs only the first ``context_frames`` frames.
+        It records the autograd graph as any forward does (gradients through imagination are
+        allowed): to evaluate, call it under ``torch.no_grad()``, or the graph of every sample is kept.
 
         Args:
             tensordict: batch ``[B]``; for EVF without ``context`` it needs the support set.
