@@ -390,15 +390,13 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
     ) -> TensorDictBase:
         """Prediction with prior z's (as SAVP: the first ``context_frames - 1`` z's from the posterior).
 
-        The number of predicted frames is ``T - 1`` with ``T = tensordict[action_key].shape[1]``, which
-        may exceed the training length; ``pixels_key`` needs only the first ``context_frames`` frames.
-        It records the autograd graph as any forward does (gradients through imagination are
-        allowed): to evaluate, call it under ``torch.no_grad()``, or the graph of every sample is kept.
+        ``T - 1`` frames are predicted, ``T = tensordict[action_key].shape[1]`` (may exceed the training
+        length; ``pixels_key`` needs only the first ``context_frames``). The autograd graph is recorded
+        as in any forward: evaluate under ``torch.no_grad()``, or every sample's graph is kept.
 
         Args:
             tensordict: batch ``[B]``; for EVF without ``context`` it needs the support set.
-            num_samples: ``N`` independent samples per batch item (own z's and, with
-                ``context_mode="sample"``, own c); ``None`` for a single one without the sample dim.
+            num_samples: ``N`` samples per item (own z's; own c with ``context_mode="sample"``); ``None``: one, no N dim
             context: a given c ``[B, Dc]`` instead of E_φ(c | S) or the oracle's properties.
             generator: random generator for every draw (reproducible rollouts).
 

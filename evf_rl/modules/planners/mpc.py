@@ -73,9 +73,7 @@ class VisualMPCPolicy(TensorDictModuleBase):
             length is unknown to the policy, so 10, the ``cpu`` preset's).
         planning_horizon, num_candidates, top_k, optim_steps: CEM settings (paper: 200 samples, top 10).
         noise_beta, keep_elites_frac, momentum, include_mean: iCEM options (see :class:`VisualCEMPlanner`).
-        candidate_batch: imagine the candidates in chunks of this many (``None``: all at once). The
-            plans are the same; only the planner's peak memory is lower (``benchmarks/bench_planner.py
-            --candidate-batch``).
+        candidate_batch: imagine the candidates in chunks of this many (``None``: all): same plans, less memory.
         noop_check: also score not pushing (the model imagining a still pusher for one push; the
             simulator: the observed frame) and write ``stop_key`` True where the chosen push is
             predicted to end farther from the goal than staying put (e.g. to end an episode: every
