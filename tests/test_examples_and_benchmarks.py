@@ -46,7 +46,7 @@ print("readme examples ok")
 """
 
 
-@pytest.mark.slow  # ~80 s; as written, its planning budget takes ~14 min on 2 cores
+@pytest.mark.slow  # ~80 s; as written, its planning budget takes ~13 min on 2 cores
 def test_the_readme_python_examples_run_on_a_dataset_at_the_path_they_name(tmp_path):
     _run(["-m", "evf_rl.cli", "generate", "--out", "data/omnipush-sim", "--objects", "4", "--pushes-per-object",
           "12", "--no-progress"], cwd=tmp_path)
