@@ -63,6 +63,8 @@ class ModelConfig:
     """EVF only: the experience encoder also reads the query's context frames (c in the query's frame)."""
     oracle_frame: Literal["image", "object"] = "image"
     """Oracle only: give the centre-of-mass offset in the image frame (turned by the first frame's yaw)."""
+    oracle_properties: Literal["true", "constant"] = "true"
+    """Oracle only: ``"constant"`` is its control, the same model and recipe with c = 0 for every object."""
     experience_encoder: Literal["conv", "track"] = "conv"
     """EVF only: E_φ's perception, the paper's per-frame conv net or the fixed object track (moments)."""
     nef: int = 64
@@ -107,6 +109,7 @@ class ModelConfig:
                 raise ValueError("model kind 'oracle' needs a dataset whose objects record hidden properties")
             kwargs["context_dim"] = properties_dim
             kwargs["oracle_frame"] = self.oracle_frame
+            kwargs["oracle_properties"] = self.oracle_properties
         return kwargs
 
 

@@ -103,14 +103,16 @@ def test_train_settings_override_only_what_is_given(tmp_path):
     s = settings_from_arguments(TrainSettings, parser.parse_args(
         ["--data", "d", "--out", str(tmp_path), "--preset", "debug", "--model", "oracle", "--conditioning", "concat",
          "--no-context-query", "--property-weight", "0.5", "--logger", "tensorboard", "--inner-lr", "0.01",
-         "--motion-weight", "4", "--ngf", "12", "--interaction-dim", "16", "--image-size", "64"]))
+         "--motion-weight", "4", "--ngf", "12", "--interaction-dim", "16", "--image-size", "64",
+         "--oracle-properties", "constant"]))
     cfg = s.to_config()
     expected = preset("debug", model="oracle")
     expected.model.conditioning, expected.model.context_query = "concat", False
     expected.loss.property_weight, expected.log.logger, expected.meta.inner_lr = 0.5, "tensorboard", 0.01
     expected.loss.motion_weight, expected.model.ngf, expected.model.interaction_dim = 4.0, 12, 16
-    expected.model.image_size = 64
+    expected.model.image_size, expected.model.oracle_properties = 64, "constant"
     assert cfg == expected
+    assert cfg.model.world_model_kwargs(action_dim=4, properties_dim=3)["oracle_properties"] == "constant"
     assert TrainSettings(data="d", out=tmp_path, meta="fomaml").to_config().data.objects_per_batch == 4
     paired = settings_from_arguments(TrainSettings, parser.parse_args(
         ["--data", "d", "--out", str(tmp_path), "--pair-twins"])).to_config().data

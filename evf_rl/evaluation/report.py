@@ -49,6 +49,8 @@ def _run_row(run: Path) -> str:
         options.append(f"context_query={model.get('context_query', False)}")
     if kind == "oracle":
         options.append(f"oracle_frame={model.get('oracle_frame', 'image')}")
+        if model.get("oracle_properties", "true") != "true":
+            options.append(f"oracle_properties={model['oracle_properties']}")
     if summary.get("meta", "none") != "none":
         options.append(f"meta={summary['meta']}")
     if kind == "evf" and model.get("experience_encoder", "conv") != "conv":

@@ -38,19 +38,18 @@ def _as_key(key: Any) -> NestedKey:
     return tuple(key) if isinstance(key, list) else key  # JSON round trips turn tuples into lists
 
 
-def _check_options(*, context_mode: str, context_source: str, oracle_frame: str, context_dim: int,
-                   context_frames: int, property_dim: int) -> None:
-    if context_mode not in ("sample", "mean"):
-        raise ValueError(f"context_mode: expected 'sample' or 'mean', got {context_mode!r}")
-    if context_source not in ("encoder", "oracle"):
-        raise ValueError(f"context_source: expected 'encoder' or 'oracle', got {context_source!r}")
-    if oracle_frame not in ("image", "object"):
-        raise ValueError(f"oracle_frame: expected 'image' or 'object', got {oracle_frame!r}")
+def _check_options(*, context_mode: str, context_source: str, oracle_frame: str, oracle_properties: str,
+                   context_dim: int, context_frames: int, property_dim: int) -> None:
+    choices = {"context_mode": (context_mode, ("sample", "mean")),
+               "context_source": (context_source, ("encoder", "oracle")),
+               "oracle_frame": (oracle_frame, ("image", "object")),
+               "oracle_properties": (oracle_properties, ("true", "constant"))}
+    for name, (value, allowed) in choices.items():
+        if value not in allowed:
+            raise ValueError(f"{name}: expected {' or '.join(map(repr, allowed))}, got {value!r}")
     if context_source == "oracle" and context_dim < (2 if oracle_frame == "image" else 1):
-        raise ValueError(
-            f"context_dim: the oracle needs the number of hidden properties (>= 2 with oracle_frame='image'), "
-            f"got {context_dim}"
-        )
+        raise ValueError(f"context_dim: the oracle needs the number of hidden properties "
+                         f"(>= 2 with oracle_frame='image'), got {context_dim}")
     if context_frames < 1:
         raise ValueError(f"context_frames must be >= 1, got {context_frames}")
     for name, value in (("context_dim", context_dim), ("property_dim", property_dim)):
@@ -104,6 +103,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             properties ``properties_key`` ``[B, Dc]``; no experience encoder, no KL(c)).
         oracle_frame: ``"image"`` (the oracle's first two entries turned by the yaw of
             ``object_pose_key`` at frame 0) or ``"object"`` (as stored).
+        oracle_properties: ``"true"`` or ``"constant"``, the oracle's control: the same model with c = 0
+            for every object, so that what the oracle gains from its properties can be told from its recipe.
         context_query: E_φ also reads the query's ``context_frames`` context frames, so that c can be
             expressed in the query's frame (see :class:`~evf_rl.modules.encoders.ExperienceEncoder`).
         experience_encoder: E_φ itself: ``"conv"`` (the paper's per-frame conv net,
@@ -136,8 +137,6 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         torch.Size([2, 3, 3, 16, 16])
         >>> wm.imagine(td, num_samples=3)["query", "pred_pixels"].shape
         torch.Size([2, 3, 3, 3, 16, 16])
-
-    Reference: EVF §Method and §Model Architectures.
     """
 
     def __init__(
@@ -165,6 +164,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         interaction_dim: int = 0,
         context_source: Literal["encoder", "oracle"] = "encoder",
         oracle_frame: Literal["image", "object"] = "image",
+        oracle_properties: Literal["true", "constant"] = "true",
         context_query: bool = False,
         property_dim: int = 0,
         experience_encoder: Literal["conv", "track"] | nn.Module = "conv",
@@ -183,7 +183,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
     ) -> None:
         super().__init__()
         _check_options(context_mode=context_mode, context_source=context_source, oracle_frame=oracle_frame,
-                       context_dim=context_dim, context_frames=context_frames, property_dim=property_dim)
+                       oracle_properties=oracle_properties, context_dim=context_dim, context_frames=context_frames,
+                       property_dim=property_dim)
         keys = {
             "pixels_key": pixels_key, "action_key": action_key, "support_pixels_key": support_pixels_key,
             "support_action_key": support_action_key, "context_loc_key": context_loc_key,
@@ -204,13 +205,13 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             "num_cdna_kernels": num_cdna_kernels, "cdna_kernel_size": cdna_kernel_size,
             "schedule_sampling_k": schedule_sampling_k, "context_mode": context_mode, "conditioning": conditioning,
             "interaction_dim": interaction_dim, "context_source": context_source, "oracle_frame": oracle_frame,
-            "context_query": context_query, "property_dim": property_dim,
+            "oracle_properties": oracle_properties, "context_query": context_query, "property_dim": property_dim,
             "experience_encoder": experience_encoder if isinstance(experience_encoder, str) else "custom", **keys,
         }  # fmt: skip
         self.action_dim, self.image_size, self.channels = action_dim, image_size, channels
         self.z_dim, self.context_dim, self.context_frames = z_dim, context_dim, context_frames
         self.context_mode, self.posterior_action, self.support_action = context_mode, posterior_action, support_action
-        self.context_source, self.oracle_frame = context_source, oracle_frame
+        self.context_source, self.oracle_frame, self.oracle_properties = context_source, oracle_frame, oracle_properties
         self.context_query = bool(context_query) and context_source == "encoder" and context_dim > 0
         self.predictor = VideoPredictor(
             action_dim=action_dim, z_dim=z_dim, context_dim=context_dim, image_size=image_size, channels=channels, ngf=ngf,
@@ -254,9 +255,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
     @property
     def kind(self) -> str:
         """``"evf"``, ``"savp"`` (``context_dim == 0``) or ``"oracle"`` (``context_source="oracle"``)."""
-        if self.context_dim == 0:
-            return "savp"
-        return "oracle" if self.context_source == "oracle" else "evf"
+        return "savp" if self.context_dim == 0 else "oracle" if self.context_source == "oracle" else "evf"
 
     @property
     def context_is_inferred(self) -> bool:

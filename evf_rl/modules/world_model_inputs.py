@@ -60,11 +60,13 @@ class WorldModelInputs:
 
         With ``oracle_frame="image"`` the offset ``(p_0, p_1)`` (object frame) becomes
         ``R(yaw_0) (p_0, p_1)`` with ``yaw_0`` the object's yaw in the query's first frame
-        (``object_pose_key[:, 0, 2]``), i.e. where the centre of mass lies in the picture.
+        (``object_pose_key[:, 0, 2]``), i.e. where the centre of mass lies in the picture. With
+        ``oracle_properties="constant"`` (the control) c is 0 for every object, whatever the batch holds.
         """
         if self.context_source != "oracle":
             raise ValueError(f"oracle_context: this is a {self.kind} model, its c does not come from the batch")
-        return self.true_properties(tensordict, self.context_dim)
+        context = self.true_properties(tensordict, self.context_dim)
+        return torch.zeros_like(context) if self.oracle_properties == "constant" else context
 
     def true_properties(self, tensordict: TensorDictBase, dim: int) -> torch.Tensor:
         """The batch's ``properties_key`` ``[B, dim]``, turned into the image frame when ``oracle_frame="image"``."""

@@ -39,6 +39,9 @@ def test_training_table_names_the_training_options_set_away_from_their_defaults(
                  config={"seed": 0, "data": {"pair_twins": False}, "loss": {"twin_weight": 0.0}})
     lines = training_table([twin, plain]).splitlines()
     assert "| oracle | conditioning=film, oracle_frame=image, pair_twins, twin_weight=10, seed=1 |" in lines[2]
+    control = _run(tmp_path / "control", "oracle", conditioning="film", oracle_frame="image", oracle_properties="constant")
+    assert "| oracle | conditioning=film, oracle_frame=image, oracle_properties=constant | 40 |" in \
+        training_table([control]).splitlines()[2]
     assert "| savp | conditioning=film | 40 |" in lines[3]
     mixed = _run(tmp_path / "mixed", "savp", conditioning="film", interaction_dim=32, config={"optim": {"lr": 1e-4}})
     assert "| savp | conditioning=film, interaction_dim=32, lr=0.0001 | 40 |" in training_table([mixed]).splitlines()[2]

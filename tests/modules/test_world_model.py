@@ -248,6 +248,29 @@ def test_oracle_reads_the_properties_not_the_support_set():
     assert not torch.allclose(a, c)
 
 
+def test_constant_oracle_is_the_same_model_blind_to_the_properties():
+    """The control of the oracle: same parameters, same recipe, c = 0 whatever the object."""
+    true, constant = _model("oracle", context_dim=4), _model("oracle", context_dim=4, oracle_properties="constant")
+    assert constant.kind == "oracle" and constant.hparams["oracle_properties"] == "constant"
+    assert [p.shape for p in true.parameters()] == [p.shape for p in constant.parameters()]
+    rebuilt = make_world_model(**constant.hparams)
+    assert rebuilt.oracle_properties == "constant"
+    td = _oracle_batch()
+    torch.testing.assert_close(constant(td.clone())["context", "sample"], torch.zeros(2, 4))
+    swapped = td.clone()
+    swapped["object_properties"] = swapped["object_properties"].flip(0)
+    swapped["query", "object_pose"] = swapped["query", "object_pose"].flip(0)
+
+    def predict(model, batch):
+        return model.imagine(batch.clone(), num_samples=2, generator=torch.Generator().manual_seed(3))[
+            "query", "pred_pixels"]
+
+    torch.testing.assert_close(predict(constant, td), predict(constant, swapped))
+    assert not torch.allclose(predict(true, td), predict(true, swapped))
+    with pytest.raises(ValueError, match="oracle_properties: expected 'true' or 'constant', got 'mean'"):
+        _model("oracle", context_dim=4, oracle_properties="mean")
+
+
 def test_oracle_image_frame_turns_the_centre_of_mass_by_the_first_yaw():
     oracle = _model("oracle", context_dim=4)
     td = _oracle_batch()
