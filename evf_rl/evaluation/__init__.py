@@ -8,7 +8,7 @@ scikit-learn and the LPIPS weights are only touched when the corresponding funct
 - :mod:`~evf_rl.evaluation.video`: :func:`best_of_n` (SAVP best-of-N protocol), :func:`summarize`.
 - :mod:`~evf_rl.evaluation.retrieval`: :func:`retrieval_scores`.
 - :mod:`~evf_rl.evaluation.statistics`: :func:`paired_bootstrap_ci`, :func:`share_of_gain` (paired over clips).
-- :mod:`~evf_rl.evaluation.plots`: per-step curves, GIF grids, contact sheets, t-SNE, learning curves.
+- :mod:`~evf_rl.evaluation.plots`: per-step curves, paired differences per step, GIF grids, contact sheets, t-SNE, learning curves.
 
 Reference: paper §4 (evaluation protocol).
 """
@@ -57,6 +57,7 @@ _EXPORTS: dict[str, str] = {
     "run_control": "control",
     # plots
     "contact_sheet_png": "plots",
+    "difference_curves": "plots",
     "learning_curves": "plots",
     "per_step_curves": "plots",
     "tsne_plot": "plots",

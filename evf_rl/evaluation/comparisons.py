@@ -66,7 +66,35 @@ def _paired_differences(all_methods, per_clip_values, *, horizons, metrics, note
             out["share_of_oracle_gain"][str(h)] = shares
     if not (evfs and oracles):
         out["share_of_oracle_gain"] = {"note": "needs an EVF and an oracle run"}
+    others = [lbl for lbl in labels if lbl != ref]
+    if others and all(("per_step", k) in per_clip_values[lbl] for lbl in labels for k in metrics):
+        out["per_frame"], out["frame_windows"] = _by_frame(
+            {lbl: {k: per_clip_values[lbl]["per_step", k] for k in metrics} for lbl in labels}, ref, others,
+            horizons=horizons, metrics=metrics, boot=boot)
     return out
+
+
+def frame_windows(horizons: tuple[int, ...]) -> list[tuple[int, int]]:
+    """The predicted frames ``(first, last)`` (1-based) that :func:`_by_frame` groups: the first frame alone,
+    then the frames up to each horizon, e.g. ``(10, 20)`` -> ``[(1, 1), (2, 10), (11, 20)]``."""
+    edges = sorted({1, *horizons})
+    return [(a + 1, b) for a, b in zip([0] + edges[:-1], edges)]
+
+
+def _by_frame(per_step, ref, others, *, horizons, metrics, boot) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Single-sample differences to ``ref``, paired over clips, at every predicted frame and over
+    :func:`frame_windows` (where along the rollout a method gains: the first frames or the later ones)."""
+    def stats(lbl, k, cols):
+        return _stats_or_note(paired_bootstrap_ci, per_step[lbl][k][:, cols].mean(1), per_step[ref][k][:, cols].mean(1),
+                              **boot)
+
+    K = horizons[-1]
+    per_frame = {k: {f"{lbl} - {ref}": [stats(lbl, k, slice(t, t + 1)) for t in range(K)] for lbl in others}
+                 for k in metrics}
+    windows = {f"{a}-{b}" if a < b else str(a): {k: {f"{lbl} - {ref}": stats(lbl, k, slice(a - 1, b))
+                                                     for lbl in others} for k in metrics}
+               for a, b in frame_windows(horizons)}
+    return per_frame, windows
 
 
 # ---------------------------------------------------------------------------------- support swap

@@ -36,6 +36,7 @@ from evf_rl.evaluation.video_grids import _to_numpy, contact_sheet_png, preview_
 
 __all__ = [
     "contact_sheet_png",
+    "difference_curves",
     "learning_curves",
     "per_step_curves",
     "preview_gif",
@@ -114,6 +115,60 @@ def per_step_curves(
             ax.axvline(train_length, color="k", ls="--", lw=1, label="training length")
         ax.set_xlabel("frame")
         ax.set_ylabel(_METRIC_LABELS.get(metric, metric))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize="small")
+    if title:
+        fig.suptitle(title)
+    return _save_figure(fig, path, dpi=dpi)
+
+
+def difference_curves(
+    results: Mapping[str, Mapping[str, Sequence[Mapping[str, Any]]]],
+    path: str | os.PathLike,
+    *,
+    metrics: Sequence[str] | None = None,
+    first_step: int = 1,
+    title: str | None = None,
+    dpi: int = 100,
+) -> Path:
+    """Paired differences per step: one panel per metric, one line per comparison with its interval
+    shaded, and the zero line (no difference).
+
+    Args:
+        results: metric -> comparison (e.g. ``"oracle - SAVP"``) -> one dict per step with ``mean``,
+            ``ci_low``, ``ci_high`` (a :class:`~evf_rl.evaluation.PairedDifference` as a dict; a step
+            without ``mean`` is drawn as a gap), as in ``results["paired"]["per_frame"]`` of
+            :func:`~evf_rl.evaluation.evaluate_prediction`.
+        path: output image (PNG; the suffix picks the format).
+        metrics: metrics to draw, in order; default: every metric in ``results``.
+        first_step: x value (frame index) of the first step.
+        title: figure title.
+        dpi: resolution.
+
+    Returns:
+        The written path.
+
+    Examples:
+        >>> import tempfile, os
+        >>> res = {"psnr": {"EVF - SAVP": [{"mean": 0.5, "ci_low": 0.1, "ci_high": 0.9}, {"mean": 0.2}]}}
+        >>> difference_curves(res, os.path.join(tempfile.mkdtemp(), "d.png")).stat().st_size > 0
+        True
+    """
+    metrics = list(results) if metrics is None else [m for m in metrics if m in results]
+    if not metrics:
+        raise ValueError("results is empty: expected metric -> comparison -> per-step differences")
+    fig = Figure(figsize=(4.2 * len(metrics), 3.4), layout="constrained")
+    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    for ax, metric in zip(axes, metrics):
+        for name, steps in results[metric].items():
+            cols = [[np.nan if d.get(f) is None else d[f] for d in steps] for f in ("mean", "ci_low", "ci_high")]
+            mean, lo, hi = (np.asarray(c, dtype=np.float64) for c in cols)
+            x = np.arange(first_step, first_step + mean.size)
+            (line,) = ax.plot(x, mean, label=name)
+            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.25, lw=0)
+        ax.axhline(0.0, color="k", lw=1)
+        ax.set_xlabel("frame")
+        ax.set_ylabel("difference in " + _METRIC_LABELS.get(metric, metric))
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize="small")
     if title:

@@ -293,7 +293,9 @@ def _evaluate_method(meth: _Method, s: EvaluateSettings, *, objects, batches, qu
             "per_clip": {k: {"best": [_num(x) for x in cat[h, "best", k].mean(1).tolist()],
                              "single": [_num(x) for x in cat[h, "single", k].mean(1).tolist()],
                              "mean_over_n": [_num(x) for x in cat[h, "mean_over_n", k].mean(1).tolist()],
-                             "best_index": torch.cat(idx[h, k]).tolist()} for k in metrics},
+                             "best_index": torch.cat(idx[h, k]).tolist(),
+                             **({"single_per_step": [[_num(x) for x in row] for row in cat[h, "single", k].tolist()]}
+                                if h == horizons[-1] else {})} for k in metrics},
         }
 
     entry: dict[str, Any] = {
@@ -307,7 +309,9 @@ def _evaluate_method(meth: _Method, s: EvaluateSettings, *, objects, batches, qu
         "finetune_time_s": finetune_s,
     }
     logger.info("%s: %.1f s (finetuning %.1f s)", meth.label, wall, finetune_s)
-    return entry, {key: v.mean(1).numpy() for key, v in cat.items()}, gif_frames
+    values = {key: v.mean(1).numpy() for key, v in cat.items()}
+    values.update({("per_step", k): cat[horizons[-1], "single", k].numpy() for k in metrics})  # [clips, K]
+    return entry, values, gif_frames
 
 
 def _protocol(s: EvaluateSettings, *, horizons, C, support_length, train_lengths, clip_list, objects, metrics,
@@ -333,7 +337,8 @@ def _protocol(s: EvaluateSettings, *, horizons, C, support_length, train_lengths
         "best_of_n": "per clip and per metric, the sample with the best time-averaged value (SAVP)",
         "single_sample": "the first seeded prior sample of each clip (no selection)",
         "mean_over_n": "per clip, the mean over the N samples of the time-averaged value",
-        "per_clip": "time averages over the horizon's predicted frames, in the order of 'clips'",
+        "per_clip": "time averages over the horizon's predicted frames, in the order of 'clips' (and, at the "
+                    "longest horizon, 'single_per_step': the single sample's value at every predicted frame)",
         "paired": "per-clip differences to SAVP on the same clips; mean and percentile-bootstrap interval",
         "bootstrap": {"num_resamples": s.bootstrap_resamples, "confidence": float(s.confidence), "seed": s.seed},
         "swap": do_swap,

@@ -115,6 +115,20 @@ def markdown(results: dict[str, Any]) -> str:
                                                     f"{p['context_frames']} + {h}", str(n)]
                                                    + [_share_cell(shares[k][cmp]) for k in metrics]) + " |")
 
+    windows = paired.get("frame_windows") or {}
+    if windows:
+        lines += ["", f"## Paired differences to {paired['reference']} by predicted frame (single sample)", "",
+                  "Where along the rollout a method gains: per-clip differences of the mean over these predicted "
+                  f"frames, with the same paired interval (every frame: paired_per_frame.png).", "",
+                  "| comparison | metric | " + " | ".join(f"frame {w}" if "-" not in w else f"frames {w}"
+                                                          for w in windows) + " |",
+                  "|---|---|" + "---|" * len(windows)]
+        first = next(iter(windows.values()))
+        for cmp in next(iter(first.values()), {}):
+            for k in metrics:
+                lines.append("| " + " | ".join([cmp, _NAMES[k]] + [_ci_cell(windows[w][k][cmp], _DIGITS[k])
+                                                                  for w in windows]) + " |")
+
     swap = results.get("swap") or {}
     if swap.get("methods"):
         pct = round(100 * p.get("bootstrap", {}).get("confidence", 0.95))
@@ -176,6 +190,13 @@ def _draw_plots(results, method_results, gif_rows, tsne_jobs, *, out, metrics, C
                      title=f"best of {samples}, {split} objects")
     if path:
         files["curves"] = path
+    per_frame = (results.get("paired") or {}).get("per_frame")
+    if per_frame:
+        path = _try_plot("paired_per_frame.png", notes, plots.difference_curves, per_frame, out / "paired_per_frame.png",
+                         metrics=list(metrics), first_step=C + 1,
+                         title=f"single sample minus {results['paired']['reference']}, {split} objects")
+        if path:
+            files["paired_per_frame"] = path
     if gif_rows:
         path = _try_plot("predictions.gif", notes, plots.video_grid_gif, gif_rows, out / "predictions.gif", fps=4)
         if path:

@@ -13,6 +13,7 @@ import torch
 
 from evf_rl.evaluation.plots import (
     contact_sheet_png,
+    difference_curves,
     learning_curves,
     per_step_curves,
     tsne_plot,
@@ -47,6 +48,22 @@ def test_per_step_curves(tmp_path):
     assert no_temp_left(path.parent)
     with pytest.raises(ValueError, match="mean"):
         per_step_curves({"A": {"psnr": ([1, 2, 3], [1, 2])}}, tmp_path / "bad.png")
+
+
+def test_difference_curves_draw_each_comparison_against_zero(tmp_path):
+    def steps(sign):
+        return [{"mean": sign * 0.5, "ci_low": sign * 0.5 - 0.2, "ci_high": sign * 0.5 + 0.2} for _ in range(5)] + [
+            {"note": "fewer than 2 clips"}]  # a step without a mean: a gap, not an error
+
+    up = {"psnr": {"oracle - SAVP": steps(1)}, "ssim": {"oracle - SAVP": steps(1)}}
+    down = {"psnr": {"oracle - SAVP": steps(-1)}, "ssim": {"oracle - SAVP": steps(1)}}
+    a = read_png(difference_curves(up, tmp_path / "up.png", metrics=["psnr", "ssim", "lpips"], first_step=3))
+    b = read_png(difference_curves(down, tmp_path / "down.png", metrics=["psnr", "ssim", "lpips"], first_step=3))
+    assert a.shape == b.shape and a.shape[1] > a.shape[0] * 1.5  # two panels: lpips is not in the results
+    assert not np.array_equal(a, b)  # the sign of the difference shows
+    assert no_temp_left(tmp_path)
+    with pytest.raises(ValueError, match="results is empty"):
+        difference_curves({}, tmp_path / "none.png")
 
 
 def test_video_grid_gif_frame_count_and_layout(tmp_path):

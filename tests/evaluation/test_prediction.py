@@ -107,12 +107,13 @@ def test_outputs_exist_and_parse(setup):
                     "## Support swap"):
         assert heading in table
     assert "| EVF - SAVP | 2 + 6 | 8 |" in table and "| EVF - SAVP | 2 + 3 | 8 |" in table
-    for name in ("curves.png", "tsne.png"):
+    assert "| EVF - SAVP | PSNR | " in table and "| frame 1 | frames 2-3 | frames 4-6 |" in table
+    for name in ("curves.png", "tsne.png", "paired_per_frame.png"):
         with Image.open(out / name) as im:
             assert im.format == "PNG" and im.size[0] > 100
     with Image.open(out / "predictions.gif") as im:
         assert im.n_frames == 8  # the whole clip: 2 context + 6 predicted frames
-    assert set(res["files"]) >= {"results", "table", "curves", "predictions", "tsne"}
+    assert set(res["files"]) >= {"results", "table", "curves", "predictions", "tsne", "paired_per_frame"}
     assert not list(out.glob(".*"))  # no temporary files left behind
 
 
@@ -201,6 +202,30 @@ def test_paired_differences_to_savp(setup):
         assert share["gain"] == pytest.approx(paired["horizons"]["6"]["single"]["psnr"]["EVF - SAVP"]["mean"])
     else:
         assert "note" in paired["share_of_oracle_gain"]
+
+
+def test_paired_differences_by_predicted_frame(setup):
+    """The single sample's value at every frame is kept per clip, and paired over clips frame by frame."""
+    from evf_rl.evaluation.comparisons import frame_windows
+
+    assert frame_windows((3, 6)) == [(1, 1), (2, 3), (4, 6)] and frame_windows((1, 4)) == [(1, 1), (2, 4)]
+    res = setup["res"]
+    per_step = {lbl: {k: np.array(e["per_clip"][k]["single_per_step"]) for k in METRICS}
+                for lbl, e in res["methods"].items()}
+    for lbl, e in res["methods"].items():
+        assert per_step[lbl]["psnr"].shape == (8, 6)  # clips x predicted frames, at the longest horizon
+        assert per_step[lbl]["psnr"].mean(1) == pytest.approx(np.array(e["per_clip"]["psnr"]["single"]))
+        assert "single_per_step" not in e["horizons"]["3"]["per_clip"]["psnr"]
+    paired = res["paired"]
+    for k in METRICS:
+        for lbl in (lbl for lbl in ALL if lbl != "SAVP"):
+            diff = per_step[lbl][k] - per_step["SAVP"][k]
+            frames = paired["per_frame"][k][f"{lbl} - SAVP"]
+            assert [d["mean"] for d in frames] == pytest.approx(diff.mean(0).tolist())
+            assert all(d["n"] == 8 and d["ci_low"] <= d["mean"] <= d["ci_high"] for d in frames)
+            windows = {w: paired["frame_windows"][w][k][f"{lbl} - SAVP"]["mean"] for w in ("1", "2-3", "4-6")}
+            assert windows == pytest.approx({"1": diff[:, 0].mean(), "2-3": diff[:, 1:3].mean(),
+                                             "4-6": diff[:, 3:].mean()})
 
 
 def test_support_swap(setup):
