@@ -304,6 +304,33 @@ def test_compare_evaluations_pairs_two_evaluations_clip_by_clip(tmp_path):
         module.compare(before, before, reference="EVF")
 
 
+def test_lead_by_frame_pairs_two_methods_of_one_evaluation_window_by_window(tmp_path):
+    """A hand-computed case: the oracle leads by 2 dB on the first frame and by nothing after it."""
+    import json
+
+    def method(rows):
+        return {"per_clip": {"psnr": {"single_per_step": rows}}}
+
+    results = {"protocol": {"horizons": [2, 4]},
+               "methods": {"oracle": method([[32.0, 30.0, 28.0, 27.0], [34.0, 31.0, 29.0, 26.0]]),
+                           "control": method([[30.0, 30.0, 28.0, 27.0], [32.0, 31.0, 29.0, 26.0]]),
+                           "old": {"per_clip": {"psnr": {"single": [30.0, 31.0]}}}}}
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "results.json").write_text(json.dumps(results))
+    script = str(ROOT / "benchmarks" / "lead_by_frame.py")
+    lines = _run([script, "--results", "eval", "--method", "oracle", "--reference", "control"], cwd=tmp_path,
+                 timeout=120).strip().splitlines()
+    assert any(line.startswith("oracle − control, frames     1: +2.00 dB") for line in lines)
+    assert any(line.startswith("oracle − control, frames   3-4: +0.00 dB") for line in lines)
+    assert lines[-1] == "lead_first=2.000 lead_last=0.000 ci_last=0.000,0.000"
+    module = _benchmark_module("lead_by_frame")
+    assert [r["frames"] for r in module.lead_by_frame(results, "control", "oracle")] == ["1", "2", "3-4"]
+    with pytest.raises(ValueError, match="'old' has no per-frame psnr values"):
+        module.lead_by_frame(results, "old", "oracle")
+    with pytest.raises(ValueError, match="method 'EVF' is not in this evaluation"):
+        module.lead_by_frame(results, "EVF", "oracle")
+
+
 def test_compare_control_pairs_two_plan_outputs_episode_by_episode(tmp_path):
     """A hand-computed case over two episodes: SAVP 40/60 -> 30/50 mm, EVF 30/50 -> 10/20 mm, so EVF's ratio
     to SAVP moves from 80/100 = 0.8 to 30/80 = 0.375."""
