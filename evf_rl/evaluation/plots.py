@@ -54,6 +54,20 @@ def _save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int) -> Path:
                         binary=True)
 
 
+def _panels(n: int) -> tuple[Figure, Any]:
+    """A figure of ``n`` metric panels side by side."""
+    fig = Figure(figsize=(4.2 * n, 3.4), layout="constrained")
+    return fig, fig.subplots(1, n, squeeze=False)[0]
+
+
+def _finish(fig: Figure, axes: Any, path: str | os.PathLike, *, title: str | None, dpi: int) -> Path:
+    """The legend in the first panel, the title, and the figure written atomically."""
+    axes[0].legend(fontsize="small")
+    if title:
+        fig.suptitle(title)
+    return _save_figure(fig, path, dpi=dpi)
+
+
 def per_step_curves(
     results: Mapping[str, Mapping[str, tuple[Any, Any]]],
     path: str | os.PathLike,
@@ -93,8 +107,7 @@ def per_step_curves(
         metrics = list(dict.fromkeys(m for per in results.values() for m in per))
     if not metrics:
         raise ValueError("no metrics to plot")
-    fig = Figure(figsize=(4.2 * len(metrics), 3.4), layout="constrained")
-    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    fig, axes = _panels(len(metrics))
     for ax, metric in zip(axes, metrics):
         for method, per in results.items():
             if metric not in per:
@@ -116,10 +129,7 @@ def per_step_curves(
         ax.set_xlabel("frame")
         ax.set_ylabel(_METRIC_LABELS.get(metric, metric))
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize="small")
-    if title:
-        fig.suptitle(title)
-    return _save_figure(fig, path, dpi=dpi)
+    return _finish(fig, axes, path, title=title, dpi=dpi)
 
 
 def difference_curves(
@@ -157,8 +167,7 @@ def difference_curves(
     metrics = list(results) if metrics is None else [m for m in metrics if m in results]
     if not metrics:
         raise ValueError("results is empty: expected metric -> comparison -> per-step differences")
-    fig = Figure(figsize=(4.2 * len(metrics), 3.4), layout="constrained")
-    axes = fig.subplots(1, len(metrics), squeeze=False)[0]
+    fig, axes = _panels(len(metrics))
     for ax, metric in zip(axes, metrics):
         for name, steps in results[metric].items():
             cols = [[np.nan if d.get(f) is None else d[f] for d in steps] for f in ("mean", "ci_low", "ci_high")]
@@ -170,10 +179,7 @@ def difference_curves(
         ax.set_xlabel("frame")
         ax.set_ylabel("difference in " + _METRIC_LABELS.get(metric, metric))
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize="small")
-    if title:
-        fig.suptitle(title)
-    return _save_figure(fig, path, dpi=dpi)
+    return _finish(fig, axes, path, title=title, dpi=dpi)
 
 
 def _is_continuous(values: np.ndarray) -> bool:
