@@ -43,6 +43,25 @@ def _share_cell(s: dict) -> str:
     return f"{s['share']:.2f}{ci}" + ("" if s.get("stable") else " (oracle gain unresolved)")
 
 
+def _frame_window_lines(paired: dict[str, Any], metrics: list[str]) -> list[str]:
+    """The section of paired differences by predicted frame (empty without ``frame_windows``)."""
+    windows = paired.get("frame_windows") or {}
+    if not windows:
+        return []
+    lines = ["", f"## Paired differences to {paired['reference']} by predicted frame (single sample)", "",
+             "Where along the rollout a method gains: per-clip differences of the mean over these predicted "
+             "frames, with the same paired interval (every frame: paired_per_frame.png).", "",
+             "| comparison | metric | " + " | ".join(f"frame {w}" if "-" not in w else f"frames {w}"
+                                                     for w in windows) + " |",
+             "|---|---|" + "---|" * len(windows)]
+    first = next(iter(windows.values()))
+    for cmp in next(iter(first.values()), {}):
+        for k in metrics:
+            lines.append("| " + " | ".join([cmp, _NAMES[k]] + [_ci_cell(windows[w][k][cmp], _DIGITS[k])
+                                                              for w in windows]) + " |")
+    return lines
+
+
 def markdown(results: dict[str, Any]) -> str:
     """``results.md`` for a results dict of ``evaluate_prediction``."""
     p = results["protocol"]
@@ -115,19 +134,7 @@ def markdown(results: dict[str, Any]) -> str:
                                                     f"{p['context_frames']} + {h}", str(n)]
                                                    + [_share_cell(shares[k][cmp]) for k in metrics]) + " |")
 
-    windows = paired.get("frame_windows") or {}
-    if windows:
-        lines += ["", f"## Paired differences to {paired['reference']} by predicted frame (single sample)", "",
-                  "Where along the rollout a method gains: per-clip differences of the mean over these predicted "
-                  f"frames, with the same paired interval (every frame: paired_per_frame.png).", "",
-                  "| comparison | metric | " + " | ".join(f"frame {w}" if "-" not in w else f"frames {w}"
-                                                          for w in windows) + " |",
-                  "|---|---|" + "---|" * len(windows)]
-        first = next(iter(windows.values()))
-        for cmp in next(iter(first.values()), {}):
-            for k in metrics:
-                lines.append("| " + " | ".join([cmp, _NAMES[k]] + [_ci_cell(windows[w][k][cmp], _DIGITS[k])
-                                                                  for w in windows]) + " |")
+    lines += _frame_window_lines(paired, metrics)
 
     swap = results.get("swap") or {}
     if swap.get("methods"):
