@@ -3,7 +3,8 @@
 ``evf-rl evaluate`` keeps each clip's single-sample value at every predicted frame
 (``per_clip/<metric>/single_per_step``). This script pairs two methods of one evaluation over those
 values, clip by clip, in the windows that ``evaluate`` reports (the first frame alone, then the
-frames up to each horizon: ``1``, ``2-10``, ``11-20``), with 95 % paired-bootstrap intervals.
+frames up to each horizon: ``1``, ``2-10``, ``11-20``), and over each horizon's frames (``1-10``,
+``1-20``: ``evaluate``'s 2 + 10 and 2 + 20 figures), with 95 % paired-bootstrap intervals.
 
 A lead that the hidden properties cause should grow with the frames, as the object's motion
 accumulates; a lead on the first frame, where little has moved yet, comes from elsewhere (e.g. a
@@ -49,15 +50,18 @@ def _per_step(results: dict, method: str, metric: str) -> np.ndarray:
 
 
 def lead_by_frame(results: dict, method: str, reference: str, *, metric: str = "psnr") -> list[dict]:
-    """One row per window: ``{"frames": "2-10", "diff": PairedDifference}`` of ``method - reference``."""
+    """One row per window, ``{"frames": "2-10", "diff": PairedDifference}`` of ``method - reference``, then one
+    per horizon over all its frames (``"1-10"``, with ``"horizon": True``: ``evaluate``'s 2 + 10 figure)."""
     a, b = _per_step(results, method, metric), _per_step(results, reference, metric)
     horizons = tuple(int(h) for h in results["protocol"]["horizons"])
     if a.shape != b.shape or a.shape[1] != horizons[-1]:
         raise ValueError(f"{method!r} and {reference!r}: per-frame values of shapes {a.shape} and {b.shape}, "
                          f"expected [clips, {horizons[-1]}] each")
-    return [{"frames": f"{lo}-{hi}" if lo < hi else str(lo),
-             "diff": paired_bootstrap_ci(a[:, lo - 1: hi].mean(1), b[:, lo - 1: hi].mean(1))}
-            for lo, hi in frame_windows(horizons)]
+    def row(lo: int, hi: int, **extra) -> dict:
+        return {"frames": f"{lo}-{hi}" if lo < hi else str(lo),
+                "diff": paired_bootstrap_ci(a[:, lo - 1: hi].mean(1), b[:, lo - 1: hi].mean(1)), **extra}
+
+    return [row(lo, hi) for lo, hi in frame_windows(horizons)] + [row(1, h, horizon=True) for h in horizons]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             d = row["diff"]
             print(f"{method} − {args.reference}, frames {row['frames']:>5}: {d.mean:+.2f}{unit} "
                   f"[{d.ci_low:+.2f}, {d.ci_high:+.2f}]  n={d.n}")
-    head, last = first[0]["diff"], first[-1]["diff"]
+    windows = [row for row in first if not row.get("horizon")]
+    head, last = windows[0]["diff"], windows[-1]["diff"]
     print(f"lead_first={head.mean:.3f} lead_last={last.mean:.3f} ci_last={last.ci_low:.3f},{last.ci_high:.3f}")
     return 0
 

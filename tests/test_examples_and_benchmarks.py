@@ -324,7 +324,8 @@ def test_lead_by_frame_pairs_two_methods_of_one_evaluation_window_by_window(tmp_
     assert any(line.startswith("oracle − control, frames   3-4: +0.00 dB") for line in lines)
     assert lines[-1] == "lead_first=2.000 lead_last=0.000 ci_last=0.000,0.000"
     module = _benchmark_module("lead_by_frame")
-    assert [r["frames"] for r in module.lead_by_frame(results, "control", "oracle")] == ["1", "2", "3-4"]
+    assert [r["frames"] for r in module.lead_by_frame(results, "control", "oracle")] == ["1", "2", "3-4", "1-2", "1-4"]
+    assert any(line.startswith("oracle − control, frames   1-2: +1.00 dB") for line in lines)  # (2 + 0) / 2
     with pytest.raises(ValueError, match="'old' has no per-frame psnr values"):
         module.lead_by_frame(results, "old", "oracle")
     with pytest.raises(ValueError, match="method 'EVF' is not in this evaluation"):
