@@ -174,13 +174,16 @@ results: $(STAMP)
 	    --before $(RESULTS)/prediction-$$1 --after $(RESULTS)/prediction-$$2 || exit 1; done > $(RESULTS)/.lr-stretch.txt
 	mv $(RESULTS)/.lr-stretch.txt $(RESULTS)/lr_stretch.txt
 	# the oracle's control (train --oracle-properties constant: the twin-trained oracle's model and recipe with c = 0),
-	# trained beside the twin-trained oracle and the cpu SAVP for 4000 steps, and where along the rollout each leads
-	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-twin-cpu \
-	    $(RUNS)/oracle-twin-const-cpu --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
-	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-control
-	for c in "oracle-twin-cpu|SAVP" "oracle-twin-const-cpu|SAVP" "oracle-twin-cpu|oracle (oracle-twin-const-cpu)"; do \
-	    m="oracle ($${c%%|*})"; r="$${c#*|}"; $(PY) benchmarks/lead_by_frame.py --results $(RESULTS)/prediction-control \
-	    --method "$$m" --reference "$$r" || exit 1; done > $(RESULTS)/.lead-by-frame.txt
+	# trained beside the twin-trained oracle for 4000 steps, seed 0 and seed 1 (the cpu SAVP, seed 0, as the reference
+	# of both), and where along the rollout each leads
+	for s in "" "-s1"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu \
+	    $(RUNS)/oracle-twin-cpu$$s $(RUNS)/oracle-twin-const-cpu$$s --methods SAVP oracle --split unseen \
+	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-control$$s \
+	    || exit 1; done
+	for s in "" "-s1"; do for c in "oracle-twin-cpu$$s|SAVP" "oracle-twin-const-cpu$$s|SAVP" \
+	    "oracle-twin-cpu$$s|oracle (oracle-twin-const-cpu$$s)"; do m="oracle ($${c%%|*})"; r="$${c#*|}"; \
+	    $(PY) benchmarks/lead_by_frame.py --results $(RESULTS)/prediction-control$$s --method "$$m" --reference "$$r" \
+	    || exit 1; done; done > $(RESULTS)/.lead-by-frame.txt
 	mv $(RESULTS)/.lead-by-frame.txt $(RESULTS)/lead_by_frame.txt
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
@@ -279,7 +282,7 @@ results: $(STAMP)
 	    $(RUNS)/savp-pairs8-5k $(RUNS)/oracle-twin-pairs8-5k $(RUNS)/savp-pairs8-64 $(RUNS)/oracle-twin-pairs8-64 \
 	    $(RUNS)/savp-pairs8-64-4k $(RUNS)/oracle-twin-pairs8-64-4k \
 	    $(RUNS)/savp-paired-cpu-64-2k $(RUNS)/oracle-twin-cpu-64-2k $(RUNS)/savp-paired-cpu-64 $(RUNS)/oracle-twin-cpu-64 \
-	    $(RUNS)/savp-paired-cpu-64-6k $(RUNS)/oracle-twin-cpu-64-6k $(RUNS)/oracle-twin-const-cpu \
+	    $(RUNS)/savp-paired-cpu-64-6k $(RUNS)/oracle-twin-cpu-64-6k $(RUNS)/oracle-twin-const-cpu $(RUNS)/oracle-twin-const-cpu-s1 \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -318,6 +321,7 @@ results: $(STAMP)
 	    $(RESULTS)/lr_stretch.txt \
 	    --section "The twin-trained oracle against its control, c = 0 (train --oracle-properties constant; evf-rl evaluate)" \
 	    $(RESULTS)/prediction-control \
+	    --section "The same with seed 1 (evf-rl evaluate)" $(RESULTS)/prediction-control-s1 \
 	    --section "Where along the rollout each leads (benchmarks/lead_by_frame.py)" $(RESULTS)/lead_by_frame.txt \
 	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin.txt \
