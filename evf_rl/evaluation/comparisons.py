@@ -67,10 +67,9 @@ def _paired_differences(all_methods, per_clip_values, *, horizons, metrics, note
     if not (evfs and oracles):
         out["share_of_oracle_gain"] = {"note": "needs an EVF and an oracle run"}
     others = [lbl for lbl in labels if lbl != ref]
-    if others and all(("per_step", k) in per_clip_values[lbl] for lbl in labels for k in metrics):
-        out["per_frame"], out["frame_windows"] = _by_frame(
-            {lbl: {k: per_clip_values[lbl]["per_step", k] for k in metrics} for lbl in labels}, ref, others,
-            horizons=horizons, metrics=metrics, boot=boot)
+    if others:
+        out["per_frame"], out["frame_windows"] = _by_frame(per_clip_values, ref, others, horizons=horizons,
+                                                           metrics=metrics, boot=boot)
     return out
 
 
@@ -81,12 +80,13 @@ def frame_windows(horizons: tuple[int, ...]) -> list[tuple[int, int]]:
     return [(a + 1, b) for a, b in zip([0] + edges[:-1], edges)]
 
 
-def _by_frame(per_step, ref, others, *, horizons, metrics, boot) -> tuple[dict[str, Any], dict[str, Any]]:
+def _by_frame(per_clip_values, ref, others, *, horizons, metrics, boot) -> tuple[dict[str, Any], dict[str, Any]]:
     """Single-sample differences to ``ref``, paired over clips, at every predicted frame and over
-    :func:`frame_windows` (where along the rollout a method gains: the first frames or the later ones)."""
+    :func:`frame_windows` (where along the rollout a method gains: the first frames or the later ones),
+    from each method's ``("per_step", metric)`` values ``[clips, K]``."""
     def stats(lbl, k, cols):
-        return _stats_or_note(paired_bootstrap_ci, per_step[lbl][k][:, cols].mean(1), per_step[ref][k][:, cols].mean(1),
-                              **boot)
+        a, b = per_clip_values[lbl]["per_step", k], per_clip_values[ref]["per_step", k]
+        return _stats_or_note(paired_bootstrap_ci, a[:, cols].mean(1), b[:, cols].mean(1), **boot)
 
     K = horizons[-1]
     per_frame = {k: {f"{lbl} - {ref}": [stats(lbl, k, slice(t, t + 1)) for t in range(K)] for lbl in others}

@@ -298,13 +298,14 @@ def _evaluate_method(meth: _Method, s: EvaluateSettings, *, objects, batches, qu
                                 if h == horizons[-1] else {})} for k in metrics},
         }
 
+    blocks = {h: block(h) for h in horizons}
     entry: dict[str, Any] = {
         "base": meth.base,
         "run": str(meth.run) if meth.run is not None else None,
         "num_samples": n,
         "finetuned": meth.adapts,
-        **block(horizons[-1]),
-        "horizons": {str(h): block(h) for h in horizons},
+        **blocks[horizons[-1]],
+        "horizons": {str(h): b for h, b in blocks.items()},
         "wall_time_s": wall,
         "finetune_time_s": finetune_s,
     }
