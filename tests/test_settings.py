@@ -113,6 +113,11 @@ def test_train_settings_override_only_what_is_given(tmp_path):
     expected.model.image_size, expected.model.oracle_properties = 64, "constant"
     assert cfg == expected
     assert cfg.model.world_model_kwargs(action_dim=4, properties_dim=3)["oracle_properties"] == "constant"
+    pose = settings_from_arguments(TrainSettings, parser.parse_args(
+        ["--data", "d", "--out", str(tmp_path), "--model", "oracle", "--oracle-properties", "pose"]))
+    assert pose.to_config().model.oracle_properties == "pose"
+    with pytest.raises(argparse.ArgumentError, match="invalid choice: 'yaw' .*'constant', 'pose'"):
+        parser.parse_args(["--data", "d", "--out", str(tmp_path), "--oracle-properties", "yaw"])
     assert TrainSettings(data="d", out=tmp_path, meta="fomaml").to_config().data.objects_per_batch == 4
     paired = settings_from_arguments(TrainSettings, parser.parse_args(
         ["--data", "d", "--out", str(tmp_path), "--pair-twins"])).to_config().data

@@ -43,13 +43,13 @@ def _check_options(*, context_mode: str, context_source: str, oracle_frame: str,
     choices = {"context_mode": (context_mode, ("sample", "mean")),
                "context_source": (context_source, ("encoder", "oracle")),
                "oracle_frame": (oracle_frame, ("image", "object")),
-               "oracle_properties": (oracle_properties, ("true", "constant"))}
+               "oracle_properties": (oracle_properties, ("true", "constant", "pose"))}
     for name, (value, allowed) in choices.items():
         if value not in allowed:
             raise ValueError(f"{name}: expected {' or '.join(map(repr, allowed))}, got {value!r}")
-    if context_source == "oracle" and context_dim < (2 if oracle_frame == "image" else 1):
+    if context_source == "oracle" and context_dim < (2 if oracle_frame == "image" or oracle_properties == "pose" else 1):
         raise ValueError(f"context_dim: the oracle needs the number of hidden properties "
-                         f"(>= 2 with oracle_frame='image'), got {context_dim}")
+                         f"(>= 2 with oracle_frame='image' or oracle_properties='pose'), got {context_dim}")
     if context_frames < 1:
         raise ValueError(f"context_frames must be >= 1, got {context_frames}")
     for name, value in (("context_dim", context_dim), ("property_dim", property_dim)):
@@ -103,8 +103,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             properties ``properties_key`` ``[B, Dc]``; no experience encoder, no KL(c)).
         oracle_frame: ``"image"`` (the oracle's first two entries turned by the yaw of
             ``object_pose_key`` at frame 0) or ``"object"`` (as stored).
-        oracle_properties: ``"true"`` or ``"constant"``, the oracle's control: the same model with c = 0
-            for every object, so that what the oracle gains from its properties can be told from its recipe.
+        oracle_properties: ``"true"``; its controls ``"constant"`` (c = 0) or ``"pose"`` (c = the cosine and sine
+            of the first frame's yaw, no property), so that the properties' gain can be told from recipe and pose.
         context_query: E_φ also reads the query's ``context_frames`` context frames, so that c can be
             expressed in the query's frame (see :class:`~evf_rl.modules.encoders.ExperienceEncoder`).
         experience_encoder: E_φ itself: ``"conv"`` (the paper's per-frame conv net,
@@ -164,7 +164,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         interaction_dim: int = 0,
         context_source: Literal["encoder", "oracle"] = "encoder",
         oracle_frame: Literal["image", "object"] = "image",
-        oracle_properties: Literal["true", "constant"] = "true",
+        oracle_properties: Literal["true", "constant", "pose"] = "true",
         context_query: bool = False,
         property_dim: int = 0,
         experience_encoder: Literal["conv", "track"] | nn.Module = "conv",

@@ -61,12 +61,20 @@ class WorldModelInputs:
         With ``oracle_frame="image"`` the offset ``(p_0, p_1)`` (object frame) becomes
         ``R(yaw_0) (p_0, p_1)`` with ``yaw_0`` the object's yaw in the query's first frame
         (``object_pose_key[:, 0, 2]``), i.e. where the centre of mass lies in the picture. With
-        ``oracle_properties="constant"`` (the control) c is 0 for every object, whatever the batch holds.
+        ``oracle_properties="constant"`` (a control) c is 0 for every object, whatever the batch holds.
+        With ``"pose"`` (the other control) c is ``(cos yaw_0, sin yaw_0, 0, ...)``: the exact pose the true
+        image-frame c also conveys, and none of the properties.
         """
         if self.context_source != "oracle":
             raise ValueError(f"oracle_context: this is a {self.kind} model, its c does not come from the batch")
         context = self.true_properties(tensordict, self.context_dim)
-        return torch.zeros_like(context) if self.oracle_properties == "constant" else context
+        if self.oracle_properties == "constant":
+            return torch.zeros_like(context)
+        if self.oracle_properties == "pose":
+            pose = self._get(tensordict, self.object_pose_key, (context.shape[0], None, 3), "B, T, 3", pixels=False)
+            yaw = pose[:, 0, 2:3].to(context.dtype)
+            return torch.cat([torch.cos(yaw), torch.sin(yaw), torch.zeros_like(context[:, 2:])], dim=-1)
+        return context
 
     def true_properties(self, tensordict: TensorDictBase, dim: int) -> torch.Tensor:
         """The batch's ``properties_key`` ``[B, dim]``, turned into the image frame when ``oracle_frame="image"``."""

@@ -267,8 +267,27 @@ def test_constant_oracle_is_the_same_model_blind_to_the_properties():
 
     torch.testing.assert_close(predict(constant, td), predict(constant, swapped))
     assert not torch.allclose(predict(true, td), predict(true, swapped))
-    with pytest.raises(ValueError, match="oracle_properties: expected 'true' or 'constant', got 'mean'"):
+    with pytest.raises(ValueError, match="oracle_properties: expected 'true' or 'constant' or 'pose', got 'mean'"):
         _model("oracle", context_dim=4, oracle_properties="mean")
+
+
+def test_pose_oracle_reads_the_first_yaw_and_none_of_the_properties():
+    """The pose control: c = (cos, sin) of the query's first yaw, whatever the properties; the same parameters."""
+    true, pose = _model("oracle", context_dim=4), _model("oracle", context_dim=4, oracle_properties="pose")
+    assert [p.shape for p in true.parameters()] == [p.shape for p in pose.parameters()]
+    assert make_world_model(**pose.hparams).oracle_properties == "pose"
+    td = _oracle_batch()
+    yaw = td["query", "object_pose"][:, 0, 2]
+    expected = torch.stack([yaw.cos(), yaw.sin(), torch.zeros(2), torch.zeros(2)], dim=-1)
+    torch.testing.assert_close(pose(td.clone())["context", "sample"], expected)
+    other_properties = td.clone()
+    other_properties["object_properties"] = other_properties["object_properties"].flip(0)
+    torch.testing.assert_close(pose(other_properties)["context", "sample"], expected)
+    turned = td.clone()
+    turned["query", "object_pose"][:, 0, 2] += 0.5
+    assert not torch.allclose(pose(turned)["context", "sample"], expected)
+    with pytest.raises(ValueError, match="oracle_properties='pose'"):
+        _model("oracle", context_dim=1, oracle_frame="object", oracle_properties="pose")
 
 
 def test_oracle_image_frame_turns_the_centre_of_mass_by_the_first_yaw():
