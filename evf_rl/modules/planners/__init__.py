@@ -11,6 +11,7 @@ from evf_rl.modules.planners.cem import (
            cem_optimize,
            colored_noise,
 )
+from evf_rl.modules.planners.experience import SupportSet
 from evf_rl.modules.planners.mpc import (
            MaskPushStart,
            VisualMPCPolicy,
@@ -19,5 +20,5 @@ from evf_rl.modules.planners.mpc import (
 )
 from evf_rl.modules.planners.perception import table_deviation
 
-__all__ = ["CEMResult", "MaskPushStart", "VisualCEMPlanner", "VisualMPCPolicy", "cem_optimize", "colored_noise",
-           "mask_centroid", "object_mask", "table_deviation"]
+__all__ = ["CEMResult", "MaskPushStart", "SupportSet", "VisualCEMPlanner", "VisualMPCPolicy", "cem_optimize",
+           "colored_noise", "mask_centroid", "object_mask", "table_deviation"]

@@ -51,8 +51,9 @@ from evf_rl.envs.simulator_model_env import SimulatorModelEnv
 from evf_rl.envs.rewards import RewardFn, resolve_reward
 from evf_rl.envs.video_model_env import VideoModelEnv
 from evf_rl.modules.planners.cem import VisualCEMPlanner
+from evf_rl.modules.planners.experience import SupportSet, resize_frames
 from evf_rl.modules.planners.perception import MaskPushStart, mask_centroid, object_mask
-from evf_rl.pixels import downsample_mask, downsample_pixels, to_float_pixels
+from evf_rl.pixels import downsample_mask, to_float_pixels
 
 __all__ = ["MaskPushStart", "VisualMPCPolicy", "mask_centroid", "object_mask"]
 
@@ -149,10 +150,6 @@ class VisualMPCPolicy(TensorDictModuleBase):
             raise ValueError("VisualMPCPolicy: pass exactly one of world_model and simulator")
         if execute not in ("mean", "best", "better"):
             raise ValueError(f"execute: expected 'mean', 'best' or 'better', got {execute!r}")
-        if max_support is not None and max_support < 1:
-            raise ValueError(f"max_support must be None or >= 1, got {max_support}")
-        if support_length < 2:
-            raise ValueError(f"support_length must be >= 2, got {support_length}")
         self.wm, self.simulator, self.catalogue = world_model, simulator, catalogue
         if simulator is not None:
             self.device = torch.device("cpu")
@@ -161,11 +158,13 @@ class VisualMPCPolicy(TensorDictModuleBase):
             self.device = torch.device(device) if device is not None else next(world_model.parameters()).device
             self.kind = getattr(world_model, "kind", "evf" if world_model.context_dim > 0 else "savp")
             self.image_size = world_model.image_size
+        self.supports = SupportSet(self.image_size, reads_actions=bool(getattr(world_model, "support_action", False)),
+                                   max_support=max_support, length=support_length)
         self.execute, self.seed, self.noop_check = execute, seed, noop_check
         self.reward_fn = resolve_reward(cost)
         self.choices = {"elite_mean": 0, "best_sample": 0}  # which plan was executed, over all calls
         self.out_of_view = 0  # observations without the object in view (no plan: stop_key True), over all calls
-        self.online_support, self.max_support, self.support_length = online_support, max_support, support_length
+        self.online_support = online_support
         self.keys = {"push": push_key, "pixels": pixels_key, "pusher_mask": pusher_mask_key, "goal": goal_key,
                      "is_init": is_init_key, "action": action_key, "properties": properties_key,
                      "object_pose": object_pose_key, "pusher_pos": pusher_pos_key, "stop": stop_key}
@@ -216,17 +215,9 @@ class VisualMPCPolicy(TensorDictModuleBase):
 
     # ------------------------------------------------------------------ support set
     def _as_support(self, support) -> tuple[torch.Tensor, torch.Tensor | None] | None:
-        if support is None:
-            return None
-        pixels, action = support if isinstance(support, (tuple, list)) else (support, None)
-        if pixels.ndim != 5 or pixels.shape[-3] != 3:
-            raise ValueError(f"support pixels: expected [M, T_s, 3, S, S], got {list(pixels.shape)}")
-        pixels = self._resize(pixels)
-        if self.wm is None:
+        if support is not None and self.wm is None:
             raise ValueError("support: the simulator ceiling takes no support set")
-        if getattr(self.wm, "support_action", False) and action is None:
-            raise ValueError("support: this model reads support actions; pass (pixels, actions [M, T_s, 4])")
-        return pixels, None if action is None else action.float()
+        return self.supports.prepare(support)
 
     def set_support(self, support) -> None:
         """Replaces the support set given at construction (``pixels`` or ``(pixels, actions)``)."""
@@ -243,30 +234,11 @@ class VisualMPCPolicy(TensorDictModuleBase):
         return 0 if support is None else int(support[0].shape[0])
 
     def _support(self, state: dict) -> tuple[torch.Tensor, torch.Tensor | None] | None:
-        online = state.get("online", [])
-        given = self._given_support
-        if not online:
-            return given
-        pixels = torch.stack([p for p, _ in online])
-        action = torch.stack([a for _, a in online])
-        if given is not None:
-            pixels = torch.cat([given[0], pixels])
-            action = None if given[1] is None else torch.cat([given[1], action])
-        elif not getattr(self.wm, "support_action", False):
-            action = None
-        if self.max_support is not None:
-            pixels = pixels[-self.max_support:]
-            action = None if action is None else action[-self.max_support:]
-        return pixels, action
+        return self.supports.join(self._given_support, state.get("online", []))
 
     # ------------------------------------------------------------------ helpers
     def _resize(self, pixels: torch.Tensor) -> torch.Tensor:
-        size = pixels.shape[-1]
-        if size % self.image_size != 0:
-            raise ValueError(f"frames of {size} px cannot be area-downsampled to the model's {self.image_size} px")
-        if pixels.dtype != torch.uint8:
-            pixels = (pixels.float().clamp(0, 1) * 255).round().to(torch.uint8)
-        return downsample_pixels(pixels, size // self.image_size)
+        return resize_frames(pixels, self.image_size)
 
     def _context(self, td: TensorDictBase, state: dict, frames: torch.Tensor) -> torch.Tensor | None:
         wm = self.wm
@@ -294,11 +266,9 @@ class VisualMPCPolicy(TensorDictModuleBase):
 
     def _record(self, state: dict, push: TensorDictBase) -> None:
         """Adds the executed push (the observation's ``push`` entry) to the online support set."""
-        frames, actions = push.get(self.keys["pixels"]), push.get(self.keys["action"])
-        T = self.support_length
-        if frames.shape[0] < T:
-            return
-        state.setdefault("online", []).append((self._resize(frames[-T:]).cpu(), actions[-T:].float().cpu()))
+        video = self.supports.record(push.get(self.keys["pixels"]), push.get(self.keys["action"]))
+        if video is not None:
+            state.setdefault("online", []).append(video)
 
     # ------------------------------------------------------------------ planning
     @torch.no_grad()
