@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -259,7 +260,7 @@ def test_support_modes_paired_comparisons_and_the_curve_over_pushes(tmp_path, ru
 
 def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path, runs):
     """Methods run by separate calls (in turn, in parallel, or on other machines) share one table."""
-    from evf_rl.evaluation.control import merge_control_results
+    from evf_rl.evaluation.control import merge_control_results, merge_entries
 
     common = dict(runs=[runs["evf"], runs["savp"]], task="reposition", split="seen", seeds=2, quick=True, seed=0,
                   progress=False, stop_early=False)
@@ -310,6 +311,14 @@ def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path,
     assert (out / "results.json").read_text() == before
     gif = "reposition_seen_no-motion.gif"
     assert (out / gif).read_bytes() == (tmp_path / "merged" / gif).read_bytes() != (tmp_path / "other" / gif).read_bytes()
+    # a label the table holds from another run is refused too, before planning: joining would replace it
+    retrained = shutil.copytree(runs["savp"], tmp_path / "savp-retrained")  # another run, the same label
+    with pytest.raises(ValueError, match=r"holds 'SAVP' from .* \(this call's from .*savp-retrained\); joining"):
+        run_control(out=out, methods=("SAVP",), **{**common, "runs": [retrained]})
+    with pytest.raises(ValueError, match="'SAVP' from"):
+        merge_entries(saved["results"]["reposition"]["seen"], {**first, "methods": {"SAVP": {
+            **first["methods"]["SAVP"], "run": str(retrained)}}})
+    assert (out / "results.json").read_text() == before
     # ... unless the table is to be replaced
     replaced = run_control(out=out, methods=("no-motion",), overwrite=True, **{**common, "seed": 7})
     assert list(replaced["methods"]) == ["no-motion"] and replaced["seeds"] == [7, 8]

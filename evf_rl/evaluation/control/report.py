@@ -157,34 +157,53 @@ def protocol_difference(old: dict[str, Any], new: dict[str, Any]) -> str | None:
     return None
 
 
-def refuse_other_episodes(out: str | os.PathLike, new: dict[str, Any]) -> None:
+def refuse_other_episodes(out: str | os.PathLike, new: dict[str, Any], runs: dict[str, str | None] | None = None
+                          ) -> None:
     """Raises ``ValueError`` when ``out`` holds a table of ``new``'s task and split that ran other
-    episodes or another protocol, naming the first setting that differs (:func:`protocol_difference`)."""
+    episodes or another protocol, naming the first setting that differs (:func:`protocol_difference`),
+    or that holds one of the labels ``runs`` maps to a run (default: ``new``'s methods') from another run
+    (another directory name), which joining would replace."""
     old = _read_results(Path(out) / "results.json").get(new["task"], {}).get(new["split"])
     if old is not None:
-        _refuse(old, new, where=Path(out))
+        _refuse(old, new, where=Path(out), runs=runs)
 
 
-def _refuse(old: dict[str, Any], new: dict[str, Any], *, where: Path | None = None) -> None:
+def _same_run(a: str | None, b: str | None) -> bool:
+    """The same run directory name (a table regenerated from runs kept elsewhere is the same run)."""
+    return (a is None and b is None) or (a is not None and b is not None and Path(a).name == Path(b).name)
+
+
+def _refuse(old: dict[str, Any], new: dict[str, Any], *, where: Path | None = None,
+            runs: dict[str, str | None] | None = None) -> None:
+    where = where or "this directory"
     diff = protocol_difference(old, new)
     if diff is not None:
-        raise ValueError(f"control {new['task']}/{new['split']}: the table in {where or 'this directory'} (methods "
+        raise ValueError(f"control {new['task']}/{new['split']}: the table in {where} (methods "
                          f"{sorted(old['methods'])}) ran other episodes or another protocol ({diff}); plan or merge "
                          f"into another directory, or replace that table (evf-rl plan --overwrite, replace=True)")
+    runs = {label: v.get("run") for label, v in new.get("methods", {}).items()} if runs is None else runs
+    clashes = [f"{label!r} from {old['methods'][label].get('run')} (this call's from {run})"
+               for label, run in runs.items() if label in old["methods"]
+               and not _same_run(old["methods"][label].get("run"), run)]
+    if clashes:
+        raise ValueError(f"control {new['task']}/{new['split']}: the table in {where} holds {', '.join(clashes)}; "
+                         f"joining would replace it. Plan into another directory, give both runs to one call (the "
+                         f"labels then name each run), or replace that table (evf-rl plan --overwrite, replace=True)")
 
 
 def merge_entries(old: dict[str, Any] | None, new: dict[str, Any], *, replace: bool = False) -> dict[str, Any]:
     """``new`` (one call's task/split) merged into ``old`` when both ran the same episodes.
 
     Same episodes: the same task, split, seeds, objects, data, image size and protocol settings
-    (the support modes aside). Then the methods are joined (``new`` replaces a label both have),
+    (the support modes aside). Then the methods are joined (``new`` replaces a label both have when
+    it comes from the same run, or when ``replace``),
     the EVF support plans and modes are joined and ``wall_s`` is the calls' sum. Otherwise ``new``
     replaces ``old`` if ``replace``. Either way the paired comparisons against SAVP are computed
     over the returned entry's methods.
 
     Raises:
-        ValueError: the episodes differ and not ``replace``; the message names the first setting
-            that differs.
+        ValueError: the episodes differ, or a label both have comes from two runs, and not ``replace``;
+            the message names the first setting that differs, or the label and both runs.
     """
     diff = None if old is None else protocol_difference(old, new)
     if old is None or diff is not None:
@@ -194,6 +213,8 @@ def merge_entries(old: dict[str, Any] | None, new: dict[str, Any], *, replace: b
             logger.warning("control %s/%s: other episodes or protocol than the table in this directory (%s); its "
                            "methods %s are replaced", new["task"], new["split"], diff, sorted(old["methods"]))
         return {**new, "comparisons": _comparisons(new["methods"])}
+    if not replace:
+        _refuse(old, new)
     methods = {label: v for label, v in old["methods"].items() if label not in new["methods"]}
     methods.update(new["methods"])
     modes = list(dict.fromkeys([*old["settings"].get("support_modes", ()), *new["settings"]["support_modes"]]))

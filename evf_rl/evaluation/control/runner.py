@@ -271,7 +271,7 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
              "image_size": S, "catalogue": s.catalogue, "data": str(s.data) if s.data is not None else None,
              "objects": sorted({oid for _, oid in plan})}
     if not s.overwrite:  # before hours of planning, not after
-        refuse_other_episodes(out, drawn)
+        refuse_other_episodes(out, drawn, runs={m.label: None if m.run is None else str(m.run) for m in all_methods})
     policies: dict[str, Any] = {}
     # every finished episode goes to a journal, so that a call stopped part-way resumes where it stopped
     journal = out / f".plan-journal-{_journal_key(drawn, all_methods)}.pt"
