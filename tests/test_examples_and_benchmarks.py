@@ -332,6 +332,35 @@ def test_lead_by_frame_pairs_two_methods_of_one_evaluation_window_by_window(tmp_
         module.lead_by_frame(results, "EVF", "oracle")
 
 
+def test_pair_control_pairs_two_methods_of_one_plan_table(tmp_path):
+    """A hand-computed case: the oracle 10/30 mm, its control 20/40 mm on the same two episodes, so the
+    difference is -10 mm on both (interval [-10, -10]) and the ratio 20/30."""
+    import json
+
+    def method(finals, per_push):
+        return {"episodes": [{"seed": 0, "object_id": oid, "final_mm": f} for oid, f in zip((50, 51), finals)],
+                "mean_mm_per_push": per_push}
+
+    table = {"task": "reposition", "split": "unseen", "settings": {"cost": "moments"},
+             "methods": {"oracle": method([10.0, 30.0], [90.0, 20.0]),
+                         "oracle (control)": method([20.0, 40.0], [90.0, 30.0]),
+                         "EVF": {"episodes": [{"seed": 0, "object_id": 52, "final_mm": 1.0}] * 2}}}
+    (tmp_path / "results.json").write_text(json.dumps({"results": {"reposition": {"unseen": table}}}))
+    script = str(ROOT / "benchmarks" / "pair_control.py")
+    lines = _run([script, "--results", str(tmp_path), "--method", "oracle", "--reference", "oracle (control)"],
+                 cwd=tmp_path, timeout=120).strip().splitlines()
+    assert "cost moments" in lines[0]
+    assert lines[1] == ("oracle vs oracle (control) (n=2): 20.0 against 30.0 mm, difference -10.0 [-10.0, -10.0] mm, "
+                        "ratio 0.67 [0.50, 0.75]")
+    assert lines[2] == "  after each push, oracle: 90.0 20.0"
+    assert lines[-1] == "ratio=0.667 ci_low=0.500 ci_high=0.750 diff_mm=-10.00"
+    module = _benchmark_module("pair_control")
+    with pytest.raises(ValueError, match="other episodes"):
+        module.pair(table, "EVF", "oracle")
+    with pytest.raises(ValueError, match=r"'SAVP': not in the table \(it holds \['EVF', 'oracle'"):
+        module.pair(table, "SAVP", "oracle")
+
+
 def test_compare_control_pairs_two_plan_outputs_episode_by_episode(tmp_path):
     """A hand-computed case over two episodes: SAVP 40/60 -> 30/50 mm, EVF 30/50 -> 10/20 mm, so EVF's ratio
     to SAVP moves from 80/100 = 0.8 to 30/80 = 0.375."""
