@@ -258,6 +258,13 @@ results: $(STAMP)
 	# the same models and episodes planning with a cost that a faint drawing cannot lower (the object's image moments)
 	$(call plan_in_parallel,$(PLAN_ARGS) --cost moments,$(RESULTS)/control-moments,dataset,$(RUNS)/savp-cpu,\
 	    $(RUNS)/oracle-twin-cpu,$(RUNS)/evf-2stage-twin-cpu)
+	# the twin-trained oracle's two controls (c = 0; c = the first yaw) on the same episodes, into the same table,
+	# and the oracle paired with each
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --cost moments --runs $(RUNS)/oracle-twin-const-cpu \
+	    $(RUNS)/oracle-twin-pose-cpu --methods oracle --threads 2 --out $(RESULTS)/control-moments
+	for r in const pose; do $(PY) benchmarks/pair_control.py --results $(RESULTS)/control-moments --method oracle \
+	    --reference "oracle (oracle-twin-$$r-cpu)" || exit 1; done > $(RESULTS)/.control-oracle.txt
+	mv $(RESULTS)/.control-oracle.txt $(RESULTS)/control_oracle_controls.txt
 	$(PY) benchmarks/compare_control.py --before $(RESULTS)/control-twin --after $(RESULTS)/control-moments \
 	    > $(RESULTS)/.control-costs.txt
 	mv $(RESULTS)/.control-costs.txt $(RESULTS)/control_costs.txt
@@ -356,6 +363,8 @@ results: $(STAMP)
 	    --section "Visual MPC with the twin-trained oracle and its two-stage EVF (evf-rl plan)" $(RESULTS)/control-twin \
 	    --section "Visual MPC planning with the image-moment cost (evf-rl plan --cost moments)" $(RESULTS)/control-moments \
 	    --section "The two costs on the same episodes (benchmarks/compare_control.py)" $(RESULTS)/control_costs.txt \
+	    --section "The twin-trained oracle against its controls in control (benchmarks/pair_control.py)" \
+	        $(RESULTS)/control_oracle_controls.txt \
 	    --section "Why learned models push objects away: the planner's cost on imagined and real pushes (benchmarks/probe_control_cost.py)" \
 	        $(RESULTS)/control_cost.txt \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
