@@ -71,18 +71,20 @@ class WorldModelInputs:
         if self.oracle_properties == "constant":
             return torch.zeros_like(context)
         if self.oracle_properties == "pose":
-            pose = self._get(tensordict, self.object_pose_key, (context.shape[0], None, 3), "B, T, 3", pixels=False)
-            yaw = pose[:, 0, 2:3].to(context.dtype)
+            yaw = self._first_yaw(tensordict, context.shape[0]).to(context.dtype)[:, None]
             return torch.cat([torch.cos(yaw), torch.sin(yaw), torch.zeros_like(context[:, 2:])], dim=-1)
         return context
+
+    def _first_yaw(self, tensordict: TensorDictBase, B: int) -> torch.Tensor:
+        """``[B]``: the object's yaw in the query's first frame (``object_pose_key[:, 0, 2]``)."""
+        return self._get(tensordict, self.object_pose_key, (B, None, 3), "B, T, 3", pixels=False)[:, 0, 2]
 
     def true_properties(self, tensordict: TensorDictBase, dim: int) -> torch.Tensor:
         """The batch's ``properties_key`` ``[B, dim]``, turned into the image frame when ``oracle_frame="image"``."""
         props = self._get(tensordict, self.properties_key, (None, dim), "B, P", pixels=False)
         if self.oracle_frame == "object":
             return props
-        pose = self._get(tensordict, self.object_pose_key, (props.shape[0], None, 3), "B, T, 3", pixels=False)
-        yaw = pose[:, 0, 2]
+        yaw = self._first_yaw(tensordict, props.shape[0])
         cos, sin = torch.cos(yaw), torch.sin(yaw)
         x, y = props[:, 0], props[:, 1]
         turned = torch.stack([cos * x - sin * y, sin * x + cos * y], dim=-1)

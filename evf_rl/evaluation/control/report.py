@@ -181,6 +181,12 @@ def _refuse(old: dict[str, Any], new: dict[str, Any], *, where: Path | None = No
         raise ValueError(f"control {new['task']}/{new['split']}: the table in {where} (methods "
                          f"{sorted(old['methods'])}) ran other episodes or another protocol ({diff}); plan or merge "
                          f"into another directory, or replace that table (evf-rl plan --overwrite, replace=True)")
+    _refuse_other_runs(old, new, where=where, runs=runs)
+
+
+def _refuse_other_runs(old: dict[str, Any], new: dict[str, Any], *, where: Path | str = "this directory",
+                       runs: dict[str, str | None] | None = None) -> None:
+    """Raises ``ValueError`` when ``old`` holds one of ``runs``' labels (default: ``new``'s) from another run."""
     runs = {label: v.get("run") for label, v in new.get("methods", {}).items()} if runs is None else runs
     clashes = [f"{label!r} from {old['methods'][label].get('run')} (this call's from {run})"
                for label, run in runs.items() if label in old["methods"]
@@ -213,8 +219,8 @@ def merge_entries(old: dict[str, Any] | None, new: dict[str, Any], *, replace: b
             logger.warning("control %s/%s: other episodes or protocol than the table in this directory (%s); its "
                            "methods %s are replaced", new["task"], new["split"], diff, sorted(old["methods"]))
         return {**new, "comparisons": _comparisons(new["methods"])}
-    if not replace:
-        _refuse(old, new)
+    if not replace:  # the episodes are the same (checked above); a label may still come from two runs
+        _refuse_other_runs(old, new)
     methods = {label: v for label, v in old["methods"].items() if label not in new["methods"]}
     methods.update(new["methods"])
     modes = list(dict.fromkeys([*old["settings"].get("support_modes", ()), *new["settings"]["support_modes"]]))

@@ -270,8 +270,9 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
     drawn = {"task": s.task, "split": s.split, "seeds": seed_list, "settings": asdict(protocol),
              "image_size": S, "catalogue": s.catalogue, "data": str(s.data) if s.data is not None else None,
              "objects": sorted({oid for _, oid in plan})}
+    run_of = {m.label: None if m.run is None else str(m.run) for m in all_methods}
     if not s.overwrite:  # before hours of planning, not after
-        refuse_other_episodes(out, drawn, runs={m.label: None if m.run is None else str(m.run) for m in all_methods})
+        refuse_other_episodes(out, drawn, runs=run_of)
     policies: dict[str, Any] = {}
     # every finished episode goes to a journal, so that a call stopped part-way resumes where it stopped
     journal = out / f".plan-journal-{_journal_key(drawn, all_methods)}.pt"
@@ -319,7 +320,7 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
              "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
              "device": str(dev),
              "methods": {m.label: {**_aggregate(s.task, episodes[m.label]),
-                                   "run": str(m.run) if m.run is not None else None, "base": m.base}
+                                   "run": run_of[m.label], "base": m.base}
                          for m in all_methods},
              "wall_s": time.perf_counter() - t_all}
     written = _write_results(out, entry, {m.label: done["videos"][m.label] for m in all_methods},
