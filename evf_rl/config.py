@@ -63,9 +63,10 @@ class ModelConfig:
     """EVF only: the experience encoder also reads the query's context frames (c in the query's frame)."""
     oracle_frame: Literal["image", "object"] = "image"
     """Oracle only: give the centre-of-mass offset in the image frame (turned by the first frame's yaw)."""
-    oracle_properties: Literal["true", "constant", "pose"] = "true"
-    """Oracle only: its controls, the same model and recipe with c = 0 for every object (``"constant"``) or with
-    c = (cos, sin) of the query's first yaw and no property (``"pose"``)."""
+    oracle_properties: Literal["true", "constant", "pose", "look-alike"] = "true"
+    """Oracle only: its controls, the same model and recipe with c = 0 for every object (``"constant"``), with
+    c = (cos, sin) of the query's first yaw and no property (``"pose"``), or with the mean properties of the
+    object's look-alike group (``"look-alike"``: what its twins share, not what tells them apart)."""
     experience_encoder: Literal["conv", "track"] = "conv"
     """EVF only: E_φ's perception, the paper's per-frame conv net or the fixed object track (moments)."""
     nef: int = 64

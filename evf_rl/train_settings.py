@@ -72,11 +72,12 @@ class TrainSettings:
     moments (TrackingExperienceEncoder)."""
     oracle_frame: Literal["image", "object"] | None = field(default=None, metadata=_to("model.oracle_frame"))
     """Oracle (and the teacher head's target): centre-of-mass offset in the image or object frame."""
-    oracle_properties: Literal["true", "constant", "pose"] | None = field(default=None,
-                                                                        metadata=_to("model.oracle_properties"))
+    oracle_properties: Literal["true", "constant", "pose", "look-alike"] | None = field(
+        default=None, metadata=_to("model.oracle_properties"))
     """Oracle: its true properties, or a control: "constant" (c = 0 for every object: the same model and
     recipe without the properties, so that what they add can be told from the recipe) or "pose" (c = the
-    cosine and sine of the query's first yaw, no property: what knowing the pose exactly adds)."""
+    cosine and sine of the query's first yaw, no property: what knowing the pose exactly adds) or "look-alike"
+    (the mean properties of the object and its look-alike twins: what telling the twins apart adds)."""
     property_weight: float | None = field(default=None, metadata=_to("loss.property_weight"))
     """EVF teacher-student option: weight of regressing the true hidden properties from c."""
     motion_weight: float | None = field(default=None, metadata=_to("loss.motion_weight"))

@@ -129,6 +129,8 @@ class ClipLoader:
         if self.properties_dim:
             props = np.stack([self._properties[int(o)] for o in oids]).astype(np.float32)
             td.set(self.object_properties_key, torch.from_numpy(props))
+            look_alike = np.stack([self._look_alike[int(o)] for o in oids]).astype(np.float32)
+            td.set(self.look_alike_properties_key, torch.from_numpy(look_alike))
         td.set(self.query_key, query)
         td.set(self.support_key, support)
         if self.pair_twins:

@@ -18,6 +18,8 @@ key                                shape / dtype                   meaning
 ``("query", "start")``             ``[B]`` int64                   first frame of the clip in the shard
 ``"object_properties"``            ``[B, P]`` float32              the object's true hidden properties
                                                                    (oracle context; absent when P = 0)
+``"look_alike_properties"``        ``[B, P]`` float32              their mean over the object's look-alike
+                                                                   group in the split (an oracle control)
 ``"twin_index"``                   ``[B]`` int64                   the batch index of the item's twin
                                                                    clip, -1 if none (``pair_twins=True``)
 ``("support", "pixels")``          ``[B, M, T_s, 3, H, W]`` uint8  M other clips of the same object
@@ -56,7 +58,10 @@ Sampling rules:
 (:meth:`~evf_rl.envs.ObjectSpec.hidden_properties`: centre-of-mass offset / R in the object frame,
 weight-to-body mass ratio / 4, pusher friction), or the spec's own ``"hidden_properties"`` list for
 other datasets (the synthetic squares store their hidden gain there). Only the oracle context of
-``make_world_model("oracle", ...)`` reads them; the learned models never see them.
+``make_world_model("oracle", ...)`` reads them; the learned models never see them. ``"look_alike_properties"``
+is their mean over the objects of the split that look like the item's object (itself and its twins:
+equal :meth:`~evf_rl.envs.ObjectSpec.appearance`; an object without a pushing-object spec is alone),
+read by the oracle's ``oracle_properties="look-alike"`` control.
 
 TorchRL's replay buffers are not used here: no sampler groups slices by object, and support sets
 must exclude the query window. Arrays stay memory-mapped; a batch copies
@@ -85,9 +90,9 @@ from torch.utils.data import IterableDataset, get_worker_info
 from evf_rl.data.clip_loading import ClipLoader
 from evf_rl.data.episodic_index import EpisodicIndex, _as_int
 from evf_rl.data.intervals import _segments
+from evf_rl.data.properties import split_properties
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
 from evf_rl.data.twins import draw_twin_queries, look_alike_pairs
-from evf_rl.envs.objects import FAMILIES, ObjectSpec
 from evf_rl.pixels import (  # re-exported: the dataset's downsampling
     downsample_mask,
     downsample_pixels,
@@ -128,7 +133,8 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             paper's pushing protocol) or ``"video"`` (every frame sharing a ``push_index`` with the
             query: for KTH the query's whole video, so that the support set is the group's other
             videos, as in the paper's KTH protocol).
-        object_id_key, dataset_size_key, query_key, support_key, twin_index_key: output keys.
+        object_id_key, dataset_size_key, object_properties_key, look_alike_properties_key, query_key,
+            support_key, twin_index_key: output keys.
 
     Raises:
         ValueError: an unknown split, a split without objects, a clip longer than some object's
@@ -183,6 +189,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         object_id_key: NestedKey = "object_id",
         dataset_size_key: NestedKey = "dataset_size",
         object_properties_key: NestedKey = "object_properties",
+        look_alike_properties_key: NestedKey = "look_alike_properties",
         query_key: NestedKey = "query",
         support_key: NestedKey = "support",
         twin_index_key: NestedKey = "twin_index",
@@ -212,7 +219,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         self.seed = seed
         self.object_id_key = object_id_key
         self.dataset_size_key = dataset_size_key
-        self.object_properties_key = object_properties_key
+        self.object_properties_key, self.look_alike_properties_key = object_properties_key, look_alike_properties_key
         self.query_key = query_key
         self.support_key = support_key
         self.twin_index_key = twin_index_key
@@ -288,11 +295,8 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
                     f"(frames are area-downsampled at load time; regenerate the dataset to go larger)"
                 )
             self.image_size = size
-        self._properties = {oid: _spec_properties(self._meta[oid].get("spec", {})) for oid in self.object_ids}
-        dims = {oid: 0 if p is None else len(p) for oid, p in self._properties.items()}
-        if len(set(dims.values())) != 1:
-            raise ValueError(f"{self.path}: objects have different numbers of hidden properties {dims}")
-        self.properties_dim: int = next(iter(dims.values()))
+        self.properties_dim, self._properties, self._look_alike = split_properties(
+            self.object_ids, self._meta, where=str(self.path))
         """``P``, the length of ``"object_properties"`` (0: the specs give none and the key is absent)."""
 
     # ----------------------------------------------------------------------------------- properties
@@ -308,10 +312,15 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
 
     def object_properties(self, object_id: int) -> np.ndarray:
         """The object's true hidden properties, float32 ``[P]`` (the oracle context)."""
-        props = self._properties[self._check_object(object_id)]
+        props = self._properties.get(self._check_object(object_id))
         if props is None:
             raise ValueError(f"{self.path}: object {object_id}'s spec records no hidden properties")
         return props.copy()
+
+    def look_alike_properties(self, object_id: int) -> np.ndarray:
+        """The mean hidden properties of the object's look-alike group in the split, float32 ``[P]``."""
+        self.object_properties(object_id)  # the same checks
+        return self._look_alike[int(object_id)].copy()
 
     def num_frames(self, object_id: int) -> int:
         """N, the number of frames of the object's shard."""
@@ -423,15 +432,6 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             f"clip_length={self.clip_length}, support_size={self.support_size}, support_length={self.support_length}, "
             f"image_size={self.image_size}, objects_per_batch={self.objects_per_batch})"
         )
-
-
-def _spec_properties(spec: dict) -> np.ndarray | None:
-    """Hidden properties from a shard's spec dict: its ``"hidden_properties"`` or an ObjectSpec's."""
-    if "hidden_properties" in spec:
-        return np.asarray(spec["hidden_properties"], dtype=np.float32).reshape(-1)
-    if spec.get("family") in FAMILIES and "params" in spec:
-        return ObjectSpec.from_dict(spec).hidden_properties()
-    return None  # not an object of the pushing benchmark: no properties, no "object_properties" key
 
 
 def _runs(values: np.ndarray) -> np.ndarray:

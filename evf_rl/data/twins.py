@@ -12,6 +12,7 @@ and names each item's twin (:func:`twin_index`, the ``"twin_index"`` key read by
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import zlib
 from collections.abc import Callable, Mapping, Sequence
@@ -20,7 +21,8 @@ import numpy as np
 
 from evf_rl.envs.objects import FAMILIES, ObjectSpec
 
-__all__ = ["draw_twin_queries", "look_alike_pairs", "start_pose", "twin_index", "twin_stream"]
+__all__ = ["draw_twin_queries", "look_alike_groups", "look_alike_pairs", "spec_appearance", "start_pose", "twin_index",
+           "twin_stream"]
 
 
 def twin_stream(seed: int, spec: ObjectSpec, segment: int) -> np.random.Generator:
@@ -34,6 +36,34 @@ def start_pose(rng: np.random.Generator, radius: float) -> tuple[float, float, f
     r = radius * math.sqrt(rng.uniform())
     angle = rng.uniform(-math.pi, math.pi)
     return r * math.cos(angle), r * math.sin(angle), float(rng.uniform(-math.pi, math.pi))
+
+
+def spec_appearance(spec: dict) -> str | None:
+    """A key equal for two shard spec dicts exactly when the objects look the same in every frame (that of
+    :meth:`~evf_rl.envs.ObjectSpec.appearance` for a pushing object's); None for a spec without a look."""
+    if not spec or "family" not in spec or "params" not in spec:
+        return None
+    return json.dumps([spec.get("family"), spec.get("params"), spec.get("rgba"), spec.get("half_height")],
+                      sort_keys=True)
+
+
+def look_alike_groups(object_ids: Sequence[int], meta: Mapping[int, dict]) -> dict[int, list[int]]:
+    """Each object's look-alike group among ``object_ids`` (itself included): the objects of equal
+    :func:`spec_appearance`. An object whose spec has no look is alone in its group.
+
+    Examples:
+        >>> box = {"family": "box", "params": {"half_x": 0.04, "half_y": 0.03}}
+        >>> groups = look_alike_groups([0, 1, 2], {0: {"spec": box}, 1: {"spec": box}, 2: {}})
+        >>> groups[0], groups[2]
+        ([0, 1], [2])
+    """
+    by_look: dict[str, list[int]] = {}
+    for oid in object_ids:
+        look = spec_appearance(meta[oid].get("spec", {}))
+        if look is not None:
+            by_look.setdefault(look, []).append(oid)
+    groups = {oid: group for group in by_look.values() for oid in group}
+    return {oid: groups.get(oid, [oid]) for oid in object_ids}
 
 
 def look_alike_pairs(object_ids: Sequence[int], meta: Mapping[int, dict], segments: Mapping[int, np.ndarray], *,
@@ -51,14 +81,13 @@ def look_alike_pairs(object_ids: Sequence[int], meta: Mapping[int, dict], segmen
         ValueError: an object without a pushing-object spec, twins not pushed alike (their shards
             record no or different ``paired_twins``, or different segments), or too few pairs.
     """
-    by_look: dict[str, list[int]] = {}
     for oid in object_ids:
         spec = meta[oid].get("spec", {})
         if spec.get("family") not in FAMILIES or "params" not in spec:
             raise ValueError(f"pair_twins=True: object {oid} of {where} has no pushing-object spec "
                              f"to find its look-alike twin by")
-        by_look.setdefault(ObjectSpec.from_dict(spec).appearance(), []).append(oid)
-    pairs = [pair for group in by_look.values() for pair in itertools.combinations(group, 2)]
+    groups = dict.fromkeys(tuple(group) for group in look_alike_groups(object_ids, meta).values())
+    pairs = [pair for group in groups for pair in itertools.combinations(group, 2)]
     for a, b in pairs:
         alike = [meta[o].get("paired_twins", 0) for o in (a, b)]
         if not alike[0] or alike[0] != alike[1] or not np.array_equal(segments[a], segments[b]):

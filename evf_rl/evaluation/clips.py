@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import math
 from typing import Any, Sequence
 
 import numpy as np
 
+from evf_rl.data.twins import spec_appearance
 from evf_rl.envs.objects import ObjectSpec
 
 # ------------------------------------------------------------------------------------------ clips
@@ -91,14 +91,6 @@ def _retrieval_sets(dataset: Any, oid: int, *, size: int, length: int, num_sets:
     return np.sort(picked.reshape(k, size), axis=1)
 
 
-def _appearance(spec: dict) -> str | None:
-    """A key equal for two spec dicts exactly when the objects look the same (None: unknown look)."""
-    if not spec or "family" not in spec or "params" not in spec:
-        return None
-    return json.dumps([spec.get("family"), spec.get("params"), spec.get("rgba"), spec.get("half_height")],
-                      sort_keys=True)
-
-
 def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed: int,
                    objects: Sequence[int]) -> tuple[dict[int, int | None], dict[int, int | None]]:
     """Per evaluated object: its look-alike twin and a seeded random other object (not a twin; for
@@ -109,11 +101,11 @@ def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed
     ids = [int(o) for o in dataset.object_ids
            if len(_support_starts(dataset, o, support_size, support_length)) == support_size]
     specs = {o: dataset.spec(o) for o in {*ids, *(int(o) for o in objects)}}
-    look = {o: _appearance(specs[o]) for o in ids}
+    look = {o: spec_appearance(specs[o]) for o in ids}
     twin_of: dict[int, int | None] = {}
     random_of: dict[int, int | None] = {}
     for o in objects:
-        key = _appearance(specs[o])
+        key = spec_appearance(specs[o])
         twins = [t for t in ids if t != o and key is not None and look[t] == key]
         twin_of[o] = twins[0] if twins else None
         others = [t for t in ids if t != o and t not in twins]

@@ -101,7 +101,8 @@ def _by_frame(per_clip_values, ref, others, *, horizons, metrics, boot) -> tuple
 
 
 def _with_context_of(td: TensorDict, other: TensorDict, props: torch.Tensor | None) -> TensorDict:
-    """``td`` with its support set replaced by ``other``'s ``[1]`` and (if given) its object properties."""
+    """``td`` with its support set replaced by ``other``'s ``[1]``, and (if given) its object properties and
+    ``other``'s look-alike mean."""
     B = td.batch_size[0]
     swapped = td.clone()
     for key in td["support"].keys(include_nested=True, leaves_only=True):
@@ -110,6 +111,8 @@ def _with_context_of(td: TensorDict, other: TensorDict, props: torch.Tensor | No
                     v.expand(B, *v.shape[1:]).to(td.device).clone())
     if props is not None and "object_properties" in td.keys():
         swapped.set("object_properties", props.to(td.device).expand(B, -1).clone())
+    if "look_alike_properties" in td.keys() and "look_alike_properties" in other.keys():  # the oracle's control
+        swapped.set("look_alike_properties", other["look_alike_properties"].to(td.device).expand(B, -1).clone())
     return swapped
 
 

@@ -158,7 +158,8 @@ def _make_draw(model: torch.nn.Module | None, td: TensorDict, context_frames: in
     """``draw(k, generator) -> [B, k, K, 3, H, W]`` float in [0, 1]; models see only the context frames.
 
     Every model gets the query's ``C`` context frames, all its actions and the support set; an
-    oracle (``hparams["kind"] == "oracle"``) also gets ``"object_properties"`` and the object pose
+    oracle (``hparams["kind"] == "oracle"``) also gets ``"object_properties"`` (its look-alike control
+    ``"look_alike_properties"`` too) and the object pose
     of the context frames, ``("query", "object_pose")[:, :C]`` (its yaw at frame 0 turns the
     properties into the image frame). The learned models never see the hidden properties.
     """
@@ -177,10 +178,12 @@ def _make_draw(model: torch.nn.Module | None, td: TensorDict, context_frames: in
         ("pixels_key", ("query", "pixels")), ("action_key", ("query", "action")),
         ("support_pixels_key", ("support", "pixels")), ("support_action_key", ("support", "action")),
         ("pred_pixels_key", ("query", "pred_pixels")), ("properties_key", "object_properties"),
-        ("object_pose_key", ("query", "object_pose")))}
+        ("object_pose_key", ("query", "object_pose")), ("look_alike_key", "look_alike_properties"))}
     oracle = _model_kind(model) == "oracle"
-    if oracle and "object_properties" not in td.keys():
-        raise ValueError("the oracle needs 'object_properties' in the batch (a dataset with hidden properties)")
+    look_alike = oracle and getattr(model, "oracle_properties", "true") == "look-alike"
+    needed = "look_alike_properties" if look_alike else "object_properties"
+    if oracle and needed not in td.keys():
+        raise ValueError(f"the oracle needs {needed!r} in the batch (a dataset with hidden properties)")
 
     def imagine(k: int, generator: torch.Generator | None = None) -> torch.Tensor:
         inp = TensorDict(batch_size=td.batch_size, device=td.device)
@@ -190,6 +193,8 @@ def _make_draw(model: torch.nn.Module | None, td: TensorDict, context_frames: in
         inp.set(keys["support_action_key"], td["support", "action"])
         if oracle:
             inp.set(keys["properties_key"], td["object_properties"])
+            if look_alike:
+                inp.set(keys["look_alike_key"], td["look_alike_properties"])
             inp.set(keys["object_pose_key"], td["query", "object_pose"][:, :C])
         pred = model.imagine(inp, num_samples=k, generator=generator).get(keys["pred_pixels_key"])
         return pred[:, :, C - 1:].clamp(0, 1)  # predictions of frames C..L-1

@@ -28,7 +28,7 @@ from torch import nn
 from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
 from evf_rl.modules.tracking import TrackingExperienceEncoder
 from evf_rl.modules.video_predictor import VideoPredictor
-from evf_rl.modules.world_model_inputs import WorldModelInputs
+from evf_rl.modules.world_model_inputs import WorldModelInputs, check_options
 from evf_rl.pixels import to_float_pixels
 
 __all__ = ["EVFWorldModel"]
@@ -36,25 +36,6 @@ __all__ = ["EVFWorldModel"]
 
 def _as_key(key: Any) -> NestedKey:
     return tuple(key) if isinstance(key, list) else key  # JSON round trips turn tuples into lists
-
-
-def _check_options(*, context_mode: str, context_source: str, oracle_frame: str, oracle_properties: str,
-                   context_dim: int, context_frames: int, property_dim: int) -> None:
-    choices = {"context_mode": (context_mode, ("sample", "mean")),
-               "context_source": (context_source, ("encoder", "oracle")),
-               "oracle_frame": (oracle_frame, ("image", "object")),
-               "oracle_properties": (oracle_properties, ("true", "constant", "pose"))}
-    for name, (value, allowed) in choices.items():
-        if value not in allowed:
-            raise ValueError(f"{name}: expected {' or '.join(map(repr, allowed))}, got {value!r}")
-    if context_source == "oracle" and context_dim < (2 if oracle_frame == "image" or oracle_properties == "pose" else 1):
-        raise ValueError(f"context_dim: the oracle needs the number of hidden properties "
-                         f"(>= 2 with oracle_frame='image' or oracle_properties='pose'), got {context_dim}")
-    if context_frames < 1:
-        raise ValueError(f"context_frames must be >= 1, got {context_frames}")
-    for name, value in (("context_dim", context_dim), ("property_dim", property_dim)):
-        if value < 0:
-            raise ValueError(f"{name} must be >= 0, got {value}")
 
 
 def _experience_encoder(choice: str | nn.Module, *, conv_channels: tuple[int, ...], **common: Any) -> nn.Module:
@@ -103,8 +84,9 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             properties ``properties_key`` ``[B, Dc]``; no experience encoder, no KL(c)).
         oracle_frame: ``"image"`` (the oracle's first two entries turned by the yaw of
             ``object_pose_key`` at frame 0) or ``"object"`` (as stored).
-        oracle_properties: ``"true"``; its controls ``"constant"`` (c = 0) or ``"pose"`` (c = the cosine and sine
-            of the first frame's yaw, no property), so that the properties' gain can be told from recipe and pose.
+        oracle_properties: ``"true"``; its controls ``"constant"`` (c = 0), ``"pose"`` (c = the cosine and sine
+            of the first frame's yaw, no property) and ``"look-alike"`` (the mean properties of the object's
+            look-alike group, ``look_alike_key``: what the object shares with its twins, not what tells them apart).
         context_query: E_φ also reads the query's ``context_frames`` context frames, so that c can be
             expressed in the query's frame (see :class:`~evf_rl.modules.encoders.ExperienceEncoder`).
         experience_encoder: E_φ itself: ``"conv"`` (the paper's per-frame conv net,
@@ -120,7 +102,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             ``("context", "property_pred")`` and ``("context", "property_target")`` for the loss's
             ``property_weight``. Never used at test time.
         pixels_key, action_key, support_pixels_key, support_action_key: input keys.
-        properties_key, object_pose_key: the oracle's input keys.
+        properties_key, look_alike_key, object_pose_key: the oracle's input keys.
         context_loc_key, context_scale_key, context_sample_key, pred_pixels_key, z_loc_key, z_scale_key:
             output keys.
 
@@ -164,7 +146,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         interaction_dim: int = 0,
         context_source: Literal["encoder", "oracle"] = "encoder",
         oracle_frame: Literal["image", "object"] = "image",
-        oracle_properties: Literal["true", "constant", "pose"] = "true",
+        oracle_properties: Literal["true", "constant", "pose", "look-alike"] = "true",
         context_query: bool = False,
         property_dim: int = 0,
         experience_encoder: Literal["conv", "track"] | nn.Module = "conv",
@@ -179,10 +161,11 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         z_loc_key: NestedKey = ("query", "z_loc"),
         z_scale_key: NestedKey = ("query", "z_scale"),
         properties_key: NestedKey = "object_properties",
+        look_alike_key: NestedKey = "look_alike_properties",
         object_pose_key: NestedKey = ("query", "object_pose"),
     ) -> None:
         super().__init__()
-        _check_options(context_mode=context_mode, context_source=context_source, oracle_frame=oracle_frame,
+        check_options(context_mode=context_mode, context_source=context_source, oracle_frame=oracle_frame,
                        oracle_properties=oracle_properties, context_dim=context_dim, context_frames=context_frames,
                        property_dim=property_dim)
         keys = {
@@ -190,7 +173,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             "support_action_key": support_action_key, "context_loc_key": context_loc_key,
             "context_scale_key": context_scale_key, "context_sample_key": context_sample_key,
             "pred_pixels_key": pred_pixels_key, "z_loc_key": z_loc_key, "z_scale_key": z_scale_key,
-            "properties_key": properties_key, "object_pose_key": object_pose_key,
+            "properties_key": properties_key, "look_alike_key": look_alike_key, "object_pose_key": object_pose_key,
         }  # fmt: skip
         keys = {k: _as_key(v) for k, v in keys.items()}
         for name, key in keys.items():
@@ -245,7 +228,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             context_in = [k.support_pixels_key] + ([k.support_action_key] if self.support_action else [])
             context_out = [k.context_loc_key, k.context_scale_key, k.context_sample_key]
         elif self.context_dim > 0:  # the oracle
-            context_in = [k.properties_key] + ([k.object_pose_key] if self.oracle_frame == "image" else [])
+            props = k.look_alike_key if self.oracle_properties == "look-alike" else k.properties_key
+            context_in = [props] + ([k.object_pose_key] if self.oracle_frame == "image" else [])
             context_out = [k.context_sample_key]
         else:
             context_in, context_out = [], []

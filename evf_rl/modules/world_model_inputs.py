@@ -10,7 +10,27 @@ from tensordict.utils import NestedKey
 
 from evf_rl.pixels import to_float_pixels
 
-__all__ = ["WorldModelInputs"]
+__all__ = ["WorldModelInputs", "check_options"]
+
+
+def check_options(*, context_mode: str, context_source: str, oracle_frame: str, oracle_properties: str,
+                  context_dim: int, context_frames: int, property_dim: int) -> None:
+    """:class:`~evf_rl.modules.EVFWorldModel`'s option checks: each choice, and the sizes they need."""
+    choices = {"context_mode": (context_mode, ("sample", "mean")),
+               "context_source": (context_source, ("encoder", "oracle")),
+               "oracle_frame": (oracle_frame, ("image", "object")),
+               "oracle_properties": (oracle_properties, ("true", "constant", "pose", "look-alike"))}
+    for name, (value, allowed) in choices.items():
+        if value not in allowed:
+            raise ValueError(f"{name}: expected {' or '.join(map(repr, allowed))}, got {value!r}")
+    if context_source == "oracle" and context_dim < (2 if oracle_frame == "image" or oracle_properties == "pose" else 1):
+        raise ValueError(f"context_dim: the oracle needs the number of hidden properties "
+                         f"(>= 2 with oracle_frame='image' or oracle_properties='pose'), got {context_dim}")
+    if context_frames < 1:
+        raise ValueError(f"context_frames must be >= 1, got {context_frames}")
+    for name, value in (("context_dim", context_dim), ("property_dim", property_dim)):
+        if value < 0:
+            raise ValueError(f"{name} must be >= 0, got {value}")
 
 
 class WorldModelInputs:
@@ -63,11 +83,14 @@ class WorldModelInputs:
         (``object_pose_key[:, 0, 2]``), i.e. where the centre of mass lies in the picture. With
         ``oracle_properties="constant"`` (a control) c is 0 for every object, whatever the batch holds.
         With ``"pose"`` (the other control) c is ``(cos yaw_0, sin yaw_0, 0, ...)``: the exact pose the true
-        image-frame c also conveys, and none of the properties.
+        image-frame c also conveys, and none of the properties. With ``"look-alike"`` c is the mean of the
+        properties of the object's look-alike group (``look_alike_key``), turned alike: it tells the object's
+        group from the others but not the object from its twins.
         """
         if self.context_source != "oracle":
             raise ValueError(f"oracle_context: this is a {self.kind} model, its c does not come from the batch")
-        context = self.true_properties(tensordict, self.context_dim)
+        look_alike = self.oracle_properties == "look-alike"
+        context = self.true_properties(tensordict, self.context_dim, self.look_alike_key if look_alike else None)
         if self.oracle_properties == "constant":
             return torch.zeros_like(context)
         if self.oracle_properties == "pose":
@@ -79,9 +102,10 @@ class WorldModelInputs:
         """``[B]``: the object's yaw in the query's first frame (``object_pose_key[:, 0, 2]``)."""
         return self._get(tensordict, self.object_pose_key, (B, None, 3), "B, T, 3", pixels=False)[:, 0, 2]
 
-    def true_properties(self, tensordict: TensorDictBase, dim: int) -> torch.Tensor:
-        """The batch's ``properties_key`` ``[B, dim]``, turned into the image frame when ``oracle_frame="image"``."""
-        props = self._get(tensordict, self.properties_key, (None, dim), "B, P", pixels=False)
+    def true_properties(self, tensordict: TensorDictBase, dim: int, key: NestedKey | None = None) -> torch.Tensor:
+        """The batch's ``key`` (default ``properties_key``) ``[B, dim]``, turned into the image frame when
+        ``oracle_frame="image"``."""
+        props = self._get(tensordict, self.properties_key if key is None else key, (None, dim), "B, P", pixels=False)
         if self.oracle_frame == "object":
             return props
         yaw = self._first_yaw(tensordict, props.shape[0])

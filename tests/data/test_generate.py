@@ -250,6 +250,10 @@ def test_pair_twins_batches_look_alike_pairs_under_the_same_pushes(paired, basel
         first_push = start[:4] % (2 * FRAMES_PER_PUSH) + 6 <= FRAMES_PER_PUSH - 1
         np.testing.assert_array_equal(td["query", "action"][:4][first_push], td["query", "action"][4:][first_push])
         np.testing.assert_array_equal(td["twin_index"], [4, 5, 6, 7, 0, 1, 2, 3])  # for SetELBOLoss(twin_weight=)
+        # the look-alike oracle control's input: the pair's mean properties, equal for both twins
+        props, mean = td["object_properties"], td["look_alike_properties"]
+        torch.testing.assert_close(mean, ((props + props[[4, 5, 6, 7, 0, 1, 2, 3]]) / 2).expand_as(mean))
+        assert not torch.equal(props[0], props[4])
         drawn.add(tuple(sorted(set(oid))))
     assert drawn == set(pairs)
     with pytest.raises(ValueError, match="objects_per_batch must be even"):

@@ -7,6 +7,7 @@ import torch
 
 from evf_rl.data import EpisodicDataset, open_shard, validate_dataset
 from evf_rl.data.synthetic import write_synthetic_dataset
+from evf_rl.data.twins import spec_appearance
 
 
 def test_synthetic_dataset_is_valid_and_splits(tmp_path):
@@ -73,5 +74,12 @@ def test_batches_carry_the_true_hidden_properties(tmp_path):
     for oid, props in zip(td["object_id"].tolist(), td["object_properties"]):
         np.testing.assert_allclose(props.numpy(), [ds.spec(oid)["gain"]], rtol=1e-6)
         np.testing.assert_array_equal(props.numpy(), ds.object_properties(oid))
+    # the look-alike oracle control's input: the mean over the objects of the split that look alike
+    look = {o: spec_appearance(ds.spec(o)) for o in ds.object_ids}
+    for oid, mean in zip(td["object_id"].tolist(), td["look_alike_properties"]):
+        group = [o for o in ds.object_ids if look[o] == look[oid]]
+        np.testing.assert_allclose(mean.numpy(), np.mean([ds.object_properties(o) for o in group], axis=0), rtol=1e-6)
+        np.testing.assert_array_equal(mean.numpy(), ds.look_alike_properties(oid))
+    assert any(len([o for o in ds.object_ids if look[o] == look[oid]]) > 1 for oid in ds.object_ids)
     renamed = EpisodicDataset(root, split="all", clip_length=4, support_size=1, object_properties_key=("hidden", "p"))
     assert ("hidden", "p") in renamed.sample(2).keys(True)

@@ -391,6 +391,29 @@ def test_oracle_receives_properties_and_only_context_pose(setup, tmp_path, monke
     assert res["protocol"]["swap"] is True and "note" in res["paired"]  # swap on by default; no SAVP
 
 
+def test_look_alike_oracle_receives_the_group_mean_and_its_partners_in_the_swap(setup, tmp_path, monkeypatch):
+    from evf_rl.data import EpisodicDataset
+
+    stub = _StubOracle(use_c=False)
+    stub.oracle_properties = "look-alike"
+    imagine = stub.imagine
+
+    def record(td, **kw):
+        stub.calls.append({"look_alike": td["look_alike_properties"][:, 0].tolist()})
+        return imagine(td, **kw)
+
+    stub.imagine = record
+    monkeypatch.setattr(prediction, "_methods_from_runs",
+                        lambda runs, device: [_Method(label="oracle", base="oracle", model=stub)])
+    res = evaluate_prediction(data=setup["data"], out=tmp_path / "look", support_length=5, retrieval_sets=0, **KW)
+    ds = EpisodicDataset(setup["data"], split="unseen", clip_length=8, support_size=0)
+    seen = {round(v, 6) for call in stub.calls if "look_alike" in call for v in call["look_alike"]}
+    swap = res["swap"]
+    expected = {round(float(ds.look_alike_properties(p)[0]), 6) for o in (4, 5, 6, 7)
+                for p in (o, swap["twin_of"][str(o)], swap["random_of"][str(o)])}
+    assert seen == expected and len(expected) > 1
+
+
 def test_swap_detects_a_context_that_matters(setup, tmp_path, monkeypatch):
     _, res = _run_stub(setup, tmp_path, monkeypatch, use_c=True)
     block = res["swap"]["methods"]["oracle"]["horizons"]["6"]

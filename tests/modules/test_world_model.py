@@ -267,7 +267,7 @@ def test_constant_oracle_is_the_same_model_blind_to_the_properties():
 
     torch.testing.assert_close(predict(constant, td), predict(constant, swapped))
     assert not torch.allclose(predict(true, td), predict(true, swapped))
-    with pytest.raises(ValueError, match="oracle_properties: expected 'true' or 'constant' or 'pose', got 'mean'"):
+    with pytest.raises(ValueError, match="oracle_properties: expected 'true' or 'constant' or 'pose' or 'look-alike', got 'mean'"):
         _model("oracle", context_dim=4, oracle_properties="mean")
 
 
@@ -288,6 +288,23 @@ def test_pose_oracle_reads_the_first_yaw_and_none_of_the_properties():
     assert not torch.allclose(pose(turned)["context", "sample"], expected)
     with pytest.raises(ValueError, match="oracle_properties='pose'"):
         _model("oracle", context_dim=1, oracle_frame="object", oracle_properties="pose")
+
+
+def test_look_alike_oracle_reads_the_group_mean_turned_like_the_true_properties():
+    """The look-alike control: c = the look-alike group's mean properties in the image frame, whatever the
+    object's own; the same parameters and the same turn as the true oracle."""
+    true = _model("oracle", context_dim=4)
+    look = _model("oracle", context_dim=4, oracle_properties="look-alike")
+    assert [p.shape for p in true.parameters()] == [p.shape for p in look.parameters()]
+    assert make_world_model(**look.hparams).oracle_properties == "look-alike"
+    assert "look_alike_properties" in look.in_keys and "object_properties" not in look.in_keys
+    td = _oracle_batch()
+    td["look_alike_properties"] = td["object_properties"].flip(0)
+    expected = true.oracle_context(td.set("object_properties", td["look_alike_properties"].clone()))
+    other_properties = td.clone().set("object_properties", torch.zeros(2, 4))
+    torch.testing.assert_close(look(other_properties)["context", "sample"], expected)
+    with pytest.raises(ValueError, match="'look_alike_properties': missing"):
+        look.oracle_context(td.exclude("look_alike_properties"))
 
 
 def test_oracle_image_frame_turns_the_centre_of_mass_by_the_first_yaw():
