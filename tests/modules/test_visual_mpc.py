@@ -104,6 +104,8 @@ def test_nothing_in_the_policy_reads_simulator_state():
     oracle = VisualMPCPolicy(_tiny("oracle", context_dim=4), **SMALL)
     with pytest.raises(KeyError, match="privileged"):
         oracle(td.exclude("object_properties"))
+    with pytest.raises(ValueError, match="look-alike control"):
+        VisualMPCPolicy(_tiny("oracle", context_dim=4, oracle_properties="look-alike"), **SMALL)
     env.close()
 
 

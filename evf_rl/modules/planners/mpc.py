@@ -157,6 +157,9 @@ class VisualMPCPolicy(TensorDictModuleBase):
         else:
             self.device = torch.device(device) if device is not None else next(world_model.parameters()).device
             self.kind = getattr(world_model, "kind", "evf" if world_model.context_dim > 0 else "savp")
+            if getattr(world_model, "oracle_properties", "true") == "look-alike":
+                raise ValueError("VisualMPCPolicy: the oracle's look-alike control reads the mean properties of the "
+                                 "object's look-alike group, which PushingEnv does not observe; plan with another oracle")
             self.image_size = world_model.image_size
         self.supports = SupportSet(self.image_size, reads_actions=bool(getattr(world_model, "support_action", False)),
                                    max_support=max_support, length=support_length)
