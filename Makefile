@@ -173,16 +173,19 @@ results: $(STAMP)
 	    "interaction interaction-5k" "twin-4k twin-5k" "paired-s1 twin-s1-5k" "twin-lr1e-4 twin-lr1e-4-6k"; do set -- $$p; echo "== $$1 -> $$2"; $(PY) benchmarks/compare_evaluations.py \
 	    --before $(RESULTS)/prediction-$$1 --after $(RESULTS)/prediction-$$2 || exit 1; done > $(RESULTS)/.lr-stretch.txt
 	mv $(RESULTS)/.lr-stretch.txt $(RESULTS)/lr_stretch.txt
-	# the oracle's controls (train --oracle-properties constant / pose: the twin-trained oracle's model and recipe with
-	# c = 0, or c = the first yaw's cosine and sine), trained for 4000 steps, seed 0 and seed 1 (the cpu SAVP, seed 0,
-	# as the reference of both), and where along the rollout each leads
+	# the oracle's controls (train --oracle-properties constant / pose / look-alike: the twin-trained oracle's model and
+	# recipe with c = 0, c = the first yaw's cosine and sine, or c = the look-alike group's mean properties), trained for
+	# 4000 steps, seed 0 and seed 1 (the cpu SAVP, seed 0, as the reference of both), and where along the rollout each leads
 	for s in "" "-s1"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-twin-cpu$$s \
-	    $(RUNS)/oracle-twin-const-cpu$$s $(RUNS)/oracle-twin-pose-cpu$$s --methods SAVP oracle --split unseen \
+	    $(RUNS)/oracle-twin-const-cpu$$s $(RUNS)/oracle-twin-pose-cpu$$s $(RUNS)/oracle-twin-look-cpu$$s \
+	    --methods SAVP oracle --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-control$$s \
 	    || exit 1; done
 	for s in "" "-s1"; do for c in "oracle-twin-cpu$$s|SAVP" "oracle-twin-const-cpu$$s|SAVP" \
 	    "oracle-twin-cpu$$s|oracle (oracle-twin-const-cpu$$s)" "oracle-twin-pose-cpu$$s|SAVP" \
-	    "oracle-twin-cpu$$s|oracle (oracle-twin-pose-cpu$$s)" "oracle-twin-pose-cpu$$s|oracle (oracle-twin-const-cpu$$s)"; do m="oracle ($${c%%|*})"; r="$${c#*|}"; \
+	    "oracle-twin-cpu$$s|oracle (oracle-twin-pose-cpu$$s)" "oracle-twin-pose-cpu$$s|oracle (oracle-twin-const-cpu$$s)" \
+	    "oracle-twin-look-cpu$$s|SAVP" "oracle-twin-cpu$$s|oracle (oracle-twin-look-cpu$$s)" \
+	    "oracle-twin-look-cpu$$s|oracle (oracle-twin-const-cpu$$s)"; do m="oracle ($${c%%|*})"; r="$${c#*|}"; \
 	    $(PY) benchmarks/lead_by_frame.py --results $(RESULTS)/prediction-control$$s --method "$$m" --reference "$$r" \
 	    || exit 1; done; done > $(RESULTS)/.lead-by-frame.txt
 	mv $(RESULTS)/.lead-by-frame.txt $(RESULTS)/lead_by_frame.txt
@@ -291,7 +294,8 @@ results: $(STAMP)
 	    $(RUNS)/savp-pairs8-64-4k $(RUNS)/oracle-twin-pairs8-64-4k \
 	    $(RUNS)/savp-paired-cpu-64-2k $(RUNS)/oracle-twin-cpu-64-2k $(RUNS)/savp-paired-cpu-64 $(RUNS)/oracle-twin-cpu-64 \
 	    $(RUNS)/savp-paired-cpu-64-6k $(RUNS)/oracle-twin-cpu-64-6k $(RUNS)/oracle-twin-const-cpu $(RUNS)/oracle-twin-const-cpu-s1 \
-	    $(RUNS)/oracle-twin-pose-cpu $(RUNS)/oracle-twin-pose-cpu-s1 --command "make results" \
+	    $(RUNS)/oracle-twin-pose-cpu $(RUNS)/oracle-twin-pose-cpu-s1 $(RUNS)/oracle-twin-look-cpu \
+	    $(RUNS)/oracle-twin-look-cpu-s1 --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
 	    --section "SAVP-F and SAVP-MAML with SAVP-MAML's inner rule (evf-rl evaluate)" $(RESULTS)/prediction-maml \
