@@ -331,7 +331,7 @@ results: $(STAMP)
 	    $(RESULTS)/prediction-twin-s1-lr1e-4 \
 	    --section "Each low-rate stretch against its control, clip by clip (benchmarks/compare_evaluations.py)" \
 	    $(RESULTS)/lr_stretch.txt \
-	    --section "The twin-trained oracle against its controls, c = 0 and c = the first yaw (train --oracle-properties constant / pose; evf-rl evaluate)" \
+	    --section "The twin-trained oracle against its controls, c = 0, c = the first yaw and c = the look-alike mean (train --oracle-properties constant / pose / look-alike; evf-rl evaluate)" \
 	    $(RESULTS)/prediction-control \
 	    --section "The same with seed 1 (evf-rl evaluate)" $(RESULTS)/prediction-control-s1 \
 	    --section "Where along the rollout each leads (benchmarks/lead_by_frame.py)" $(RESULTS)/lead_by_frame.txt \
