@@ -9,10 +9,13 @@ then scores, per clip and against the ground truth:
 * ``own``: the oracle with the right properties;
 * ``twin``: with the twin's (the support-swap test of ``evf-rl evaluate``);
 * ``hedge``: the pixel average of the two predictions, a model that hedges between the twins;
+* ``mean``: the oracle given the mean of the twins' properties (the dataset's ``"look_alike_properties"``),
+  which says which pair the object belongs to but not which twin: what knowing the twin is worth to
+  this trained oracle (``train --oracle-properties look-alike`` trains a model on that c instead);
 * ``SAVP``: the SAVP run's own seeded sample, if ``--savp`` is given.
 
 It prints the mean single-sample PSNR of each over the predicted frames, the paired differences
-``own - hedge``, ``own - SAVP`` and ``hedge - SAVP`` with 95 % paired-bootstrap intervals, and how
+``own - hedge``, ``own - mean``, ``own - SAVP`` and ``hedge - SAVP`` with 95 % paired-bootstrap intervals, and how
 much the properties move the prediction: the PSNR between the own and the twin prediction. If
 ``hedge - SAVP`` is about 0, SAVP behaves like the hedge, and the oracle's gain over it is bounded by
 how far apart the generator draws the twins' futures.
@@ -94,16 +97,18 @@ def main(argv: list[str] | None = None) -> None:
     objects = [o for o in objects if twin_of[o] is not None]
     if not objects:
         raise SystemExit(f"{args.data}: no {args.split!r} object has a look-alike twin with room for a support set")
-    names = ("own", "twin", "hedge", "SAVP", "own vs twin")
+    names = ("own", "twin", "hedge", "mean", "SAVP", "own vs twin")
     scores: dict[tuple[int, str], list[float]] = {(h, name): [] for h in args.horizon for name in names}
     for o in tqdm(objects, desc="objects"):
         td = dataset.load([o] * len(queries[o]), queries[o], [support[o]] * len(queries[o]), clip_length=L,
                           support_length=args.support_length)
         target = td["query", "pixels"][:, C:].float().div(255.0)
         swapped = _with_context_of(td, td[:1], torch.as_tensor(dataset.object_properties(twin_of[o]))[None])
+        pair_mean = td.clone().set("object_properties", td["look_alike_properties"])
         preds = {}
         with torch.no_grad():
-            for name, batch, model in (("own", td, oracle), ("twin", swapped, oracle), ("SAVP", td, savp)):
+            for name, batch, model in (("own", td, oracle), ("twin", swapped, oracle), ("mean", pair_mean, oracle),
+                                       ("SAVP", td, savp)):
                 if model is None:
                     continue
                 gen = torch.Generator().manual_seed(_derive_seed(args.seed, o, 3))  # evaluate's swap draws
@@ -119,11 +124,11 @@ def main(argv: list[str] | None = None) -> None:
     for h in args.horizon:
         print(f"\n{len(scores[h, 'own'])} clips of {len(objects)} {args.split} objects with a twin, {C} + {h} frames, "
               f"one seeded sample each; single-sample PSNR at {size} px:")
-        for name in ("own", "twin", "hedge", "SAVP"):
+        for name in ("own", "twin", "hedge", "mean", "SAVP"):
             if scores[h, name]:
                 print(f"{name:>6}: {np.mean(scores[h, name]):.2f} dB")
         print(f"the own and the twin prediction differ by PSNR {np.mean(scores[h, 'own vs twin']):.2f} dB")
-        for a, b in (("own", "hedge"), ("own", "twin"), ("own", "SAVP"), ("hedge", "SAVP")):
+        for a, b in (("own", "hedge"), ("own", "mean"), ("own", "twin"), ("own", "SAVP"), ("hedge", "SAVP")):
             if scores[h, a] and scores[h, b]:
                 stats = paired_bootstrap_ci(scores[h, a], scores[h, b], **boot)
                 diffs[h, f"{a} - {b}"] = stats.mean

@@ -257,8 +257,9 @@ def test_probe_context_hedge_scores_own_twin_and_averaged_properties(tmp_path):
     assert lines[-1].startswith("own_minus_hedge=") and lines[-1].endswith("(2 + 4 frames)")
     assert sum("single-sample PSNR at 16 px" in line for line in lines) == 2  # the 32 px models, scored at 16
     assert sum("clips of 2 unseen objects with a twin" in line for line in lines) == 2  # one block per horizon
-    for name in ("own - hedge", "own - twin", "own - SAVP", "hedge - SAVP"):
+    for name in ("own - hedge", "own - mean", "own - twin", "own - SAVP", "hedge - SAVP"):
         assert sum(line.startswith(f"{name}:") for line in lines) == 2
+    assert sum(line.strip().startswith("mean:") for line in lines) == 2  # the oracle on the pair's mean properties
     # the twins' properties differ, so the hedge is not the own prediction: the two are a finite PSNR apart
     assert 0 < float(lines[-1].split("own_vs_twin_psnr=")[1].split()[0]) < 100
     with pytest.raises(AssertionError, match="expected an oracle run"):
