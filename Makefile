@@ -141,6 +141,15 @@ results: $(STAMP)
 	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 2 \
 	    --save-run $(RUNS)/evf-2stage-twin-cpu --oracle-run $(RUNS)/oracle-twin-cpu > $(RESULTS)/.probe-twin.txt
 	mv $(RESULTS)/.probe-twin.txt $(RESULTS)/encoder_probe_twin.txt
+	# ... and on the seed-1 twin-trained oracle (encoder seed 1)
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 2 \
+	    --seed 1 --save-run $(RUNS)/evf-2stage-twin-cpu-s1 --oracle-run $(RUNS)/oracle-twin-cpu-s1 \
+	    > $(RESULTS)/.probe-twin-s1.txt
+	mv $(RESULTS)/.probe-twin-s1.txt $(RESULTS)/encoder_probe_twin_s1.txt
+	# both two-stage EVFs and their oracles against the cpu SAVP of every other table (seed 0)
+	for s in "" "-s1"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-twin-cpu$$s \
+	    $(RUNS)/evf-2stage-twin-cpu$$s --methods SAVP oracle EVF --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-evf-twin$$s || exit 1; done
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -189,6 +198,11 @@ results: $(STAMP)
 	    $(PY) benchmarks/lead_by_frame.py --results $(RESULTS)/prediction-control$$s --method "$$m" --reference "$$r" \
 	    || exit 1; done; done > $(RESULTS)/.lead-by-frame.txt
 	mv $(RESULTS)/.lead-by-frame.txt $(RESULTS)/lead_by_frame.txt
+	# ... and what telling the twins apart is worth to the trained oracle: given the pair's mean properties (the "mean" rows)
+	for s in "" "-s1"; do echo "== --oracle $(RUNS)/oracle-twin-cpu$$s --savp $(RUNS)/savp-cpu"; \
+	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/oracle-twin-cpu$$s --savp $(RUNS)/savp-cpu \
+	    --threads 2 || exit 1; done > $(RESULTS)/.context-hedge-mean.txt
+	mv $(RESULTS)/.context-hedge-mean.txt $(RESULTS)/context_hedge_mean.txt
 	# what the oracle's lead is made of: its own against its twin's properties and their average, per oracle/SAVP pair
 	for pair in "oracle-cpu savp-cpu" "oracle-cpu-12k savp-cpu-12k" "oracle-ngf16-cpu savp-ngf16-cpu" \
 	    "oracle-mw-cpu savp-mw-cpu" "oracle-paired-cpu savp-paired-cpu" "oracle-twin-cpu savp-paired-cpu" \
@@ -335,8 +349,14 @@ results: $(STAMP)
 	    $(RESULTS)/prediction-control \
 	    --section "The same with seed 1 (evf-rl evaluate)" $(RESULTS)/prediction-control-s1 \
 	    --section "Where along the rollout each leads (benchmarks/lead_by_frame.py)" $(RESULTS)/lead_by_frame.txt \
+	    --section "The oracle given its own, its twin's and the pair's mean properties (benchmarks/probe_context_hedge.py)" \
+	        $(RESULTS)/context_hedge_mean.txt \
 	    --section "The two-stage EVF's encoder on the twin-trained oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin.txt \
+	    --section "The same on the seed-1 oracle (probe_experience_encoder.py --seed 1 --save-run)" \
+	        $(RESULTS)/encoder_probe_twin_s1.txt \
+	    --section "Both two-stage EVFs against the cpu SAVP (evf-rl evaluate)" $(RESULTS)/prediction-evf-twin \
+	    --section "The seed-1 two-stage EVF (evf-rl evaluate)" $(RESULTS)/prediction-evf-twin-s1 \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
 	        $(RESULTS)/context_hedge.txt \
 	    --section "The same probe on the seen objects (benchmarks/probe_context_hedge.py --split seen)" \
