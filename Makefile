@@ -279,6 +279,11 @@ results: $(STAMP)
 	# and the oracle paired with each
 	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --cost moments --runs $(RUNS)/oracle-twin-const-cpu \
 	    $(RUNS)/oracle-twin-pose-cpu --methods oracle --threads 2 --out $(RESULTS)/control-moments
+	# ... and seed 1's twin-trained oracle and two-stage EVF (a kind given twice is labelled by run name)
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --cost moments --runs $(RUNS)/oracle-twin-cpu \
+	    $(RUNS)/oracle-twin-cpu-s1 $(RUNS)/evf-2stage-twin-cpu $(RUNS)/evf-2stage-twin-cpu-s1 \
+	    --methods "oracle (oracle-twin-cpu-s1)" "EVF (evf-2stage-twin-cpu-s1)" --support dataset --threads 2 \
+	    --out $(RESULTS)/control-moments
 	for r in const pose; do $(PY) benchmarks/pair_control.py --results $(RESULTS)/control-moments --method oracle \
 	    --reference "oracle (oracle-twin-$$r-cpu)" || exit 1; done > $(RESULTS)/.control-oracle.txt
 	mv $(RESULTS)/.control-oracle.txt $(RESULTS)/control_oracle_controls.txt
