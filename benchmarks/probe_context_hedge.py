@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> None:
                           support_length=args.support_length)
         target = td["query", "pixels"][:, C:].float().div(255.0)
         swapped = _with_context_of(td, td[:1], torch.as_tensor(dataset.object_properties(twin_of[o]))[None])
-        pair_mean = td.clone().set("object_properties", td["look_alike_properties"])
+        pair_mean = td.copy().set("object_properties", td["look_alike_properties"])  # shallow: no pixels copied
         preds = {}
         with torch.no_grad():
             for name, batch, model in (("own", td, oracle), ("twin", swapped, oracle), ("mean", pair_mean, oracle),

@@ -180,10 +180,8 @@ def _make_draw(model: torch.nn.Module | None, td: TensorDict, context_frames: in
         ("pred_pixels_key", ("query", "pred_pixels")), ("properties_key", "object_properties"),
         ("object_pose_key", ("query", "object_pose")), ("look_alike_key", "look_alike_properties"))}
     oracle = _model_kind(model) == "oracle"
-    look_alike = oracle and getattr(model, "oracle_properties", "true") == "look-alike"
-    needed = "look_alike_properties" if look_alike else "object_properties"
-    if oracle and needed not in td.keys():
-        raise ValueError(f"the oracle needs {needed!r} in the batch (a dataset with hidden properties)")
+    if oracle and "object_properties" not in td.keys():
+        raise ValueError("the oracle needs 'object_properties' in the batch (a dataset with hidden properties)")
 
     def imagine(k: int, generator: torch.Generator | None = None) -> torch.Tensor:
         inp = TensorDict(batch_size=td.batch_size, device=td.device)
@@ -193,7 +191,7 @@ def _make_draw(model: torch.nn.Module | None, td: TensorDict, context_frames: in
         inp.set(keys["support_action_key"], td["support", "action"])
         if oracle:
             inp.set(keys["properties_key"], td["object_properties"])
-            if look_alike:
+            if "look_alike_properties" in td.keys():  # written beside them, read by the look-alike control
                 inp.set(keys["look_alike_key"], td["look_alike_properties"])
             inp.set(keys["object_pose_key"], td["query", "object_pose"][:, :C])
         pred = model.imagine(inp, num_samples=k, generator=generator).get(keys["pred_pixels_key"])

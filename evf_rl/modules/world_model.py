@@ -228,8 +228,7 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             context_in = [k.support_pixels_key] + ([k.support_action_key] if self.support_action else [])
             context_out = [k.context_loc_key, k.context_scale_key, k.context_sample_key]
         elif self.context_dim > 0:  # the oracle
-            props = k.look_alike_key if self.oracle_properties == "look-alike" else k.properties_key
-            context_in = [props] + ([k.object_pose_key] if self.oracle_frame == "image" else [])
+            context_in = [k.oracle_input_key] + ([k.object_pose_key] if self.oracle_frame == "image" else [])
             context_out = [k.context_sample_key]
         else:
             context_in, context_out = [], []

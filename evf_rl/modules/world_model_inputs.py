@@ -89,14 +89,18 @@ class WorldModelInputs:
         """
         if self.context_source != "oracle":
             raise ValueError(f"oracle_context: this is a {self.kind} model, its c does not come from the batch")
-        look_alike = self.oracle_properties == "look-alike"
-        context = self.true_properties(tensordict, self.context_dim, self.look_alike_key if look_alike else None)
+        context = self.true_properties(tensordict, self.context_dim, self.oracle_input_key)
         if self.oracle_properties == "constant":
             return torch.zeros_like(context)
         if self.oracle_properties == "pose":
             yaw = self._first_yaw(tensordict, context.shape[0]).to(context.dtype)[:, None]
             return torch.cat([torch.cos(yaw), torch.sin(yaw), torch.zeros_like(context[:, 2:])], dim=-1)
         return context
+
+    @property
+    def oracle_input_key(self) -> NestedKey:
+        """The key the oracle's c is read from: ``look_alike_key`` for its look-alike control, else ``properties_key``."""
+        return self.look_alike_key if self.oracle_properties == "look-alike" else self.properties_key
 
     def _first_yaw(self, tensordict: TensorDictBase, B: int) -> torch.Tensor:
         """``[B]``: the object's yaw in the query's first frame (``object_pose_key[:, 0, 2]``)."""
