@@ -86,6 +86,21 @@ def test_bench_physics_prints_the_ratio_last(tmp_path):
     # the ratio is a timing (load-dependent): only its form is checked; the physics figures are checked below
     assert lines[-1].startswith("cost_ratio=") and 0 < ratio < float("inf")
     assert "8 pushes" in lines[0] and "worst penetration" in out
+    # the task at the reference's own step: no error against it, and the reference's against half its step
+    out = _run([str(ROOT / "benchmarks" / "bench_physics.py"), "--per-family", "1", "--dt", "0.002",
+                "--reference-dt", "0.002", "--check-reference"], cwd=tmp_path)
+    assert "final position error mean 0.00 / median 0.00 / max 0.00 mm" in out
+    (step,) = [x for x in out.splitlines() if x.startswith("the reference against dt 1 ms")]
+    (rough,) = [x for x in out.splitlines() if x.startswith("the reference against 1 % more pusher friction")]
+    assert float(step.split("max ")[1].split(" mm")[0]) > 0  # dt 2 ms and 1 ms do differ
+    assert float(rough.split("max ")[1].split(" mm")[0]) > 0
+    # an mjOption field changes the task side only: now it differs from the reference at the same step
+    out = _run([str(ROOT / "benchmarks" / "bench_physics.py"), "--per-family", "1", "--dt", "0.002",
+                "--reference-dt", "0.002", "--option", "impratio=10"], cwd=tmp_path)
+    assert "impratio 10;" in out and "max 0.00 mm" not in out.splitlines()[1]
+    bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_physics.py"), "--option", "impratioo=10"],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert bad.returncode != 0 and "numeric mjOption field" in bad.stderr
 
 
 def test_bench_adaptation_signal_prints_the_twin_figures_last(tmp_path):
