@@ -7,6 +7,9 @@ worth in control. For each ``--method``, with 95 % paired-bootstrap intervals ov
 same resampled episodes for every figure): both mean final errors, the difference (mm), the ratio of
 the means, and the mean distance to the goal after each push.
 
+Several ``--results`` of the same protocol on other episodes (e.g. ``evf-rl plan --seed 1``, the next
+20 episodes) are pooled into one set of pairs: their settings must agree and no episode may repeat.
+
 Usage: ``python benchmarks/pair_control.py --results results/control-moments --method oracle
 --reference "oracle (oracle-twin-const-cpu)"``. The last line is ``ratio=<the first method's mean
 error / the reference's> ci_low=<> ci_high=<> diff_mm=<>``.
@@ -33,6 +36,32 @@ def _table(path: Path, task: str, split: str) -> dict:
     return table
 
 
+def pool(tables: list[dict], names: list[str]) -> dict:
+    """One table of the episodes of ``tables`` (each an ``evf-rl plan`` table), method by method.
+
+    The tables must share their settings and their methods' labels, and hold no episode twice
+    (``(seed, object_id)``); ``names`` name them in the errors.
+    """
+    first = tables[0]
+    if len(tables) == 1:
+        return first
+    for table, name in zip(tables[1:], names[1:]):
+        if table.get("settings") != first.get("settings"):
+            differ = sorted(k for k in {**first["settings"], **table["settings"]}
+                            if first["settings"].get(k) != table["settings"].get(k))
+            raise ValueError(f"{name}: another protocol than {names[0]} (settings {differ} differ)")
+    methods = {}
+    for label in first["methods"]:
+        lacking = [n for t, n in zip(tables, names) if label not in t["methods"]]
+        if lacking:
+            continue  # a method that not every table ran is left out of the pooled table
+        methods[label] = {"episodes": [e for t in tables for e in t["methods"][label]["episodes"]]}
+        keys = [(e["seed"], e["object_id"]) for e in methods[label]["episodes"]]
+        if len(set(keys)) != len(keys):
+            raise ValueError(f"{label!r}: an episode (seed, object) stands in more than one of {names}")
+    return {**first, "methods": methods}
+
+
 def _episodes(table: dict, label: str) -> list[dict]:
     if label not in table["methods"]:
         raise ValueError(f"{label!r}: not in the table (it holds {sorted(table['methods'])})")
@@ -47,22 +76,32 @@ def pair(table: dict, method: str, reference: str) -> dict:
     fa, fb = np.array([e["final_mm"] for e in a]), np.array([e["final_mm"] for e in b])
     diff = paired_bootstrap_ci(fa, fb)
     ratio, lo, hi = paired_ratio_ci(fa, fb)
-    per_push = {label: table["methods"][label].get("mean_mm_per_push") for label in (method, reference)}
+    per_push = {label: _mean_per_push(episodes) for label, episodes in ((method, a), (reference, b))}
     return {"n": len(fa), "mean": float(fa.mean()), "reference_mean": float(fb.mean()), "diff_mm": diff.mean,
             "diff_ci": (diff.ci_low, diff.ci_high), "ratio": ratio, "ratio_ci": (lo, hi), "per_push": per_push}
 
 
+def _mean_per_push(episodes: list[dict]) -> list[float] | None:
+    """The mean distance after each push over ``episodes`` (None where they do not record it)."""
+    curves = [e.get("errors_mm") for e in episodes]
+    if not curves or any(c is None or len(c) != len(curves[0]) for c in curves):
+        return None
+    return np.mean(np.array(curves, dtype=float), axis=0).tolist()
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--results", type=Path, required=True, help="an evf-rl plan --out directory (or its results.json)")
+    p.add_argument("--results", type=Path, nargs="+", required=True,
+                   help="an evf-rl plan --out directory (or its results.json); several of other episodes are pooled")
     p.add_argument("--method", nargs="+", required=True, help="the methods' labels in that table")
     p.add_argument("--reference", required=True, help="the label each is paired with")
     p.add_argument("--task", default="reposition", choices=["reposition", "track"])
     p.add_argument("--split", default="unseen", choices=["seen", "unseen"])
     args = p.parse_args(argv)
-    table = _table(args.results, args.task, args.split)
+    names = [str(r) for r in args.results]
+    table = pool([_table(r, args.task, args.split) for r in args.results], names)
     rows = [(m, pair(table, m, args.reference)) for m in args.method]
-    print(f"{args.results}: {args.task}/{args.split}, cost {table['settings'].get('cost', 'pixel')}; final error in "
+    print(f"{' + '.join(names)}: {args.task}/{args.split}, cost {table['settings'].get('cost', 'pixel')}; final error in "
           f"mm, 95 % paired-bootstrap intervals over the episodes")
     for m, r in rows:
         (dl, dh), (rl, rh) = r["diff_ci"], r["ratio_ci"]

@@ -353,13 +353,13 @@ def test_pair_control_pairs_two_methods_of_one_plan_table(tmp_path):
     difference is -10 mm on both (interval [-10, -10]) and the ratio 20/30."""
     import json
 
-    def method(finals, per_push):
-        return {"episodes": [{"seed": 0, "object_id": oid, "final_mm": f} for oid, f in zip((50, 51), finals)],
-                "mean_mm_per_push": per_push}
+    def method(finals, seeds=(0, 0)):
+        return {"episodes": [{"seed": seed, "object_id": oid, "final_mm": f, "errors_mm": [90.0, f]}
+                             for seed, oid, f in zip(seeds, (50, 51), finals)]}
 
     table = {"task": "reposition", "split": "unseen", "settings": {"cost": "moments"},
-             "methods": {"oracle": method([10.0, 30.0], [90.0, 20.0]),
-                         "oracle (control)": method([20.0, 40.0], [90.0, 30.0]),
+             "methods": {"oracle": method([10.0, 30.0]),
+                         "oracle (control)": method([20.0, 40.0]),
                          "EVF": {"episodes": [{"seed": 0, "object_id": 52, "final_mm": 1.0}] * 2}}}
     (tmp_path / "results.json").write_text(json.dumps({"results": {"reposition": {"unseen": table}}}))
     script = str(ROOT / "benchmarks" / "pair_control.py")
@@ -373,6 +373,21 @@ def test_pair_control_pairs_two_methods_of_one_plan_table(tmp_path):
     module = _benchmark_module("pair_control")
     with pytest.raises(ValueError, match="other episodes"):
         module.pair(table, "EVF", "oracle")
+    # the same two episodes as two calls' tables (seeds 0 and 1), pooled: the same pairs and figures
+    halves = []
+    for k in (0, 1):
+        part = {**table, "methods": {label: {"episodes": [{**m["episodes"][k], "seed": k}]}
+                                     for label, m in table["methods"].items() if label != "EVF"}}
+        (tmp_path / f"part{k}").mkdir()
+        (tmp_path / f"part{k}" / "results.json").write_text(json.dumps({"results": {"reposition": {"unseen": part}}}))
+        halves.append(part)
+    pooled = _run([script, "--results", str(tmp_path / "part0"), str(tmp_path / "part1"), "--method", "oracle",
+                   "--reference", "oracle (control)"], cwd=tmp_path, timeout=120).strip().splitlines()
+    assert pooled[1:] == lines[1:] and " + " in pooled[0]
+    with pytest.raises(ValueError, match="more than one"):  # the same episode in both
+        module.pool([halves[0], halves[0]], ["a", "b"])
+    with pytest.raises(ValueError, match=r"b: another protocol than a \(settings \['cost'\] differ\)"):
+        module.pool([halves[0], {**halves[1], "settings": {"cost": "pixel"}}], ["a", "b"])
     with pytest.raises(ValueError, match=r"'SAVP': not in the table \(it holds \['EVF', 'oracle'"):
         module.pair(table, "SAVP", "oracle")
 
