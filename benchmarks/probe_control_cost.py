@@ -26,6 +26,14 @@ push that the real frames score best (what a perfect model with this cost would 
 
 ``--cost moments`` scores both with the image-moment cost instead (``evf-rl plan --cost moments``).
 
+``--goal-distance MM`` asks the same question where control is decided late in an episode, near the
+goal: each episode's goal is replaced by ``--goals-per-episode`` goals MM from its start (seeded
+directions that keep the goal in view, the start's yaw), each one problem. Runs are paired on the same problems: for every run
+after the first, the mean of ``mm@pick`` and of the regret ``mm@pick - mm@best`` minus the first run's,
+and the ratio of the mean ``mm@pick``, with 95 % paired-bootstrap intervals over the problems. A run
+whose control result is a labelled row (``evf-rl plan`` calls a second run of a kind ``"EVF (run)"``)
+is matched by that label.
+
 Usage: ``python benchmarks/probe_control_cost.py --results results/control/results.json
 --runs runs/savp-cpu runs/oracle-cpu runs/evf-2stage-cpu --data data/omnipush-sim``. The last line
 is ``pick_ink_ratio_failed=<mean ink@pick, failed episodes, all runs> pick_ink_ratio_other=<the same,
@@ -36,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 
@@ -80,6 +89,50 @@ def _ink(frames: torch.Tensor, pusher: torch.Tensor) -> np.ndarray:
     return (table_deviation(frames) * object_mask(frames, pusher, threshold=0.0)).sum(dim=(-3, -2, -1)).numpy()
 
 
+def _goals(episode: dict, object_id: int, args) -> list[list[float]]:
+    """The episode's own goal, or ``--goals-per-episode`` goals ``--goal-distance`` mm from its start
+    (directions seeded by the seed and the object, the start's yaw)."""
+    if args.goal_distance is None:
+        return [list(episode["goal_pose"])]
+    from evf_rl.envs import catalogue
+    from evf_rl.envs.pushing import recentre_radius
+
+    x, y, yaw = episode["start_pose"]
+    limit = recentre_radius(catalogue().objects[object_id])  # where PushingEnv keeps its goals
+    rng = np.random.default_rng([args.seed, object_id])
+    r, goals = args.goal_distance / 1e3, []
+    for _ in range(64 * args.goals_per_episode):
+        a = rng.uniform(-math.pi, math.pi)
+        if math.hypot(x + r * math.cos(a), y + r * math.sin(a)) <= limit:
+            goals.append([x + r * math.cos(a), y + r * math.sin(a), yaw])
+            if len(goals) == args.goals_per_episode:
+                return goals
+    raise SystemExit(f"--goal-distance {args.goal_distance:g}: no goal that far from object {object_id}'s start "
+                     f"({1e3 * math.hypot(x, y):.0f} mm from the view centre) stays in view ({1e3 * limit:.0f} mm)")
+
+
+def _print_pairs(rows: list[tuple], runs: list[str], n_problems: int) -> None:
+    """Every run after the first against the first, paired over the problems: the distance after each
+    one's pick and its regret over the grid's best (mm), and the ratio of the mean distances."""
+    from evf_rl.evaluation.statistics import paired_bootstrap_ci, paired_ratio_ci
+
+    if len(runs) < 2:
+        return
+    at = {(r[0], r[-1]): r for r in rows}
+    base = np.array([at[runs[0], i][6] for i in range(n_problems)])
+    best = np.array([at[runs[0], i][8] for i in range(n_problems)])
+    print(f"\npaired over the {n_problems} problems against {runs[0]} ({base.mean():.1f} mm after its pick, "
+          f"regret {np.mean(base - best):.1f} mm); 95 % paired-bootstrap intervals")
+    print("| run | mm@pick | difference (mm) | regret (mm) | ratio of the means |")
+    print("|---|---|---|---|---|")
+    for run in runs[1:]:
+        mine = np.array([at[run, i][6] for i in range(n_problems)])
+        diff = paired_bootstrap_ci(mine, base)
+        ratio, lo, hi = paired_ratio_ci(mine, base)
+        print(f"| {run} | {mine.mean():.1f} | {diff.mean:+.1f} [{diff.ci_low:+.1f}, {diff.ci_high:+.1f}] | "
+              f"{np.mean(mine - best):.1f} | {ratio:.2f} [{lo:.2f}, {hi:.2f}] |")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--results", type=Path, default=Path("results/control/results.json"),
@@ -91,9 +144,18 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--offsets", nargs="+", type=float, default=[-2 / 3, 0.0, 2 / 3])
     p.add_argument("--cost", default="pixel", choices=["pixel", "moments"],
                    help="the planner's objective scored on the imagined and the real frames (evf-rl plan --cost)")
+    p.add_argument("--goal-distance", type=float, default=None,
+                   help="mm: replace each episode's goal by goals this far from its start (the near-goal question)")
+    p.add_argument("--goals-per-episode", type=int, default=1, help="with --goal-distance: problems per episode")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
+    if args.goal_distance is not None and not (math.isfinite(args.goal_distance) and args.goal_distance > 0):
+        raise SystemExit(f"--goal-distance must be a positive distance in mm, got {args.goal_distance}")
+    if args.goals_per_episode < 1:
+        raise SystemExit(f"--goals-per-episode must be >= 1, got {args.goals_per_episode}")
+    if args.goals_per_episode > 1 and args.goal_distance is None:
+        raise SystemExit("--goals-per-episode needs --goal-distance (an episode has one goal of its own)")
     torch.set_num_threads(args.threads)
 
     from evf_rl.envs import PushingEnv
@@ -108,9 +170,12 @@ def main(argv: list[str] | None = None) -> None:
     models = {}
     for run in args.runs:
         wm = load_world_model(run).eval()
-        name = METHOD_NAMES.get(getattr(wm, "kind", ""), None)
+        kind_name = METHOD_NAMES.get(getattr(wm, "kind", ""), None)
+        labelled = f"{kind_name} ({Path(run).name})"  # evf-rl plan's row for a second run of one kind
+        name = labelled if labelled in result["methods"] else kind_name
         if name not in result["methods"]:
-            raise SystemExit(f"{run}: its method {name!r} is not in {args.results} ({sorted(result['methods'])})")
+            raise SystemExit(f"{run}: its method {kind_name!r} (or {labelled!r}) is not in {args.results} "
+                             f"({sorted(result['methods'])})")
         models[str(run)] = (wm, {e["object_id"]: e for e in result["methods"][name]["episodes"]})
     reference = next(iter(models.values()))[1]
     objects = sorted(reference) if args.objects is None else args.objects
@@ -131,12 +196,13 @@ def main(argv: list[str] | None = None) -> None:
     cost = resolve_reward(args.cost)
     policies = {run: VisualMPCPolicy(wm, planning_horizon=1, seed=args.seed, cost=cost)
                 for run, (wm, _) in models.items()}
-    rows = []  # (run, failed, real~dist, pred~real, pred~ink, ink@pick, mm@pick, mm@real, mm@best)
-    for oid in tqdm(objects, desc="episodes"):
+    rows = []  # (run, failed, real~dist, pred~real, pred~ink, ink@pick, mm@pick, mm@real, mm@best, problem)
+    problems = [(oid, goal) for oid in objects for goal in _goals(reference[oid], oid, args)]
+    for problem, (oid, goal) in enumerate(tqdm(problems, desc="problems")):
         ep = reference[oid]
         start = TensorDict({"object_id": torch.tensor(oid),
                             "init_object_pose": torch.tensor(ep["start_pose"], dtype=torch.float32),
-                            "goal_pose": torch.tensor(ep["goal_pose"], dtype=torch.float32)}, [])
+                            "goal_pose": torch.tensor(goal, dtype=torch.float32)}, [])
         obs = env.reset(start.clone())
         obs["is_init"] = torch.ones(1, dtype=torch.bool)
         real_frames, real_masks, dist = [], [], []
@@ -169,16 +235,18 @@ def main(argv: list[str] | None = None) -> None:
             failed = episodes[oid]["final_mm"] > episodes[oid]["initial_mm"]
             rows.append((run, failed, _rank_corr(real_r, -dist), _rank_corr(pred_r, real_r),
                          _rank_corr(pred_r, pred_ink), pred_ink[pick] / max(real_ink[pick], 1e-6),
-                         dist[pick], dist[real_pick], dist.min()))
+                         dist[pick], dist[real_pick], dist.min(), problem))
             print(f"{run} object {oid} ({'failed' if failed else 'other'}): real~dist {rows[-1][2]:+.2f} "
                   f"pred~real {rows[-1][3]:+.2f} pred~ink {rows[-1][4]:+.2f} ink@pick {rows[-1][5]:.2f} "
                   f"mm@pick {dist[pick]:.0f} mm@real {dist[real_pick]:.0f} mm@best {dist.min():.0f} "
-                  f"(start {ep['initial_mm']:.0f})", flush=True)
+                  f"(start {float(obs['goal_distance']):.0f})", flush=True)
     env.close()
 
-    print(f"\ncost {args.cost}; first push of each episode, {len(actions)} pushes per episode ({args.directions} directions x "
-          f"offsets {[round(o, 2) for o in args.offsets]}); episodes grouped by the run's control result in "
-          f"{args.results}")
+    goals = ("the episode's goal" if args.goal_distance is None else
+             f"{args.goals_per_episode} goal(s) {args.goal_distance:g} mm from the start")
+    print(f"\ncost {args.cost}; first push of each episode, {goals}, {len(actions)} pushes per problem "
+          f"({args.directions} directions x offsets {[round(o, 2) for o in args.offsets]}); episodes grouped by "
+          f"the run's control result in {args.results}")
     print("| run | episodes | n | real~dist | pred~real | pred~ink | ink@pick | mm@pick | mm@real | mm@best |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for run in models:
@@ -186,9 +254,10 @@ def main(argv: list[str] | None = None) -> None:
             sel = np.array([r[2:] for r in rows if r[0] == run and r[1] == want], float)
             if len(sel) == 0:
                 continue
-            m = np.nanmean(sel, axis=0)
+            m = np.nanmean(sel[:, :-1], axis=0)
             print(f"| {run} | {label} | {len(sel)} | {m[0]:+.2f} | {m[1]:+.2f} | {m[2]:+.2f} | {m[3]:.2f} | "
                   f"{m[4]:.0f} | {m[5]:.0f} | {m[6]:.0f} |")
+    _print_pairs(rows, list(models), len(problems))
     ink = {want: [r[5] for r in rows if r[1] == want] or [float("nan")] for want in (True, False)}
     print(f"pick_ink_ratio_failed={np.mean(ink[True]):.3f} pick_ink_ratio_other={np.mean(ink[False]):.3f} "
           f"real_cost_rank={float(np.nanmean([r[2] for r in rows])):.3f}")

@@ -370,6 +370,23 @@ def test_the_control_cost_probe_compares_imagined_and_real_pushes(tmp_path, runs
     assert lines[-1].startswith("pick_ink_ratio_failed=")
     with pytest.raises(SystemExit, match="EVF"):  # a run whose method the result lacks
         probe.main(["--results", str(out / "results.json"), "--runs", str(runs["evf"])])
+    # near the goal: two goals 20 mm from the episode's start, a copy of the run paired with it
+    twin = tmp_path / "savp-copy"
+    shutil.copytree(runs["savp"], twin)
+    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), str(twin),
+                "--directions", "4", "--offsets", "0", "--cost", "moments", "--goal-distance", "20",
+                "--goals-per-episode", "2"])
+    lines = capsys.readouterr().out.strip().splitlines()
+    starts = [float(line.rsplit("(start ", 1)[1].rstrip(")")) for line in lines if "(start " in line]
+    assert len(starts) == 4 and all(abs(d - 20) < 0.5 for d in starts)  # 2 problems x 2 runs, 20 mm away
+    assert any("2 goal(s) 20 mm from the start" in line for line in lines)
+    paired = lines[next(i for i, line in enumerate(lines) if line.startswith("paired over the 2 problems")):]
+    (pair,) = [line for line in paired if line.startswith(f"| {twin} |")]
+    *_, at_pick, diff, regret, ratio, _ = pair.split("|")
+    assert diff.strip() == "+0.0 [+0.0, +0.0]" and ratio.strip() == "1.00 [1.00, 1.00]"  # the same model
+    assert float(regret) >= 0  # the grid's best is a lower bound
+    with pytest.raises(SystemExit, match="needs --goal-distance"):
+        probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--goals-per-episode", "2"])
 
 
 def test_a_stopped_call_resumes_from_its_finished_episodes(tmp_path, runs, monkeypatch):
