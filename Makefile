@@ -42,6 +42,10 @@ SAMPLES   ?= 10
 PLAN_SAVP ?= $(RUNS)/savp-cpu
 PLAN_ORACLE ?= $(RUNS)/oracle-cpu
 PLAN_EVF  ?= $(RUNS)/evf-2stage-cpu
+# the twin-trained models the image-moment cost's probe compares (SAVP first: the others are paired with it)
+TWIN_PROBE_RUNS ?= $(RUNS)/savp-cpu $(RUNS)/oracle-twin-cpu $(RUNS)/oracle-twin-cpu-s1 $(RUNS)/evf-2stage-twin-cpu \
+             $(RUNS)/evf-2stage-twin-cpu-s1
+FINE_PUSH_GRID ?= --directions 48 --offsets -0.6666667 -0.3333333 0 0.3333333 0.6666667
 # the look-alike pairs' data (twins pushed alike, as data/omnipush-sim-paired; the same shards, object by object)
 PAIRS_GEN ?= --paired-twins 2 --pushes-per-object 100 --workers 2 --no-progress
 PLAN_BUDGET ?= --num-candidates 200 --top-k 10 --optim-steps 3
@@ -284,6 +288,17 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-cpu-s1 $(RUNS)/evf-2stage-twin-cpu $(RUNS)/evf-2stage-twin-cpu-s1 \
 	    --methods "oracle (oracle-twin-cpu-s1)" "EVF (evf-2stage-twin-cpu-s1)" --support dataset --threads 2 \
 	    --out $(RESULTS)/control-moments
+	# 20 more episodes (--seed 1: the next starts and goals) for SAVP, both oracles and both two-stage EVFs, into
+	# their own table, then pooled with the first 20 episodes, each method paired with SAVP
+	$(call plan_in_parallel,$(PLAN_ARGS) --cost moments --seed 1,$(RESULTS)/control-moments-b,dataset,$(RUNS)/savp-cpu,\
+	    $(RUNS)/oracle-twin-cpu,$(RUNS)/evf-2stage-twin-cpu)
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --cost moments --seed 1 --runs $(RUNS)/oracle-twin-cpu \
+	    $(RUNS)/oracle-twin-cpu-s1 $(RUNS)/evf-2stage-twin-cpu $(RUNS)/evf-2stage-twin-cpu-s1 \
+	    --methods "oracle (oracle-twin-cpu-s1)" "EVF (evf-2stage-twin-cpu-s1)" --support dataset --threads 2 \
+	    --out $(RESULTS)/control-moments-b
+	$(PY) benchmarks/pair_control.py --results $(RESULTS)/control-moments $(RESULTS)/control-moments-b --method EVF \
+	    oracle "EVF (evf-2stage-twin-cpu-s1)" "oracle (oracle-twin-cpu-s1)" --reference SAVP > $(RESULTS)/.control-pooled.txt
+	mv $(RESULTS)/.control-pooled.txt $(RESULTS)/control_moments_40.txt
 	for r in const pose; do $(PY) benchmarks/pair_control.py --results $(RESULTS)/control-moments --method oracle \
 	    --reference "oracle (oracle-twin-$$r-cpu)" || exit 1; done > $(RESULTS)/.control-oracle.txt
 	mv $(RESULTS)/.control-oracle.txt $(RESULTS)/control_oracle_controls.txt
@@ -294,6 +309,19 @@ results: $(STAMP)
 	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control/results.json --data $(DATA) \
 	    --runs $(PLAN_SAVP) $(PLAN_ORACLE) $(PLAN_EVF) > $(RESULTS)/.control-cost.txt
 	mv $(RESULTS)/.control-cost.txt $(RESULTS)/control_cost.txt
+	# the same probe under the image-moment cost with the twin-trained models and the oracle's controls: at each
+	# episode's first push and near the goal (3 goals 20 mm from each start), on 72 pushes; then near the goal on
+	# 240 pushes (a superset: more candidates, as CEM searches, can only lower the grid's best); then 50 mm from the goal
+	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control-moments/results.json --data $(DATA) --cost moments \
+	    --runs $(TWIN_PROBE_RUNS) $(RUNS)/oracle-twin-const-cpu $(RUNS)/oracle-twin-pose-cpu > $(RESULTS)/.control-cost-moments.txt
+	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control-moments/results.json --data $(DATA) --cost moments \
+	    --runs $(TWIN_PROBE_RUNS) $(RUNS)/oracle-twin-const-cpu $(RUNS)/oracle-twin-pose-cpu --goal-distance 20 \
+	    --goals-per-episode 3 >> $(RESULTS)/.control-cost-moments.txt
+	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control-moments/results.json --data $(DATA) --cost moments \
+	    --runs $(TWIN_PROBE_RUNS) --goal-distance 20 --goals-per-episode 3 $(FINE_PUSH_GRID) >> $(RESULTS)/.control-cost-moments.txt
+	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control-moments/results.json --data $(DATA) --cost moments \
+	    --runs $(TWIN_PROBE_RUNS) --goal-distance 50 --goals-per-episode 3 >> $(RESULTS)/.control-cost-moments.txt
+	mv $(RESULTS)/.control-cost-moments.txt $(RESULTS)/control_cost_moments.txt
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
 	$(call plan_in_parallel,$(TRACK_ARGS),$(RESULTS)/control,dataset,$(PLAN_SAVP),$(PLAN_ORACLE),$(PLAN_EVF))
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_SAVP) $(TRACK_RUN) $(PLAN_EVF) --methods SAVP EVF \
@@ -391,11 +419,16 @@ results: $(STAMP)
 	    --section "Visual MPC on unseen objects, the paper's CEM budget (evf-rl plan)" $(RESULTS)/control \
 	    --section "Visual MPC with the twin-trained oracle and its two-stage EVF (evf-rl plan)" $(RESULTS)/control-twin \
 	    --section "Visual MPC planning with the image-moment cost (evf-rl plan --cost moments)" $(RESULTS)/control-moments \
-	    --section "The two costs on the same episodes (benchmarks/compare_control.py)" $(RESULTS)/control_costs.txt \
+	    --section "The image-moment cost on 20 more episodes (evf-rl plan --seed 1)" $(RESULTS)/control-moments-b \
+    --section "The image-moment cost on all 40 episodes, each method paired with SAVP (benchmarks/pair_control.py)" \
+        $(RESULTS)/control_moments_40.txt \
+    --section "The two costs on the same episodes (benchmarks/compare_control.py)" $(RESULTS)/control_costs.txt \
 	    --section "The twin-trained oracle against its controls in control (benchmarks/pair_control.py)" \
 	        $(RESULTS)/control_oracle_controls.txt \
 	    --section "Why learned models push objects away: the planner's cost on imagined and real pushes (benchmarks/probe_control_cost.py)" \
 	        $(RESULTS)/control_cost.txt \
+    --section "The image-moment cost's probe: each episode's first push, goals 20 mm away on 72 and 240 pushes, goals 50 mm away (benchmarks/probe_control_cost.py --cost moments)" \
+        $(RESULTS)/control_cost_moments.txt \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
 	        $(RESULTS)/control-track
 
