@@ -26,6 +26,11 @@ push that the real frames score best (what a perfect model with this cost would 
 
 ``--cost moments`` scores both with the image-moment cost instead (``evf-rl plan --cost moments``).
 
+``--after-best-push`` asks it at the second push instead: each problem first executes the grid's
+push that really leaves the object nearest the goal, and the grid is imagined and executed from the
+state that push leaves (the pusher beside the object, the push in the context window), as a control
+episode's second decision is.
+
 ``--goal-distance MM`` asks the same question where control is decided late in an episode, near the
 goal: each episode's goal is replaced by ``--goals-per-episode`` goals MM from its start (seeded
 directions that keep the goal in view, the start's yaw), each one problem. Runs are paired on the same problems: for every run
@@ -111,6 +116,28 @@ def _goals(episode: dict, object_id: int, args) -> list[list[float]]:
                      f"({1e3 * math.hypot(x, y):.0f} mm from the view centre) stays in view ({1e3 * limit:.0f} mm)")
 
 
+def _start(env, start: TensorDict, first: torch.Tensor | None) -> TensorDict:
+    """The observation a decision is taken from: ``start`` at rest, or after executing the push ``first``
+    (the pusher beside the object, that push in the context window). The env is deterministic, so every
+    call leaves it in the same state."""
+    obs = env.reset(start.clone())
+    if first is not None:
+        obs["action"] = first.clone()
+        obs = env.step(obs)["next"].clone()
+    obs["is_init"] = torch.tensor([first is None])
+    return obs
+
+
+def _best_first_push(env, start: TensorDict, actions: torch.Tensor) -> torch.Tensor:
+    """The push of the grid that leaves the object nearest the goal (what the simulator would pick)."""
+    dist = []
+    for a in actions:
+        td = env.reset(start.clone())
+        td["action"] = a.clone()
+        dist.append(float(env.step(td)["next", "goal_distance"]))
+    return actions[int(np.argmin(dist))]
+
+
 def _print_pairs(rows: list[tuple], runs: list[str], n_problems: int) -> None:
     """Every run after the first against the first, paired over the problems: the distance after each
     one's pick and its regret over the grid's best (mm), and the ratio of the mean distances."""
@@ -147,6 +174,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--goal-distance", type=float, default=None,
                    help="mm: replace each episode's goal by goals this far from its start (the near-goal question)")
     p.add_argument("--goals-per-episode", type=int, default=1, help="with --goal-distance: problems per episode")
+    p.add_argument("--after-best-push", action="store_true",
+                   help="ask the question at the second push: after the grid's best real first push")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
@@ -203,11 +232,11 @@ def main(argv: list[str] | None = None) -> None:
         start = TensorDict({"object_id": torch.tensor(oid),
                             "init_object_pose": torch.tensor(ep["start_pose"], dtype=torch.float32),
                             "goal_pose": torch.tensor(goal, dtype=torch.float32)}, [])
-        obs = env.reset(start.clone())
-        obs["is_init"] = torch.ones(1, dtype=torch.bool)
+        first = _best_first_push(env, start, actions) if args.after_best_push else None
+        obs = _start(env, start, first)
         real_frames, real_masks, dist = [], [], []
         for a in actions:  # the real outcome of every push of the grid, from the same start
-            td = env.reset(start.clone())
+            td = _start(env, start, first)
             td["action"] = a.clone()
             nxt = env.step(td)["next"]
             real_frames.append(nxt["pixels"]), real_masks.append(nxt["pusher_mask"])
@@ -244,7 +273,8 @@ def main(argv: list[str] | None = None) -> None:
 
     goals = ("the episode's goal" if args.goal_distance is None else
              f"{args.goals_per_episode} goal(s) {args.goal_distance:g} mm from the start")
-    print(f"\ncost {args.cost}; first push of each episode, {goals}, {len(actions)} pushes per problem "
+    when = "second push (after the grid's best real first push)" if args.after_best_push else "first push"
+    print(f"\ncost {args.cost}; {when} of each episode, {goals}, {len(actions)} pushes per problem "
           f"({args.directions} directions x offsets {[round(o, 2) for o in args.offsets]}); episodes grouped by "
           f"the run's control result in {args.results}")
     print("| run | episodes | n | real~dist | pred~real | pred~ink | ink@pick | mm@pick | mm@real | mm@best |")

@@ -385,6 +385,16 @@ def test_the_control_cost_probe_compares_imagined_and_real_pushes(tmp_path, runs
     *_, at_pick, diff, regret, ratio, _ = pair.split("|")
     assert diff.strip() == "+0.0 [+0.0, +0.0]" and ratio.strip() == "1.00 [1.00, 1.00]"  # the same model
     assert float(regret) >= 0  # the grid's best is a lower bound
+    # at the second push: after the grid's best real first push, which is where the decision starts from
+    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--directions", "4",
+                "--offsets", "0", "--cost", "moments"])
+    (first,) = [line for line in capsys.readouterr().out.splitlines() if "(start " in line]
+    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--directions", "4",
+                "--offsets", "0", "--cost", "moments", "--after-best-push"])
+    lines = capsys.readouterr().out.splitlines()
+    (second,) = [line for line in lines if "(start " in line]
+    assert second.rsplit("(start ", 1)[1].rstrip(")") == first.split("mm@best ")[1].split(" ")[0]
+    assert any("second push (after the grid's best real first push)" in line for line in lines)
     with pytest.raises(SystemExit, match="needs --goal-distance"):
         probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--goals-per-episode", "2"])
 
