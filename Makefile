@@ -311,7 +311,8 @@ results: $(STAMP)
 	mv $(RESULTS)/.control-cost.txt $(RESULTS)/control_cost.txt
 	# the same probe under the image-moment cost with the twin-trained models and the oracle's controls: at each
 	# episode's first push and near the goal (3 goals 20 mm from each start), on 72 pushes; then near the goal on
-	# 240 pushes (a superset: more candidates, as CEM searches, can only lower the grid's best); then 50 mm from the goal
+	# 240 pushes (a superset: more candidates, as CEM searches, can only lower the grid's best); then 50 mm from the goal;
+	# then at the second push of both episode sets, after the grid's best real first push
 	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control-moments/results.json --data $(DATA) --cost moments \
 	    --runs $(TWIN_PROBE_RUNS) $(RUNS)/oracle-twin-const-cpu $(RUNS)/oracle-twin-pose-cpu > $(RESULTS)/.control-cost-moments.txt
 	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control-moments/results.json --data $(DATA) --cost moments \
@@ -321,6 +322,9 @@ results: $(STAMP)
 	    --runs $(TWIN_PROBE_RUNS) --goal-distance 20 --goals-per-episode 3 $(FINE_PUSH_GRID) >> $(RESULTS)/.control-cost-moments.txt
 	$(PY) benchmarks/probe_control_cost.py --results $(RESULTS)/control-moments/results.json --data $(DATA) --cost moments \
 	    --runs $(TWIN_PROBE_RUNS) --goal-distance 50 --goals-per-episode 3 >> $(RESULTS)/.control-cost-moments.txt
+	for r in control-moments control-moments-b; do $(PY) benchmarks/probe_control_cost.py --results \
+	    $(RESULTS)/$$r/results.json --data $(DATA) --cost moments --runs $(TWIN_PROBE_RUNS) --after-best-push || exit 1; \
+	    done >> $(RESULTS)/.control-cost-moments.txt
 	mv $(RESULTS)/.control-cost-moments.txt $(RESULTS)/control_cost_moments.txt
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
 	$(call plan_in_parallel,$(TRACK_ARGS),$(RESULTS)/control,dataset,$(PLAN_SAVP),$(PLAN_ORACLE),$(PLAN_EVF))
@@ -427,7 +431,7 @@ results: $(STAMP)
 	        $(RESULTS)/control_oracle_controls.txt \
 	    --section "Why learned models push objects away: the planner's cost on imagined and real pushes (benchmarks/probe_control_cost.py)" \
 	        $(RESULTS)/control_cost.txt \
-    --section "The image-moment cost's probe: each episode's first push, goals 20 mm away on 72 and 240 pushes, goals 50 mm away (benchmarks/probe_control_cost.py --cost moments)" \
+    --section "The image-moment cost's probe: each episode's first push, goals 20 mm away on 72 and 240 pushes, goals 50 mm away, the second push (benchmarks/probe_control_cost.py --cost moments)" \
         $(RESULTS)/control_cost_moments.txt \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
 	        $(RESULTS)/control-track
