@@ -39,8 +39,8 @@ def _table(path: Path, task: str, split: str) -> dict:
 def pool(tables: list[dict], names: list[str]) -> dict:
     """One table of the episodes of ``tables`` (each an ``evf-rl plan`` table), method by method.
 
-    The tables must share their settings and their methods' labels, and hold no episode twice
-    (``(seed, object_id)``); ``names`` name them in the errors.
+    The tables must share their settings and hold no episode twice (``(seed, object_id)``); a method
+    that not every table ran is left out. ``names`` name the tables in the errors.
     """
     first = tables[0]
     if len(tables) == 1:
@@ -52,9 +52,8 @@ def pool(tables: list[dict], names: list[str]) -> dict:
             raise ValueError(f"{name}: another protocol than {names[0]} (settings {differ} differ)")
     methods = {}
     for label in first["methods"]:
-        lacking = [n for t, n in zip(tables, names) if label not in t["methods"]]
-        if lacking:
-            continue  # a method that not every table ran is left out of the pooled table
+        if any(label not in t["methods"] for t in tables):
+            continue
         methods[label] = {"episodes": [e for t in tables for e in t["methods"][label]["episodes"]]}
         keys = [(e["seed"], e["object_id"]) for e in methods[label]["episodes"]]
         if len(set(keys)) != len(keys):

@@ -128,14 +128,17 @@ def _start(env, start: TensorDict, first: torch.Tensor | None) -> TensorDict:
     return obs
 
 
-def _best_first_push(env, start: TensorDict, actions: torch.Tensor) -> torch.Tensor:
-    """The push of the grid that leaves the object nearest the goal (what the simulator would pick)."""
-    dist = []
+def _real_outcomes(env, start: TensorDict, first: torch.Tensor | None, actions: torch.Tensor):
+    """Every push of ``actions`` executed from the same decision state (:func:`_start`): the frames and
+    pusher masks it ends with, and the distance to the goal it leaves (mm, ``[N]``)."""
+    frames, masks, dist = [], [], []
     for a in actions:
-        td = env.reset(start.clone())
+        td = _start(env, start, first)
         td["action"] = a.clone()
-        dist.append(float(env.step(td)["next", "goal_distance"]))
-    return actions[int(np.argmin(dist))]
+        nxt = env.step(td)["next"]
+        frames.append(nxt["pixels"]), masks.append(nxt["pusher_mask"])
+        dist.append(float(nxt["goal_distance"]))
+    return frames, masks, np.array(dist)
 
 
 def _print_pairs(rows: list[tuple], runs: list[str], n_problems: int) -> None:
@@ -232,16 +235,11 @@ def main(argv: list[str] | None = None) -> None:
         start = TensorDict({"object_id": torch.tensor(oid),
                             "init_object_pose": torch.tensor(ep["start_pose"], dtype=torch.float32),
                             "goal_pose": torch.tensor(goal, dtype=torch.float32)}, [])
-        first = _best_first_push(env, start, actions) if args.after_best_push else None
+        first = None
+        if args.after_best_push:  # the grid's push that really leaves the object nearest the goal
+            first = actions[int(np.argmin(_real_outcomes(env, start, None, actions)[2]))]
         obs = _start(env, start, first)
-        real_frames, real_masks, dist = [], [], []
-        for a in actions:  # the real outcome of every push of the grid, from the same start
-            td = _start(env, start, first)
-            td["action"] = a.clone()
-            nxt = env.step(td)["next"]
-            real_frames.append(nxt["pixels"]), real_masks.append(nxt["pusher_mask"])
-            dist.append(float(nxt["goal_distance"]))
-        dist = np.array(dist)
+        real_frames, real_masks, dist = _real_outcomes(env, start, first, actions)
         real = {}  # model size -> the real frames, pusher masks, rewards and ink at that size
         for run, (wm, episodes) in models.items():
             if wm.image_size not in real:
