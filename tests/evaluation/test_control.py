@@ -442,3 +442,74 @@ def test_an_episode_ends_when_the_object_leaves_the_view(tmp_path, runs, monkeyp
     assert savp["out_of_view"] == savp["num_episodes"] >= 1
     assert all(e["out_of_view"] and e["pushes"] == 0 and e["stopped_at"] == 0 for e in savp["episodes"])
     assert all(e["final_mm"] == pytest.approx(e["initial_mm"]) for e in savp["episodes"])
+
+
+def test_the_context_states_probe_scores_c_against_the_truth_at_rest_and_after_pushes(
+        tmp_path, paired_twins_dataset, capsys):
+    import json
+
+    from tensordict import TensorDict
+
+    from evf_rl.checkpoints import CHECKPOINT_NAME, save_checkpoint
+    from evf_rl.config import preset
+    from evf_rl.envs.objects import catalogue
+    from evf_rl.envs.pushing_env import PushingEnv
+    from evf_rl.modules import TrackingExperienceEncoder, make_world_model, two_stage_world_model
+    from evf_rl.modules.planners import VisualMPCPolicy
+    from evf_rl.training import load_world_model
+
+    probe = _load_benchmark("probe_context_states")
+    # the pieces on hand-computed cases
+    truth = np.array([[0.0, 1.0], [2.0, 3.0]])
+    np.testing.assert_allclose(probe.r2(truth, truth), [1.0, 1.0])
+    np.testing.assert_allclose(probe.r2(np.array([[1.0, 2.0], [1.0, 2.0]]), truth), [0.0, 0.0])  # the mean
+    a = probe.push_toward_goal(np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.05, 0.0]), np.random.default_rng(0), 0.0)
+    assert a[0] == pytest.approx(0.5) and -1 <= a[1] <= 1  # straight toward +y: direction pi/2
+    # two runs saved the way a two-stage EVF is: an oracle's generator, a tracking encoder reading the query
+    root, pairs = paired_twins_dataset
+    torch.manual_seed(0)
+    oracle = make_world_model("oracle", action_dim=4, image_size=S, ngf=4, z_dim=2, nef=4, context_dim=4,
+                              oracle_frame="image", encoder_feature_dim=8, encoder_hidden_dim=8)
+    evf = two_stage_world_model(oracle, TrackingExperienceEncoder(context_dim=4, image_size=S, feature_dim=8,
+                                                                  hidden_dim=8, query_frames=2))
+    for name, model in (("oracle", oracle), ("evf", evf)):
+        (tmp_path / name).mkdir()
+        save_checkpoint(tmp_path / name / CHECKPOINT_NAME, model=model, optimizer=None, step=0,
+                        config=preset("debug", model=name))
+    oid = pairs[0][0]
+    split = "seen" if oid in catalogue().split("seen") else "unseen"
+    episodes = [{"seed": s, "object_id": o, "start_pose": [0.01 * s, 0.0, 0.3 * s], "goal_pose": [0.05, 0.03, 0.0]}
+                for s, o in ((1, oid), (2, pairs[0][1]))]
+    table = tmp_path / "results.json"
+    table.write_text(json.dumps({"task": "reposition", "split": split, "methods": {"EVF": {"episodes": episodes}}}))
+    argv = ["--results", str(table), "--runs", str(tmp_path / "evf"), "--oracle-run", str(tmp_path / "oracle"),
+            "--data", str(root), "--pushes", "2", "--support-size", "2"]
+    probe.main(argv)
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1].startswith("context_r2_rest=") and "error_ratio=" in lines[-1]
+    rows = [line for line in lines if line.startswith(f"| {tmp_path / 'evf'} |")]
+    assert [r.split("|")[2].strip() for r in rows] == ["rest", "after push 1", "after push 2"]
+    # the squared error at rest is the policies' own: || EVF's c - the oracle's c ||², over the 2 episodes
+    from evf_rl.data import EpisodicDataset
+
+    ds = EpisodicDataset(root, split=split, clip_length=10, support_size=2, support_length=10, seed=0)
+    env, errors = PushingEnv(image_size=64, seed=0), []
+    for ep in episodes:
+        starts = ds.support_for(ep["object_id"], size=2, length=10, generator=np.random.default_rng(0))
+        batch = ds.load([ep["object_id"]], [int(starts[0])], [starts], clip_length=10, support_length=10)
+        policy = VisualMPCPolicy(load_world_model(tmp_path / "evf"),
+                                 support=(batch["support", "pixels"][0], batch["support", "action"][0]))
+        obs = env.reset(TensorDict({"object_id": torch.tensor(ep["object_id"]),
+                                    "init_object_pose": torch.tensor(ep["start_pose"]),
+                                    "goal_pose": torch.tensor(ep["goal_pose"])}, []))
+        c_true = VisualMPCPolicy(load_world_model(tmp_path / "oracle")).context(obs)
+        errors.append(float(((policy.context(obs) - c_true) ** 2).sum()))
+    env.close()
+    assert float(rows[0].split("|")[-3]) == pytest.approx(np.mean(errors), abs=6e-4)
+    # refused: a repeated episode, a run that is not EVF's
+    with pytest.raises(SystemExit, match="is in an earlier result too"):
+        probe.main([*argv[:2], str(table), *argv[2:]])
+    with pytest.raises(SystemExit, match="expected an EVF run"):
+        probe.main([*argv[:3], str(tmp_path / "oracle"), *argv[4:]])
+    with pytest.raises(SystemExit, match="--support-size must be >= 1"):
+        probe.main([*argv[:-1], "0"])

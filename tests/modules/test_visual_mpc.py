@@ -274,3 +274,36 @@ def test_an_object_out_of_view_stops_the_policy_instead_of_failing(env):
     assert bool(out["mpc_stop"].all()) and policy.out_of_view == 1
     assert out["action"].shape == seen["action"].shape
     assert policy.last_imagined.shape == (3, 32, 32)
+
+
+def test_context_is_the_c_the_plan_uses_and_reads_the_observed_frames():
+    from evf_rl.modules import TrackingExperienceEncoder, two_stage_world_model
+
+    env = TransformedEnv(PushingEnv(image_size=64, object_id=4, seed=0), InitTracker())
+    rest = env.reset(TensorDict({"init_object_pose": torch.tensor([0.0, 0.0, 0.6])}, []))
+    assert VisualMPCPolicy(_tiny(), **SMALL).context(rest) is None  # SAVP has no c
+    # the oracle: the true properties, the centre of mass turned by the observed yaw
+    oracle = _tiny("oracle", context_dim=4, oracle_frame="image")
+    c = VisualMPCPolicy(oracle, **SMALL).context(rest)
+    props, yaw = rest["object_properties"].float(), float(rest["object_pose"][2])
+    turned = torch.tensor([math.cos(yaw) * props[0] - math.sin(yaw) * props[1],
+                           math.sin(yaw) * props[0] + math.cos(yaw) * props[1]])
+    torch.testing.assert_close(c, torch.cat([turned, props[2:4]]))
+    # an EVF whose encoder reads the query's frames: c changes with the observation, and is what the plan uses
+    torch.manual_seed(0)
+    evf = two_stage_world_model(oracle, TrackingExperienceEncoder(context_dim=4, image_size=32, feature_dim=8,
+                                                                  hidden_dim=8, query_frames=2)).eval()
+    support = torch.randint(0, 256, (2, 5, 3, 32, 32), dtype=torch.uint8)
+    policy = VisualMPCPolicy(evf, support=support, **SMALL)
+    assert torch.equal(VisualMPCPolicy(evf, **SMALL).context(rest), torch.zeros(4))  # no support: the prior's mean
+    first = policy.context(rest)
+    rest["action"] = torch.tensor([0.25, 0.0])
+    pushed = env.step(policy(rest.clone()).set("action", rest["action"]))["next"]
+    torch.testing.assert_close(policy.context(rest), first, rtol=0, atol=0)  # deterministic, no state kept
+    after = policy.context(pushed)
+    assert not torch.allclose(after, first)  # the pushed object's frames set the query's orientation
+    policy(pushed.clone())
+    torch.testing.assert_close(policy._last_reset["context"], after)
+    with pytest.raises(ValueError, match="one observation"):
+        policy.context(rest.unsqueeze(0))
+    env.close()

@@ -378,15 +378,33 @@ class VisualMPCPolicy(TensorDictModuleBase):
         return self.simulator.reset(TensorDict({"sim_state": td.get("sim_state"), "sim_pushed": td.get("sim_pushed"),
                                                 "goal_pixels": goal}, []))
 
-    def _model_start(self, td: TensorDictBase, state: dict, mask: torch.Tensor | None = None) -> TensorDictBase:
-        k = self.keys
-        push = td.get(k["push"])
-        tc = self.wm.context_frames
-        frames, actions = push.get(k["pixels"]), push.get(k["action"])
+    def _context_window(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """The model's context frames and actions: the last frames of the observed push, padded with its first."""
+        push, tc = td.get(self.keys["push"]), self.wm.context_frames
+        frames, actions = push.get(self.keys["pixels"]), push.get(self.keys["action"])
         if frames.shape[0] < tc:  # pad with the first frame (a still start)
             frames = torch.cat([frames[:1].expand(tc - frames.shape[0], *frames.shape[1:]), frames])
             actions = torch.cat([actions[:1].expand(tc - actions.shape[0], -1), actions])
-        frames, actions = self._resize(frames[-tc:]), actions[-tc:].float()
+        return self._resize(frames[-tc:]), actions[-tc:].float()
+
+    @torch.no_grad()
+    def context(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """The c ``[Dc]`` this policy plans with from one observation (batch ``[]``), for inspection.
+
+        EVF's encoding of the current support set (with the context window, for an encoder that reads
+        the query's frames); zeros without a support set; the oracle's true properties; None for a model
+        without c (SAVP) and the simulator. The episode state is left alone, as by :meth:`imagine`.
+        """
+        if tensordict.batch_dims:
+            raise ValueError(f"context: one observation (batch []), got batch {list(tensordict.batch_size)}")
+        if self.wm is None:
+            return None
+        _check_keys(tensordict, self.in_keys)
+        return self._context(tensordict, dict(self._state.get(0, {})), self._context_window(tensordict)[0])
+
+    def _model_start(self, td: TensorDictBase, state: dict, mask: torch.Tensor | None = None) -> TensorDictBase:
+        k = self.keys
+        frames, actions = self._context_window(td)
         if mask is None:
             mask = object_mask(td.get(k["pixels"]), td.get(k["pusher_mask"], None))
         centre = self.start_fn.observe(mask)
