@@ -61,6 +61,8 @@ class ModelConfig:
     """Width of the generator's action-context interaction MLP, read by FiLM and the CDNA layer (0: none)."""
     context_query: bool = False
     """EVF only: the experience encoder also reads the query's context frames (c in the query's frame)."""
+    context_mode: Literal["sample", "mean"] = "sample"
+    """EVF only: the c that prediction and planning use, a draw from E_φ(c | S) or its mean (training always draws)."""
     oracle_frame: Literal["image", "object"] = "image"
     """Oracle only: give the centre-of-mass offset in the image frame (turned by the first frame's yaw)."""
     oracle_properties: Literal["true", "constant", "pose", "look-alike"] = "true"
@@ -105,6 +107,7 @@ class ModelConfig:
         if self.kind == "evf":
             kwargs["context_dim"] = self.context_dim
             kwargs["context_query"] = self.context_query
+            kwargs["context_mode"] = self.context_mode
             kwargs["experience_encoder"] = self.experience_encoder
         elif self.kind == "oracle":
             if properties_dim < 1:

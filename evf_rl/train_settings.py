@@ -66,6 +66,12 @@ class TrainSettings:
     how a push moves the object can depend on its context (default 0: none, SAVP's linear conditioning)."""
     context_query: bool | None = field(default=None, metadata=_to("model.context_query"))
     """EVF: the experience encoder also reads the query's context frames."""
+    context_dim: int | None = field(default=None, metadata=_to("model.context_dim"))
+    """EVF: the size of c (default: the preset's; cpu 5). A run made with two_stage_world_model has
+    its oracle's (4 on omnipush-sim): give it to train on from that run with --init-from."""
+    context_mode: Literal["sample", "mean"] | None = field(default=None, metadata=_to("model.context_mode"))
+    """EVF: the c that prediction and planning use, a draw from E(c|S) or its mean (default sample;
+    a two-stage run uses the mean). Training always draws."""
     experience_encoder: Literal["conv", "track"] | None = field(default=None,
                                                                  metadata=_to("model.experience_encoder"))
     """EVF: E(c|S)'s perception, the paper's conv net on pixels or a fixed object segmentation's

@@ -55,6 +55,36 @@ def test_twins_pushed_alike_train_with_the_twin_difference_term(paired_twins_dat
     assert load_checkpoint(tmp_path / "run")["config"]["data"]["pair_twins"]
 
 
+def test_a_two_stage_evf_trains_on_end_to_end_from_its_run(paired_twins_dataset, tmp_path):
+    """--init-from a two_stage_world_model run: the model options that make its hparams (c's size, the
+    tracking encoder reading the query, c's mean) rebuild it exactly, and training starts from its weights."""
+    from evf_rl.checkpoints import save_checkpoint
+    from evf_rl.modules import TrackingExperienceEncoder, make_world_model, two_stage_world_model
+
+    cfg = _debug("evf", steps=1)
+    cfg.data.objects_per_batch, cfg.data.pair_twins, cfg.loss.twin_weight = 2, True, 1.0
+    cfg.data.train_split = cfg.data.eval_split = "seen"
+    m = cfg.model
+    torch.manual_seed(0)
+    oracle = make_world_model(**{**m.world_model_kwargs(action_dim=4, properties_dim=4), "kind": "oracle",
+                                 "context_dim": 4, "oracle_frame": "image"})
+    enc = TrackingExperienceEncoder(context_dim=4, image_size=m.image_size, feature_dim=m.encoder_feature_dim,
+                                    hidden_dim=m.encoder_hidden_dim, query_frames=2)
+    two_stage = two_stage_world_model(oracle, enc)
+    (tmp_path / "two-stage").mkdir()
+    save_checkpoint(tmp_path / "two-stage" / CHECKPOINT_NAME, model=two_stage, optimizer=None, step=0, config=cfg)
+    with pytest.raises(ValueError, match="differs"):  # the preset's EVF is another model
+        train(cfg, data=paired_twins_dataset[0], out=tmp_path / "plain", init_from=tmp_path / "two-stage",
+              progress=False)
+    m.context_dim, m.context_mode, m.context_query, m.experience_encoder = 4, "mean", True, "track"
+    cfg.optim.lr = 1e-12  # one step that barely moves: the weights it ends with are the two-stage run's
+    train(cfg, data=paired_twins_dataset[0], out=tmp_path / "on", init_from=tmp_path / "two-stage", progress=False)
+    trained = load_world_model(tmp_path / "on")
+    assert trained.hparams["context_mode"] == "mean" and trained.hparams["experience_encoder"] == "track"
+    for k, v in two_stage.state_dict().items():
+        torch.testing.assert_close(trained.state_dict()[k], v, rtol=0, atol=1e-6)
+
+
 def test_resume_ends_with_the_same_weights(tiny_dataset, tmp_path):
     straight = train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "a", progress=False)
     train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "b", steps=2, progress=False)
