@@ -326,6 +326,11 @@ results: $(STAMP)
 	    $(RESULTS)/$$r/results.json --data $(DATA) --cost moments --runs $(TWIN_PROBE_RUNS) --after-best-push || exit 1; \
 	    done >> $(RESULTS)/.control-cost-moments.txt
 	mv $(RESULTS)/.control-cost-moments.txt $(RESULTS)/control_cost_moments.txt
+	# does the two-stage EVFs' c get worse once a push is in the context window? Against the oracle's true c, all 40 episodes
+	$(PY) benchmarks/probe_context_states.py --results $(RESULTS)/control-moments/results.json \
+	    $(RESULTS)/control-moments-b/results.json --runs $(RUNS)/evf-2stage-twin-cpu $(RUNS)/evf-2stage-twin-cpu-s1 \
+	    --oracle-run $(RUNS)/oracle-twin-cpu --data $(DATA) > $(RESULTS)/.context-states.txt
+	mv $(RESULTS)/.context-states.txt $(RESULTS)/context_states.txt
 	# trajectory tracking (Table 1's right half): 4 reference videos of 10 pushes, merged into the same table
 	$(call plan_in_parallel,$(TRACK_ARGS),$(RESULTS)/control,dataset,$(PLAN_SAVP),$(PLAN_ORACLE),$(PLAN_EVF))
 	$(PY) -m evf_rl.cli plan --data $(DATA) --runs $(PLAN_SAVP) $(TRACK_RUN) $(PLAN_EVF) --methods SAVP EVF \
@@ -433,6 +438,8 @@ results: $(STAMP)
 	        $(RESULTS)/control_cost.txt \
     --section "The image-moment cost's probe: each episode's first push, goals 20 mm away on 72 and 240 pushes, goals 50 mm away, the second push (benchmarks/probe_control_cost.py --cost moments)" \
         $(RESULTS)/control_cost_moments.txt \
+    --section "The two-stage EVFs' c at rest and after pushes, against the true c (benchmarks/probe_context_states.py)" \
+        $(RESULTS)/context_states.txt \
 	    --section "Visual MPC: EVF with the tracking encoder, a reduced CEM budget (evf-rl plan)" \
 	        $(RESULTS)/control-track
 
