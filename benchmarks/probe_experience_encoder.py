@@ -192,6 +192,7 @@ def save_two_stage_run(encoder: nn.Module, head: nn.Linear, args) -> None:
     model = two_stage_world_model(oracle, encoder)
     config = config_from_dict(state["config"])
     config.model.kind, config.model.experience_encoder, config.model.context_query = "evf", "track", True
+    config.model.context_dim, config.model.context_mode = model.context_dim, "mean"  # as saved
     config.data.support_size, config.data.support_length = args.support_size, args.support_length  # as trained
     out = Path(args.save_run)
     out.mkdir(parents=True, exist_ok=True)

@@ -64,7 +64,8 @@ class ModelConfig:
     context_mode: Literal["sample", "mean"] = "sample"
     """EVF only: the c that prediction and planning use, a draw from E_φ(c | S) or its mean (training always draws)."""
     oracle_frame: Literal["image", "object"] = "image"
-    """Oracle only: give the centre-of-mass offset in the image frame (turned by the first frame's yaw)."""
+    """The oracle's c, and an EVF teacher head's target: the centre-of-mass offset in the image frame (turned by
+    the first frame's yaw) or in the object's."""
     oracle_properties: Literal["true", "constant", "pose", "look-alike"] = "true"
     """Oracle only: its controls, the same model and recipe with c = 0 for every object (``"constant"``), with
     c = (cos, sin) of the query's first yaw and no property (``"pose"``), or with the mean properties of the
@@ -108,6 +109,7 @@ class ModelConfig:
             kwargs["context_dim"] = self.context_dim
             kwargs["context_query"] = self.context_query
             kwargs["context_mode"] = self.context_mode
+            kwargs["oracle_frame"] = self.oracle_frame  # the teacher head's target (property_weight > 0)
             kwargs["experience_encoder"] = self.experience_encoder
         elif self.kind == "oracle":
             if properties_dim < 1:

@@ -14,6 +14,12 @@ in training only.
 
 The encoder is :class:`~evf_rl.modules.TrackingExperienceEncoder` (a fixed segmentation of the
 top-down view: the paper's conv encoder does not read the properties of unseen objects).
+
+Stage 3, optional: train the saved run on end to end with the set-ELBO, so that the generator learns
+what the encoder's c (not the truth) tells it. The command is printed at the end: ``evf-rl train``
+with ``--init-from`` the run and the model options that rebuild it (``--context-dim``,
+``--context-mode mean``), plus the data options the oracle was trained with (e.g. ``--pair-twins
+--twin-weight 1`` on twins pushed alike).
 """
 
 from __future__ import annotations
@@ -83,9 +89,13 @@ def main() -> None:
         encoder.logvar.bias.fill_(-10.0)
     model = two_stage_world_model(oracle, encoder)
     mc.kind, mc.experience_encoder, mc.context_query = "evf", model.hparams["experience_encoder"], True
+    mc.context_dim, mc.context_mode = model.context_dim, "mean"  # the config describes the saved model
     save_checkpoint(args.out / CHECKPOINT_NAME, model=model, optimizer=None, step=args.steps, config=config)
     (args.out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     print(f"wrote {args.out}: kind {model.kind}, E(c|S) = {type(model.experience_encoder).__name__}")
+    print(f"stage 3 (optional): evf-rl train --data {args.data} --model evf --experience-encoder "
+          f"{mc.experience_encoder} --context-query --context-dim {mc.context_dim} --context-mode mean "
+          f"--init-from {args.out} --steps 1000 --out {args.out}-e2e   (plus the oracle's data options)")
 
 
 if __name__ == "__main__":

@@ -57,6 +57,17 @@ def test_savp_kwargs_have_no_context():
     assert preset("debug").model.world_model_kwargs(action_dim=4)["context_dim"] > 0
 
 
+def test_evf_kwargs_carry_cs_mode_and_the_teacher_heads_frame():
+    from evf_rl.modules import make_world_model
+
+    cfg = preset("debug", model="evf")
+    cfg.model.context_mode, cfg.model.oracle_frame, cfg.model.context_dim = "mean", "object", 3
+    kw = cfg.model.world_model_kwargs(action_dim=4)
+    assert (kw["context_mode"], kw["oracle_frame"], kw["context_dim"]) == ("mean", "object", 3)
+    wm = make_world_model(**kw, property_dim=2)  # the teacher head reads the properties in the object frame
+    assert wm.context_mode == "mean" and wm.oracle_frame == "object"
+
+
 def test_presets_are_fresh_objects():
     a, b = preset("cpu"), preset("cpu")
     a.optim.steps = 1

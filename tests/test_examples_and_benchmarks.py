@@ -233,6 +233,14 @@ def test_two_stage_evf_example_runs(tmp_path, tiny_dataset):
                          support_length=cfg.data.support_length)
     pred = model.imagine(ds.sample(2), num_samples=2)["query", "pred_pixels"]
     assert pred.shape[:2] == (2, 2) and torch.isfinite(pred).all()
+    # stage 3: the run's saved config rebuilds its model, so it trains on end to end from it
+    from evf_rl.checkpoints import load_checkpoint
+    from evf_rl.config import config_from_dict
+
+    assert "stage 3 (optional): evf-rl train" in out and "--context-dim 1 --context-mode mean" in out
+    config = config_from_dict(load_checkpoint(tmp_path / "two-stage")["config"])
+    assert train(config, data=tiny_dataset, out=tmp_path / "e2e", steps=1, init_from=tmp_path / "two-stage",
+                 progress=False).steps == 1
 
 
 @pytest.mark.slow  # ~40-56 s: `make test` stays under 10 minutes; `make test-slow` runs it
