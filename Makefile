@@ -154,6 +154,16 @@ results: $(STAMP)
 	for s in "" "-s1"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-cpu $(RUNS)/oracle-twin-cpu$$s \
 	    $(RUNS)/evf-2stage-twin-cpu$$s --methods SAVP oracle EVF --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-evf-twin$$s || exit 1; done
+	# each two-stage EVF trained on end to end for 1,000 steps (evf-rl train --init-from, a fresh Adam), beside its
+	# oracle and the cpu SAVP trained on alike from their runs; then each evaluation against its start, clip by clip
+	for s in "" "-s1"; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ft-cpu \
+	    $(RUNS)/oracle-twin-ft-cpu$$s $(RUNS)/evf-2stage-ft-cpu$$s --methods SAVP oracle EVF --split unseen \
+	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ft$$s \
+	    || exit 1; done
+	for s in "" "-s1"; do echo "== prediction-evf-twin$$s -> prediction-ft$$s"; $(PY) benchmarks/compare_evaluations.py \
+	    --before $(RESULTS)/prediction-evf-twin$$s --after $(RESULTS)/prediction-ft$$s || exit 1; done \
+	    > $(RESULTS)/.end-to-end.txt
+	mv $(RESULTS)/.end-to-end.txt $(RESULTS)/end_to_end.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -399,6 +409,11 @@ results: $(STAMP)
 	        $(RESULTS)/encoder_probe_twin_s1.txt \
 	    --section "Both two-stage EVFs against the cpu SAVP (evf-rl evaluate)" $(RESULTS)/prediction-evf-twin \
 	    --section "The seed-1 two-stage EVF (evf-rl evaluate)" $(RESULTS)/prediction-evf-twin-s1 \
+	    --section "Seed 0's two-stage EVF, oracle and SAVP, each trained on 1,000 steps (evf-rl train --init-from)" \
+	        $(RESULTS)/prediction-ft \
+	    --section "The same for seed 1's (evf-rl evaluate)" $(RESULTS)/prediction-ft-s1 \
+	    --section "Each trained-on evaluation against its start, clip by clip (benchmarks/compare_evaluations.py)" \
+	        $(RESULTS)/end_to_end.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
 	        $(RESULTS)/context_hedge.txt \
 	    --section "The same probe on the seen objects (benchmarks/probe_context_hedge.py --split seen)" \
