@@ -361,7 +361,8 @@ results: $(STAMP)
 	    $(RUNS)/savp-paired-cpu-64-2k $(RUNS)/oracle-twin-cpu-64-2k $(RUNS)/savp-paired-cpu-64 $(RUNS)/oracle-twin-cpu-64 \
 	    $(RUNS)/savp-paired-cpu-64-6k $(RUNS)/oracle-twin-cpu-64-6k $(RUNS)/oracle-twin-const-cpu $(RUNS)/oracle-twin-const-cpu-s1 \
 	    $(RUNS)/oracle-twin-pose-cpu $(RUNS)/oracle-twin-pose-cpu-s1 $(RUNS)/oracle-twin-look-cpu \
-	    $(RUNS)/oracle-twin-look-cpu-s1 --command "make results" \
+	    $(RUNS)/oracle-twin-look-cpu-s1 $(RUNS)/savp-ft-cpu $(RUNS)/oracle-twin-ft-cpu $(RUNS)/evf-2stage-ft-cpu \
+	    $(RUNS)/oracle-twin-ft-cpu-s1 $(RUNS)/evf-2stage-ft-cpu-s1 --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
 	    --section "SAVP-F and SAVP-MAML with SAVP-MAML's inner rule (evf-rl evaluate)" $(RESULTS)/prediction-maml \

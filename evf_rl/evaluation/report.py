@@ -68,6 +68,8 @@ def _run_row(run: Path) -> str:
         options.append(f"lr×{optim.get('lr_decay', 0.1):g} from step {'/'.join(map(str, optim['lr_milestones']))}")
     if config.get("seed", 0) != 0:
         options.append(f"seed={config['seed']}")
+    if summary.get("init_from"):  # its steps count from another run's weights
+        options.append(f"from {Path(summary['init_from']).name}")
     metrics = summary.get("final_metrics", {})
     kl_c = metrics.get("kl_context_raw")
     return (f"| `{run.name}` | {kind} | {', '.join(options)} | {summary.get('steps', '?')} | "

@@ -52,6 +52,10 @@ def test_training_table_names_the_training_options_set_away_from_their_defaults(
     assert "| savp | conditioning=film, image_size=64, ngf=16 | 40 |" in training_table([sized]).splitlines()[2]
     as_preset = _run(tmp_path / "as-preset", "savp", conditioning="film", image_size=32, ngf=8, config={"preset": "cpu"})
     assert "| savp | conditioning=film | 40 |" in training_table([as_preset]).splitlines()[2]
+    trained_on = _run(tmp_path / "trained-on", "savp", conditioning="film")
+    summary = json.loads((trained_on / "summary.json").read_text())
+    (trained_on / "summary.json").write_text(json.dumps({**summary, "init_from": "runs/savp-cpu"}))
+    assert "| savp | conditioning=film, from savp-cpu | 40 |" in training_table([trained_on]).splitlines()[2]
 
 
 def test_report_includes_sections_verbatim_and_links_pictures(tmp_path):
