@@ -69,6 +69,8 @@ def _episodes(table: dict, label: str) -> list[dict]:
 
 def pair(table: dict, method: str, reference: str) -> dict:
     """``method`` against ``reference`` on the table's episodes (both ran the same ones: one table)."""
+    if method == reference:
+        raise ValueError(f"{method!r} is paired with itself: name another --reference")
     a, b = _episodes(table, method), _episodes(table, reference)
     if [(e["seed"], e["object_id"]) for e in a] != [(e["seed"], e["object_id"]) for e in b]:
         raise ValueError(f"{method!r} and {reference!r} list other episodes")

@@ -381,6 +381,8 @@ def test_pair_control_pairs_two_methods_of_one_plan_table(tmp_path):
     module = _benchmark_module("pair_control")
     with pytest.raises(ValueError, match="other episodes"):
         module.pair(table, "EVF", "oracle")
+    with pytest.raises(ValueError, match="'oracle' is paired with itself"):
+        module.pair(table, "oracle", "oracle")
     # the same two episodes as two calls' tables (seeds 0 and 1), pooled: the same pairs and figures
     halves = []
     for k in (0, 1):
