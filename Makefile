@@ -164,6 +164,13 @@ results: $(STAMP)
 	    --before $(RESULTS)/prediction-evf-twin$$s --after $(RESULTS)/prediction-ft$$s || exit 1; done \
 	    > $(RESULTS)/.end-to-end.txt
 	mv $(RESULTS)/.end-to-end.txt $(RESULTS)/end_to_end.txt
+	# a second such stretch of seed 0's oracle and of that SAVP (seed 10: other batches), against the first
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ft2-cpu $(RUNS)/oracle-twin-ft2-cpu \
+	    --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
+	    --out $(RESULTS)/prediction-ft2
+	(echo "== prediction-ft -> prediction-ft2"; $(PY) benchmarks/compare_evaluations.py \
+	    --before $(RESULTS)/prediction-ft --after $(RESULTS)/prediction-ft2 --methods oracle) > $(RESULTS)/.second-stretch.txt
+	mv $(RESULTS)/.second-stretch.txt $(RESULTS)/second_stretch.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -298,6 +305,14 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-cpu-s1 $(RUNS)/evf-2stage-twin-cpu $(RUNS)/evf-2stage-twin-cpu-s1 \
 	    --methods "oracle (oracle-twin-cpu-s1)" "EVF (evf-2stage-twin-cpu-s1)" --support dataset --threads 2 \
 	    --out $(RESULTS)/control-moments
+	# ... and the third-stage EVF (seed 0's) and the SAVP trained on alike, then EVF paired with each SAVP
+	$(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --cost moments --runs $(RUNS)/savp-cpu $(RUNS)/savp-ft-cpu \
+	    $(RUNS)/evf-2stage-twin-cpu $(RUNS)/evf-2stage-ft-cpu --methods "SAVP (savp-ft-cpu)" "EVF (evf-2stage-ft-cpu)" \
+	    --support dataset --threads 2 --out $(RESULTS)/control-moments
+	($(PY) benchmarks/pair_control.py --results $(RESULTS)/control-moments --method "EVF (evf-2stage-ft-cpu)" EVF \
+	    --reference SAVP && $(PY) benchmarks/pair_control.py --results $(RESULTS)/control-moments --method \
+	    "EVF (evf-2stage-ft-cpu)" EVF SAVP --reference "SAVP (savp-ft-cpu)") > $(RESULTS)/.control-ft.txt
+	mv $(RESULTS)/.control-ft.txt $(RESULTS)/control_moments_ft.txt
 	# 20 more episodes (--seed 1: the next starts and goals) for SAVP, both oracles and both two-stage EVFs, into
 	# their own table, then pooled with the first 20 episodes, each method paired with SAVP
 	$(call plan_in_parallel,$(PLAN_ARGS) --cost moments --seed 1,$(RESULTS)/control-moments-b,dataset,$(RUNS)/savp-cpu,\
@@ -362,7 +377,8 @@ results: $(STAMP)
 	    $(RUNS)/savp-paired-cpu-64-6k $(RUNS)/oracle-twin-cpu-64-6k $(RUNS)/oracle-twin-const-cpu $(RUNS)/oracle-twin-const-cpu-s1 \
 	    $(RUNS)/oracle-twin-pose-cpu $(RUNS)/oracle-twin-pose-cpu-s1 $(RUNS)/oracle-twin-look-cpu \
 	    $(RUNS)/oracle-twin-look-cpu-s1 $(RUNS)/savp-ft-cpu $(RUNS)/oracle-twin-ft-cpu $(RUNS)/evf-2stage-ft-cpu \
-	    $(RUNS)/oracle-twin-ft-cpu-s1 $(RUNS)/evf-2stage-ft-cpu-s1 --command "make results" \
+	    $(RUNS)/oracle-twin-ft-cpu-s1 $(RUNS)/evf-2stage-ft-cpu-s1 $(RUNS)/savp-ft2-cpu $(RUNS)/oracle-twin-ft2-cpu \
+	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
 	    --section "SAVP-F and SAVP-MAML with SAVP-MAML's inner rule (evf-rl evaluate)" $(RESULTS)/prediction-maml \
@@ -415,6 +431,9 @@ results: $(STAMP)
 	    --section "The same for seed 1's (evf-rl evaluate)" $(RESULTS)/prediction-ft-s1 \
 	    --section "Each trained-on evaluation against its start, clip by clip (benchmarks/compare_evaluations.py)" \
 	        $(RESULTS)/end_to_end.txt \
+	    --section "Seed 0's oracle and the SAVP trained on 1,000 steps more (evf-rl evaluate)" $(RESULTS)/prediction-ft2 \
+	    --section "The second stretch against the first, clip by clip (benchmarks/compare_evaluations.py)" \
+	        $(RESULTS)/second_stretch.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
 	        $(RESULTS)/context_hedge.txt \
 	    --section "The same probe on the seen objects (benchmarks/probe_context_hedge.py --split seen)" \
