@@ -466,6 +466,8 @@ results: $(STAMP)
 	    --section "The image-moment cost on 20 more episodes (evf-rl plan --seed 1)" $(RESULTS)/control-moments-b \
     --section "The image-moment cost on all 40 episodes, each method paired with SAVP (benchmarks/pair_control.py)" \
         $(RESULTS)/control_moments_40.txt \
+    --section "The third-stage EVF paired with the cpu SAVP and with the SAVP trained on alike (benchmarks/pair_control.py)" \
+        $(RESULTS)/control_moments_ft.txt \
     --section "The two costs on the same episodes (benchmarks/compare_control.py)" $(RESULTS)/control_costs.txt \
 	    --section "The twin-trained oracle against its controls in control (benchmarks/pair_control.py)" \
 	        $(RESULTS)/control_oracle_controls.txt \
