@@ -17,10 +17,12 @@ from evf_rl.config import TrainConfig
 from evf_rl.modules import make_world_model
 from evf_rl.objectives.checked import NonFiniteLossError  # re-exported: its home before objectives/checked.py
 
-__all__ = ["CHECKPOINT_NAME", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
+__all__ = ["CHECKPOINT_NAME", "EMA_RUN", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
            "save_checkpoint"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
+EMA_RUN = "ema"
+"""The sub-directory of a run that keeps a weight average: a run whose model is the averaged weights."""
 _CHECKPOINT_FORMAT = "evf-rl-checkpoint"
 _CHECKPOINT_VERSION = 1
 
@@ -45,11 +47,13 @@ def save_checkpoint(
     config: TrainConfig,
     elapsed_s: float = 0.0,
     metrics: dict[str, float] | None = None,
+    ema: dict[str, Any] | None = None,
 ) -> Path:
     """Write a checkpoint atomically (temporary file, fsync, ``os.replace``).
 
     The file holds only tensors and plain Python containers, so it loads with
-    ``torch.load(weights_only=True)``.
+    ``torch.load(weights_only=True)``. ``ema``: the state of the run's
+    :class:`~evf_rl.training.averaging.WeightAverage`, if it keeps one (stored under ``"ema"``).
     """
     path = Path(path)
     state = {
@@ -65,6 +69,8 @@ def save_checkpoint(
         "elapsed_s": float(elapsed_s),
         "metrics": {k: float(v) for k, v in (metrics or {}).items()},
     }
+    if ema is not None:
+        state["ema"] = ema
     atomic_torch_save(state, path)
     return path
 

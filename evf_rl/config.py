@@ -213,6 +213,10 @@ class OptimConfig:
     """The factor applied at each of ``lr_milestones``."""
     grad_clip: float | None = 10.0
     """Global gradient-norm clip (None disables)."""
+    ema_decay: float = 0.0
+    """Keep an exponential moving average of the weights with this decay (0: none; e.g. 0.999, about
+    the last 1,000 steps). Each checkpoint then also holds the average, and ``RUN/ema`` is a run
+    whose model is it, to evaluate or plan with beside the trained weights."""
     grad_accumulation: int = 1
     """Micro-batches per step (gradients summed, then one Adam step): the same global batch in less
     memory. With more than one micro-batch (or under ``torchrun``), each micro-batch's latent noise
@@ -225,6 +229,8 @@ class OptimConfig:
             raise ValueError(f"OptimConfig.lr_milestones: expected increasing steps >= 1, got {list(self.lr_milestones)}")
         if not self.lr_decay > 0:
             raise ValueError(f"OptimConfig.lr_decay: expected a factor > 0, got {self.lr_decay}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"OptimConfig.ema_decay: expected 0 (off) or a decay in (0, 1), got {self.ema_decay}")
 
     def lr_at(self, step: int) -> float:
         """The rate of the update at (0-based) ``step``: ``lr`` times ``lr_decay`` for each milestone

@@ -50,6 +50,9 @@ class TrainSettings:
     e.g. --steps 5000 --lr-milestones 4000: a last 1000 steps at a tenth of the rate."""
     lr_decay: float | None = field(default=None, metadata=_to("optim.lr_decay"))
     """The factor applied at each of --lr-milestones (default 0.1)."""
+    ema_decay: float | None = field(default=None, metadata=_to("optim.ema_decay"))
+    """Also keep an exponential moving average of the weights (e.g. 0.999, about the last 1,000 steps;
+    default 0: none); RUN/ema is then a run with the averaged weights (evf-rl evaluate --runs RUN/ema)."""
     init_from: Path | None = None
     """Start from the weights of this run's checkpoint (e.g. MAML from a trained SAVP; without it,
     training and meta-training start from scratch)."""

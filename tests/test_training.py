@@ -230,3 +230,65 @@ def test_bf16_autocast_trains_finite_with_float32_weights(tiny_dataset, tmp_path
     bad.precision = "fp8"
     with pytest.raises(ValueError, match="precision"):
         train(bad, data=tiny_dataset, out=tmp_path / "bad", steps=1, progress=False)
+
+
+def test_weight_average_follows_the_hand_computed_warm_up_and_decay():
+    """w: 0 -> 1 -> 1; the decays are min(0.5, 2/11) then min(0.5, 3/12): 2/11 and 1/4."""
+    from evf_rl.training.averaging import WeightAverage
+
+    net = torch.nn.Linear(1, 1, bias=False)
+    with torch.no_grad():
+        net.weight.zero_()
+    average = WeightAverage(net, decay=0.5)
+    assert average.model is not net and not any(p.requires_grad for p in average.model.parameters())
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+    average.update(net)
+    assert average.model.weight.item() == pytest.approx(9 / 11)  # 2/11 * 0 + 9/11 * 1
+    net.weight.data.fill_(3.0)
+    average.update(net)
+    assert average.model.weight.item() == pytest.approx(0.25 * 9 / 11 + 0.75 * 3.0)
+    assert average.rate() == pytest.approx(4 / 13)  # the third update's
+    restored = WeightAverage(torch.nn.Linear(1, 1, bias=False), decay=0.5)
+    restored.load_state_dict(average.state_dict())
+    assert restored.updates == 2 and restored.model.weight.item() == average.model.weight.item()
+    with pytest.raises(ValueError, match="decay must be in"):
+        WeightAverage(net, decay=1.0)
+    restored.updates = 7
+    assert restored.rate() == 0.5  # from the 8th update on (9/18), the long-run decay
+
+
+def test_a_weight_average_is_a_run_of_its_own_and_resumes_exactly(tiny_dataset, tmp_path):
+    """--ema-decay: the trained weights are those of a run without it; RUN/ema loads as a model whose
+    weights are the average, differs from the trained ones, and resuming ends with the same average."""
+    from evf_rl.evaluation.methods import methods_from_runs
+    from evf_rl.training import EMA_RUN
+
+    def averaged(steps=4):
+        cfg = _debug(steps=steps)
+        cfg.optim.ema_decay = 0.9
+        return cfg
+
+    plain = train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "plain", progress=False)
+    straight = train(averaged(), data=tiny_dataset, out=tmp_path / "a", progress=False)
+    train(averaged(), data=tiny_dataset, out=tmp_path / "b", steps=2, progress=False)
+    resumed = train(averaged(), data=tiny_dataset, out=tmp_path / "b", resume=True, progress=False)
+    p, a, b = (load_checkpoint(r.checkpoint) for r in (plain, straight, resumed))
+    for k, v in p["model"].items():
+        assert torch.equal(v, a["model"][k]), k  # averaging does not change training
+    assert a["ema"]["updates"] == b["ema"]["updates"] == 4
+    for k, v in a["ema"]["model"].items():
+        assert torch.equal(v, b["ema"]["model"][k]), k
+    model = load_world_model(tmp_path / "a" / EMA_RUN)
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, a["ema"]["model"][k]), k
+    assert any(v.is_floating_point() and not torch.equal(v, a["model"][k]) for k, v in a["ema"]["model"].items())
+    assert load_checkpoint(tmp_path / "a" / EMA_RUN)["step"] == 4
+    [method] = methods_from_runs([tmp_path / "a" / EMA_RUN], device=torch.device("cpu"),
+                                 bases=lambda kind, algorithm, run: ["EVF"])
+    assert method.model.training is False
+    assert "ema" not in p  # without --ema-decay a checkpoint keeps no average
+    with pytest.raises(ValueError, match="no optimiser state.*--init-from"):
+        train(averaged(), data=tiny_dataset, out=tmp_path / "a" / EMA_RUN, resume=True, progress=False)
+    with pytest.raises(ValueError, match="ema_decay"):
+        averaged().optim.__class__(ema_decay=1.5)

@@ -9,6 +9,7 @@ The loop owns the run directory::
       logs/             TorchRL CSVLogger (or TensorboardLogger) scalars
       previews/         GIFs of imagined (prior) predictions vs ground truth on unseen objects
       summary.json      final metrics, wall time, throughput
+      ema/checkpoint.pt with ``optim.ema_decay > 0``: a run whose model is the weights' moving average
 
 Reliability:
 
@@ -24,20 +25,24 @@ Reference: paper §Stochastic Lower Bound (the objective); the authors' released
 
 from evf_rl.checkpoints import (  # re-exported: the checkpoint API predates its own module
     CHECKPOINT_NAME,
+    EMA_RUN,
     NonFiniteLossError,
     load_checkpoint,
     load_world_model,
     resolve_device,
     save_checkpoint,
 )
+from evf_rl.training.averaging import WeightAverage
 from evf_rl.training.loop import TrainResult, train
 from evf_rl.training.update import ELBOUpdate
 
 __all__ = [
     "CHECKPOINT_NAME",
     "ELBOUpdate",
+    "EMA_RUN",
     "NonFiniteLossError",
     "TrainResult",
+    "WeightAverage",
     "load_checkpoint",
     "load_world_model",
     "resolve_device",

@@ -22,12 +22,14 @@ from tqdm.auto import tqdm
 
 from evf_rl._atomic import atomic_write_text, directory_lock
 from evf_rl.adaptation import MAMLUpdate
-from evf_rl.checkpoints import CHECKPOINT_NAME, NonFiniteLossError, load_checkpoint, resolve_device, save_checkpoint
+from evf_rl.checkpoints import (CHECKPOINT_NAME, EMA_RUN, NonFiniteLossError, load_checkpoint, resolve_device,
+                                save_checkpoint)
 from evf_rl.config import TrainConfig
 from evf_rl.data import EpisodicDataset
 from evf_rl.data.buffer import EpisodicSampler, EpisodicStorage
 from evf_rl.modules import make_world_model
 from evf_rl.objectives import SetELBOLoss
+from evf_rl.training.averaging import WeightAverage
 from evf_rl.training.run_log import _make_logger, _Preview, _scalar_metrics, _truncate_csv_logs
 from evf_rl.training.update import ELBOUpdate
 
@@ -145,16 +147,17 @@ def _train(
     if config.log.gif_every > 0 and lead and preview_writer is not None:
         preview = _Preview(config, data, out, device, preview_writer)
     update = _make_update(config, loss_fn, optimizer, make_update, world_size=world_size, rank=rank)
+    average = _weight_average(config, model, ckpt_path, resume=resume, device=device)
 
     model.train()
     t0 = time.perf_counter()
     final, seen_sequences = _loop(
-        config, model, optimizer, update, dataset, device=device, ckpt_path=ckpt_path, start_step=start_step,
+        config, model, optimizer, update, dataset, average, device=device, ckpt_path=ckpt_path, start_step=start_step,
         total_steps=total_steps, restored_metrics=restored_metrics, logger=logger, preview=preview, lead=lead,
         progress=progress, elapsed=lambda: elapsed_before + time.perf_counter() - t0)
     wall = time.perf_counter() - t0
     if lead and total_steps == start_step and not ckpt_path.exists():
-        save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=start_step, config=config)
+        _save(ckpt_path, model, optimizer, average, step=start_step, config=config)
     if world_size > 1:
         import torch.distributed as dist
 
@@ -247,6 +250,9 @@ def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path
                 f"{ckpt_path}: checkpoint model {state['model_hparams']} differs from the config's "
                 f"{dict(model.hparams)}"
             )
+        if state["optimizer"] is None:
+            raise ValueError(f"{ckpt_path}: holds no optimiser state (a weight average's run, RUN/{EMA_RUN}?); "
+                             "train on from it with --init-from instead of --resume")
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])  # its saved rate: the loop sets the config's schedule
         torch.set_rng_state(state["torch_rng"])
@@ -265,6 +271,32 @@ def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path
         model.load_state_dict(source["model"])
         log.info("initialised from %s (step %d)", init_from, source["step"])
     return 0, 0.0, {}
+
+
+def _weight_average(config: TrainConfig, model: torch.nn.Module, ckpt_path: Path, *, resume: bool,
+                    device: torch.device) -> WeightAverage | None:
+    """The run's weight average (``config.optim.ema_decay > 0``): restored when resuming a run that kept
+    one, else started from the model's current weights (its initialisation, or the resumed weights)."""
+    if config.optim.ema_decay <= 0:
+        return None
+    average = WeightAverage(model, config.optim.ema_decay)
+    if resume and ckpt_path.exists():
+        state = load_checkpoint(ckpt_path, map_location=device).get("ema")
+        if state is not None:
+            average.load_state_dict(state)
+    return average
+
+
+def _save(ckpt_path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+          average: WeightAverage | None, *, step: int, config: TrainConfig, elapsed_s: float = 0.0,
+          metrics: dict[str, float] | None = None) -> None:
+    """The checkpoint; with a weight average, also ``RUN/ema/checkpoint.pt``, a run of the averaged weights."""
+    save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=step, config=config, elapsed_s=elapsed_s,
+                    metrics=metrics, ema=None if average is None else average.state_dict())
+    if average is not None:
+        (ckpt_path.parent / EMA_RUN).mkdir(exist_ok=True)
+        save_checkpoint(ckpt_path.parent / EMA_RUN / CHECKPOINT_NAME, model=average.model, optimizer=None,
+                        step=step, config=config, elapsed_s=elapsed_s, metrics=metrics)
 
 
 def _make_update(config: TrainConfig, loss_fn: torch.nn.Module, optimizer: torch.optim.Optimizer,
@@ -288,7 +320,8 @@ def _make_update(config: TrainConfig, loss_fn: torch.nn.Module, optimizer: torch
     return make_update(loss_fn, optimizer, grad_clip=config.optim.grad_clip)
 
 
-def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDataset, *, device: torch.device,
+def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDataset,
+          average: WeightAverage | None, *, device: torch.device,
           ckpt_path: Path, start_step: int, total_steps: int, restored_metrics: dict[str, float], logger, preview,
           lead: bool, progress: bool | None, elapsed: Callable[[], float]) -> tuple[dict[str, float], int]:
     """Steps ``start_step .. total_steps``: sample, update, log, checkpoint, preview. Returns the last
@@ -320,6 +353,8 @@ def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDatase
         except NonFiniteLossError as err:
             raise NonFiniteLossError(f"{err}; the last good checkpoint is {ckpt_path} "
                                      "(lower the learning rate or enable grad clipping, then resume)") from None
+        if average is not None:
+            average.update(model)
         seen_sequences += dc.batch_size
         for k, v in _scalar_metrics(loss_td).items():
             window.setdefault(k, []).append(v)
@@ -333,8 +368,7 @@ def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDatase
             window = {}
             bar.set_postfix(loss=f"{final['loss']:.4f}", psnr=f"{final.get('psnr', math.nan):.2f}")
         if lead and (done % config.log.checkpoint_every == 0 or done == total_steps):
-            save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=done, config=config,
-                            elapsed_s=elapsed(), metrics=final)
+            _save(ckpt_path, model, optimizer, average, step=done, config=config, elapsed_s=elapsed(), metrics=final)
         if preview is not None and (done % config.log.gif_every == 0 or done == total_steps):
             preview.write(model, done)
     bar.close()
