@@ -20,7 +20,7 @@ from evf_rl.data import EpisodicDataset
 from evf_rl.data.generate import generate_dataset
 from evf_rl.evaluation import best_of_n, summarize
 from evf_rl.evaluation.plots import preview_gif, video_grid_gif
-from evf_rl.training import load_world_model, train
+from evf_rl.training import EMA_RUN, load_world_model, train
 
 
 def main() -> None:
@@ -47,23 +47,30 @@ def main() -> None:
                    preview_writer=preview_gif)  # a GIF of imagined futures every log.gif_every steps
     print(f"trained {result.steps} steps, {result.sequences_per_s:.2f} sequences/s: {result.final_metrics}")
 
-    # 4. evaluation: best-of-N PSNR/SSIM/LPIPS of prior samples on objects the model never saw
-    model = load_world_model(args.out)
+    # 4. evaluation: best-of-N PSNR/SSIM/LPIPS of prior samples on objects the model never saw, for the
+    #    trained weights and (optim.ema_decay > 0) their moving average, the run RUN/ema
     held_out = EpisodicDataset(data, split="unseen", clip_length=config.data.clip_length,
                                support_size=config.data.support_size, support_length=config.data.support_length,
                                with_actions=False, seed=spec["seed"], image_size=config.model.image_size)
     batch = held_out.sample(4)
-    c = model.context_frames  # predictions of frames 1..T-1; score only frames after the context
-    target = batch["query", "pixels"][:, c:].float() / 255
+    weights = {"trained": args.out, "averaged": args.out / EMA_RUN}
+    for name, run in weights.items():
+        if not (run / "checkpoint.pt").exists():
+            continue  # no moving average was kept
+        model = load_world_model(run)
+        c = model.context_frames  # predictions of frames 1..T-1; score only frames after the context
+        target = batch["query", "pixels"][:, c:].float() / 255
 
-    @torch.no_grad()
-    def sample_fn(k: int) -> torch.Tensor:  # k prior samples [B, k, T-C, 3, H, W]
-        return model.imagine(batch.clone(), num_samples=k)["query", "pred_pixels"][:, :, c - 1:]
+        @torch.no_grad()
+        def sample_fn(k: int) -> torch.Tensor:  # k prior samples [B, k, T-C, 3, H, W]
+            return model.imagine(batch.clone(), num_samples=k)["query", "pred_pixels"][:, :, c - 1:]
 
-    scores = best_of_n(sample_fn, target, num_samples=spec["eval"]["samples"])
-    for metric, values in scores.values.items():
-        s = summarize(values)
-        print(f"{metric}: {float(s.mean_over_steps):.4f} ± {float(s.se_over_steps):.4f} (last frame {float(s.last):.4f})")
+        torch.manual_seed(spec["seed"])  # the same prior draws for both weights
+        scores = best_of_n(sample_fn, target, num_samples=spec["eval"]["samples"])
+        for metric, values in scores.values.items():
+            s = summarize(values)
+            print(f"{name} weights, {metric}: {float(s.mean_over_steps):.4f} ± {float(s.se_over_steps):.4f} "
+                  f"(last frame {float(s.last):.4f})")
     video_grid_gif({"ground truth": target[0], "EVF (sample)": sample_fn(1)[0, 0]}, args.out / "example.gif")
     print(f"wrote {args.out / 'example.gif'}")
 

@@ -8,7 +8,7 @@ data:
   image_size: 64
   workers: 2
 overrides:
-  optim: {steps: 100}
+  optim: {steps: 100, ema_decay: 0.99}   # also keep a moving average of the weights (runs/.../ema)
   log: {checkpoint_every: 50, gif_every: 100}
 eval:
   samples: 8

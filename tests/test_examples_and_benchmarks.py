@@ -25,13 +25,13 @@ def _run(args, cwd, timeout=900):
 def test_train_evf_example_runs(tmp_path):
     spec = yaml.safe_load((ROOT / "examples" / "train_evf.yaml").read_text())
     spec["data"].update(objects=[0, 1, 50], pushes_per_object=4, workers=1)
-    spec["overrides"] = {"optim": {"steps": 2}, "log": {"checkpoint_every": 1, "gif_every": 2},
+    spec["overrides"] = {"optim": {"steps": 2, "ema_decay": 0.99}, "log": {"checkpoint_every": 1, "gif_every": 2},
                          "data": {"support_size": 2, "clip_length": 6, "support_length": 6}}
     spec["eval"]["samples"] = 2
     cfg = tmp_path / "tiny.yaml"
     cfg.write_text(yaml.safe_dump(spec))
     out = _run([str(ROOT / "examples" / "train_evf.py"), "--config", str(cfg), "--out", "runs/ex"], cwd=tmp_path)
-    assert "trained 2 steps" in out and "psnr:" in out
+    assert "trained 2 steps" in out and "trained weights, psnr:" in out and "averaged weights, psnr:" in out
     assert (tmp_path / "runs" / "ex" / "example.gif").stat().st_size > 0
 
 
