@@ -66,6 +66,8 @@ def _run_row(run: Path) -> str:
         options.append(f"lr={optim['lr']:g}")
     if optim.get("lr_milestones"):
         options.append(f"lr×{optim.get('lr_decay', 0.1):g} from step {'/'.join(map(str, optim['lr_milestones']))}")
+    if optim.get("ema_decay", 0) > 0:  # the run also holds RUN/ema, its weights' moving average
+        options.append(f"ema_decay={optim['ema_decay']:g}")
     if config.get("seed", 0) != 0:
         options.append(f"seed={config['seed']}")
     if summary.get("init_from"):  # its steps count from another run's weights

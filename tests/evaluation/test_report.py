@@ -48,6 +48,8 @@ def test_training_table_names_the_training_options_set_away_from_their_defaults(
     stepped = _run(tmp_path / "stepped", "savp", conditioning="film",
                    config={"optim": {"lr": 1e-3, "lr_milestones": [4000], "lr_decay": 0.1}})
     assert "| savp | conditioning=film, lr×0.1 from step 4000 | 40 |" in training_table([stepped]).splitlines()[2]
+    averaged = _run(tmp_path / "averaged", "savp", conditioning="film", config={"optim": {"ema_decay": 0.999}})
+    assert "| savp | conditioning=film, ema_decay=0.999 | 40 |" in training_table([averaged]).splitlines()[2]
     sized = _run(tmp_path / "sized", "savp", conditioning="film", image_size=64, ngf=16, config={"preset": "cpu"})
     assert "| savp | conditioning=film, image_size=64, ngf=16 | 40 |" in training_table([sized]).splitlines()[2]
     as_preset = _run(tmp_path / "as-preset", "savp", conditioning="film", image_size=32, ngf=8, config={"preset": "cpu"})
