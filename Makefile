@@ -171,6 +171,29 @@ results: $(STAMP)
 	(echo "== prediction-ft -> prediction-ft2"; $(PY) benchmarks/compare_evaluations.py \
 	    --before $(RESULTS)/prediction-ft --after $(RESULTS)/prediction-ft2 --methods oracle) > $(RESULTS)/.second-stretch.txt
 	mv $(RESULTS)/.second-stretch.txt $(RESULTS)/second_stretch.txt
+	# the weight average: the twin-trained oracle and the cpu SAVP trained again with --ema-decay 0.999, their trained
+	# and averaged weights at 2,000, 3,000 and 4,000 steps (runs/*-at2000 and -at3000: copies of those checkpoints),
+	# and at 6,000 (copies of the 4,000-step runs trained on with --resume --steps 6000)
+	for at in -at2000 -at3000 "" -6k; do for w in trained averaged; do sub=$$( [ $$w = averaged ] && echo /ema ); \
+	    $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu$$at$$sub $(RUNS)/oracle-twin-ema-cpu$$at$$sub \
+	    --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
+	    --out $(RESULTS)/prediction-ema/$$w$$(echo "$${at:--at4000}" | sed s/-6k/-at6000/) || exit 1; done; done
+	# the two-stage EVF on the averaged oracle (the same encoder command as runs/evf-2stage-twin-cpu's), against the
+	# averaged SAVP, and each averaged method against its trained weights (results/prediction-evf-twin)
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 2 \
+	    --save-run $(RUNS)/evf-2stage-twin-ema-cpu --oracle-run $(RUNS)/oracle-twin-ema-cpu/ema > $(RESULTS)/.probe-twin-ema.txt
+	mv $(RESULTS)/.probe-twin-ema.txt $(RESULTS)/encoder_probe_twin_ema.txt
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu/ema $(RUNS)/oracle-twin-ema-cpu/ema \
+	    $(RUNS)/evf-2stage-twin-ema-cpu --methods SAVP oracle EVF --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ema/evf-averaged-at4000
+	(for at in 2000 3000 4000 6000; do echo "== at $$at steps: trained -> averaged weights"; $(PY) benchmarks/compare_evaluations.py \
+	    --before $(RESULTS)/prediction-ema/trained-at$$at --after $(RESULTS)/prediction-ema/averaged-at$$at \
+	    --methods oracle || exit 1; done; for w in trained averaged; do for a in "2000 3000" "3000 4000" "4000 6000"; do \
+	    set -- $$a; echo "== $$w weights: $$1 -> $$2 steps"; $(PY) benchmarks/compare_evaluations.py --before \
+	    $(RESULTS)/prediction-ema/$$w-at$$1 --after $(RESULTS)/prediction-ema/$$w-at$$2 --methods oracle || exit 1; \
+	    done; done; echo "== the two-stage EVF and its oracle: trained -> averaged weights"; $(PY) benchmarks/compare_evaluations.py \
+	    --before $(RESULTS)/prediction-evf-twin --after $(RESULTS)/prediction-ema/evf-averaged-at4000) > $(RESULTS)/.weight-average.txt
+	mv $(RESULTS)/.weight-average.txt $(RESULTS)/weight_average.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -378,6 +401,7 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-pose-cpu $(RUNS)/oracle-twin-pose-cpu-s1 $(RUNS)/oracle-twin-look-cpu \
 	    $(RUNS)/oracle-twin-look-cpu-s1 $(RUNS)/savp-ft-cpu $(RUNS)/oracle-twin-ft-cpu $(RUNS)/evf-2stage-ft-cpu \
 	    $(RUNS)/oracle-twin-ft-cpu-s1 $(RUNS)/evf-2stage-ft-cpu-s1 $(RUNS)/savp-ft2-cpu $(RUNS)/oracle-twin-ft2-cpu \
+	    $(RUNS)/savp-ema-cpu $(RUNS)/oracle-twin-ema-cpu $(RUNS)/savp-ema-cpu-6k $(RUNS)/oracle-twin-ema-cpu-6k \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -434,6 +458,12 @@ results: $(STAMP)
 	    --section "Seed 0's oracle and the SAVP trained on 1,000 steps more (evf-rl evaluate)" $(RESULTS)/prediction-ft2 \
 	    --section "The second stretch against the first, clip by clip (benchmarks/compare_evaluations.py)" \
 	        $(RESULTS)/second_stretch.txt \
+	    --section "A moving average of the weights: the two-stage EVF on the averaged oracle, against the averaged SAVP (evf-rl evaluate --runs RUN/ema)" \
+	        $(RESULTS)/prediction-ema/evf-averaged-at4000 \
+	    --section "Trained and averaged weights at 2,000-6,000 steps, clip by clip (benchmarks/compare_evaluations.py)" \
+	        $(RESULTS)/weight_average.txt \
+	    --section "The two-stage EVF's encoder on the averaged oracle (probe_experience_encoder.py --save-run)" \
+	        $(RESULTS)/encoder_probe_twin_ema.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
 	        $(RESULTS)/context_hedge.txt \
 	    --section "The same probe on the seen objects (benchmarks/probe_context_hedge.py --split seen)" \
