@@ -129,10 +129,9 @@ def main(argv: list[str] | None = None) -> None:
     truth = np.full((len(episodes), states, oracle.context_dim), np.nan)
     for i, ep in enumerate(tqdm(episodes, desc="episodes")):
         oid = int(ep["object_id"])
-        starts = support.support_for(oid, size=m, length=length, generator=np.random.default_rng(args.seed))
-        batch = support.load([oid], [int(starts[0])], [starts], clip_length=length, support_length=length)
+        videos = support.support_videos(oid, size=m, length=length, generator=np.random.default_rng(args.seed))
         for policy in policies.values():
-            policy.set_support((batch["support", "pixels"][0], batch["support", "action"][0]))
+            policy.set_support(videos)
         obs = env.reset(TensorDict({"object_id": torch.tensor(oid),
                                     "init_object_pose": torch.tensor(ep["start_pose"], dtype=torch.float32),
                                     "goal_pose": torch.tensor(ep["goal_pose"], dtype=torch.float32)}, []))

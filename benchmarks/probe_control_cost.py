@@ -252,9 +252,8 @@ def main(argv: list[str] | None = None) -> None:
             masks, real_r, real_ink = real[wm.image_size]
             policy = policies[run]
             if support is not None and getattr(wm, "kind", "") == "evf":
-                starts = support.support_for(oid, size=3, length=10, generator=np.random.default_rng(args.seed))
-                batch = support.load([oid], [int(starts[0])], [starts], clip_length=10, support_length=10)
-                policy.set_support((batch["support", "pixels"][0], batch["support", "action"][0]))
+                policy.set_support(support.support_videos(oid, size=3, length=10,
+                                                          generator=np.random.default_rng(args.seed)))
             seen = policy.imagine(obs, actions)
             pred_r = seen["reward"].numpy()
             pred_ink = _ink(seen["pixels"], masks)

@@ -81,9 +81,7 @@ def main() -> None:
         start = env.reset()  # draws this episode's start and goal
         pose = TensorDict({"init_object_pose": start["init_object_pose"], "goal_pose": start["goal_pose"]}, [])
         if support_set is not None:
-            starts = support_set.support_for(oid, size=3, length=10, generator=rng)
-            batch = support_set.load([oid], [int(starts[0])], [starts], clip_length=10, support_length=10)
-            policy.set_support((batch["support", "pixels"][0], batch["support", "action"][0]))
+            policy.set_support(support_set.support_videos(oid, size=3, length=10, generator=rng))
         line = [f"episode {episode}: object {oid}, start {start['goal_distance'].item():5.1f} mm"]
         for name, pi in (("model", policy), ("simulator", ceiling)):
             td = env.reset(pose.clone())

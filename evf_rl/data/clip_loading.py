@@ -139,6 +139,27 @@ class ClipLoader:
             td = td.to(self.device)
         return td
 
+    def support_videos(
+        self,
+        object_id: int,
+        *,
+        size: int | None = None,
+        length: int | None = None,
+        generator: np.random.Generator | int | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """A support set of the object on its own, as a planner or an encoder takes it: ``size``
+        disjoint videos of ``length`` frames drawn by :meth:`support_for` (nothing excluded).
+
+        Returns:
+            ``(pixels [size, length, 3, H, W] uint8, actions [size, length, A] float32)`` on the CPU;
+            actions are None for a dataset built ``with_actions=False``.
+        """
+        starts = self.support_for(object_id, size=size, length=length, generator=generator)
+        query = [int(starts[0]) if len(starts) else 0]  # load() needs a query: one frame of the first video
+        batch = self.load([object_id], query, [starts], clip_length=1, support_length=length)
+        support = batch[self.support_key][0].cpu()
+        return support["pixels"], support.get("action", None)
+
     def _resize_pixels(self, pix: torch.Tensor) -> torch.Tensor:
         return downsample_pixels(pix, self.stored_image_size // self.image_size)
 

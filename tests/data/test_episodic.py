@@ -193,6 +193,17 @@ def test_clips_support_for_and_load(synthetic_dataset):
         ds.load([0], [30], None)
 
 
+def test_support_videos_are_the_drawn_support_clips(synthetic_dataset):
+    ds = EpisodicDataset(synthetic_dataset, clip_length=12, support_size=3, seed=0)
+    pixels, actions = ds.support_videos(1, size=2, length=12, generator=5)
+    starts = ds.support_for(1, size=2, length=12, generator=5)  # the same draw
+    assert pixels.shape == (2, 12, 3, S, S) and pixels.dtype == torch.uint8 and actions.shape[:2] == (2, 12)
+    torch.testing.assert_close(_frame_ids(pixels), torch.as_tensor(starts)[:, None] + torch.arange(12))
+    frameless = EpisodicDataset(synthetic_dataset, clip_length=12, support_size=3, with_actions=False)
+    assert frameless.support_videos(1, size=1, length=12, generator=5)[1] is None
+    assert ds.support_videos(1, size=0, length=12)[0].shape[0] == 0
+
+
 def test_exact_path_when_capacity_is_tight(synthetic_dataset, monkeypatch):
     ds = EpisodicDataset(synthetic_dataset, clip_length=12, support_size=3, seed=0)
     # Two segments of 36 frames hold exactly six clips of 12: the only placement.

@@ -76,13 +76,6 @@ def _inward_direction(pose: np.ndarray, rng: np.random.Generator, *, radius: flo
     return float(math.atan2(-pose[1], -pose[0]))  # toward the centre
 
 
-def _dataset_support(dataset: Any, oid: int, *, size: int, length: int, rng: np.random.Generator
-                     ) -> tuple[torch.Tensor, torch.Tensor]:
-    starts = dataset.support_for(oid, size=size, length=length, generator=rng)
-    batch = dataset.load([oid], [int(starts[0])], [starts], clip_length=length, support_length=length)
-    return batch["support", "pixels"][0].cpu(), batch["support", "action"][0].float().cpu()
-
-
 def _make_episode(env: Any, *, task: str, seed: int, oid: int, settings: ControlSettings, k: int = 1) -> _Episode:
     rng = np.random.default_rng(_seed(seed, oid, 1))
     r = settings.start_radius * math.sqrt(rng.uniform())

@@ -23,7 +23,6 @@ from evf_rl.data.shards import read_manifest
 from evf_rl.envs.objects import catalogue as get_catalogue
 from evf_rl.evaluation.control.episodes import (
     _choose_objects,
-    _dataset_support,
     _Episode,
     _make_episode,
     _record_support,
@@ -295,8 +294,8 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
                 if m.label in sup_size and m.support_mode == "dataset":
                     rng = np.random.default_rng(_seed(sd, oid, 4))
                     if dataset is not None:
-                        support = _dataset_support(dataset, oid, size=sup_size[m.label], length=sup_len[m.label],
-                                                   rng=rng)
+                        support = dataset.support_videos(oid, size=sup_size[m.label], length=sup_len[m.label],
+                                                         generator=rng)
                     else:
                         support = _record_support(env, size=sup_size[m.label], length=sup_len[m.label], rng=rng,
                                                   k=k)
