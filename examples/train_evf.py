@@ -10,6 +10,7 @@ library part (the same ones `evf-rl train` and `evf-rl evaluate` use); this file
 from __future__ import annotations
 
 import argparse
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -53,25 +54,26 @@ def main() -> None:
                                support_size=config.data.support_size, support_length=config.data.support_length,
                                with_actions=False, seed=spec["seed"], image_size=config.model.image_size)
     batch = held_out.sample(4)
-    weights = {"trained": args.out, "averaged": args.out / EMA_RUN}
-    for name, run in weights.items():
-        if not (run / "checkpoint.pt").exists():
-            continue  # no moving average was kept
-        model = load_world_model(run)
-        c = model.context_frames  # predictions of frames 1..T-1; score only frames after the context
-        target = batch["query", "pixels"][:, c:].float() / 255
+    models = {"trained": load_world_model(args.out)}
+    if (args.out / EMA_RUN / "checkpoint.pt").exists():  # optim.ema_decay > 0: the run of the averaged weights
+        models["averaged"] = load_world_model(args.out / EMA_RUN)
+    c = models["trained"].context_frames  # predictions of frames 1..T-1; score only frames after the context
+    target = batch["query", "pixels"][:, c:].float() / 255
 
-        @torch.no_grad()
-        def sample_fn(k: int) -> torch.Tensor:  # k prior samples [B, k, T-C, 3, H, W]
-            return model.imagine(batch.clone(), num_samples=k)["query", "pred_pixels"][:, :, c - 1:]
+    @torch.no_grad()
+    def prior_samples(model, k: int) -> torch.Tensor:  # k prior samples [B, k, T-C, 3, H, W]
+        return model.imagine(batch.clone(), num_samples=k)["query", "pred_pixels"][:, :, c - 1:]
 
+    for name, model in models.items():
         torch.manual_seed(spec["seed"])  # the same prior draws for both weights
-        scores = best_of_n(sample_fn, target, num_samples=spec["eval"]["samples"])
+        scores = best_of_n(partial(prior_samples, model), target, num_samples=spec["eval"]["samples"])
         for metric, values in scores.values.items():
             s = summarize(values)
             print(f"{name} weights, {metric}: {float(s.mean_over_steps):.4f} ± {float(s.se_over_steps):.4f} "
                   f"(last frame {float(s.last):.4f})")
-    video_grid_gif({"ground truth": target[0], "EVF (sample)": sample_fn(1)[0, 0]}, args.out / "example.gif")
+    rows = {"ground truth": target[0]}
+    rows.update({f"EVF, {name} (sample)": prior_samples(model, 1)[0, 0] for name, model in models.items()})
+    video_grid_gif(rows, args.out / "example.gif")
     print(f"wrote {args.out / 'example.gif'}")
 
 
