@@ -174,10 +174,10 @@ results: $(STAMP)
 	# the weight average: the twin-trained oracle and the cpu SAVP trained again with --ema-decay 0.999, their trained
 	# and averaged weights at 2,000, 3,000 and 4,000 steps (runs/*-at2000 and -at3000: copies of those checkpoints),
 	# and at 6,000 (copies of the 4,000-step runs trained on with --resume --steps 6000)
-	for at in -at2000 -at3000 "" -6k; do for w in trained averaged; do sub=$$( [ $$w = averaged ] && echo /ema ); \
-	    $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu$$at$$sub $(RUNS)/oracle-twin-ema-cpu$$at$$sub \
-	    --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
-	    --out $(RESULTS)/prediction-ema/$$w$$(echo "$${at:--at4000}" | sed s/-6k/-at6000/) || exit 1; done; done
+	for at in 2000:-at2000 3000:-at3000 4000: 6000:-6k; do for w in trained: averaged:/ema; do \
+	    run=$${at#*:}$${w#*:}; $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu$$run \
+	    $(RUNS)/oracle-twin-ema-cpu$$run --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ema/$${w%%:*}-at$${at%%:*} || exit 1; done; done
 	# the two-stage EVF on the averaged oracle (the same encoder command as runs/evf-2stage-twin-cpu's), against the
 	# averaged SAVP, and each averaged method against its trained weights (results/prediction-evf-twin)
 	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 2 \
@@ -186,13 +186,16 @@ results: $(STAMP)
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu/ema $(RUNS)/oracle-twin-ema-cpu/ema \
 	    $(RUNS)/evf-2stage-twin-ema-cpu --methods SAVP oracle EVF --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ema/evf-averaged-at4000
-	(for at in 2000 3000 4000 6000; do echo "== at $$at steps: trained -> averaged weights"; $(PY) benchmarks/compare_evaluations.py \
-	    --before $(RESULTS)/prediction-ema/trained-at$$at --after $(RESULTS)/prediction-ema/averaged-at$$at \
-	    --methods oracle || exit 1; done; for w in trained averaged; do for a in "2000 3000" "3000 4000" "4000 6000"; do \
-	    set -- $$a; echo "== $$w weights: $$1 -> $$2 steps"; $(PY) benchmarks/compare_evaluations.py --before \
-	    $(RESULTS)/prediction-ema/$$w-at$$1 --after $(RESULTS)/prediction-ema/$$w-at$$2 --methods oracle || exit 1; \
-	    done; done; echo "== the two-stage EVF and its oracle: trained -> averaged weights"; $(PY) benchmarks/compare_evaluations.py \
-	    --before $(RESULTS)/prediction-evf-twin --after $(RESULTS)/prediction-ema/evf-averaged-at4000) > $(RESULTS)/.weight-average.txt
+	(for at in 2000 3000 4000 6000; do echo "== at $$at steps: trained -> averaged weights"; \
+	    $(PY) benchmarks/compare_evaluations.py --before $(RESULTS)/prediction-ema/trained-at$$at \
+	    --after $(RESULTS)/prediction-ema/averaged-at$$at --methods oracle || exit 1; done; \
+	for w in trained averaged; do for a in 2000:3000 3000:4000 4000:6000; do \
+	    echo "== $$w weights: $${a%:*} -> $${a#*:} steps"; $(PY) benchmarks/compare_evaluations.py \
+	    --before $(RESULTS)/prediction-ema/$$w-at$${a%:*} --after $(RESULTS)/prediction-ema/$$w-at$${a#*:} \
+	    --methods oracle || exit 1; done; done; \
+	echo "== the two-stage EVF and its oracle: trained -> averaged weights"; $(PY) benchmarks/compare_evaluations.py \
+	    --before $(RESULTS)/prediction-evf-twin --after $(RESULTS)/prediction-ema/evf-averaged-at4000) \
+	    > $(RESULTS)/.weight-average.txt
 	mv $(RESULTS)/.weight-average.txt $(RESULTS)/weight_average.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
