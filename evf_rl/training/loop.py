@@ -138,8 +138,8 @@ def _train(
     dataset = _dataset(config, data)
     torch.manual_seed(config.seed)
     model, loss_fn, optimizer = _build(config, dataset, data, make_model, device)
-    start_step, elapsed_before, restored_metrics = _restore(model, optimizer, ckpt_path, resume=resume,
-                                                            init_from=init_from, device=device, lead=lead)
+    start_step, elapsed_before, restored_metrics, restored_average = _restore(
+        model, optimizer, ckpt_path, resume=resume, init_from=init_from, device=device, lead=lead)
     if lead:
         atomic_write_text(out / "config.json", json.dumps(config.to_dict(), indent=2))
     logger = _make_logger(config.log.logger, out) if lead else None
@@ -147,7 +147,7 @@ def _train(
     if config.log.gif_every > 0 and lead and preview_writer is not None:
         preview = _Preview(config, data, out, device, preview_writer)
     update = _make_update(config, loss_fn, optimizer, make_update, world_size=world_size, rank=rank)
-    average = _weight_average(config, model, ckpt_path, resume=resume, device=device)
+    average = _weight_average(config, model, restored_average)
 
     model.train()
     t0 = time.perf_counter()
@@ -240,9 +240,10 @@ def _build(config: TrainConfig, dataset: EpisodicDataset, data: str | Path,
 
 
 def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path: Path, *, resume: bool,
-             init_from: str | Path | None, device: torch.device, lead: bool) -> tuple[int, float, dict[str, float]]:
+             init_from: str | Path | None, device: torch.device, lead: bool
+             ) -> tuple[int, float, dict[str, float], dict[str, Any] | None]:
     """Resumes from ``ckpt_path`` (weights, Adam, RNG) or initialises from ``init_from``; returns
-    ``(start step, seconds trained before, the checkpoint's metrics)``."""
+    ``(start step, seconds trained before, the checkpoint's metrics, its weight average's state or None)``."""
     if resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, map_location=device)
         if _with_defaults(state["model_hparams"], model) != dict(model.hparams):
@@ -261,7 +262,7 @@ def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path
         if lead:
             _truncate_csv_logs(ckpt_path.parent / "logs", state["step"])
         log.info("resumed %s at step %d", ckpt_path, state["step"])
-        return state["step"], state["elapsed_s"], dict(state.get("metrics", {}))
+        return state["step"], state["elapsed_s"], dict(state.get("metrics", {})), state.get("ema")
     if init_from is not None:
         source = load_checkpoint(init_from, map_location=device)
         if _with_defaults(source["model_hparams"], model) != dict(model.hparams):
@@ -270,20 +271,19 @@ def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path
             )
         model.load_state_dict(source["model"])
         log.info("initialised from %s (step %d)", init_from, source["step"])
-    return 0, 0.0, {}
+    return 0, 0.0, {}, None
 
 
-def _weight_average(config: TrainConfig, model: torch.nn.Module, ckpt_path: Path, *, resume: bool,
-                    device: torch.device) -> WeightAverage | None:
-    """The run's weight average (``config.optim.ema_decay > 0``): restored when resuming a run that kept
-    one, else started from the model's current weights (its initialisation, or the resumed weights)."""
+def _weight_average(config: TrainConfig, model: torch.nn.Module,
+                    restored: dict[str, Any] | None) -> WeightAverage | None:
+    """The run's weight average (``config.optim.ema_decay > 0``): ``restored``, the state a resumed
+    checkpoint kept, else started from the model's current weights (its initialisation, or the resumed
+    weights of a run that kept none)."""
     if config.optim.ema_decay <= 0:
         return None
     average = WeightAverage(model, config.optim.ema_decay)
-    if resume and ckpt_path.exists():
-        state = load_checkpoint(ckpt_path, map_location=device).get("ema")
-        if state is not None:
-            average.load_state_dict(state)
+    if restored is not None:
+        average.load_state_dict(restored)
     return average
 
 
