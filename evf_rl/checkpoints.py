@@ -7,6 +7,7 @@ adaptation and evaluation, so none of them needs another to load a model.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -18,11 +19,18 @@ from evf_rl.modules import make_world_model
 from evf_rl.objectives.checked import NonFiniteLossError  # re-exported: its home before objectives/checked.py
 
 __all__ = ["CHECKPOINT_NAME", "EMA_RUN", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
-           "save_checkpoint"]
+           "run_name", "save_checkpoint"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 EMA_RUN = "ema"
 """The sub-directory of a run that keeps a weight average: a run whose model is the averaged weights."""
+
+
+def run_name(run: str | os.PathLike) -> str:
+    """A run's name in labels and tables: its directory's name, or ``PARENT/ema`` for a weight
+    average's run (every such run's own directory is named ``ema``)."""
+    run = Path(run)
+    return f"{run.parent.name}/{run.name}" if run.name == EMA_RUN and run.parent.name else run.name
 _CHECKPOINT_FORMAT = "evf-rl-checkpoint"
 _CHECKPOINT_VERSION = 1
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from evf_rl.checkpoints import EMA_RUN, load_checkpoint, load_world_model
+from evf_rl.checkpoints import load_checkpoint, load_world_model, run_name
 
 __all__ = ["Method", "methods_from_runs", "unique_labels"]
 
@@ -39,11 +39,6 @@ class Method:
         return self.base in ("SAVP-F", "SAVP-MAML")
 
 
-def _run_name(run: Path) -> str:
-    """A run's name in a label: a weight average's run ``RUN/ema`` is named ``RUN/ema``."""
-    return f"{run.parent.name}/{run.name}" if run.name == EMA_RUN and run.parent.name else run.name
-
-
 def unique_labels(methods: list[Method]) -> list[Method]:
     """Makes labels unique in place: ``base (run name)`` where a label repeats, then ``#n``."""
     counts: dict[str, int] = {}
@@ -51,7 +46,7 @@ def unique_labels(methods: list[Method]) -> list[Method]:
         counts[m.label] = counts.get(m.label, 0) + 1
     for m in methods:
         if counts[m.label] > 1 and m.run is not None:
-            m.label = f"{m.base} ({_run_name(m.run)})"
+            m.label = f"{m.base} ({run_name(m.run)})"
     seen: dict[str, int] = {}
     for m in methods:  # run dirs with the same name in different folders
         n = seen[m.label] = seen.get(m.label, 0) + 1

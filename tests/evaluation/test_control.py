@@ -318,6 +318,14 @@ def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path,
     with pytest.raises(ValueError, match="'SAVP' from"):
         merge_entries(saved["results"]["reposition"]["seen"], {**first, "methods": {"SAVP": {
             **first["methods"]["SAVP"], "run": str(retrained)}}})
+    # two weight averages' runs (RUN/ema) are told apart by their parents; the same one kept elsewhere joins
+    def from_run(run):
+        return {**first, "methods": {"SAVP": {**first["methods"]["SAVP"], "run": run}}}
+
+    with pytest.raises(ValueError, match="'SAVP' from runs/savp-a/ema"):
+        merge_entries(from_run("runs/savp-a/ema"), from_run("runs/savp-b/ema"))
+    assert merge_entries(from_run("runs/savp-a/ema"), from_run("/elsewhere/savp-a/ema"))["methods"]["SAVP"]["run"] \
+        == "/elsewhere/savp-a/ema"
     assert (out / "results.json").read_text() == before
     # ... unless the table is to be replaced
     replaced = run_control(out=out, methods=("no-motion",), overwrite=True, **{**common, "seed": 7})

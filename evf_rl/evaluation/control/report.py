@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from evf_rl._atomic import atomic_write_text, directory_lock
+from evf_rl.checkpoints import run_name
 from evf_rl.evaluation.control.episodes import _slug
 from evf_rl.evaluation.control.settings import CONTROL_METHODS
 from evf_rl.evaluation.statistics import (
@@ -169,8 +170,9 @@ def refuse_other_episodes(out: str | os.PathLike, new: dict[str, Any], runs: dic
 
 
 def _same_run(a: str | None, b: str | None) -> bool:
-    """The same run directory name (a table regenerated from runs kept elsewhere is the same run)."""
-    return (a is None and b is None) or (a is not None and b is not None and Path(a).name == Path(b).name)
+    """The same run name (a table regenerated from runs kept elsewhere is the same run; two weight
+    averages, ``A/ema`` and ``B/ema``, are not)."""
+    return (a is None and b is None) or (a is not None and b is not None and run_name(a) == run_name(b))
 
 
 def _refuse(old: dict[str, Any], new: dict[str, Any], *, where: Path | None = None,
