@@ -37,7 +37,7 @@ directions that keep the goal in view, the start's yaw), each one problem. Runs 
 after the first, the mean of ``mm@pick`` and of the regret ``mm@pick - mm@best`` minus the first run's,
 and the ratio of the mean ``mm@pick``, with 95 % paired-bootstrap intervals over the problems. A run
 whose control result is a labelled row (``evf-rl plan`` calls a second run of a kind ``"EVF (run)"``)
-is matched by that label.
+is matched by that label (a weight average's run ``RUN/ema`` by ``"EVF (RUN/ema)"``).
 
 Usage: ``python benchmarks/probe_control_cost.py --results results/control/results.json
 --runs runs/savp-cpu runs/oracle-cpu runs/evf-2stage-cpu --data data/omnipush-sim``. The last line
@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> None:
     from evf_rl.envs.rewards import resolve_reward
     from evf_rl.modules.planners import VisualMPCPolicy
     from evf_rl.pixels import downsample_mask, downsample_pixels
-    from evf_rl.training import load_world_model
+    from evf_rl.training import load_world_model, run_name
 
     result = json.loads(args.results.read_text())
     if result.get("task") != "reposition":
@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> None:
     for run in args.runs:
         wm = load_world_model(run).eval()
         kind_name = METHOD_NAMES.get(getattr(wm, "kind", ""), None)
-        labelled = f"{kind_name} ({Path(run).name})"  # evf-rl plan's row for a second run of one kind
+        labelled = f"{kind_name} ({run_name(run)})"  # evf-rl plan's row for a second run of one kind
         name = labelled if labelled in result["methods"] else kind_name
         if name not in result["methods"]:
             raise SystemExit(f"{run}: its method {kind_name!r} (or {labelled!r}) is not in {args.results} "

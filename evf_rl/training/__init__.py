@@ -30,6 +30,7 @@ from evf_rl.checkpoints import (  # re-exported: the checkpoint API predates its
     load_checkpoint,
     load_world_model,
     resolve_device,
+    run_name,
     save_checkpoint,
 )
 from evf_rl.training.averaging import WeightAverage
@@ -46,6 +47,7 @@ __all__ = [
     "load_checkpoint",
     "load_world_model",
     "resolve_device",
+    "run_name",
     "save_checkpoint",
     "train",
 ]
