@@ -197,6 +197,27 @@ results: $(STAMP)
 	    --before $(RESULTS)/prediction-evf-twin --after $(RESULTS)/prediction-ema/evf-averaged-at4000) \
 	    > $(RESULTS)/.weight-average.txt
 	mv $(RESULTS)/.weight-average.txt $(RESULTS)/weight_average.txt
+	# the same pair trained again with the same commands on another machine, whose regenerated data differ slightly
+	# (runs/*-r2), with a second seed (--seed 1, runs/*-s1-r2) and the two-stage EVF on the retrained averaged oracle;
+	# each seed's oracle scored against its own SAVP and the other seed's, then the retraining against the first, clip by clip
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 1 \
+	    --save-run $(RUNS)/evf-2stage-twin-ema-cpu-r2 --oracle-run $(RUNS)/oracle-twin-ema-cpu-r2/ema \
+	    > $(RESULTS)/.probe-twin-ema-r2.txt
+	mv $(RESULTS)/.probe-twin-ema-r2.txt $(RESULTS)/encoder_probe_twin_ema_r2.txt
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu-r2 $(RUNS)/oracle-twin-ema-cpu-r2 \
+	    --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
+	    --out $(RESULTS)/prediction-ema-r2/trained-at4000
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu-r2/ema $(RUNS)/oracle-twin-ema-cpu-r2/ema \
+	    $(RUNS)/evf-2stage-twin-ema-cpu-r2 --methods SAVP oracle EVF --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ema-r2/evf-averaged-at4000
+	for w in trained: averaged:/ema; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu-s1-r2$${w#*:} \
+	    $(RUNS)/oracle-twin-ema-cpu-s1-r2$${w#*:} $(RUNS)/savp-ema-cpu-r2$${w#*:} --methods SAVP oracle --split unseen \
+	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
+	    --out $(RESULTS)/prediction-ema-r2/$${w%%:*}-s1-at4000 || exit 1; done
+	(for w in trained evf-averaged; do echo "== the first training -> the retraining, $$w weights"; \
+	    $(PY) benchmarks/compare_evaluations.py --before $(RESULTS)/prediction-ema/$$w-at4000 \
+	    --after $(RESULTS)/prediction-ema-r2/$$w-at4000 || exit 1; done) > $(RESULTS)/.retraining.txt
+	mv $(RESULTS)/.retraining.txt $(RESULTS)/retraining.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -350,6 +371,24 @@ results: $(STAMP)
 	$(PY) benchmarks/pair_control.py --results $(RESULTS)/control-moments $(RESULTS)/control-moments-b --method EVF \
 	    oracle "EVF (evf-2stage-twin-cpu-s1)" "oracle (oracle-twin-cpu-s1)" --reference SAVP > $(RESULTS)/.control-pooled.txt
 	mv $(RESULTS)/.control-pooled.txt $(RESULTS)/control_moments_40.txt
+	# the retrained weight averages (runs/*-r2/ema) and the two-stage EVF on them, on both sets of 20 episodes (one
+	# process per model and set, one thread each), then paired with SAVP over all 40 and with the first training's rows
+	for s in 0 1; do out=$(RESULTS)/control-ema$$( [ $$s = 1 ] && echo -b ); \
+	    $(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --cost moments --seed $$s --runs $(RUNS)/savp-ema-cpu-r2/ema \
+	    --methods SAVP --threads 1 --out $$out & p1=$$!; \
+	    $(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --cost moments --seed $$s --runs $(RUNS)/oracle-twin-ema-cpu-r2/ema \
+	    --methods oracle --threads 1 --out $$out & p2=$$!; \
+	    $(PY) -m evf_rl.cli plan --data $(DATA) $(PLAN_ARGS) --cost moments --seed $$s --runs $(RUNS)/evf-2stage-twin-ema-cpu-r2 \
+	    --methods EVF --support dataset --threads 1 --out $$out & p3=$$!; \
+	    r=0; for pid in $$p1 $$p2 $$p3; do wait $$pid || r=1; done; test $$r = 0 || exit 1; done
+	(for m in EVF oracle; do $(PY) benchmarks/pair_control.py --results $(RESULTS)/control-ema $(RESULTS)/control-ema-b \
+	    --method $$m --reference SAVP || exit 1; done; \
+	echo "== the first training's trained weights -> the retraining's averaged weights, the first 20 episodes"; \
+	$(PY) benchmarks/compare_control.py --before $(RESULTS)/control-moments --after $(RESULTS)/control-ema || exit 1; \
+	echo "== the same, the next 20 episodes (--seed 1)"; \
+	$(PY) benchmarks/compare_control.py --before $(RESULTS)/control-moments-b --after $(RESULTS)/control-ema-b) \
+	    > $(RESULTS)/.control-ema.txt
+	mv $(RESULTS)/.control-ema.txt $(RESULTS)/control_ema.txt
 	for r in const pose; do $(PY) benchmarks/pair_control.py --results $(RESULTS)/control-moments --method oracle \
 	    --reference "oracle (oracle-twin-$$r-cpu)" || exit 1; done > $(RESULTS)/.control-oracle.txt
 	mv $(RESULTS)/.control-oracle.txt $(RESULTS)/control_oracle_controls.txt
@@ -405,6 +444,7 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-look-cpu-s1 $(RUNS)/savp-ft-cpu $(RUNS)/oracle-twin-ft-cpu $(RUNS)/evf-2stage-ft-cpu \
 	    $(RUNS)/oracle-twin-ft-cpu-s1 $(RUNS)/evf-2stage-ft-cpu-s1 $(RUNS)/savp-ft2-cpu $(RUNS)/oracle-twin-ft2-cpu \
 	    $(RUNS)/savp-ema-cpu $(RUNS)/oracle-twin-ema-cpu $(RUNS)/savp-ema-cpu-6k $(RUNS)/oracle-twin-ema-cpu-6k \
+	    $(RUNS)/savp-ema-cpu-r2 $(RUNS)/oracle-twin-ema-cpu-r2 $(RUNS)/savp-ema-cpu-s1-r2 $(RUNS)/oracle-twin-ema-cpu-s1-r2 \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -467,6 +507,16 @@ results: $(STAMP)
 	        $(RESULTS)/weight_average.txt \
 	    --section "The two-stage EVF's encoder on the averaged oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin_ema.txt \
+	    --section "The weight-average pair trained again on another machine: the two-stage EVF on the averaged oracle (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-ema-r2/evf-averaged-at4000 \
+	    --section "The retrained pair's trained weights (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/trained-at4000 \
+	    --section "A second seed of the retrained pair, trained weights, beside the first seed's SAVP (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-ema-r2/trained-s1-at4000 \
+	    --section "The same, averaged weights (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/averaged-s1-at4000 \
+	    --section "The retraining against the first training, clip by clip (benchmarks/compare_evaluations.py)" \
+	        $(RESULTS)/retraining.txt \
+	    --section "The two-stage EVF's encoder on the retrained averaged oracle (probe_experience_encoder.py --save-run)" \
+	        $(RESULTS)/encoder_probe_twin_ema_r2.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
 	        $(RESULTS)/context_hedge.txt \
 	    --section "The same probe on the seen objects (benchmarks/probe_context_hedge.py --split seen)" \
@@ -501,6 +551,11 @@ results: $(STAMP)
         $(RESULTS)/control_moments_40.txt \
     --section "The third-stage EVF paired with the cpu SAVP and with the SAVP trained on alike (benchmarks/pair_control.py)" \
         $(RESULTS)/control_moments_ft.txt \
+    --section "Visual MPC with the retrained weight averages, the first 20 episodes (evf-rl plan --cost moments)" \
+        $(RESULTS)/control-ema \
+    --section "The same, the next 20 episodes (evf-rl plan --seed 1)" $(RESULTS)/control-ema-b \
+    --section "The retrained weight averages over all 40 episodes, and against the first training's rows (pair_control.py, compare_control.py)" \
+        $(RESULTS)/control_ema.txt \
     --section "The two costs on the same episodes (benchmarks/compare_control.py)" $(RESULTS)/control_costs.txt \
 	    --section "The twin-trained oracle against its controls in control (benchmarks/pair_control.py)" \
 	        $(RESULTS)/control_oracle_controls.txt \
