@@ -328,6 +328,37 @@ def test_compare_evaluations_pairs_two_evaluations_clip_by_clip(tmp_path):
         module.compare(before, before, reference="EVF")
 
 
+def test_pool_trainings_averages_each_clip_over_the_trainings(tmp_path):
+    """A hand-computed case: three trainings lead by 1, 2 and 3 dB on every clip, so the pooled lead is
+    2 dB with no clip noise, and the trainings' s.d. is 1; the rows are named per evaluation."""
+    import json
+
+    clips = [{"object_id": 50, "start": 0, "length": 22}, {"object_id": 51, "start": 9, "length": 22}]
+
+    def results(lead, savp="SAVP", clips=clips):
+        per = {savp: [30.0, 32.0], "oracle": [30.0 + lead, 32.0 + lead]}
+        return {"clips": clips, "methods": {m: {"horizons": {"10": {"per_clip": {"psnr": {"single": v}}}}}
+                                            for m, v in per.items()}}
+
+    for name, r in (("a", results(1.0)), ("b", results(2.0, savp="SAVP (s1)")), ("c", results(3.0)),
+                    ("other", results(3.0, clips=clips[:1]))):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(r))
+    script = str(ROOT / "benchmarks" / "pool_trainings.py")
+    lines = _run([script, "--pair", "a", "oracle", "SAVP", "--pair", "b", "oracle", "SAVP (s1)", "--pair", "c",
+                  "oracle", "SAVP"], cwd=tmp_path, timeout=120).strip().splitlines()
+    assert "oracle - SAVP (s1) (b): +2.00 dB [+2.00, +2.00]" in "\n".join(lines)
+    assert lines[-1] == "pooled_lead=2.000 ci_low=2.000 ci_high=2.000 sd_between=1.000 trainings=3"
+    module = _benchmark_module("pool_trainings")
+    loaded = {n: json.loads((tmp_path / n / "results.json").read_text()) for n in ("a", "b", "other")}
+    with pytest.raises(ValueError, match="other scores other clips than a"):
+        module.pool([(loaded["a"], "oracle", "SAVP", "a"), (loaded["other"], "oracle", "SAVP", "other")])
+    with pytest.raises(KeyError, match="no single-sample PSNR of 'SAVP' at horizon 10"):
+        module.pool([(loaded["a"], "oracle", "SAVP", "a"), (loaded["b"], "oracle", "SAVP", "b")])
+    with pytest.raises(ValueError, match="at least two trainings"):
+        module.pool([(loaded["a"], "oracle", "SAVP", "a")])
+
+
 def test_lead_by_frame_pairs_two_methods_of_one_evaluation_window_by_window(tmp_path):
     """A hand-computed case: the oracle leads by 2 dB on the first frame and by nothing after it."""
     import json

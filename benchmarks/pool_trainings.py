@@ -1,0 +1,101 @@
+"""Over several trainings of each model, how far does a method lead its reference?
+
+One ``evf-rl evaluate`` pairs one training of a method with one training of its reference (oracle −
+SAVP on the same clips). Two trainings of the same configuration can differ by as much as a lever,
+so a lead read off one pair says little about the configuration. This script takes several such
+evaluations of the same clips, each naming its method and reference row (``--pair DIR METHOD
+REFERENCE``; e.g. one evaluation per seed), and prints per horizon, single-sample PSNR:
+
+* each pair's lead, mean over the clips with its 95 % paired-bootstrap interval;
+* the pooled lead: per clip, the method's PSNR averaged over the trainings minus the reference's, with
+  its 95 % paired-bootstrap interval over the clips (it holds the clips' noise only);
+* the spread between trainings: the smallest and largest lead and their standard deviation (ddof 1).
+
+Usage: ``python benchmarks/pool_trainings.py --pair results/prediction-ema-r2/evf-averaged-at4000
+oracle SAVP --pair results/prediction-ema-r2/averaged-s1-at4000 oracle "SAVP (savp-ema-cpu-s1-r2/ema)"``.
+All evaluations must score the same clips; a difference is named. The last line is
+``pooled_lead=<dB, first horizon> ci_low=<dB> ci_high=<dB> sd_between=<dB> trainings=<n>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from evf_rl.evaluation.statistics import paired_bootstrap_ci
+
+
+def _single(results: dict, label: str, horizon: str, source: str) -> np.ndarray:
+    try:
+        return np.asarray(results["methods"][label]["horizons"][horizon]["per_clip"]["psnr"]["single"], float)
+    except KeyError:
+        raise KeyError(f"{source}: no single-sample PSNR of {label!r} at horizon {horizon} "
+                       f"(its methods: {sorted(results.get('methods', {}))})") from None
+
+
+def pool(pairs: list[tuple[dict, str, str, str]]) -> list[dict]:
+    """Per horizon: each pair's lead, the pooled lead and the spread between trainings.
+
+    Args:
+        pairs: ``(evaluation results, method label, reference label, source name)``, one per training.
+
+    Raises:
+        ValueError: fewer than two pairs, the evaluations score other clips, or share no horizon.
+    """
+    if len(pairs) < 2:
+        raise ValueError(f"pool: expected at least two trainings (--pair), got {len(pairs)}")
+    first, *_ , name0 = pairs[0]
+    for results, _, _, name in pairs[1:]:
+        if results["clips"] != first["clips"]:
+            raise ValueError(f"{name} scores other clips than {name0}: evaluate both with the same --seed, "
+                             "--split, --clips-per-object and data")
+    horizons = [h for h in first["methods"][pairs[0][1]]["horizons"]
+                if all(h in r["methods"].get(m, {}).get("horizons", {}) for r, m, _, _ in pairs)]
+    if not horizons:
+        raise ValueError("pool: the evaluations share no horizon")
+    rows = []
+    for h in horizons:
+        method = np.stack([_single(r, m, h, n) for r, m, _, n in pairs])  # [trainings, clips]
+        reference = np.stack([_single(r, ref, h, n) for r, _, ref, n in pairs])
+        each = [paired_bootstrap_ci(a, b) for a, b in zip(method, reference)]
+        pooled = paired_bootstrap_ci(method.mean(0), reference.mean(0))
+        leads = np.array([e.mean for e in each])
+        rows.append({"horizon": h, "each": each, "pooled": pooled, "sd_between": float(leads.std(ddof=1)),
+                     "min": float(leads.min()), "max": float(leads.max())})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--pair", nargs=3, action="append", required=True, metavar=("DIR", "METHOD", "REFERENCE"),
+                   help="an evf-rl evaluate --out directory and the labels of its method and reference rows")
+    args = p.parse_args(argv)
+    pairs = []
+    for directory, method, reference in args.pair:
+        file = Path(directory) / "results.json"
+        if not file.exists():
+            raise SystemExit(f"{file}: no results.json of evf-rl evaluate")
+        pairs.append((json.loads(file.read_text()), method, reference, directory))
+    try:
+        rows = pool(pairs)
+    except (KeyError, ValueError) as err:
+        raise SystemExit(str(err).strip('"')) from None
+    print(f"{len(pairs)} trainings; single-sample PSNR per clip, mean over the predicted frames; "
+          "95 % paired-bootstrap CIs over the clips (they hold the clips' noise only)")
+    for row in rows:
+        frames = f"2 + {row['horizon']}"
+        for (_, m, ref, name), e in zip(pairs, row["each"]):
+            print(f"{frames}  {m} - {ref} ({name}): {e.mean:+.2f} dB [{e.ci_low:+.2f}, {e.ci_high:+.2f}]")
+        d = row["pooled"]
+        print(f"{frames}  pooled over the trainings: {d.mean:+.2f} dB [{d.ci_low:+.2f}, {d.ci_high:+.2f}]; between "
+              f"trainings {row['min']:+.2f} to {row['max']:+.2f} dB, s.d. {row['sd_between']:.2f}")
+    r = rows[0]
+    print(f"pooled_lead={r['pooled'].mean:.3f} ci_low={r['pooled'].ci_low:.3f} ci_high={r['pooled'].ci_high:.3f} "
+          f"sd_between={r['sd_between']:.3f} trainings={len(pairs)}")
+
+
+if __name__ == "__main__":
+    main()
