@@ -214,6 +214,16 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-ema-cpu-s1-r2$${w#*:} $(RUNS)/savp-ema-cpu-r2$${w#*:} --methods SAVP oracle --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
 	    --out $(RESULTS)/prediction-ema-r2/$${w%%:*}-s1-at4000 || exit 1; done
+	for w in trained: averaged:/ema; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu-s2-r2$${w#*:} \
+	    $(RUNS)/oracle-twin-ema-cpu-s2-r2$${w#*:} --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ema-r2/$${w%%:*}-s2-at4000 || exit 1; done
+	# the oracle's lead over the three retrainings of each model, trained and averaged weights
+	(E=$(RESULTS)/prediction-ema-r2; echo "== trained weights"; $(PY) benchmarks/pool_trainings.py --pair $$E/trained-at4000 \
+	    oracle SAVP --pair $$E/trained-s1-at4000 oracle "SAVP (savp-ema-cpu-s1-r2)" --pair $$E/trained-s2-at4000 oracle SAVP \
+	    && echo "== averaged weights" && $(PY) benchmarks/pool_trainings.py --pair $$E/evf-averaged-at4000 oracle SAVP \
+	    --pair $$E/averaged-s1-at4000 oracle "SAVP (savp-ema-cpu-s1-r2/ema)" --pair $$E/averaged-s2-at4000 oracle SAVP) \
+	    > $(RESULTS)/.pooled-trainings.txt
+	mv $(RESULTS)/.pooled-trainings.txt $(RESULTS)/pooled_trainings.txt
 	(for w in trained evf-averaged; do echo "== the first training -> the retraining, $$w weights"; \
 	    $(PY) benchmarks/compare_evaluations.py --before $(RESULTS)/prediction-ema/$$w-at4000 \
 	    --after $(RESULTS)/prediction-ema-r2/$$w-at4000 || exit 1; done) > $(RESULTS)/.retraining.txt
@@ -445,6 +455,7 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-ft-cpu-s1 $(RUNS)/evf-2stage-ft-cpu-s1 $(RUNS)/savp-ft2-cpu $(RUNS)/oracle-twin-ft2-cpu \
 	    $(RUNS)/savp-ema-cpu $(RUNS)/oracle-twin-ema-cpu $(RUNS)/savp-ema-cpu-6k $(RUNS)/oracle-twin-ema-cpu-6k \
 	    $(RUNS)/savp-ema-cpu-r2 $(RUNS)/oracle-twin-ema-cpu-r2 $(RUNS)/savp-ema-cpu-s1-r2 $(RUNS)/oracle-twin-ema-cpu-s1-r2 \
+	    $(RUNS)/savp-ema-cpu-s2-r2 $(RUNS)/oracle-twin-ema-cpu-s2-r2 \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -513,6 +524,10 @@ results: $(STAMP)
 	    --section "A second seed of the retrained pair, trained weights, beside the first seed's SAVP (evf-rl evaluate)" \
 	        $(RESULTS)/prediction-ema-r2/trained-s1-at4000 \
 	    --section "The same, averaged weights (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/averaged-s1-at4000 \
+	    --section "A third seed of the retrained pair, trained weights (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/trained-s2-at4000 \
+	    --section "The third seed's averaged weights (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/averaged-s2-at4000 \
+	    --section "The oracle's lead pooled over the three retrainings (benchmarks/pool_trainings.py)" \
+	        $(RESULTS)/pooled_trainings.txt \
 	    --section "The retraining against the first training, clip by clip (benchmarks/compare_evaluations.py)" \
 	        $(RESULTS)/retraining.txt \
 	    --section "The two-stage EVF's encoder on the retrained averaged oracle (probe_experience_encoder.py --save-run)" \
