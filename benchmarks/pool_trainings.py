@@ -9,7 +9,9 @@ REFERENCE``; e.g. one evaluation per seed), and prints per horizon, single-sampl
 * each pair's lead, mean over the clips with its 95 % paired-bootstrap interval;
 * the pooled lead: per clip, the method's PSNR averaged over the trainings minus the reference's, with
   its 95 % paired-bootstrap interval over the clips (it holds the clips' noise only);
-* the spread between trainings: the smallest and largest lead and their standard deviation (ddof 1).
+* the spread between trainings: the smallest and largest lead and their standard deviation (ddof 1);
+* with ``--share-of LABEL`` (e.g. ``oracle``, a row of every evaluation): the pooled method's share of
+  LABEL's pooled gain over the reference, with its 95 % interval over the clips.
 
 Usage: ``python benchmarks/pool_trainings.py --pair results/prediction-ema-r2/evf-averaged-at4000
 oracle SAVP --pair results/prediction-ema-r2/averaged-s1-at4000 oracle "SAVP (savp-ema-cpu-s1-r2/ema)"``.
@@ -25,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evf_rl.evaluation.statistics import paired_bootstrap_ci
+from evf_rl.evaluation.statistics import paired_bootstrap_ci, share_of_gain
 
 
 def _single(results: dict, label: str, horizon: str, source: str) -> np.ndarray:
@@ -36,11 +38,13 @@ def _single(results: dict, label: str, horizon: str, source: str) -> np.ndarray:
                        f"(its methods: {sorted(results.get('methods', {}))})") from None
 
 
-def pool(pairs: list[tuple[dict, str, str, str]]) -> list[dict]:
-    """Per horizon: each pair's lead, the pooled lead and the spread between trainings.
+def pool(pairs: list[tuple[dict, str, str, str]], share_of: str | None = None) -> list[dict]:
+    """Per horizon: each pair's lead, the pooled lead and the spread between trainings (and, with
+    ``share_of``, the pooled method's share of that row's pooled gain over the reference).
 
     Args:
         pairs: ``(evaluation results, method label, reference label, source name)``, one per training.
+        share_of: the label of a row of every evaluation, e.g. ``"oracle"``.
 
     Raises:
         ValueError: fewer than two pairs, the evaluations score other clips, or share no horizon.
@@ -63,8 +67,12 @@ def pool(pairs: list[tuple[dict, str, str, str]]) -> list[dict]:
         each = [paired_bootstrap_ci(a, b) for a, b in zip(method, reference)]
         pooled = paired_bootstrap_ci(method.mean(0), reference.mean(0))
         leads = np.array([e.mean for e in each])
-        rows.append({"horizon": h, "each": each, "pooled": pooled, "sd_between": float(leads.std(ddof=1)),
-                     "min": float(leads.min()), "max": float(leads.max())})
+        row = {"horizon": h, "each": each, "pooled": pooled, "sd_between": float(leads.std(ddof=1)),
+               "min": float(leads.min()), "max": float(leads.max())}
+        if share_of is not None:
+            bound = np.stack([_single(r, share_of, h, n) for r, _, _, n in pairs])
+            row["share"] = share_of_gain(method.mean(0), reference.mean(0), bound.mean(0))
+        rows.append(row)
     return rows
 
 
@@ -72,6 +80,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--pair", nargs=3, action="append", required=True, metavar=("DIR", "METHOD", "REFERENCE"),
                    help="an evf-rl evaluate --out directory and the labels of its method and reference rows")
+    p.add_argument("--share-of", metavar="LABEL", help="also the pooled share of this row's gain (e.g. oracle)")
     args = p.parse_args(argv)
     pairs = []
     for directory, method, reference in args.pair:
@@ -80,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
             raise SystemExit(f"{file}: no results.json of evf-rl evaluate")
         pairs.append((json.loads(file.read_text()), method, reference, directory))
     try:
-        rows = pool(pairs)
+        rows = pool(pairs, share_of=args.share_of)
     except (KeyError, ValueError) as err:
         raise SystemExit(str(err).strip('"')) from None
     print(f"{len(pairs)} trainings; single-sample PSNR per clip, mean over the predicted frames; "
@@ -92,6 +101,10 @@ def main(argv: list[str] | None = None) -> None:
         d = row["pooled"]
         print(f"{frames}  pooled over the trainings: {d.mean:+.2f} dB [{d.ci_low:+.2f}, {d.ci_high:+.2f}]; between "
               f"trainings {row['min']:+.2f} to {row['max']:+.2f} dB, s.d. {row['sd_between']:.2f}")
+        if "share" in row:
+            g = row["share"]
+            print(f"{frames}  pooled share of {args.share_of}'s pooled gain ({g.oracle_gain:+.2f} dB): "
+                  f"{g.share:.2f} [{g.ci_low:.2f}, {g.ci_high:.2f}]")
     r = rows[0]
     print(f"pooled_lead={r['pooled'].mean:.3f} ci_low={r['pooled'].ci_low:.3f} ci_high={r['pooled'].ci_high:.3f} "
           f"sd_between={r['sd_between']:.3f} trainings={len(pairs)}")

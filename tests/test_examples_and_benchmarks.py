@@ -349,6 +349,13 @@ def test_pool_trainings_averages_each_clip_over_the_trainings(tmp_path):
                   "oracle", "SAVP"], cwd=tmp_path, timeout=120).strip().splitlines()
     assert "oracle - SAVP (s1) (b): +2.00 dB [+2.00, +2.00]" in "\n".join(lines)
     assert lines[-1] == "pooled_lead=2.000 ci_low=2.000 ci_high=2.000 sd_between=1.000 trainings=3"
+    # the pooled share of a third row's pooled gain: EVF gains 1 dB where the oracle gains 2 (per clip)
+    loaded = {n: json.loads((tmp_path / n / "results.json").read_text()) for n in ("a", "c")}
+    for r in loaded.values():
+        r["methods"]["EVF"] = {"horizons": {"10": {"per_clip": {"psnr": {"single": [31.0, 33.0]}}}}}
+    share = _benchmark_module("pool_trainings").pool(
+        [(loaded["a"], "EVF", "SAVP", "a"), (loaded["c"], "EVF", "SAVP", "c")], share_of="oracle")[0]["share"]
+    assert share.share == pytest.approx(0.5) and share.oracle_gain == pytest.approx(2.0)
     module = _benchmark_module("pool_trainings")
     loaded = {n: json.loads((tmp_path / n / "results.json").read_text()) for n in ("a", "b", "other")}
     with pytest.raises(ValueError, match="other scores other clips than a"):
