@@ -217,11 +217,21 @@ results: $(STAMP)
 	for w in trained: averaged:/ema; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu-s2-r2$${w#*:} \
 	    $(RUNS)/oracle-twin-ema-cpu-s2-r2$${w#*:} --methods SAVP oracle --split unseen --samples $(SAMPLES) --horizon 10 20 \
 	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ema-r2/$${w%%:*}-s2-at4000 || exit 1; done
+	# the two-stage EVF on each other seed's averaged oracle (the same probe command with --seed), beside that seed's pair
+	for s in 1 2; do $(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track \
+	    --threads 1 --seed $$s --save-run $(RUNS)/evf-2stage-twin-ema-cpu-s$$s-r2 --oracle-run \
+	    $(RUNS)/oracle-twin-ema-cpu-s$$s-r2/ema > $(RESULTS)/.probe-twin-ema-s$$s-r2.txt || exit 1; \
+	    mv $(RESULTS)/.probe-twin-ema-s$$s-r2.txt $(RESULTS)/encoder_probe_twin_ema_r2_s$$s.txt; \
+	    $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ema-cpu-s$$s-r2/ema $(RUNS)/oracle-twin-ema-cpu-s$$s-r2/ema \
+	    $(RUNS)/evf-2stage-twin-ema-cpu-s$$s-r2 --methods SAVP oracle EVF --split unseen --samples $(SAMPLES) --horizon 10 20 \
+	    --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ema-r2/evf-averaged-s$$s-at4000 || exit 1; done
 	# the oracle's lead over the three retrainings of each model, trained and averaged weights
 	(E=$(RESULTS)/prediction-ema-r2; echo "== trained weights"; $(PY) benchmarks/pool_trainings.py --pair $$E/trained-at4000 \
 	    oracle SAVP --pair $$E/trained-s1-at4000 oracle "SAVP (savp-ema-cpu-s1-r2)" --pair $$E/trained-s2-at4000 oracle SAVP \
 	    && echo "== averaged weights" && $(PY) benchmarks/pool_trainings.py --pair $$E/evf-averaged-at4000 oracle SAVP \
-	    --pair $$E/averaged-s1-at4000 oracle "SAVP (savp-ema-cpu-s1-r2/ema)" --pair $$E/averaged-s2-at4000 oracle SAVP) \
+	    --pair $$E/averaged-s1-at4000 oracle "SAVP (savp-ema-cpu-s1-r2/ema)" --pair $$E/averaged-s2-at4000 oracle SAVP \
+	    && echo "== the two-stage EVF, averaged weights" && $(PY) benchmarks/pool_trainings.py --pair $$E/evf-averaged-at4000 \
+	    EVF SAVP --pair $$E/evf-averaged-s1-at4000 EVF SAVP --pair $$E/evf-averaged-s2-at4000 EVF SAVP --share-of oracle) \
 	    > $(RESULTS)/.pooled-trainings.txt
 	mv $(RESULTS)/.pooled-trainings.txt $(RESULTS)/pooled_trainings.txt
 	(for w in trained evf-averaged; do echo "== the first training -> the retraining, $$w weights"; \
@@ -526,7 +536,13 @@ results: $(STAMP)
 	    --section "The same, averaged weights (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/averaged-s1-at4000 \
 	    --section "A third seed of the retrained pair, trained weights (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/trained-s2-at4000 \
 	    --section "The third seed's averaged weights (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/averaged-s2-at4000 \
-	    --section "The oracle's lead pooled over the three retrainings (benchmarks/pool_trainings.py)" \
+	    --section "The two-stage EVF on the second seed's averaged oracle (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-ema-r2/evf-averaged-s1-at4000 \
+	    --section "The same on the third seed's (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/evf-averaged-s2-at4000 \
+	    --section "The two-stage EVF's encoder on the second seed's oracle (probe_experience_encoder.py --seed 1)" \
+	        $(RESULTS)/encoder_probe_twin_ema_r2_s1.txt \
+	    --section "The same on the third seed's (probe_experience_encoder.py --seed 2)" $(RESULTS)/encoder_probe_twin_ema_r2_s2.txt \
+	    --section "The oracle's and the two-stage EVF's leads pooled over the three retrainings (benchmarks/pool_trainings.py)" \
 	        $(RESULTS)/pooled_trainings.txt \
 	    --section "The retraining against the first training, clip by clip (benchmarks/compare_evaluations.py)" \
 	        $(RESULTS)/retraining.txt \
