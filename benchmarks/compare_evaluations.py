@@ -21,26 +21,12 @@ results/prediction-interaction-lr1e-4``. Both must score the same clips (the sam
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
+from evf_rl.evaluation.results_file import load_evaluation, single_psnr_per_clip
 from evf_rl.evaluation.statistics import paired_bootstrap_ci
-
-
-def _load(path: Path) -> dict:
-    file = path / "results.json" if path.is_dir() else path
-    if not file.exists():
-        raise FileNotFoundError(f"{file}: no results.json of evf-rl evaluate")
-    return json.loads(file.read_text())
-
-
-def _single(results: dict, method: str, horizon: str, source: str) -> np.ndarray:
-    try:
-        return np.asarray(results["methods"][method]["horizons"][horizon]["per_clip"]["psnr"]["single"], float)
-    except KeyError:
-        raise KeyError(f"{source}: no single-sample PSNR of {method!r} at horizon {horizon}") from None
 
 
 def compare(before: dict, after: dict, *, reference: str, methods: list[str] | None = None,
@@ -69,12 +55,15 @@ def compare(before: dict, after: dict, *, reference: str, methods: list[str] | N
     horizons = [h for h in before["methods"][reference]["horizons"] if h in after["methods"][reference]["horizons"]]
     if not horizons:
         raise ValueError(f"{names[0]} and {names[1]} share no horizon")
+    def both(m: str, h: str) -> tuple[np.ndarray, np.ndarray]:  # the method's per-clip PSNR before and after
+        return single_psnr_per_clip(before, m, h, names[0]), single_psnr_per_clip(after, m, h, names[1])
+
     rows = []
     for h in horizons:
-        ref_b, ref_a = _single(before, reference, h, names[0]), _single(after, reference, h, names[1])
+        ref_b, ref_a = both(reference, h)
         rows.append({"horizon": h, "what": f"{reference}: after − before", "diff": paired_bootstrap_ci(ref_a, ref_b)})
         for m in methods:
-            m_b, m_a = _single(before, m, h, names[0]), _single(after, m, h, names[1])
+            m_b, m_a = both(m, h)
             rows.append({"horizon": h, "what": f"{m}: after − before", "diff": paired_bootstrap_ci(m_a, m_b)})
             rows.append({"horizon": h, "what": f"lead of {m} over {reference}: after − before",
                          "diff": paired_bootstrap_ci(m_a - ref_a, m_b - ref_b), "lead": m})
@@ -88,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference", default="SAVP", help="the method the leads are measured against")
     p.add_argument("--methods", nargs="+", default=None, help="default: every other method in both")
     args = p.parse_args(argv)
-    rows = compare(_load(args.before), _load(args.after), reference=args.reference, methods=args.methods,
+    rows = compare(load_evaluation(args.before), load_evaluation(args.after), reference=args.reference, methods=args.methods,
                    names=(str(args.before), str(args.after)))
     print(f"before: {args.before}\nafter:  {args.after}\n"
           "single-sample PSNR per clip, mean over the predicted frames; 95 % paired-bootstrap CI over clips")

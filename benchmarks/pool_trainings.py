@@ -22,20 +22,11 @@ All evaluations must score the same clips; a difference is named. The last line 
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 import numpy as np
 
+from evf_rl.evaluation.results_file import load_evaluation, single_psnr_per_clip
 from evf_rl.evaluation.statistics import paired_bootstrap_ci, share_of_gain
-
-
-def _single(results: dict, label: str, horizon: str, source: str) -> np.ndarray:
-    try:
-        return np.asarray(results["methods"][label]["horizons"][horizon]["per_clip"]["psnr"]["single"], float)
-    except KeyError:
-        raise KeyError(f"{source}: no single-sample PSNR of {label!r} at horizon {horizon} "
-                       f"(its methods: {sorted(results.get('methods', {}))})") from None
 
 
 def pool(pairs: list[tuple[dict, str, str, str]], share_of: str | None = None) -> list[dict]:
@@ -62,15 +53,15 @@ def pool(pairs: list[tuple[dict, str, str, str]], share_of: str | None = None) -
         raise ValueError("pool: the evaluations share no horizon")
     rows = []
     for h in horizons:
-        method = np.stack([_single(r, m, h, n) for r, m, _, n in pairs])  # [trainings, clips]
-        reference = np.stack([_single(r, ref, h, n) for r, _, ref, n in pairs])
+        method = np.stack([single_psnr_per_clip(r, m, h, n) for r, m, _, n in pairs])  # [trainings, clips]
+        reference = np.stack([single_psnr_per_clip(r, ref, h, n) for r, _, ref, n in pairs])
         each = [paired_bootstrap_ci(a, b) for a, b in zip(method, reference)]
         pooled = paired_bootstrap_ci(method.mean(0), reference.mean(0))
         leads = np.array([e.mean for e in each])
         row = {"horizon": h, "each": each, "pooled": pooled, "sd_between": float(leads.std(ddof=1)),
                "min": float(leads.min()), "max": float(leads.max())}
         if share_of is not None:
-            bound = np.stack([_single(r, share_of, h, n) for r, _, _, n in pairs])
+            bound = np.stack([single_psnr_per_clip(r, share_of, h, n) for r, _, _, n in pairs])
             row["share"] = share_of_gain(method.mean(0), reference.mean(0), bound.mean(0))
         rows.append(row)
     return rows
@@ -82,15 +73,10 @@ def main(argv: list[str] | None = None) -> None:
                    help="an evf-rl evaluate --out directory and the labels of its method and reference rows")
     p.add_argument("--share-of", metavar="LABEL", help="also the pooled share of this row's gain (e.g. oracle)")
     args = p.parse_args(argv)
-    pairs = []
-    for directory, method, reference in args.pair:
-        file = Path(directory) / "results.json"
-        if not file.exists():
-            raise SystemExit(f"{file}: no results.json of evf-rl evaluate")
-        pairs.append((json.loads(file.read_text()), method, reference, directory))
     try:
+        pairs = [(load_evaluation(d), method, reference, d) for d, method, reference in args.pair]
         rows = pool(pairs, share_of=args.share_of)
-    except (KeyError, ValueError) as err:
+    except (FileNotFoundError, KeyError, ValueError) as err:
         raise SystemExit(str(err).strip('"')) from None
     print(f"{len(pairs)} trainings; single-sample PSNR per clip, mean over the predicted frames; "
           "95 % paired-bootstrap CIs over the clips (they hold the clips' noise only)")

@@ -25,14 +25,15 @@ CHECKPOINT_NAME = "checkpoint.pt"
 EMA_RUN = "ema"
 """The sub-directory of a run that keeps a weight average: a run whose model is the averaged weights."""
 
+_CHECKPOINT_FORMAT = "evf-rl-checkpoint"
+_CHECKPOINT_VERSION = 1
+
 
 def run_name(run: str | os.PathLike) -> str:
     """A run's name in labels and tables: its directory's name, or ``PARENT/ema`` for a weight
     average's run (every such run's own directory is named ``ema``)."""
     run = Path(run)
     return f"{run.parent.name}/{run.name}" if run.name == EMA_RUN and run.parent.name else run.name
-_CHECKPOINT_FORMAT = "evf-rl-checkpoint"
-_CHECKPOINT_VERSION = 1
 
 
 def resolve_device(device: str | torch.device | None) -> torch.device:

@@ -21,7 +21,7 @@ from evf_rl.data import EpisodicDataset
 from evf_rl.data.generate import generate_dataset
 from evf_rl.evaluation import best_of_n, summarize
 from evf_rl.evaluation.plots import preview_gif, video_grid_gif
-from evf_rl.training import EMA_RUN, load_world_model, train
+from evf_rl.training import CHECKPOINT_NAME, EMA_RUN, load_world_model, train
 
 
 def main() -> None:
@@ -44,7 +44,7 @@ def main() -> None:
     config = config_from_dict(cfg)
 
     # 3. the one training loop: EpisodicDataset → EVFWorldModel → SetELBOLoss → Adam, TorchRL CSVLogger
-    result = train(config, data=data, out=args.out, resume=(args.out / "checkpoint.pt").exists(),
+    result = train(config, data=data, out=args.out, resume=(args.out / CHECKPOINT_NAME).exists(),
                    preview_writer=preview_gif)  # a GIF of imagined futures every log.gif_every steps
     print(f"trained {result.steps} steps, {result.sequences_per_s:.2f} sequences/s: {result.final_metrics}")
 
@@ -55,7 +55,7 @@ def main() -> None:
                                with_actions=False, seed=spec["seed"], image_size=config.model.image_size)
     batch = held_out.sample(4)
     models = {"trained": load_world_model(args.out)}
-    if (args.out / EMA_RUN / "checkpoint.pt").exists():  # optim.ema_decay > 0: the run of the averaged weights
+    if (args.out / EMA_RUN / CHECKPOINT_NAME).exists():  # optim.ema_decay > 0: the run of the averaged weights
         models["averaged"] = load_world_model(args.out / EMA_RUN)
     c = models["trained"].context_frames  # predictions of frames 1..T-1; score only frames after the context
     target = batch["query", "pixels"][:, c:].float() / 255
