@@ -238,6 +238,22 @@ results: $(STAMP)
 	    $(PY) benchmarks/compare_evaluations.py --before $(RESULTS)/prediction-ema/$$w-at4000 \
 	    --after $(RESULTS)/prediction-ema-r2/$$w-at4000 || exit 1; done) > $(RESULTS)/.retraining.txt
 	mv $(RESULTS)/.retraining.txt $(RESULTS)/retraining.txt
+	# the third stage on each retraining: its two-stage EVF, averaged oracle and averaged SAVP each trained on 1,000 steps
+	# (evf-rl train --init-from RUN --steps 1000 --ema-decay 0.999, a fresh Adam and average), scored by their averages;
+	# pooled over the three, then each seed against its start, clip by clip
+	for s in "" -s1 -s2; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ft-ema-cpu$$s-r2/ema \
+	    $(RUNS)/oracle-twin-ft-ema-cpu$$s-r2/ema $(RUNS)/evf-2stage-ft-ema-cpu$$s-r2/ema --methods SAVP oracle EVF \
+	    --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
+	    --out $(RESULTS)/prediction-ema-r2/ft-averaged$$s-at5000 || exit 1; done
+	(E=$(RESULTS)/prediction-ema-r2; echo "== oracle, the third stage"; $(PY) benchmarks/pool_trainings.py \
+	    --pair $$E/ft-averaged-at5000 oracle SAVP --pair $$E/ft-averaged-s1-at5000 oracle SAVP \
+	    --pair $$E/ft-averaged-s2-at5000 oracle SAVP && echo "== EVF, the third stage" && $(PY) benchmarks/pool_trainings.py \
+	    --pair $$E/ft-averaged-at5000 EVF SAVP --pair $$E/ft-averaged-s1-at5000 EVF SAVP \
+	    --pair $$E/ft-averaged-s2-at5000 EVF SAVP --share-of oracle && \
+	    for s in "" -s1 -s2; do echo "== evf-averaged$$s-at4000 -> ft-averaged$$s-at5000"; \
+	    $(PY) benchmarks/compare_evaluations.py --before $$E/evf-averaged$$s-at4000 --after $$E/ft-averaged$$s-at5000 \
+	    || exit 1; done) > $(RESULTS)/.third-stage-r2.txt
+	mv $(RESULTS)/.third-stage-r2.txt $(RESULTS)/third_stage_r2.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -546,6 +562,12 @@ results: $(STAMP)
 	        $(RESULTS)/pooled_trainings.txt \
 	    --section "The retraining against the first training, clip by clip (benchmarks/compare_evaluations.py)" \
 	        $(RESULTS)/retraining.txt \
+	    --section "The third stage on the first retraining: EVF, oracle and SAVP each trained on 1,000 steps from their averages (evf-rl train --init-from; evf-rl evaluate)" \
+	        $(RESULTS)/prediction-ema-r2/ft-averaged-at5000 \
+	    --section "The same on the second seed's (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/ft-averaged-s1-at5000 \
+	    --section "The same on the third seed's (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/ft-averaged-s2-at5000 \
+	    --section "The third stage pooled over the three retrainings, and each against its start (pool_trainings.py, compare_evaluations.py)" \
+	        $(RESULTS)/third_stage_r2.txt \
 	    --section "The two-stage EVF's encoder on the retrained averaged oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin_ema_r2.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
