@@ -482,6 +482,7 @@ results: $(STAMP)
 	    $(RUNS)/savp-ema-cpu $(RUNS)/oracle-twin-ema-cpu $(RUNS)/savp-ema-cpu-6k $(RUNS)/oracle-twin-ema-cpu-6k \
 	    $(RUNS)/savp-ema-cpu-r2 $(RUNS)/oracle-twin-ema-cpu-r2 $(RUNS)/savp-ema-cpu-s1-r2 $(RUNS)/oracle-twin-ema-cpu-s1-r2 \
 	    $(RUNS)/savp-ema-cpu-s2-r2 $(RUNS)/oracle-twin-ema-cpu-s2-r2 \
+	    $(foreach s,-r2 -s1-r2 -s2-r2,$(RUNS)/savp-ft-ema-cpu$(s) $(RUNS)/oracle-twin-ft-ema-cpu$(s) $(RUNS)/evf-2stage-ft-ema-cpu$(s)) \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \

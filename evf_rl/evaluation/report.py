@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Sequence
 
 from evf_rl._atomic import atomic_write_text
+from evf_rl.checkpoints import run_name
 from evf_rl.config import PRESETS
 
 __all__ = ["training_table", "write_report"]
@@ -70,8 +71,8 @@ def _run_row(run: Path) -> str:
         options.append(f"ema_decay={optim['ema_decay']:g}")
     if config.get("seed", 0) != 0:
         options.append(f"seed={config['seed']}")
-    if summary.get("init_from"):  # its steps count from another run's weights
-        options.append(f"from {Path(summary['init_from']).name}")
+    if summary.get("init_from"):  # its steps count from another run's weights (PARENT/ema for an average)
+        options.append(f"from {run_name(summary['init_from'])}")
     metrics = summary.get("final_metrics", {})
     kl_c = metrics.get("kl_context_raw")
     return (f"| `{run.name}` | {kind} | {', '.join(options)} | {summary.get('steps', '?')} | "

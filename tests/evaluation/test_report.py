@@ -58,6 +58,8 @@ def test_training_table_names_the_training_options_set_away_from_their_defaults(
     summary = json.loads((trained_on / "summary.json").read_text())
     (trained_on / "summary.json").write_text(json.dumps({**summary, "init_from": "runs/savp-cpu"}))
     assert "| savp | conditioning=film, from savp-cpu | 40 |" in training_table([trained_on]).splitlines()[2]
+    (trained_on / "summary.json").write_text(json.dumps({**summary, "init_from": "runs/savp-cpu/ema"}))
+    assert "| savp | conditioning=film, from savp-cpu/ema | 40 |" in training_table([trained_on]).splitlines()[2]
 
 
 def test_report_includes_sections_verbatim_and_links_pictures(tmp_path):
