@@ -254,6 +254,16 @@ results: $(STAMP)
 	    $(PY) benchmarks/compare_evaluations.py --before $$E/evf-averaged$$s-at4000 --after $$E/ft-averaged$$s-at5000 \
 	    || exit 1; done) > $(RESULTS)/.third-stage-r2.txt
 	mv $(RESULTS)/.third-stage-r2.txt $(RESULTS)/third_stage_r2.txt
+	# a generator twice as wide and trained three times as long: the twin-trained oracle and the cpu SAVP with --ngf 16
+	# --ema-decay 0.999 to 12,000 steps side by side (copies kept at 4,000 and 8,000), each checkpoint's averages scored,
+	# then each against the ngf-8 retraining's averages at 4,000 steps (seed 0), clip by clip
+	for k in 4000 8000 12000; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ngf16-ema-cpu-r2-at$$k/ema \
+	    $(RUNS)/oracle-twin-ngf16-ema-cpu-r2-at$$k/ema --methods SAVP oracle --split unseen --samples $(SAMPLES) \
+	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ngf16-ema/averaged-at$$k || exit 1; done
+	(for k in 4000 8000 12000; do echo "== ngf 8, 4,000 steps -> ngf 16, $$k steps (averaged weights)"; \
+	    $(PY) benchmarks/compare_evaluations.py --before $(RESULTS)/prediction-ema-r2/evf-averaged-at4000 \
+	    --after $(RESULTS)/prediction-ngf16-ema/averaged-at$$k --methods oracle || exit 1; done) > $(RESULTS)/.wide-long.txt
+	mv $(RESULTS)/.wide-long.txt $(RESULTS)/wide_long.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -483,6 +493,7 @@ results: $(STAMP)
 	    $(RUNS)/savp-ema-cpu-r2 $(RUNS)/oracle-twin-ema-cpu-r2 $(RUNS)/savp-ema-cpu-s1-r2 $(RUNS)/oracle-twin-ema-cpu-s1-r2 \
 	    $(RUNS)/savp-ema-cpu-s2-r2 $(RUNS)/oracle-twin-ema-cpu-s2-r2 \
 	    $(foreach s,-r2 -s1-r2 -s2-r2,$(RUNS)/savp-ft-ema-cpu$(s) $(RUNS)/oracle-twin-ft-ema-cpu$(s) $(RUNS)/evf-2stage-ft-ema-cpu$(s)) \
+	    $(foreach k,4000 8000 12000,$(RUNS)/savp-ngf16-ema-cpu-r2-at$(k) $(RUNS)/oracle-twin-ngf16-ema-cpu-r2-at$(k)) \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -569,6 +580,12 @@ results: $(STAMP)
 	    --section "The same on the third seed's (evf-rl evaluate)" $(RESULTS)/prediction-ema-r2/ft-averaged-s2-at5000 \
 	    --section "The third stage pooled over the three retrainings, and each against its start (pool_trainings.py, compare_evaluations.py)" \
 	        $(RESULTS)/third_stage_r2.txt \
+	    --section "Twice as wide (--ngf 16), averaged weights at 4,000 steps (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-ngf16-ema/averaged-at4000 \
+	    --section "The same at 8,000 steps (evf-rl evaluate)" $(RESULTS)/prediction-ngf16-ema/averaged-at8000 \
+	    --section "The same at 12,000 steps (evf-rl evaluate)" $(RESULTS)/prediction-ngf16-ema/averaged-at12000 \
+	    --section "Each against the ngf-8 retraining at 4,000 steps, clip by clip (benchmarks/compare_evaluations.py)" \
+	        $(RESULTS)/wide_long.txt \
 	    --section "The two-stage EVF's encoder on the retrained averaged oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin_ema_r2.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
