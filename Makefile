@@ -264,6 +264,15 @@ results: $(STAMP)
 	    $(PY) benchmarks/compare_evaluations.py --before $(RESULTS)/prediction-ema-r2/evf-averaged-at4000 \
 	    --after $(RESULTS)/prediction-ngf16-ema/averaged-at$$k --methods oracle || exit 1; done) > $(RESULTS)/.wide-long.txt
 	mv $(RESULTS)/.wide-long.txt $(RESULTS)/wide_long.txt
+	# the two-stage EVF on the wide oracle's averages at 12,000 steps, beside that pair
+	$(PY) benchmarks/probe_experience_encoder.py --data $(DATA) --steps 4000 --frame query --variants track --threads 1 \
+	    --save-run $(RUNS)/evf-2stage-twin-ngf16-ema-cpu-r2 --oracle-run $(RUNS)/oracle-twin-ngf16-ema-cpu-r2-at12000/ema \
+	    > $(RESULTS)/.probe-ngf16.txt
+	mv $(RESULTS)/.probe-ngf16.txt $(RESULTS)/encoder_probe_twin_ngf16_ema.txt
+	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ngf16-ema-cpu-r2-at12000/ema \
+	    $(RUNS)/oracle-twin-ngf16-ema-cpu-r2-at12000/ema $(RUNS)/evf-2stage-twin-ngf16-ema-cpu-r2 --methods SAVP oracle EVF \
+	    --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
+	    --out $(RESULTS)/prediction-ngf16-ema/evf-averaged-at12000
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -586,6 +595,10 @@ results: $(STAMP)
 	    --section "The same at 12,000 steps (evf-rl evaluate)" $(RESULTS)/prediction-ngf16-ema/averaged-at12000 \
 	    --section "Each against the ngf-8 retraining at 4,000 steps, clip by clip (benchmarks/compare_evaluations.py)" \
 	        $(RESULTS)/wide_long.txt \
+	    --section "The two-stage EVF on the wide oracle at 12,000 steps (probe_experience_encoder.py --save-run)" \
+	        $(RESULTS)/encoder_probe_twin_ngf16_ema.txt \
+	    --section "The two-stage EVF beside the wide pair at 12,000 steps (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-ngf16-ema/evf-averaged-at12000 \
 	    --section "The two-stage EVF's encoder on the retrained averaged oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin_ema_r2.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
