@@ -20,20 +20,13 @@ the first method's lead on the first frame and in the last window (PSNR).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from evf_rl.evaluation.comparisons import frame_windows
+from evf_rl.evaluation.results_file import load_evaluation
 from evf_rl.evaluation.statistics import paired_bootstrap_ci
-
-
-def _load(path: Path) -> dict:
-    file = path / "results.json" if path.is_dir() else path
-    if not file.exists():
-        raise FileNotFoundError(f"{file}: no results.json of evf-rl evaluate")
-    return json.loads(file.read_text())
 
 
 def _per_step(results: dict, method: str, metric: str) -> np.ndarray:
@@ -71,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference", required=True, help="the method the leads are measured against")
     p.add_argument("--metric", default="psnr", choices=("psnr", "ssim", "lpips"))
     args = p.parse_args(argv)
-    results = _load(args.results)
+    results = load_evaluation(args.results)
     unit = " dB" if args.metric == "psnr" else ""
     print(f"{args.results}: single-sample {args.metric} per clip, mean over the frames of each window; "
           f"95 % paired-bootstrap CI over clips")

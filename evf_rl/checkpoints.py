@@ -7,7 +7,6 @@ adaptation and evaluation, so none of them needs another to load a model.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -17,23 +16,13 @@ from evf_rl._atomic import atomic_torch_save
 from evf_rl.config import TrainConfig
 from evf_rl.modules import make_world_model
 from evf_rl.objectives.checked import NonFiniteLossError  # re-exported: its home before objectives/checked.py
+from evf_rl.run_dirs import CHECKPOINT_NAME, EMA_RUN, run_name  # re-exported: the run directory's layout
 
 __all__ = ["CHECKPOINT_NAME", "EMA_RUN", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
            "run_name", "save_checkpoint"]
 
-CHECKPOINT_NAME = "checkpoint.pt"
-EMA_RUN = "ema"
-"""The sub-directory of a run that keeps a weight average: a run whose model is the averaged weights."""
-
 _CHECKPOINT_FORMAT = "evf-rl-checkpoint"
 _CHECKPOINT_VERSION = 1
-
-
-def run_name(run: str | os.PathLike) -> str:
-    """A run's name in labels and tables: its directory's name, or ``PARENT/ema`` for a weight
-    average's run (every such run's own directory is named ``ema``)."""
-    run = Path(run)
-    return f"{run.parent.name}/{run.name}" if run.name == EMA_RUN and run.parent.name else run.name
 
 
 def resolve_device(device: str | torch.device | None) -> torch.device:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Sequence
 
 from evf_rl._atomic import atomic_write_text
-from evf_rl.checkpoints import run_name
+from evf_rl.run_dirs import run_name
 from evf_rl.config import PRESETS
 
 __all__ = ["training_table", "write_report"]

@@ -1,0 +1,47 @@
+"""Reading ``evf-rl evaluate``'s output back (evf_rl.evaluation.results_file), and the run names it is filed under."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from evf_rl.evaluation.results_file import load_evaluation, single_psnr_per_clip
+from evf_rl.run_dirs import run_name
+
+
+def _results() -> dict:
+    return {"clips": [{"object_id": 50, "start": 0}, {"object_id": 51, "start": 9}],
+            "methods": {"SAVP": {"horizons": {"10": {"per_clip": {"psnr": {"single": [30.5, 31.0]}}}}}}}
+
+
+def test_an_evaluation_is_read_from_its_directory_or_its_file(tmp_path):
+    (tmp_path / "results.json").write_text(json.dumps(_results()))
+    assert load_evaluation(tmp_path) == load_evaluation(tmp_path / "results.json") == _results()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="empty/results.json: no results.json of evf-rl evaluate"):
+        load_evaluation(tmp_path / "empty")
+
+
+def test_a_rows_single_sample_psnr_per_clip_and_the_errors_that_name_what_is_missing():
+    psnr = single_psnr_per_clip(_results(), "SAVP", "10")
+    assert psnr.dtype == np.float64 and psnr.tolist() == [30.5, 31.0]
+    with pytest.raises(KeyError, match=r"before: no single-sample PSNR of 'EVF' at horizon 10 \(its methods: \['SAVP'\]\)"):
+        single_psnr_per_clip(_results(), "EVF", "10", source="before")
+    with pytest.raises(KeyError, match="of 'SAVP' at horizon 20"):
+        single_psnr_per_clip(_results(), "SAVP", "20")
+
+
+def test_a_weight_averages_run_is_named_by_its_parent():
+    assert run_name("runs/savp-a/ema") == "savp-a/ema" and run_name("runs/savp-a") == "savp-a"
+    assert run_name("ema") == "ema"  # no parent to name it by
+
+
+def test_reading_results_and_writing_the_report_start_without_torch():
+    code = ("import sys, evf_rl.evaluation.results_file, evf_rl.evaluation.report, evf_rl.run_dirs; "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
