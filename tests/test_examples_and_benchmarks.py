@@ -366,6 +366,41 @@ def test_pool_trainings_averages_each_clip_over_the_trainings(tmp_path):
         module.pool([(loaded["a"], "oracle", "SAVP", "a")])
 
 
+def test_lead_by_steps_pools_the_trainings_scored_at_each_step_count(tmp_path):
+    """A hand-computed case: seed 0 leads by 1 dB at 4,000 steps and 2 at 8,000, seed 1 by 3 at 8,000, on every
+    clip, so the pooled lead at 8,000 is 2.5 dB with no clip noise and the trainings' s.d. is 0.71."""
+    import json
+
+    clips = [{"object_id": 50, "start": 0, "length": 22}, {"object_id": 51, "start": 9, "length": 22}]
+
+    def results(lead, clips=clips):
+        per = {"SAVP": [30.0, 32.0], "oracle": [30.0 + lead, 32.0 + lead]}
+        return {"clips": clips, "methods": {m: {"horizons": {h: {"per_clip": {"psnr": {"single": v}}} for h in ("10", "20")}}
+                                            for m, v in per.items()}}
+
+    for name, r in (("a4", results(1.0)), ("a8", results(2.0)), ("b8", results(3.0)), ("other", results(3.0, clips[:1]))):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(r))
+    script = str(ROOT / "benchmarks" / "lead_by_steps.py")
+    lines = _run([script, "--point", "s0", "4000", "a4", "--point", "s0", "8000", "a8", "--point", "s1", "8000", "b8",
+                  "--out", "lead.png"], cwd=tmp_path, timeout=120).strip().splitlines()
+    text = "\n".join(lines)
+    assert "2 + 10    4000 steps  s0 +1.00 [+1.00, +1.00]\n" in text + "\n"
+    assert "2 + 20    8000 steps  s0 +2.00 [+2.00, +2.00]  s1 +3.00 [+3.00, +3.00]  | pooled +2.50 [+2.50, +2.50], s.d. 0.71" in text
+    assert lines[-1] == "lead_last=2.500 ci_low=2.500 ci_high=2.500 steps=8000 trainings=2"
+    assert (tmp_path / "lead.png").stat().st_size > 10_000
+    module = _benchmark_module("lead_by_steps")
+    loaded = {n: json.loads((tmp_path / n / "results.json").read_text()) for n in ("a4", "a8", "other")}
+    with pytest.raises(ValueError, match="other scores other clips than a8 \\(both at 8000 steps\\)"):
+        module.lead_by_steps([("s0", 8000, loaded["a8"], "a8"), ("s1", 8000, loaded["other"], "other")])
+    with pytest.raises(ValueError, match="training 's0' is already scored at 4000 steps"):
+        module.lead_by_steps([("s0", 4000, loaded["a4"], "a4"), ("s0", 4000, loaded["a8"], "a8")])
+    with pytest.raises(KeyError, match="a4: no 'EVF' row"):
+        module.lead_by_steps([("s0", 4000, loaded["a4"], "a4")], method="EVF")
+    with pytest.raises(ValueError, match="no evaluations"):
+        module.lead_by_steps([])
+
+
 def test_lead_by_frame_pairs_two_methods_of_one_evaluation_window_by_window(tmp_path):
     """A hand-computed case: the oracle leads by 2 dB on the first frame and by nothing after it."""
     import json
