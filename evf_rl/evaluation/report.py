@@ -109,8 +109,8 @@ def write_report(
         out: the results directory.
         runs: training run directories for the table of runs.
         sections: ``(title, path)`` pairs; a path is a Markdown/text file (included as it is; text
-            files are fenced) or a directory whose ``results.md`` is included, with links to the
-            ``.png`` / ``.gif`` files in it.
+            files are fenced), with links to the ``.png`` / ``.gif`` files of its stem beside it, or a
+            directory whose ``results.md`` is included, with links to the ``.png`` / ``.gif`` files in it.
         command: the command that regenerates the directory (written at the top).
 
     Returns:
@@ -134,11 +134,14 @@ def write_report(
         text = text_path.read_text().strip()
         parts += [f"## {title}", "", f"From `{text_path}`:", ""]
         parts += [text if text_path.suffix == ".md" else f"```\n{text}\n```", ""]
-        if path.is_dir():
+        if path.is_dir():  # every picture below it
             pictures = sorted(p for p in path.rglob("*") if p.suffix in _PICTURES)
-            if pictures:
-                parts += ["Pictures: " + ", ".join(f"[{p.relative_to(path)}]({os.path.relpath(p, out)})"
-                                                   for p in pictures), ""]
+            names = [str(p.relative_to(path)) for p in pictures]
+        else:  # the pictures beside it with its stem (wide_seeds.txt: wide_seeds.png)
+            pictures = [q for q in map(path.with_suffix, _PICTURES) if q.exists()]
+            names = [q.name for q in pictures]
+        if pictures:
+            parts += ["Pictures: " + ", ".join(f"[{n}]({os.path.relpath(q, out)})" for n, q in zip(names, pictures)), ""]
     index = out / "README.md"
     atomic_write_text(index, "\n".join(parts))
     return index

@@ -70,6 +70,8 @@ def test_report_includes_sections_verbatim_and_links_pictures(tmp_path):
     (pred / "curves.png").write_bytes(b"png")
     signal = tmp_path / "results" / "signal.txt"
     signal.write_text("twin_psnr32=29.01 frac_ge1px=0.907\n")
+    (tmp_path / "results" / "signal.png").write_bytes(b"png")  # a text section's picture: beside it, its stem
+    (tmp_path / "results" / "signal_other.png").write_bytes(b"png")  # another stem: not linked
     rc = cli_main(["report", "--out", str(tmp_path / "results"), "--runs", str(run),
                    "--section", "Signal", str(signal), "--section", "Prediction", str(pred),
                    "--command", "make results"])
@@ -78,6 +80,7 @@ def test_report_includes_sections_verbatim_and_links_pictures(tmp_path):
     assert "`make results`" in text and "| SAVP | 30.1 |" in text
     assert "```\ntwin_psnr32=29.01 frac_ge1px=0.907\n```" in text
     assert "[curves.png](prediction/curves.png)" in text
+    assert "Pictures: [signal.png](signal.png)\n" in text and "signal_other" not in text
     assert text.index("## Signal") < text.index("## Prediction")
     with pytest.raises(FileNotFoundError, match="missing for section 'Gone'"):
         write_report(tmp_path / "results", sections=[("Gone", tmp_path / "none.md")])
