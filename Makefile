@@ -273,6 +273,20 @@ results: $(STAMP)
 	    $(RUNS)/oracle-twin-ngf16-ema-cpu-r2-at12000/ema $(RUNS)/evf-2stage-twin-ngf16-ema-cpu-r2 --methods SAVP oracle EVF \
 	    --split unseen --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 \
 	    --out $(RESULTS)/prediction-ngf16-ema/evf-averaged-at12000
+	# ... a second training of the wide pair (the same commands with --seed 1), scored at each checkpoint and pooled
+	# with the first, checkpoint by checkpoint (results/wide_seeds.png: the leads against the steps); then what each
+	# wide oracle's lead is made of (its own, its twin's and the pair's averaged properties)
+	for k in 4000 8000 12000; do $(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(RUNS)/savp-ngf16-ema-cpu-s1-r2-at$$k/ema \
+	    $(RUNS)/oracle-twin-ngf16-ema-cpu-s1-r2-at$$k/ema --methods SAVP oracle --split unseen --samples $(SAMPLES) \
+	    --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-ngf16-ema/averaged-s1-at$$k || exit 1; done
+	$(PY) benchmarks/lead_by_steps.py $(foreach k,4000 8000 12000,--point seed0 $(k) $(RESULTS)/prediction-ngf16-ema/averaged-at$(k) \
+	    --point seed1 $(k) $(RESULTS)/prediction-ngf16-ema/averaged-s1-at$(k)) --out $(RESULTS)/wide_seeds.png \
+	    > $(RESULTS)/.wide-seeds.txt
+	mv $(RESULTS)/.wide-seeds.txt $(RESULTS)/wide_seeds.txt
+	(for s in -r2 -s1-r2; do echo "== --oracle $(RUNS)/oracle-twin-ngf16-ema-cpu$$s-at12000/ema --savp $(RUNS)/savp-ngf16-ema-cpu$$s-at12000/ema"; \
+	    $(PY) benchmarks/probe_context_hedge.py --data $(DATA) --oracle $(RUNS)/oracle-twin-ngf16-ema-cpu$$s-at12000/ema \
+	    --savp $(RUNS)/savp-ngf16-ema-cpu$$s-at12000/ema --threads 2 || exit 1; done) > $(RESULTS)/.context-hedge-ngf16.txt
+	mv $(RESULTS)/.context-hedge-ngf16.txt $(RESULTS)/context_hedge_ngf16.txt
 	$(PY) -m evf_rl.cli evaluate --data $(DATA) --runs $(PAIRED_RUNS) --methods SAVP oracle EVF --split unseen \
 	    --samples $(SAMPLES) --horizon 10 20 --clips-per-object 4 --threads 2 --out $(RESULTS)/prediction-paired
 	# ... and a second training of that oracle and of the cpu SAVP (evf-rl train ... --seed 1)
@@ -503,6 +517,7 @@ results: $(STAMP)
 	    $(RUNS)/savp-ema-cpu-s2-r2 $(RUNS)/oracle-twin-ema-cpu-s2-r2 \
 	    $(foreach s,-r2 -s1-r2 -s2-r2,$(RUNS)/savp-ft-ema-cpu$(s) $(RUNS)/oracle-twin-ft-ema-cpu$(s) $(RUNS)/evf-2stage-ft-ema-cpu$(s)) \
 	    $(foreach k,4000 8000 12000,$(RUNS)/savp-ngf16-ema-cpu-r2-at$(k) $(RUNS)/oracle-twin-ngf16-ema-cpu-r2-at$(k)) \
+	    $(foreach k,4000 8000 12000,$(RUNS)/savp-ngf16-ema-cpu-s1-r2-at$(k) $(RUNS)/oracle-twin-ngf16-ema-cpu-s1-r2-at$(k)) \
 	    --command "make results" \
 	    --section "Adaptation signal (python benchmarks/bench_adaptation_signal.py)" $(RESULTS)/adaptation_signal.txt \
 	    --section "Video prediction on unseen objects (evf-rl evaluate)" $(RESULTS)/prediction \
@@ -599,6 +614,14 @@ results: $(STAMP)
 	        $(RESULTS)/encoder_probe_twin_ngf16_ema.txt \
 	    --section "The two-stage EVF beside the wide pair at 12,000 steps (evf-rl evaluate)" \
 	        $(RESULTS)/prediction-ngf16-ema/evf-averaged-at12000 \
+	    --section "The wide pair trained again with seed 1, averaged weights at 4,000 steps (evf-rl evaluate)" \
+	        $(RESULTS)/prediction-ngf16-ema/averaged-s1-at4000 \
+	    --section "The same at 8,000 steps (evf-rl evaluate)" $(RESULTS)/prediction-ngf16-ema/averaged-s1-at8000 \
+	    --section "The same at 12,000 steps (evf-rl evaluate)" $(RESULTS)/prediction-ngf16-ema/averaged-s1-at12000 \
+	    --section "The two wide trainings pooled, checkpoint by checkpoint (benchmarks/lead_by_steps.py)" \
+	        $(RESULTS)/wide_seeds.txt \
+	    --section "What the wide oracles' lead is made of: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
+	        $(RESULTS)/context_hedge_ngf16.txt \
 	    --section "The two-stage EVF's encoder on the retrained averaged oracle (probe_experience_encoder.py --save-run)" \
 	        $(RESULTS)/encoder_probe_twin_ema_r2.txt \
 	    --section "The oracle's lead over SAVP: own, twin's and averaged properties (benchmarks/probe_context_hedge.py)" \
