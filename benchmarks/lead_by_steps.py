@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from evf_rl.evaluation.results_file import load_evaluation, single_psnr_per_clip
-from evf_rl.evaluation.statistics import paired_bootstrap_ci
+from evf_rl._atomic import atomic_write
+from evf_rl.evaluation.results_file import check_same_clips, load_evaluation, pooled_lead
 
 
 def lead_by_steps(points: list[tuple[str, int, dict, str]], method: str = "oracle",
@@ -60,11 +60,7 @@ def lead_by_steps(points: list[tuple[str, int, dict, str]], method: str = "oracl
             raise ValueError(f"{name}: training {training!r} is already scored at {steps} steps")
         by_steps[steps].append((training, results, name))
     for steps, group in by_steps.items():
-        _, first, first_name = group[0]
-        for _, results, name in group[1:]:
-            if results.get("clips") != first.get("clips"):
-                raise ValueError(f"{name} scores other clips than {first_name} (both at {steps} steps): evaluate "
-                                 "both with the same --seed, --split, --clips-per-object and data")
+        check_same_clips([(r, n) for _, r, n in group], note=f" (both at {steps} steps)")
     for _, _, results, name in points:
         for m in (method, reference):
             if m not in results["methods"]:
@@ -77,13 +73,9 @@ def lead_by_steps(points: list[tuple[str, int, dict, str]], method: str = "oracl
     for h in horizons:
         for steps in sorted(by_steps):
             group = by_steps[steps]
-            a = np.stack([single_psnr_per_clip(r, method, h, n) for _, r, n in group])  # [trainings, clips]
-            b = np.stack([single_psnr_per_clip(r, reference, h, n) for _, r, n in group])
-            each = {t: paired_bootstrap_ci(x, y) for (t, _, _), x, y in zip(group, a, b)}
-            leads = np.array([e.mean for e in each.values()])
-            rows.append({"horizon": h, "steps": steps, "each": each,
-                         "pooled": paired_bootstrap_ci(a.mean(0), b.mean(0)),
-                         "sd_between": float(leads.std(ddof=1)) if len(leads) > 1 else float("nan")})
+            lead = pooled_lead([(r, method, reference, n) for _, r, n in group], h)
+            rows.append({"horizon": h, "steps": steps, "each": {t: e for (t, _, _), e in zip(group, lead["each"])},
+                         "pooled": lead["pooled"], "sd_between": lead["sd_between"]})
     return rows
 
 
@@ -123,11 +115,8 @@ def plot_lead_by_steps(rows: list[dict], out: Path, *, label: str, target: float
     axes[0][0].set_ylabel(f"{label} (dB, single sample, 95 % CI)")
     axes[0][-1].legend(fontsize=8, loc="best")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    atomic_write(out, lambda f: fig.savefig(f, dpi=110, format="png"), binary=True)
     plt.close(fig)
-    tmp.replace(out)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -25,8 +25,8 @@ import argparse
 
 import numpy as np
 
-from evf_rl.evaluation.results_file import load_evaluation, single_psnr_per_clip
-from evf_rl.evaluation.statistics import paired_bootstrap_ci, share_of_gain
+from evf_rl.evaluation.results_file import check_same_clips, load_evaluation, pooled_lead, single_psnr_per_clip
+from evf_rl.evaluation.statistics import share_of_gain
 
 
 def pool(pairs: list[tuple[dict, str, str, str]], share_of: str | None = None) -> list[dict]:
@@ -42,27 +42,21 @@ def pool(pairs: list[tuple[dict, str, str, str]], share_of: str | None = None) -
     """
     if len(pairs) < 2:
         raise ValueError(f"pool: expected at least two trainings (--pair), got {len(pairs)}")
-    first, *_ , name0 = pairs[0]
-    for results, _, _, name in pairs[1:]:
-        if results["clips"] != first["clips"]:
-            raise ValueError(f"{name} scores other clips than {name0}: evaluate both with the same --seed, "
-                             "--split, --clips-per-object and data")
+    check_same_clips([(r, n) for r, _, _, n in pairs])
+    first = pairs[0][0]
     horizons = [h for h in first["methods"][pairs[0][1]]["horizons"]
                 if all(h in r["methods"].get(m, {}).get("horizons", {}) for r, m, _, _ in pairs)]
     if not horizons:
         raise ValueError("pool: the evaluations share no horizon")
     rows = []
     for h in horizons:
-        method = np.stack([single_psnr_per_clip(r, m, h, n) for r, m, _, n in pairs])  # [trainings, clips]
-        reference = np.stack([single_psnr_per_clip(r, ref, h, n) for r, _, ref, n in pairs])
-        each = [paired_bootstrap_ci(a, b) for a, b in zip(method, reference)]
-        pooled = paired_bootstrap_ci(method.mean(0), reference.mean(0))
-        leads = np.array([e.mean for e in each])
-        row = {"horizon": h, "each": each, "pooled": pooled, "sd_between": float(leads.std(ddof=1)),
+        lead = pooled_lead(pairs, h)
+        leads = np.array([e.mean for e in lead["each"]])
+        row = {"horizon": h, "each": lead["each"], "pooled": lead["pooled"], "sd_between": lead["sd_between"],
                "min": float(leads.min()), "max": float(leads.max())}
         if share_of is not None:
             bound = np.stack([single_psnr_per_clip(r, share_of, h, n) for r, _, _, n in pairs])
-            row["share"] = share_of_gain(method.mean(0), reference.mean(0), bound.mean(0))
+            row["share"] = share_of_gain(lead["method"].mean(0), lead["reference"].mean(0), bound.mean(0))
         rows.append(row)
     return rows
 

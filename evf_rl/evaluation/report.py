@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Sequence
 
 from evf_rl._atomic import atomic_write_text
-from evf_rl.run_dirs import run_name
 from evf_rl.config import PRESETS
+from evf_rl.run_dirs import run_name
 
 __all__ = ["training_table", "write_report"]
 

@@ -45,3 +45,22 @@ def test_reading_results_and_writing_the_report_start_without_torch():
             "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_a_lead_is_pooled_clip_by_clip_over_the_trainings_and_other_clips_are_named():
+    from evf_rl.evaluation.results_file import check_same_clips, pooled_lead
+
+    def results(lead):  # SAVP 30.5 / 31.0 dB, the oracle `lead` dB above it on both clips
+        r = _results()
+        r["methods"]["oracle"] = {"horizons": {"10": {"per_clip": {"psnr": {"single": [30.5 + lead, 31.0 + lead]}}}}}
+        return r
+
+    lead = pooled_lead([(results(1.0), "oracle", "SAVP", "a"), (results(2.0), "oracle", "SAVP", "b")], "10")
+    assert [e.mean for e in lead["each"]] == pytest.approx([1.0, 2.0])
+    assert lead["pooled"].mean == pytest.approx(1.5) and lead["sd_between"] == pytest.approx(0.5 ** 0.5)
+    assert lead["method"].shape == (2, 2)
+    assert np.isnan(pooled_lead([(results(1.0), "oracle", "SAVP", "a")], "10")["sd_between"])
+    check_same_clips([(results(1.0), "a"), (results(2.0), "b")])
+    other = {**results(1.0), "clips": _results()["clips"][:1]}
+    with pytest.raises(ValueError, match=r"c scores other clips than a \(at 4k\): evaluate both with the same --seed"):
+        check_same_clips([(results(1.0), "a"), (other, "c")], note=" (at 4k)")
