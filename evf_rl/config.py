@@ -62,7 +62,7 @@ class ModelConfig:
     context_query: bool = False
     """EVF only: the experience encoder also reads the query's context frames (c in the query's frame)."""
     context_mode: Literal["sample", "mean"] = "sample"
-    """EVF only: the c that prediction and planning use, a draw from E_φ(c | S) or its mean (training always draws)."""
+    """EVF only: the c that training, prediction and planning use, a draw from E_φ(c | S) or its mean."""
     oracle_frame: Literal["image", "object"] = "image"
     """The oracle's c, and an EVF teacher head's target: the centre-of-mass offset in the image frame (turned by
     the first frame's yaw) or in the object's."""
@@ -161,6 +161,10 @@ class LossConfig:
     """Linear warm-up of β from 0 over this many steps (0 = full weight from the start)."""
     beta_warmup_start: int = 0
     """Step at which the β warm-up starts (β = 0 before it, full β at start + beta_warmup_steps)."""
+    free_nats: float = 0.0
+    """Free bits on KL(z): each predicted frame's KL(q(z_t)||p(z_t)) is paid only above this many nats
+    (``max(KL_t, free_nats)``, as Dreamer's ``free_nats``), so the posterior may carry that much for free
+    (0 = the plain KL)."""
     motion_weight: float = 0.0
     """Extra reconstruction weight w on moving, non-pusher pixels (error × (1 + w) there; 0 = plain loss)."""
     property_weight: float = 0.0

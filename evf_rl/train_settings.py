@@ -73,8 +73,8 @@ class TrainSettings:
     """EVF: the size of c (default: the preset's; cpu 5). A run made with two_stage_world_model has
     its oracle's (4 on omnipush-sim): give it to train on from that run with --init-from."""
     context_mode: Literal["sample", "mean"] | None = field(default=None, metadata=_to("model.context_mode"))
-    """EVF: the c that prediction and planning use, a draw from E(c|S) or its mean (default sample;
-    a two-stage run uses the mean). Training always draws."""
+    """EVF: the c that training, prediction and planning use, a draw from E(c|S) or its mean (default
+    sample; a two-stage run uses the mean)."""
     experience_encoder: Literal["conv", "track"] | None = field(default=None,
                                                                  metadata=_to("model.experience_encoder"))
     """EVF: E(c|S)'s perception, the paper's conv net on pixels or a fixed object segmentation's
@@ -89,6 +89,10 @@ class TrainSettings:
     (the mean properties of the object and its look-alike twins: what telling the twins apart adds)."""
     property_weight: float | None = field(default=None, metadata=_to("loss.property_weight"))
     """EVF teacher-student option: weight of regressing the true hidden properties from c."""
+    free_nats: float | None = field(default=None, metadata=_to("loss.free_nats"))
+    """Free bits on KL(z): each frame's KL is paid only above this many nats (default 0: the plain KL)."""
+    beta: float | None = field(default=None, metadata=_to("loss.beta"))
+    """Weight of KL(z) per frame (default: the preset's, 1e-3)."""
     motion_weight: float | None = field(default=None, metadata=_to("loss.motion_weight"))
     """Motion-weighted reconstruction: each pixel whose ground truth moves (the pusher excluded)
     counts 1 + w times (default 0: the plain loss)."""

@@ -302,15 +302,21 @@ def _distinct(com_a: np.ndarray, com_b: np.ndarray, symmetries: list[float] | No
     return min(gaps) >= max(0.5 * scale, 0.005)
 
 
-def _weights(parts: list[np.ndarray], mass: float, rng: np.random.RandomState) -> list[tuple[float, float, float]]:
-    """One or two hidden weights of 1.5-4x the shell's mass at >= 0.55 R, moving the CoM >= 0.3 R."""
+def _weights(parts: list[np.ndarray], mass: float, rng: np.random.RandomState
+             ) -> list[tuple[float, float, float]] | None:
+    """One or two hidden weights of 1.5-4x the shell's mass at >= 0.55 R, moving the CoM >= 0.3 R
+    (``None`` for a shape where no placement was found in ``_MAX_PLACEMENTS`` tries: the caller redraws it)."""
     radius = _radius(parts)
     lo, hi = np.min([q.min(0) for q in parts], 0), np.max([q.max(0) for q in parts], 0)
+    tries = 0
     while True:
         ratio = float(rng.uniform(1.5, _MAX_WEIGHT_RATIO))
         count = 1 if rng.uniform() < 0.7 else 2
         points = []
         while len(points) < count:  # rejection sampling: inside (4 mm from the edges) and far out
+            tries += 1
+            if tries > _MAX_PLACEMENTS:
+                return None
             pt = rng.uniform(lo, hi)
             if np.linalg.norm(pt) >= 0.55 * radius and _inside(parts, pt, inset=0.004):
                 points.append(pt)
@@ -333,6 +339,8 @@ def _twin_weights(parts: list[np.ndarray], weights: list[tuple[float, float, flo
             return moved
     for _ in range(30):  # no mirror is both inside and distinct (e.g. a disc): place the weights anew
         moved = _weights(parts, mass, rng)
+        if moved is None:
+            return None
         if _distinct(com_a, _com(moved, mass), symmetries):
             return moved
     return None
@@ -348,6 +356,13 @@ def _pusher_frictions(rng: np.random.RandomState) -> tuple[float, float]:
     return round(a, 3), round(float(rng.uniform(lo, hi)), 3)
 
 
+_MAX_PLACEMENTS = 100_000
+"""Weight placements tried on one shape before it is redrawn (a thin shape may have no far-out inside point)."""
+
+_MAX_DRAWS = 2000
+"""Shape draws before :func:`catalogue` gives up on a family (omni shapes have 81 side patterns)."""
+
+
 def _omnipush_sim(size: int = 70) -> Catalogue:
     """``size`` objects: 5/7 of the shapes seen, 2/7 unseen (70: 50 seen, 20 unseen), each as two twins.
 
@@ -359,14 +374,22 @@ def _omnipush_sim(size: int = 70) -> Catalogue:
     shapes = size // 2
     seen_shapes = round(shapes * 5 / 7)
     rng = np.random.RandomState(20191030)
-    used: set[str] = set()
+    # a larger catalogue's seen shapes never repeat the default catalogue's unseen ones, so that a model
+    # trained on many objects is scored on the same 20 unseen objects as every other model
+    used: set[str] = set() if size == 70 else {
+        _shape_key(o.family, o.params) for o in (catalogue("omnipush-sim").objects[i]
+                                                 for i in catalogue("omnipush-sim").split("unseen"))}
     objects: list[ObjectSpec] = []
     splits: dict[str, list[int]] = {"seen": [], "unseen": []}
     for split, n_shapes in (("seen", seen_shapes), ("unseen", shapes - seen_shapes)):
         for k in range(n_shapes):
             family = FAMILIES[k % len(FAMILIES)]
-            twin = None
+            twin, draws = None, 0
             while twin is None:  # a shape whose far-out region is too small for two distinct twins is redrawn
+                draws += 1
+                if draws > _MAX_DRAWS:
+                    raise ValueError(f"catalogue omnipush-sim:{size}: no new {family!r} shape after {_MAX_DRAWS} "
+                                     f"draws ({len(used)} shapes used); choose fewer objects")
                 params = _shape_params(family, rng)
                 if _shape_key(family, params) in used:
                     continue
@@ -375,6 +398,8 @@ def _omnipush_sim(size: int = 70) -> Catalogue:
                 symmetries = _rotational_symmetries(family, parts)
                 for _ in range(3):
                     weights = _weights(parts, mass, rng)
+                    if weights is None:
+                        break
                     twin = _twin_weights(parts, weights, mass, symmetries, rng)
                     if twin is not None:
                         break

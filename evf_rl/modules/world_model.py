@@ -76,8 +76,9 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
             (see :class:`~evf_rl.modules.encoders.ExperienceEncoder`).
         lstm_kernel_size, num_cdna_kernels, cdna_kernel_size, schedule_sampling_k: generator options
             (see :class:`~evf_rl.modules.video_predictor.VideoPredictor`).
-        context_mode: how :meth:`imagine` picks c from E_φ(c | S): ``"sample"`` (default, one
-            reparameterised draw per sample) or ``"mean"``. :meth:`observe` always samples.
+        context_mode: how c is read from E_φ(c | S), in training (:meth:`observe`) and in prediction
+            (:meth:`imagine`): ``"sample"`` (default, one reparameterised draw per item or sample) or
+            ``"mean"`` (c = its loc: no sampling noise; KL(c) still regularises loc and scale).
         conditioning, interaction_dim: the generator's use of ``[a, z, c]``, ``"concat"`` (the paper's) or
             ``"film"``, and the width of its action-context MLP (0: none; see ``VideoPredictor``).
         context_source: ``"encoder"`` (E_φ(c | S), EVF) or ``"oracle"`` (c = the batch's true hidden
@@ -321,7 +322,8 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         return self.observe(tensordict)
 
     def observe(self, tensordict: TensorDictBase, *, step: int | None = None) -> TensorDictBase:
-        """Training pass: one reparameterised c per batch item from E_φ(c | S), z from the posterior.
+        """Training pass: one reparameterised c per batch item from E_φ(c | S) (its loc with
+        ``context_mode="mean"``), z from the posterior.
 
         The generator is teacher-forced on the first ``context_frames`` frames (and scheduled-sampled
         after them when the model has ``schedule_sampling_k`` and ``step`` is given, in training mode).
@@ -341,7 +343,9 @@ class EVFWorldModel(WorldModelInputs, TensorDictModuleBase):
         context = None
         if self.experience_encoder is not None:
             c_loc, c_scale = self.encode_context(*self._support(tensordict, B), pixels[:, : self.context_frames])
-            context = c_loc + c_scale * torch.randn_like(c_loc)  # [B, Dc]
+            # context_mode="mean": c = E_φ's loc in training too, so the generator never sees c's sampling
+            # noise (an input that starts as almost pure noise is learned to be ignored)
+            context = c_loc if self.context_mode == "mean" else c_loc + c_scale * torch.randn_like(c_loc)  # [B, Dc]
             tensordict.set(self.context_loc_key, c_loc)
             tensordict.set(self.context_scale_key, c_scale)
             tensordict.set(self.context_sample_key, context)

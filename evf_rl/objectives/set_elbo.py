@@ -98,6 +98,9 @@ class SetELBOLoss(LossModule):
             0 (default): off.
         twin_weight: weight of ``loss_twin``, the twin-difference term of the module docstring;
             needs the batch's ``twin_index`` (``EpisodicDataset(pair_twins=True)``). 0 (default): off.
+        free_nats: free bits on KL(z): ``loss_kl_z = β · mean_t max(KL_t, free_nats)``, so each predicted
+            frame's posterior may carry ``free_nats`` nats unpaid (``kl_z_raw`` stays the plain KL).
+            0 (default): the plain KL.
 
     Returns (forward):
         TensorDict with ``loss_reconstruction``, ``loss_kl_z``, ``loss_kl_context`` (exactly 0 for
@@ -174,8 +177,12 @@ class SetELBOLoss(LossModule):
         motion_weight: float = 0.0,
         property_weight: float = 0.0,
         twin_weight: float = 0.0,
+        free_nats: float = 0.0,
     ) -> None:
         super().__init__()
+        if free_nats < 0:
+            raise ValueError(f"free_nats must be >= 0, got {free_nats}")
+        self.free_nats = float(free_nats)
         if property_weight < 0 or twin_weight < 0:
             raise ValueError(f"property_weight and twin_weight must be >= 0, got {property_weight}, {twin_weight}")
         self.twin_weight = float(twin_weight)
@@ -313,7 +320,10 @@ class SetELBOLoss(LossModule):
             per_pixel = per_pixel * weight
         rec = per_pixel.mean()
 
-        kl_z = gaussian_kl_standard(self._read(td, "z_loc"), self._read(td, "z_scale")).mean()  # over (b, t)
+        kl_z_t = gaussian_kl_standard(self._read(td, "z_loc"), self._read(td, "z_scale"))  # [B, T-1]
+        kl_z = kl_z_t.mean()  # over (b, t)
+        # free bits: a frame's KL costs nothing below free_nats (its gradient is 0 there)
+        kl_z_paid = kl_z_t.clamp_min(self.free_nats).mean() if self.free_nats > 0 else kl_z
         beta = self.current_beta()
 
         context_dim = getattr(self.world_model, "context_dim", None)
@@ -349,7 +359,7 @@ class SetELBOLoss(LossModule):
             {
                 **extra,
                 "loss_reconstruction": rec,
-                "loss_kl_z": beta * kl_z,
+                "loss_kl_z": beta * kl_z_paid,
                 "loss_kl_context": loss_kl_c,
                 "psnr": psnr,
                 "kl_z_raw": kl_z.detach(),

@@ -234,7 +234,7 @@ def _build(config: TrainConfig, dataset: EpisodicDataset, data: str | Path,
         model, beta=config.loss.beta, gamma=config.loss.gamma,
         beta_warmup_steps=config.loss.beta_warmup_steps, beta_warmup_start=config.loss.beta_warmup_start,
         motion_weight=config.loss.motion_weight, property_weight=config.loss.property_weight,
-        twin_weight=config.loss.twin_weight,
+        twin_weight=config.loss.twin_weight, free_nats=config.loss.free_nats,
     )
     return model, loss_fn, torch.optim.Adam(model.parameters(), lr=config.optim.lr)
 

@@ -482,3 +482,24 @@ def test_two_stage_world_model_keeps_the_oracles_generator_and_reads_c_from_the_
         two_stage_world_model(_model(), enc)
     custom = two_stage_world_model(oracle, _MeanColourEncoder(context_dim=2))
     assert custom.hparams["experience_encoder"] == "custom"
+
+
+def test_mean_context_feeds_the_generator_its_loc_exactly():
+    wm = _model(context_mode="mean")
+    td = _batch()
+    seen = {}
+    rollout = wm.predictor.rollout
+
+    def spy(pixels, action, z, context, **kw):
+        seen["context"] = context.clone()
+        return rollout(pixels, action, z, context, **kw)
+
+    wm.predictor.rollout = spy
+    out = wm.observe(td)
+    loc, _ = wm.encode_context(td["support", "pixels"], None, td["query", "pixels"][:, :2])
+    assert torch.equal(seen["context"], out["context", "loc"])
+    assert torch.equal(out["context", "sample"], loc)
+    sampled = _model(context_mode="sample")
+    sampled.predictor.rollout = spy
+    out = sampled.observe(_batch())
+    assert not torch.equal(seen["context"], out["context", "loc"])  # the default draws c

@@ -361,3 +361,22 @@ def test_twin_difference_pays_for_drawing_the_twins_apart():
         SetELBOLoss(wm, twin_weight=1.0)(td.exclude("twin_index"))
     with pytest.raises(ValueError, match="twin_weight must be >= 0"):
         SetELBOLoss(wm, twin_weight=-1.0)
+
+
+def test_free_nats_pay_only_the_kl_above_them():
+    wm = _model("savp")
+    td = _batch()
+    plain = SetELBOLoss(wm, beta=1.0)
+    torch.manual_seed(5)
+    ref = plain(td)
+    kl = float(ref["kl_z_raw"])
+    free = SetELBOLoss(wm, beta=1.0, free_nats=kl * 100)  # every frame's KL is below the free nats
+    torch.manual_seed(5)
+    out = free(td)
+    assert float(out["kl_z_raw"]) == pytest.approx(kl)  # the diagnostic stays the plain KL
+    assert float(out["loss_kl_z"]) == pytest.approx(kl * 100)
+    wm.zero_grad()
+    out["loss_kl_z"].backward()
+    assert all(p.grad is None or not p.grad.any() for p in wm.frame_encoder.parameters())  # no gradient below
+    with pytest.raises(ValueError, match="free_nats"):
+        SetELBOLoss(wm, free_nats=-1.0)
