@@ -79,7 +79,7 @@ def corners(spec, pose) -> np.ndarray:
 def measure(push_a, push_b, spec, size: int = SIZE) -> tuple[float, float]:
     """(MSE at ``size`` px over the frames after the first, largest vertex displacement in ``size`` px
     pixels); the frames are area-averaged from their render size to ``size``."""
-    from evf_rl.pixels import downsample_pixels
+    from evf_rl.utils.pixels import downsample_pixels
 
     factor = push_a["pixels"].shape[-1] // size
     fa = downsample_pixels(push_a["pixels"][1:], factor).double() / 255.0

@@ -177,7 +177,7 @@ def _problem(args, wm, shard, index: int):
     from evf_rl.envs.pushing import MAX_PUSH_OFFSET
     from evf_rl.envs.video_model_env import VideoModelEnv
     from evf_rl.modules.planners.mpc import MaskPushStart, object_mask
-    from evf_rl.pixels import downsample_mask, downsample_pixels
+    from evf_rl.utils.pixels import downsample_mask, downsample_pixels
 
     fpp = int(shard.meta["frames_per_push"])
     seg = np.asarray(shard.arrays["segment_start"])

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evf_rl._atomic import atomic_write
+from evf_rl.utils.io import atomic_write
 from evf_rl.evaluation.results_file import check_same_clips, load_evaluation, pooled_lead
 
 

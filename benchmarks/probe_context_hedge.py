@@ -42,7 +42,7 @@ def _psnr(pred: torch.Tensor, target: torch.Tensor, horizon: int, factor: int = 
     """Per clip: the mean over the first ``horizon`` frames of the per-frame PSNR (``evf-rl evaluate``'s),
     ``[B, K, 3, H, W]`` in [0, 1] -> ``[B]``; both area-averaged by ``factor`` first."""
     from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, psnr
-    from evf_rl.pixels import downsample_pixels
+    from evf_rl.utils.pixels import downsample_pixels
 
     pred, target = (downsample_pixels(x[:, :horizon], factor) for x in (pred, target))
     return psnr(pred, target, max_db=DEFAULT_PSNR_MAX_DB).mean(-1)

@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> None:
     from evf_rl.envs import PushingEnv
     from evf_rl.envs.rewards import resolve_reward
     from evf_rl.modules.planners import VisualMPCPolicy
-    from evf_rl.pixels import downsample_mask, downsample_pixels
+    from evf_rl.utils.pixels import downsample_mask, downsample_pixels
     from evf_rl.training import load_world_model, run_name
 
     result = json.loads(args.results.read_text())

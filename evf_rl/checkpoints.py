@@ -12,7 +12,7 @@ from typing import Any
 
 import torch
 
-from evf_rl._atomic import atomic_torch_save
+from evf_rl.utils.io import atomic_torch_save
 from evf_rl.config import TrainConfig
 from evf_rl.modules import make_world_model
 from evf_rl.objectives.checked import NonFiniteLossError  # re-exported: its home before objectives/checked.py

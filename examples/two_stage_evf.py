@@ -36,7 +36,7 @@ from evf_rl.checkpoints import CHECKPOINT_NAME, load_checkpoint, load_world_mode
 from evf_rl.config import config_from_dict
 from evf_rl.data import EpisodicDataset, EpisodicSampler, EpisodicStorage
 from evf_rl.modules import TrackingExperienceEncoder, two_stage_world_model
-from evf_rl.pixels import to_float_pixels
+from evf_rl.utils.pixels import to_float_pixels
 
 
 def main() -> None:

@@ -9,7 +9,7 @@ import stat
 import pytest
 import torch
 
-from evf_rl._atomic import atomic_torch_save, atomic_write, atomic_write_text
+from evf_rl.utils.io import atomic_torch_save, atomic_write, atomic_write_text
 
 
 def test_atomic_write_replaces_whole_files_with_normal_permissions(tmp_path):

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from evf_rl._atomic import LOCK_NAME, directory_lock
+from evf_rl.utils.io import LOCK_NAME, directory_lock
 
 ENV = dict(os.environ, MUJOCO_GL="egl", RL_WARNINGS="0", MPLBACKEND="Agg", OMP_NUM_THREADS="1")
 
@@ -58,7 +58,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_a_second_writer_refuses_and_a_stale_lock_is_taken_over(tmp_path):
-    holder = subprocess.Popen([sys.executable, "-c", "import time, sys; from evf_rl._atomic import directory_lock\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import time, sys; from evf_rl.utils.io import directory_lock\n"
                                f"with directory_lock({str(tmp_path)!r}, purpose='test'):\n"
                                "    print('held', flush=True); time.sleep(30)"], stdout=subprocess.PIPE, text=True)
     try:
@@ -77,7 +77,7 @@ def test_a_second_writer_refuses_and_a_stale_lock_is_taken_over(tmp_path):
 
 
 def test_a_waiting_writer_takes_the_lock_once_its_holder_releases_it(tmp_path):
-    holder = subprocess.Popen([sys.executable, "-c", "import time, sys; from evf_rl._atomic import directory_lock\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import time, sys; from evf_rl.utils.io import directory_lock\n"
                                f"with directory_lock({str(tmp_path)!r}, purpose='test'):\n"
                                "    print('held', flush=True); time.sleep(1.5)\n"
                                "print('released', flush=True); time.sleep(30)"], stdout=subprocess.PIPE, text=True)

@@ -65,7 +65,7 @@ def test_the_cycle_finder_finds_cycles():
 
 def test_the_low_layers_stay_low():
     edges = _graph()
-    for low in ("pixels", "_atomic", "config", "checkpoints"):
+    for low in ("utils", "config", "checkpoints"):
         above = {"training", "evaluation", "adaptation", "cli", "demo"} & edges.get(low, set())
         assert not above, f"evf_rl.{low} imports {sorted(above)}"
     assert not {"data", "training", "evaluation"} & edges.get("envs", set()), edges.get("envs")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from evf_rl._lazy import lazy_names
+from evf_rl.utils.lazy import lazy_names
 from evf_rl.data.shards import (
     ARRAY_DTYPES,
     ARRAY_NAMES,

@@ -39,7 +39,7 @@ from tensordict import TensorDict
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl.utils.io import atomic_write_text
 from evf_rl.data.episodic import EpisodicDataset
 
 __all__ = ["EpisodicSampler", "EpisodicStorage"]

@@ -14,7 +14,7 @@ from tensordict import TensorDict
 from evf_rl.data.episodic_index import _as_int
 from evf_rl.data.shards import Shard, open_shard
 from evf_rl.data.twins import twin_index
-from evf_rl.pixels import downsample_mask, downsample_pixels
+from evf_rl.utils.pixels import downsample_mask, downsample_pixels
 
 __all__ = ["ClipLoader"]
 

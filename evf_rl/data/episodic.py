@@ -93,7 +93,7 @@ from evf_rl.data.intervals import _segments
 from evf_rl.data.properties import split_properties
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
 from evf_rl.data.twins import draw_twin_queries, look_alike_pairs
-from evf_rl.pixels import (  # re-exported: the dataset's downsampling
+from evf_rl.utils.pixels import (  # re-exported: the dataset's downsampling
     downsample_mask,
     downsample_pixels,
 )

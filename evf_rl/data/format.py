@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from evf_rl._atomic import pid_alive
+from evf_rl.utils.io import pid_alive
 
 logger = logging.getLogger(__name__)
 

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from evf_rl._atomic import directory_lock, locked_output
+from evf_rl.utils.io import directory_lock, locked_output
 from evf_rl.data.generate_settings import GenerateSettings
 from evf_rl.data.manifest import COMPAT_KEYS, dataset_versions, manifest_clashes
 from evf_rl.data.shard_io import existing_shard_entry

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from evf_rl._atomic import directory_lock
+from evf_rl.utils.io import directory_lock
 from evf_rl.data.shard_io import existing_shard_entry, video_shard_arrays
 from evf_rl.data.shards import read_manifest, write_manifest, write_shard
 

@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping
 
-from evf_rl._atomic import pid_alive
+from evf_rl.utils.io import pid_alive
 from evf_rl.data.format import (
     _TMP_PREFIX,
     FORMAT_NAME,

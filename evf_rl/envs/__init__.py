@@ -18,7 +18,7 @@ The toy envs, the GL reference renderer and the dm_control ``PushTask`` live in 
 
 from __future__ import annotations
 
-from evf_rl._lazy import lazy_names
+from evf_rl.utils.lazy import lazy_names
 
 _EXPORTS = {
     "objects": ("FAMILIES", "Catalogue", "ObjectSpec", "catalogue", "catalogue_names", "footprint_parts"),

@@ -356,11 +356,8 @@ def _pusher_frictions(rng: np.random.RandomState) -> tuple[float, float]:
     return round(a, 3), round(float(rng.uniform(lo, hi)), 3)
 
 
-_MAX_PLACEMENTS = 100_000
-"""Weight placements tried on one shape before it is redrawn (a thin shape may have no far-out inside point)."""
-
-_MAX_DRAWS = 2000
-"""Shape draws before :func:`catalogue` gives up on a family (omni shapes have 81 side patterns)."""
+_MAX_PLACEMENTS = 100_000  # weight placements tried on a shape before it is redrawn (a thin one may have none)
+_MAX_DRAWS = 2000  # shape draws before a family is given up (omni shapes have 81 side patterns)
 
 
 def _omnipush_sim(size: int = 70) -> Catalogue:
@@ -376,9 +373,8 @@ def _omnipush_sim(size: int = 70) -> Catalogue:
     rng = np.random.RandomState(20191030)
     # a larger catalogue's seen shapes never repeat the default catalogue's unseen ones, so that a model
     # trained on many objects is scored on the same 20 unseen objects as every other model
-    used: set[str] = set() if size == 70 else {
-        _shape_key(o.family, o.params) for o in (catalogue("omnipush-sim").objects[i]
-                                                 for i in catalogue("omnipush-sim").split("unseen"))}
+    base = None if size == 70 else catalogue("omnipush-sim")
+    used = {_shape_key(base.objects[i].family, base.objects[i].params) for i in base.split("unseen")} if base else set()
     objects: list[ObjectSpec] = []
     splits: dict[str, list[int]] = {"seen": [], "unseen": []}
     for split, n_shapes in (("seen", seen_shapes), ("unseen", shapes - seen_shapes)):

@@ -68,7 +68,7 @@ from evf_rl.envs.pushing import (  # noqa: E402
 )
 from evf_rl.envs.rendering import RasterRenderer  # noqa: E402
 from evf_rl.envs.rewards import masked_l2_reward
-from evf_rl.pixels import to_float_pixels  # noqa: E402
+from evf_rl.utils.pixels import to_float_pixels  # noqa: E402
 
 __all__ = ["PushingEnv"]
 

@@ -22,7 +22,7 @@ from collections.abc import Callable
 import torch
 
 from evf_rl.envs.scene import VIEW_SIZE
-from evf_rl.pixels import grow_mask, table_deviation
+from evf_rl.utils.pixels import grow_mask, table_deviation
 
 __all__ = ["REWARDS", "RewardFn", "masked_l2_reward", "object_moments_reward", "resolve_reward"]
 
@@ -94,7 +94,7 @@ def object_moments_reward(
     """``-(|m_pred - m_goal|² + |a_pred - a_goal|² / tr(Σ_goal))`` in m², shape ``[..., 1]``.
 
     Each frame's object weight is its per-pixel deviation from the table colour
-    (:func:`~evf_rl.pixels.table_deviation`) above ``floor``, outside the pusher (grown by
+    (:func:`~evf_rl.utils.pixels.table_deviation`) above ``floor``, outside the pusher (grown by
     ``pusher_margin`` pixels) and, with ``goal_mask``, where the goal counts; the same pixels count in
     both frames. ``m`` is the weight's centroid (metres), ``Σ`` its covariance and ``a = [(Σxx - Σyy) /
     2, Σxy]`` the part of ``Σ`` that turns with the object (an isotropic blur leaves it unchanged): a

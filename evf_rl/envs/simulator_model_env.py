@@ -29,7 +29,7 @@ from evf_rl.envs.pushing import (
 )
 from evf_rl.envs.rendering import RasterRenderer
 from evf_rl.envs.rewards import RewardFn, resolve_reward
-from evf_rl.pixels import downsample_pixels, to_float_pixels
+from evf_rl.utils.pixels import downsample_pixels, to_float_pixels
 
 __all__ = ["MAX_OFFSET", "SimulatorModelEnv", "ray_push_start"]
 

@@ -55,7 +55,7 @@ from evf_rl.envs.push_geometry import (
     push_frame_actions,
 )
 from evf_rl.envs.rewards import RewardFn, masked_l2_reward, resolve_reward
-from evf_rl.pixels import to_float_pixels
+from evf_rl.utils.pixels import to_float_pixels
 
 __all__ = [
     "PUSH_TRAVEL",

@@ -15,7 +15,7 @@ Reference: paper §4 (evaluation protocol).
 
 from __future__ import annotations
 
-from evf_rl._lazy import lazy_names
+from evf_rl.utils.lazy import lazy_names
 
 _EXPORTS: dict[str, str] = {
     # metrics

@@ -31,7 +31,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from evf_rl._atomic import atomic_write
+from evf_rl.utils.io import atomic_write
 from evf_rl.evaluation.video_grids import _to_numpy, contact_sheet_png, preview_gif, video_grid_gif
 
 __all__ = [

@@ -73,7 +73,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from evf_rl._atomic import directory_lock
+from evf_rl.utils.io import directory_lock
 from evf_rl.adaptation.finetune import finetune
 from evf_rl.checkpoints import resolve_device
 from evf_rl.data import EpisodicDataset

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl.utils.io import atomic_write_text
 from evf_rl.evaluation.sampling import _atomic_json
 
 logger = logging.getLogger(__name__)

@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Sequence
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl.utils.io import atomic_write_text
 from evf_rl.config import PRESETS
 from evf_rl.run_dirs import run_name
 

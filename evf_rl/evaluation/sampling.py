@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl.utils.io import atomic_write_text
 from evf_rl.evaluation.metrics import (
     DEFAULT_PSNR_MAX_DB,
     _finite_or_raise,

@@ -13,7 +13,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from evf_rl._atomic import atomic_write
+from evf_rl.utils.io import atomic_write
 
 __all__ = ["contact_sheet_png", "preview_gif", "video_grid_gif"]
 

@@ -29,7 +29,7 @@ from evf_rl.modules.encoders import ExperienceEncoder, FrameEncoder
 from evf_rl.modules.tracking import TrackingExperienceEncoder
 from evf_rl.modules.video_predictor import VideoPredictor
 from evf_rl.modules.world_model_inputs import WorldModelInputs, check_options
-from evf_rl.pixels import to_float_pixels
+from evf_rl.utils.pixels import to_float_pixels
 
 __all__ = ["EVFWorldModel"]
 

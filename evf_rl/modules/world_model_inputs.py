@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from evf_rl.pixels import to_float_pixels
+from evf_rl.utils.pixels import to_float_pixels
 
 __all__ = ["WorldModelInputs", "check_options"]
 

@@ -12,7 +12,7 @@ Names are imported lazily (MuJoCo and GL start only when a name that needs them 
 
 from __future__ import annotations
 
-from evf_rl._lazy import lazy_names
+from evf_rl.utils.lazy import lazy_names
 
 _EXPORTS = {
     "toy": ("QuadraticToyEnv", "ToyVideoPredictor", "ToyVideoWorldModel"),

@@ -20,7 +20,7 @@ from tensordict import TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 from tqdm.auto import tqdm
 
-from evf_rl._atomic import atomic_write_text, directory_lock
+from evf_rl.utils.io import atomic_write_text, directory_lock
 from evf_rl.adaptation import MAMLUpdate
 from evf_rl.checkpoints import (CHECKPOINT_NAME, EMA_RUN, NonFiniteLossError, load_checkpoint, resolve_device,
                                 save_checkpoint)

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from evf_rl._atomic import atomic_write_text
+from evf_rl.utils.io import atomic_write_text
 from evf_rl.config import TrainConfig
 from evf_rl.data import EpisodicDataset
 

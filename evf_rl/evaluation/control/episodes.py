@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from evf_rl.evaluation.control.settings import ControlSettings
-from evf_rl.pixels import downsample_pixels
+from evf_rl.utils.pixels import downsample_pixels
 
 # ------------------------------------------------------------------------------------ helpers
 

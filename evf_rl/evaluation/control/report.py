@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from evf_rl._atomic import atomic_write_text, directory_lock
+from evf_rl.utils.io import atomic_write_text, directory_lock
 from evf_rl.checkpoints import run_name
 from evf_rl.evaluation.control.episodes import _slug
 from evf_rl.evaluation.control.settings import CONTROL_METHODS

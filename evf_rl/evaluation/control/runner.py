@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from evf_rl._atomic import atomic_torch_save
+from evf_rl.utils.io import atomic_torch_save
 from evf_rl.checkpoints import resolve_device
 from evf_rl.data import EpisodicDataset
 from evf_rl.data.shards import read_manifest
@@ -40,7 +40,7 @@ from evf_rl.evaluation.control.settings import (
 )
 from evf_rl.evaluation.methods import Method as _Method
 from evf_rl.evaluation.methods import methods_from_runs
-from evf_rl.pixels import downsample_pixels
+from evf_rl.utils.pixels import downsample_pixels
 
 # ------------------------------------------------------------------------------------ methods
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from evf_rl.pixels import downsample_pixels
+from evf_rl.utils.pixels import downsample_pixels
 
 __all__ = ["SupportSet", "resize_frames"]
 

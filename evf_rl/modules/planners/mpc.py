@@ -53,7 +53,7 @@ from evf_rl.envs.video_model_env import VideoModelEnv
 from evf_rl.modules.planners.cem import VisualCEMPlanner
 from evf_rl.modules.planners.experience import SupportSet, resize_frames
 from evf_rl.modules.planners.perception import MaskPushStart, mask_centroid, object_mask
-from evf_rl.pixels import downsample_mask, to_float_pixels
+from evf_rl.utils.pixels import downsample_mask, to_float_pixels
 
 __all__ = ["MaskPushStart", "VisualMPCPolicy", "mask_centroid", "object_mask"]
 

@@ -9,7 +9,7 @@ import math
 import torch
 
 from evf_rl.envs.pushing import CONTACT_GAP, PUSHER_RADIUS, VIEW_SIZE
-from evf_rl.pixels import grow_mask, table_deviation
+from evf_rl.utils.pixels import grow_mask, table_deviation
 
 __all__ = ["MaskPushStart", "mask_centroid", "object_mask", "table_deviation"]
 
