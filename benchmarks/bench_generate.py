@@ -36,8 +36,8 @@ import numpy as np  # noqa: E402
 # worker that has nothing to do with the generator (``evf-rl generate``'s entry module is light).
 from evf_rl.data.generate import generate_dataset  # noqa: E402
 from evf_rl.envs.objects import catalogue  # noqa: E402
+from evf_rl.envs.push_tasks import make_environment  # noqa: E402
 from evf_rl.envs.pushing import FRAMES_PER_PUSH
-from evf_rl.testing import make_environment  # noqa: E402
 
 
 def _cpu_seconds() -> float:

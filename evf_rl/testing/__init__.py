@@ -4,8 +4,9 @@
   (:class:`QuadraticToyEnv`, :class:`ToyVideoPredictor`, :class:`ToyVideoWorldModel`).
 - :mod:`~evf_rl.testing.gl_renderer`: :class:`TiledRenderer`, MuJoCo's OpenGL renderer of the pushing
   scene, the reference the library's rasteriser is tested against.
-- :mod:`~evf_rl.testing.push_task`: the dm_control ``Task`` of one push (:class:`PushTask`) and
-  :func:`make_environment`, the reference push loop.
+
+The dm_control tasks of the pushing scene (the generator's reference loop ``PushTask`` among them)
+live in :mod:`evf_rl.envs.push_tasks`, loaded by name through :mod:`evf_rl.envs.suite`.
 
 Names are imported lazily (MuJoCo and GL start only when a name that needs them is used).
 """
@@ -17,6 +18,6 @@ from evf_rl.utils.lazy import lazy_names
 _EXPORTS = {
     "toy": ("QuadraticToyEnv", "ToyVideoPredictor", "ToyVideoWorldModel"),
     "gl_renderer": ("TiledRenderer",),
-    "push_task": ("PushTask", "make_environment"),
 }
+__all__ = sorted(name for names in _EXPORTS.values() for name in names)
 lazy_names(globals(), {name: module for module, names in _EXPORTS.items() for name in names})

@@ -11,8 +11,9 @@ import torch
 from evf_rl.envs.objects import FAMILIES, catalogue
 from evf_rl.envs.pushing import (FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics, push_actions,
                                  pusher_mask_from_xy, recentre_if_drifted, sample_push)
+from evf_rl.envs.push_tasks import make_environment
 from evf_rl.envs.rendering import RasterRenderer, shaded_rgb
-from evf_rl.testing import TiledRenderer, make_environment
+from evf_rl.testing import TiledRenderer
 
 
 @pytest.mark.parametrize("family", ["box", "triangle", "L", "omni"])
