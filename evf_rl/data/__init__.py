@@ -1,7 +1,9 @@
 """Dataset of the pushing benchmark: shard format on disk and the episodic (support/query) dataset.
 
-:mod:`evf_rl.data.shards` is imported eagerly (it needs only numpy, so generator worker processes
-stay light); :class:`EpisodicDataset` (torch, tensordict) is imported on first access.
+The package :mod:`evf_rl.data.shards` (format, reading, writing, the manifest, validation, appending
+pushes) is imported eagerly: it needs only numpy, so generator worker processes stay light.
+:class:`EpisodicDataset`, the replay-buffer storage and :func:`write_rollouts` (torch, tensordict)
+are imported on first access.
 
 Reference: paper §4 (Omnipush data; support sets of the same object).
 """
@@ -17,9 +19,11 @@ from evf_rl.data.shards import (
     FORMAT_NAME,
     FORMAT_VERSION,
     SHARD_FILES,
+    NewPushes,
     Shard,
     ShardError,
     ShardInfo,
+    append_pushes,
     clean_stale_tmp,
     list_shards,
     open_shard,
@@ -33,6 +37,7 @@ from evf_rl.data.shards import (
 if TYPE_CHECKING:
     from evf_rl.data.buffer import EpisodicSampler, EpisodicStorage
     from evf_rl.data.episodic import SPLITS, EpisodicDataset
+    from evf_rl.data.rollouts import write_rollouts
 
 _LAZY = {
     "EpisodicDataset": "evf_rl.data.episodic",
@@ -42,6 +47,7 @@ _LAZY = {
     "GenerateSettings": "evf_rl.data.generate_settings",
     "EpisodicSampler": "evf_rl.data.buffer",
     "EpisodicStorage": "evf_rl.data.buffer",
+    "write_rollouts": "evf_rl.data.rollouts",
 }
 
 __all__ = [
@@ -52,11 +58,13 @@ __all__ = [
     "EpisodicStorage",
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "NewPushes",
     "SHARD_FILES",
     "SPLITS",
     "Shard",
     "ShardError",
     "ShardInfo",
+    "append_pushes",
     "clean_stale_tmp",
     "list_shards",
     "open_shard",
@@ -64,6 +72,7 @@ __all__ = [
     "shard_dir",
     "validate_dataset",
     "write_manifest",
+    "write_rollouts",
     "write_shard",
     "write_synthetic_dataset",
     "generate_dataset",

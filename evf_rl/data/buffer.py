@@ -22,25 +22,36 @@ sets uniform among the disjoint ones). Its ``i``-th batch equals
 ``EpisodicDataset.sample(generator=np.random.default_rng([seed, i]))``: training draws the batch of
 step ``i`` this way, so a resumed run continues the same sequence.
 
-The storage is read-only: the shards are the dataset's record, written once by ``evf-rl generate``.
-New experience (e.g. pushes gathered during control) goes into a dataset through
-:func:`evf_rl.data.write_shard`, or into an ordinary TorchRL storage beside it.
+New experience goes into the shards: ``buffer.extend(data)`` with ``PushingEnv`` steps (an
+``env.rollout(...)`` or a ``torchrl.collectors.Collector`` batch) appends each object's pushes to its
+shard, or writes a new shard, atomically (:func:`evf_rl.data.write_rollouts`), and the next draw sees
+them (:meth:`EpisodicDataset.refresh`; so does any process that samples the same directory)::
+
+    for steps in collector:
+        buffer.extend(steps)   # the pushes are on disk, the manifest committed
+        batch = buffer.sample()
+
+The returned indices are TorchRL's writer cursor, not clip rows: a push's place is its object's
+shard. Until the data change, batches are drawn exactly as from a read-only storage; after a write
+the frames that were there keep their indices.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Mapping
 
 import numpy as np
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage
 
-from evf_rl.utils.io import atomic_write_text
 from evf_rl.data.episodic import EpisodicDataset
+from evf_rl.data.rollouts import write_rollouts
+from evf_rl.envs.objects import ObjectSpec
+from evf_rl.utils.io import atomic_write_text
 
 __all__ = ["EpisodicSampler", "EpisodicStorage"]
 
@@ -48,18 +59,30 @@ _STATE_FILE = "sampler_state.json"
 
 
 class EpisodicStorage(Storage):
-    """A read-only TorchRL storage over an :class:`EpisodicDataset`'s shards (see the module docstring).
+    """A TorchRL storage over an :class:`EpisodicDataset`'s shards (see the module docstring).
+
+    Reading draws clips of the dataset; writing (``set``, what ``ReplayBuffer.extend`` calls) stores
+    ``PushingEnv`` steps in the dataset's shards with :func:`~evf_rl.data.write_rollouts`.
 
     Args:
         dataset: the dataset whose clips the storage serves (its clip lengths, frame size and
-            optional keys shape the batches).
+            optional keys shape the batches) and whose directory new pushes go to.
+        catalogue, specs, split, seed, wait_s: how new pushes are stored, as in
+            :func:`~evf_rl.data.write_rollouts` (default catalogue: the dataset's).
+        rollout_keys: the env's keys for :func:`~evf_rl.data.write_rollouts` (``push_key``,
+            ``pixels_key``, ...; defaults: ``PushingEnv``'s).
     """
 
-    def __init__(self, dataset: EpisodicDataset) -> None:
+    def __init__(self, dataset: EpisodicDataset, *, catalogue: str | None = None,
+                 specs: Mapping[int, ObjectSpec | Mapping[str, Any]] | None = None,
+                 split: Literal["seen", "unseen"] | None = None, seed: int | None = None, wait_s: float = 60.0,
+                 rollout_keys: Mapping[str, Any] | None = None) -> None:
         if not isinstance(dataset, EpisodicDataset):
             raise TypeError(f"EpisodicStorage: expected an EpisodicDataset, got {type(dataset).__name__}")
-        super().__init__(max_size=sum(dataset.num_frames(int(o)) for o in dataset.object_ids))
+        super().__init__(max_size=_frames(dataset))
         self.dataset = dataset
+        self.write_options = dict(catalogue=catalogue, specs=specs, split=split, seed=seed, wait_s=wait_s,
+                                  **(rollout_keys or {}))
 
     @staticmethod
     def collate(batch: TensorDict) -> TensorDict:
@@ -77,11 +100,23 @@ class EpisodicStorage(Storage):
         return self.dataset.load(rows[:, 0], rows[:, 1], support)
 
     def set(self, cursor: Any, data: Any, *, set_cursor: bool = True) -> None:
-        raise RuntimeError("EpisodicStorage is read-only: write new experience with evf_rl.data.write_shard "
-                           "(a new shard) or keep it in a separate TorchRL storage")
+        """Stores ``PushingEnv`` steps ``data`` in the dataset's shards (:func:`~evf_rl.data.write_rollouts`:
+        appended to each object's shard or a new one, atomically); ``cursor`` is ignored.
+
+        Raises:
+            TypeError: ``data`` is no TensorDict of env steps.
+        """
+        if not isinstance(data, TensorDictBase):
+            raise TypeError(f"EpisodicStorage.set: expected a TensorDict of PushingEnv steps (env.rollout or a "
+                            f"collector batch), got {type(data).__name__}")
+        write_rollouts(data, self.dataset.path, **self.write_options)
+        self.dataset.refresh()
+        self.max_size = _frames(self.dataset)
 
     def __len__(self) -> int:
-        """Frames in the storage (every frame may start a clip of some length)."""
+        """Frames in the storage (every frame may start a clip of some length), as the manifest lists them now."""
+        if self.dataset.refresh():
+            self.max_size = _frames(self.dataset)
         return int(self.max_size)
 
     def contains(self, item: Any) -> bool:
@@ -97,7 +132,11 @@ class EpisodicStorage(Storage):
         return None
 
     def _empty(self) -> None:
-        raise RuntimeError("EpisodicStorage is read-only: it cannot be emptied")
+        raise RuntimeError("EpisodicStorage cannot be emptied: the shards on disk are the dataset's record")
+
+
+def _frames(dataset: EpisodicDataset) -> int:
+    return sum(dataset.num_frames(int(o)) for o in dataset.object_ids)
 
 
 class EpisodicSampler(Sampler):

@@ -92,7 +92,7 @@ from evf_rl.data.episodic_index import EpisodicIndex, _as_int
 from evf_rl.data.intervals import _segments
 from evf_rl.data.properties import split_properties
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
-from evf_rl.data.twins import draw_twin_queries, look_alike_pairs
+from evf_rl.data.twins import draw_twin_queries
 from evf_rl.utils.pixels import (  # re-exported: the dataset's downsampling
     downsample_mask,
     downsample_pixels,
@@ -225,16 +225,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         self.twin_index_key = twin_index_key
         self._rng = np.random.default_rng(seed)
 
-        self._open_split(verify=verify)
-        self._set_sizes(image_size)
-        if self.objects_per_batch > self.num_objects:
-            raise ValueError(
-                f"objects_per_batch={self.objects_per_batch} exceeds the {self.num_objects} objects of split {split!r}"
-            )
-        self._check_lengths()
-        self._twin_pairs = (look_alike_pairs(self.object_ids, self._meta, self._segments,
-                                             pairs_needed=self.objects_per_batch // 2,
-                                             where=f"split {split!r} of {self.path}") if self.pair_twins else [])
+        self._index_split(verify=verify, image_size=image_size)  # again by refresh() when the manifest changes
         logger.debug("opened %r", self)
 
     def _open_split(self, *, verify: bool) -> None:
@@ -357,8 +348,10 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             generator: a numpy Generator, an int seed, or None for the dataset's own (seeded) generator.
 
         Returns:
-            ``(object_ids [B], query_starts [B], support_starts [B, M])``, int64.
+            ``(object_ids [B], query_starts [B], support_starts [B, M])``, int64, from the data the
+            manifest lists now (:meth:`refresh`).
         """
+        self.refresh()  # new pushes or shards written since the last draw (one os.stat)
         b = self.batch_size if batch_size is None else _as_int(batch_size, "batch_size", minimum=1)
         k = self.objects_per_batch
         if b < k:

@@ -3,14 +3,19 @@
 
 from __future__ import annotations
 
+import logging
 import operator
 from typing import Any
 
 import numpy as np
 
 from evf_rl.data.intervals import _capacity, _draw_disjoint
+from evf_rl.data.shards import manifest_stamp
+from evf_rl.data.twins import look_alike_pairs
 
 __all__ = ["EpisodicIndex"]
+
+logger = logging.getLogger(__name__)
 
 
 def _as_int(value: Any, name: str, *, minimum: int) -> int:
@@ -29,8 +34,42 @@ class EpisodicIndex:
     """Mixin of :class:`~evf_rl.data.EpisodicDataset`: clip starts, support draws and |D| per object.
 
     It reads ``self._segments`` (``{object_id: [[start, stop), ...]]}``), ``self._meta``,
-    ``self._qstarts``, the clip/support lengths and sizes, and ``self._resolve_rng``.
+    ``self._qstarts``, the clip/support lengths and sizes, and ``self._resolve_rng``; it (re)builds
+    them through ``self._open_split`` and ``self._set_sizes``.
     """
+
+    def _index_split(self, *, verify: bool, image_size: int | None) -> None:
+        """Reads the split's shards (metadata and segments, no pixels) and checks the sizes against them."""
+        self._verify = verify
+        stamp = manifest_stamp(self.path)  # before the read: a change during it is seen next time
+        self._manifest_stamp = None  # a read that fails part-way is tried again by the next refresh()
+        self._open_split(verify=verify)
+        self._set_sizes(image_size)
+        if self.objects_per_batch > self.num_objects:
+            raise ValueError(f"objects_per_batch={self.objects_per_batch} exceeds the {self.num_objects} objects "
+                             f"of split {self.split!r}")
+        self._check_lengths()
+        self._twin_pairs = (look_alike_pairs(self.object_ids, self._meta, self._segments,
+                                             pairs_needed=self.objects_per_batch // 2,
+                                             where=f"split {self.split!r} of {self.path}") if self.pair_twins else [])
+        self._manifest_stamp = stamp
+
+    def refresh(self) -> bool:
+        """Re-reads the dataset if its manifest changed since it was read: one ``os.stat`` otherwise.
+
+        Pushes appended to a shard (:func:`evf_rl.data.write_rollouts`, ``rb.extend``) and new shards
+        become visible: objects, segments, |D| and the open memory maps are rebuilt (``verify`` as
+        the dataset was opened with), the served image size is kept. :meth:`draw` calls it, so the
+        next batch may use the new data; the frames that were there keep their indices.
+
+        Returns:
+            Whether the dataset was re-read.
+        """
+        if manifest_stamp(self.path) == self._manifest_stamp:
+            return False
+        self._index_split(verify=self._verify, image_size=self.image_size)
+        logger.info("re-read %s: its manifest changed (%d objects)", self.path, self.num_objects)
+        return True
 
     def dataset_size(self, object_id: int, clip_length: int | None = None) -> int:
         """|D|: the number of trajectories (recorded pushes) in the object's data (module docstring).

@@ -38,11 +38,13 @@ import numpy as np
 
 from evf_rl.utils.io import directory_lock, locked_output
 from evf_rl.data.generate_settings import GenerateSettings
-from evf_rl.data.manifest import COMPAT_KEYS, dataset_versions, manifest_clashes
-from evf_rl.data.shard_io import existing_shard_entry
 from evf_rl.data.shards import (
+    COMPAT_KEYS,
     ShardError,
     clean_stale_tmp,
+    dataset_versions,
+    existing_shard_entry,
+    manifest_clashes,
     open_shard,
     read_manifest,
     shard_dir,

@@ -36,10 +36,16 @@ from typing import Any
 import numpy as np
 
 from evf_rl.utils.io import directory_lock
-from evf_rl.data.shard_io import existing_shard_entry, video_shard_arrays
-from evf_rl.data.shards import read_manifest, write_manifest, write_shard
+from evf_rl.data.shards import (
+    existing_shard_entry,
+    read_manifest,
+    video_shard_arrays,
+    write_manifest,
+    write_shard,
+)
 
-__all__ = ["KTH_ACTIONS", "KTHError", "KTHVideo", "find_kth_videos", "prepare_kth", "read_sequences"]
+__all__ = ["KTH_ACTIONS", "KTHError", "KTHVideo", "PrepareKTHSettings", "find_kth_videos", "prepare_kth",
+           "read_sequences"]
 
 log = logging.getLogger(__name__)
 
@@ -174,6 +180,22 @@ def _group_arrays(videos: list[KTHVideo], image_size: int) -> tuple[dict[str, np
                         "frames": start - first, "ranges": [[a + 1, b] for a, b in windows]})
     arrays = video_shard_arrays(np.concatenate(pixels), np.concatenate(video_index), np.concatenate(segment_start))
     return arrays, records
+
+
+@dataclass(kw_only=True)
+class PrepareKTHSettings:
+    """What ``evf-rl prepare-kth`` takes: :func:`prepare_kth`'s arguments, with its defaults (the
+    command's options are derived from these fields, :mod:`evf_rl.settings`)."""
+
+    src: Path
+    """The KTH folder: ``<action>/personNN_<action>_dK_uncomp.avi`` (or all AVIs in one folder), with an
+    optional 00sequences.txt."""
+    out: Path
+    """Dataset directory (created; rerun to resume)."""
+    image_size: int = 64
+    """Frame size (centre-cropped square, area-resized)."""
+    progress: bool = True
+    """Show a tqdm bar (groups done)."""
 
 
 def prepare_kth(src: str | Path, out: str | Path, *, image_size: int = 64, progress: bool = True) -> dict:

@@ -30,8 +30,13 @@ from typing import Any
 import numpy as np
 
 from evf_rl.utils.io import directory_lock
-from evf_rl.data.shard_io import existing_shard_entry, video_shard_arrays
-from evf_rl.data.shards import read_manifest, write_manifest, write_shard
+from evf_rl.data.shards import (
+    existing_shard_entry,
+    read_manifest,
+    video_shard_arrays,
+    write_manifest,
+    write_shard,
+)
 
 __all__ = ["WALKER_MOTIONS", "WalkerStyle", "generate_walkers", "person_styles", "render_video"]
 

@@ -17,8 +17,9 @@ and ``"pusher_mask"`` bool ``[1, S, S]`` (the robot's own end effector), ``"goal
 (mm from the object to the goal position), and the whole push under ``"push"``:
 ``("push", "pixels")`` ``[12, 3, S, S]``, ``("push", "action")`` ``[12, 4]`` (the library's per-frame
 actions, :func:`~evf_rl.envs.pushing.push_actions`, last row unused), ``("push", "object_pose")``
-``[12, 3]``, ``("push", "pusher_mask")`` ``[12, 1, S, S]``: what a visual-MPC loop feeds to a video
-model. After a reset the push entries repeat the current frame (a still clip with zero velocity).
+``[12, 3]``, ``("push", "pusher_pos")`` ``[12, 2]``, ``("push", "pusher_mask")`` ``[12, 1, S, S]``: what
+a visual-MPC loop feeds to a video model, and what :func:`evf_rl.data.write_rollouts` stores. After a
+reset the push entries repeat the current frame (a still clip with zero velocity).
 Privileged entries, simulator state that a visual policy must not read (the oracle context and the
 evaluation use them): ``"object_pose"`` ``[3]`` (x, y, yaw), ``("push", "object_pose")``,
 ``"object_properties"`` ``[P]`` (the spec's normalised hidden properties), ``"object_id"``, and the
@@ -153,6 +154,7 @@ class PushingEnv(EnvBase):
             k["pixels"]: Bounded(0, 255, (f, 3, s, s), dtype=torch.uint8),
             k["action"]: Bounded(-1.0, 1.0, (f, 4), dtype=torch.float32),
             k["object_pose"]: Unbounded((f, 3), dtype=torch.float32),
+            k["pusher_pos"]: Unbounded((f, 2), dtype=torch.float32),
             k["pusher_mask"]: Binary(shape=(f, 1, s, s), dtype=torch.bool),
         })
         self.observation_spec = observation
@@ -271,8 +273,8 @@ class PushingEnv(EnvBase):
             "done": torch.zeros(1, dtype=torch.bool), "terminated": torch.zeros(1, dtype=torch.bool),
         }, batch_size=[], device=self.device)
         out[k["push"]] = TensorDict({k["pixels"]: pixels, k["action"]: torch.from_numpy(actions),
-                                     k["object_pose"]: poses_t, k["pusher_mask"]: masks}, batch_size=[],
-                                    device=self.device)
+                                     k["object_pose"]: poses_t, k["pusher_pos"]: pusher_t, k["pusher_mask"]: masks},
+                                    batch_size=[], device=self.device)
         return out
 
     def _draw_goal(self, pose: np.ndarray) -> np.ndarray:

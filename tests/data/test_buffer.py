@@ -69,10 +69,12 @@ def test_resumed_sampler_continues_the_sequence_and_state_round_trips(tiny_datas
     assert restored.state_dict() == {"seed": 7, "step": 1}
 
 
-def test_storage_is_read_only_and_checks_its_index(tiny_dataset):
+def test_storage_writes_only_env_steps_and_checks_its_index(tiny_dataset):
     storage = EpisodicStorage(_dataset(tiny_dataset))
-    with pytest.raises(RuntimeError, match="read-only"):
+    with pytest.raises(TypeError, match="TensorDict of PushingEnv steps"):
         storage.set(0, None)
+    with pytest.raises(RuntimeError, match="cannot be emptied"):
+        _buffer(storage.dataset).empty()
     with pytest.raises(ValueError, match=r"\[B, 2 \+ M\]"):
         storage.get(torch.zeros(3, dtype=torch.int64))
     with pytest.raises(TypeError, match="EpisodicDataset"):
@@ -100,3 +102,47 @@ def test_one_training_step_from_the_replay_buffer(tiny_dataset):
     optim.step()
     assert all(torch.isfinite(v).all() for v in terms.values())
     assert any(not torch.equal(a, b) for a, b in zip(before, model.parameters()))
+
+
+# Recorded from the read-only EpisodicStorage / EpisodicSampler / EpisodicDataset before the storage became
+# writable (same dataset, same seeds): a writable storage must draw and load existing data bit for bit alike.
+_GOLDEN_ROWS = [
+    [[0, 31, 1, 37], [0, 41, 25, 29], [2, 42, 31, 67], [2, 49, 57, 62]],
+    [[2, 63, 38, 49], [2, 59, 13, 50], [0, 62, 21, 25], [0, 16, 5, 38]],
+    [[0, 25, 16, 68], [0, 67, 25, 30], [2, 41, 6, 21], [2, 23, 3, 60]],
+]
+_GOLDEN_DATASET_DRAWS = [
+    ([1, 1, 2, 2], [17, 19, 2, 4], [[0, 10], [0, 30], [7, 14], [30, 67]]),
+    ([1, 1, 0, 0], [50, 60, 4, 63], [[20, 30], [39, 44], [16, 44], [17, 55]]),
+]
+_GOLDEN_DIGESTS = ("28638901880148dd4bfd7c8cf7e531f01bc74837cc41b11e907e33a0cf0f6624",
+                   "98a353e7542689ed8afa848a986b235ee239692a3c727955e3dbd114650aac7f")
+
+
+def _update(digest, batch) -> None:
+    for key in sorted(batch.keys(True, True), key=str):
+        digest.update(str(key).encode())
+        digest.update(batch[key].contiguous().numpy().tobytes())
+
+
+def test_sampling_existing_data_is_bit_identical_to_the_read_only_implementation(make_synthetic_dataset, tmp_path):
+    import hashlib
+
+    root = make_synthetic_dataset(tmp_path / "ds")
+    kw = dict(split="seen", clip_length=5, support_size=2, support_length=4, objects_per_batch=2, seed=0)
+    ds = EpisodicDataset(root, **kw)
+    rb = TensorDictReplayBuffer(storage=EpisodicStorage(ds), sampler=EpisodicSampler(11),
+                                collate_fn=EpisodicStorage.collate, batch_size=4)
+    digest = hashlib.sha256()
+    for rows in _GOLDEN_ROWS:
+        batch = rb.sample()
+        assert batch["index"].tolist() == rows
+        _update(digest, batch)
+    assert digest.hexdigest() == _GOLDEN_DIGESTS[0]
+    ds = EpisodicDataset(root, **kw)
+    for oids, queries, supports in _GOLDEN_DATASET_DRAWS:
+        batch = ds.sample(4)
+        assert batch["object_id"].tolist() == oids and batch["query", "start"].tolist() == queries
+        assert batch["support", "start"].tolist() == supports
+        _update(digest, batch)
+    assert digest.hexdigest() == _GOLDEN_DIGESTS[1]

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from evf_rl.data import shard_io as shards_mod
+from evf_rl.data.shards import write as shards_mod
 from evf_rl.data.shards import (
     ARRAY_DTYPES,
     ARRAY_NAMES,

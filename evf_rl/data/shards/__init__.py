@@ -29,16 +29,32 @@ without reading it); ``verify=True`` also recomputes the checksums. Every proble
 Arrays are returned memory-mapped (``np.load(mmap_mode="r")``): nothing is read into RAM until a
 caller indexes it.
 
-The code lives in :mod:`evf_rl.data.format` (names, dtypes, records, low-level checks),
-:mod:`evf_rl.data.shard_io` (writing and opening a shard), :mod:`evf_rl.data.manifest` and
-:mod:`evf_rl.data.validate`; this module gathers their public names.
+Growing a dataset: :func:`append_pushes` appends new pushes to their objects' shards (or writes new
+shards) and commits the manifest last, as one transaction; a writer that dies part-way leaves the
+previous shards and manifest (see its docstring for the one short window a SIGKILL can hit, and how
+the next writer recovers from it). :func:`evf_rl.data.write_rollouts` feeds it ``PushingEnv``
+rollouts and collector batches.
+
+Modules (each imports only the others' public names; no torch, only numpy and ``filelock``:
+generator worker processes import this package):
+
+- :mod:`~evf_rl.data.shards.format`: names, dtypes and shapes, :class:`ShardError`, the
+  :class:`Shard` / :class:`ShardInfo` records, paths and low-level checks;
+- :mod:`~evf_rl.data.shards.read`: :func:`open_shard`, :func:`list_shards`, :func:`existing_shard_entry`;
+- :mod:`~evf_rl.data.shards.write`: :func:`write_shard`, staging and installing shards,
+  :func:`clean_stale_tmp`;
+- :mod:`~evf_rl.data.shards.manifest`: :func:`read_manifest`, :func:`write_manifest`, the settings
+  that make a dataset (:data:`COMPAT_KEYS`, :func:`manifest_clashes`);
+- :mod:`~evf_rl.data.shards.validate`: :func:`validate_dataset`;
+- :mod:`~evf_rl.data.shards.append`: :func:`append_pushes`.
 
 Reference: paper §4 (Omnipush: stitched pushes of one object, 12 frames per push).
 """
 
 from __future__ import annotations
 
-from evf_rl.data.format import (
+from evf_rl.data.shards.append import NewPushes, append_pushes
+from evf_rl.data.shards.format import (
     ARRAY_DTYPES,
     ARRAY_NAMES,
     FORMAT_NAME,
@@ -49,31 +65,47 @@ from evf_rl.data.format import (
     Shard,
     ShardError,
     ShardInfo,
-    clean_stale_tmp,
     shard_dir,
 )
-from evf_rl.data.manifest import read_manifest, write_manifest
-from evf_rl.data.shard_io import list_shards, open_shard, write_shard
-from evf_rl.data.validate import validate_dataset
+from evf_rl.data.shards.manifest import (
+    COMPAT_KEYS,
+    SIMULATOR_PACKAGES,
+    dataset_versions,
+    manifest_clashes,
+    manifest_stamp,
+    read_manifest,
+    write_manifest,
+)
+from evf_rl.data.shards.read import existing_shard_entry, list_shards, open_shard
+from evf_rl.data.shards.validate import validate_dataset
+from evf_rl.data.shards.write import clean_stale_tmp, video_shard_arrays, write_shard
 
 __all__ = [
     "ARRAY_DTYPES",
     "ARRAY_NAMES",
+    "COMPAT_KEYS",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "MANIFEST_NAME",
     "META_NAME",
+    "NewPushes",
     "SHARD_FILES",
+    "SIMULATOR_PACKAGES",
     "Shard",
     "ShardError",
     "ShardInfo",
+    "append_pushes",
     "clean_stale_tmp",
+    "dataset_versions",
+    "existing_shard_entry",
     "list_shards",
+    "manifest_clashes",
+    "manifest_stamp",
     "open_shard",
     "read_manifest",
     "shard_dir",
     "validate_dataset",
+    "video_shard_arrays",
     "write_manifest",
     "write_shard",
 ]
-

@@ -1,4 +1,5 @@
-"""The dataset manifest: reading it with its format checks, and writing it atomically."""
+"""The dataset manifest (``DIR/manifest.json``): reading it with its format checks, writing it atomically,
+a cheap stamp of its version, and the settings two datasets must share to be merged or completed."""
 
 from __future__ import annotations
 
@@ -7,19 +8,20 @@ import os
 from pathlib import Path
 from typing import Any, Mapping
 
-from evf_rl.utils.io import pid_alive
-from evf_rl.data.format import (
-    _TMP_PREFIX,
+from evf_rl.data.shards.format import (
     FORMAT_NAME,
     FORMAT_VERSION,
     MANIFEST_NAME,
+    TMP_PREFIX,
     ShardError,
-    _check_format,
-    _fsync_dir,
-    _read_json,
+    check_format,
+    fsync_dir,
+    read_json,
 )
+from evf_rl.utils.io import pid_alive
 
-# --------------------------------------------------------------------------------------------- manifest
+__all__ = ["COMPAT_KEYS", "SIMULATOR_PACKAGES", "dataset_versions", "manifest_clashes", "manifest_stamp",
+           "read_manifest", "write_manifest"]
 
 
 def read_manifest(root: str | os.PathLike) -> dict:
@@ -29,8 +31,8 @@ def read_manifest(root: str | os.PathLike) -> dict:
         ShardError: the manifest is missing, not JSON, of another format or a newer version.
     """
     path = Path(root) / MANIFEST_NAME
-    manifest = _read_json(path, "manifest")
-    _check_format(path, manifest, "manifest")
+    manifest = read_json(path, "manifest")
+    check_format(path, manifest, "manifest")
     shards = manifest.get("shards", {})
     if not isinstance(shards, dict):
         raise ShardError(path, f"'shards' must be a dict keyed by '<object_id:04d>', got {type(shards).__name__}")
@@ -70,12 +72,12 @@ def write_manifest(root: str | os.PathLike, manifest: Mapping[str, Any]) -> Path
     except (TypeError, ValueError) as err:
         raise TypeError(f"write_manifest: manifest must be JSON-serialisable: {err}") from err
     root.mkdir(parents=True, exist_ok=True)
-    for stale in root.glob(f"{_TMP_PREFIX}{MANIFEST_NAME}-*"):  # left by a killed writer
+    for stale in root.glob(f"{TMP_PREFIX}{MANIFEST_NAME}-*"):  # left by a killed writer
         pid = stale.name.rsplit("-", 1)[-1]
         if pid.isdigit() and not pid_alive(int(pid)):
             stale.unlink(missing_ok=True)
     final = root / MANIFEST_NAME
-    tmp = root / f"{_TMP_PREFIX}{MANIFEST_NAME}-{os.getpid()}"
+    tmp = root / f"{TMP_PREFIX}{MANIFEST_NAME}-{os.getpid()}"
     try:
         with open(tmp, "w") as f:
             f.write(text)
@@ -85,8 +87,27 @@ def write_manifest(root: str | os.PathLike, manifest: Mapping[str, Any]) -> Path
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(root)
+    fsync_dir(root)
     return final
+
+
+def manifest_stamp(root: str | os.PathLike) -> tuple[int, int, int] | None:
+    """A cheap version stamp of ``root/manifest.json`` (one ``os.stat``).
+
+    :func:`write_manifest` replaces the file (a new inode), so a changed stamp means a new manifest;
+    readers compare stamps to notice that a dataset grew (:meth:`evf_rl.data.EpisodicDataset.refresh`).
+
+    Args:
+        root: the dataset directory.
+
+    Returns:
+        ``(inode, mtime_ns, size)``, or None if there is no manifest.
+    """
+    try:
+        st = os.stat(Path(root) / MANIFEST_NAME)
+    except FileNotFoundError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
 
 
 # ------------------------------------------------------------------------------------ compatibility

@@ -7,13 +7,13 @@ import os
 from pathlib import Path
 from typing import Mapping
 
-from evf_rl.data.format import _SHARD_RE, MANIFEST_NAME, META_NAME, ShardError
-from evf_rl.data.manifest import read_manifest
-from evf_rl.data.shard_io import list_shards, open_shard
+from evf_rl.data.shards.format import MANIFEST_NAME, META_NAME, SHARD_PATTERN, ShardError
+from evf_rl.data.shards.manifest import read_manifest
+from evf_rl.data.shards.read import list_shards, open_shard
+
+__all__ = ["validate_dataset"]
 
 logger = logging.getLogger(__name__)
-
-# --------------------------------------------------------------------------------------------- validation
 
 
 def validate_dataset(root: str | os.PathLike, *, verify: bool = True, strict: bool = False) -> list[str]:
@@ -41,7 +41,7 @@ def validate_dataset(root: str | os.PathLike, *, verify: bool = True, strict: bo
     listed: dict[int, Mapping] = {}
     if manifest is not None:
         for key, entry in manifest.get("shards", {}).items():
-            if not isinstance(entry, Mapping) or not _SHARD_RE.match(str(key)):
+            if not isinstance(entry, Mapping) or not SHARD_PATTERN.match(str(key)):
                 problems.append(f"{root / MANIFEST_NAME}: malformed shard entry {key!r}")
                 continue
             listed[int(key)] = entry
