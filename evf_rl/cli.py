@@ -1,74 +1,303 @@
-"""``evf-rl`` console entry point: ``generate`` · ``prepare-kth`` · ``train`` · ``evaluate`` · ``plan`` · ``report`` · ``demo``.
+"""The ``evf-rl`` command line: generate · prepare-kth · train · evaluate · plan · report · demo.
 
-Each sub-command parses its arguments here and hands keyword arguments to library functions; nothing
-below this file reads configuration. Heavy imports (MuJoCo, torch models) happen inside the command.
+One table, :data:`COMMANDS`, names every command: its help line, its settings dataclass and the
+function that runs it, as ``"module:attribute"`` paths imported only when the command is used (so
+``evf-rl --help`` starts at once and imports no torch). A command's options are derived from its
+settings' fields (:mod:`evf_rl.settings`); :func:`main` parses them, builds the settings and calls
+the run function, which returns the exit code. Bad input is reported on one line, ``error: evf-rl
+CMD: ...``, with exit code 2 (``--verbose`` shows the traceback instead). Adding a command is one
+entry in :data:`COMMANDS`.
+
+The run functions below (``*_command``) are this layer's part of their commands: they call the
+library and print its summary (library code logs, never prints). :func:`reference_markdown` writes
+the command-line reference, ``docs/cli.md``, from the same table.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib
 import json
 import logging
 import sys
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields
+from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
 
-__all__ = ["main", "build_parser"]
+from evf_rl import __version__
+from evf_rl.settings import add_arguments_from, options_markdown, settings_from_arguments
+
+if TYPE_CHECKING:
+    from evf_rl.data.generate_settings import GenerateSettings
+    from evf_rl.data.kth import PrepareKTHSettings
+    from evf_rl.demo import DemoSettings
+    from evf_rl.evaluation.adaptation_rule import EvaluateCommandSettings
+    from evf_rl.evaluation.control import PlanSettings
+    from evf_rl.evaluation.report import ReportSettings
+    from evf_rl.train_settings import TrainSettings
+
+__all__ = [
+    "COMMANDS", "Command", "REFERENCE_COMMAND", "build_parser", "demo_command", "evaluate_command", "generate_command",
+    "main", "plan_command", "prepare_kth_command", "reference_markdown", "report_command", "train_command", "version",
+    "write_reference",
+]
+
+REFERENCE_COMMAND = "python -m evf_rl.cli --write-reference docs/cli.md"
+"""The command that regenerates ``docs/cli.md`` (:func:`write_reference`)."""
 
 
-def _add_generate(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("generate", help="simulate pushes and write the episodic dataset (one shard per object)")
+@functools.cache
+def _load(path: str) -> Any:
+    """The attribute ``"module:attribute"`` names, importing its module."""
+    module, _, name = path.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+@dataclass(frozen=True)
+class Command:
+    """One ``evf-rl`` command.
+
+    Args:
+        help: the line ``evf-rl --help`` shows for it.
+        settings: ``"module:Class"``, its settings dataclass; the options are derived from its fields.
+        run: ``"module:function"``, called with the settings object; returns the exit code.
+
+    Both paths are imported only when the command is used.
+    """
+
+    help: str
+    settings: str
+    run: str
+
+    def __post_init__(self) -> None:
+        for name in ("settings", "run"):
+            module, colon, attribute = getattr(self, name).partition(":")
+            if not (module and colon and attribute.isidentifier()):
+                raise ValueError(f"Command {name}: expected 'module:attribute', got {getattr(self, name)!r}")
+
+    def settings_class(self) -> type:
+        """The settings dataclass (imports its module)."""
+        return _load(self.settings)
+
+    def run_function(self) -> Callable[[Any], int]:
+        """The run function (imports its module)."""
+        return _load(self.run)
+
+
+COMMANDS: dict[str, Command] = {
+    "generate": Command(help="simulate pushes and write the episodic dataset (one shard per object)",
+                        settings="evf_rl.data.generate_settings:GenerateSettings", run="evf_rl.cli:generate_command"),
+    "prepare-kth": Command(help="convert a local copy of KTH Action into the shard format (action-free)",
+                           settings="evf_rl.data.kth:PrepareKTHSettings", run="evf_rl.cli:prepare_kth_command"),
+    "train": Command(help="train an EVF or SAVP world model with the set-level ELBO",
+                     settings="evf_rl.train_settings:TrainSettings", run="evf_rl.cli:train_command"),
+    "evaluate": Command(help="video-prediction evaluation of trained runs and baselines",
+                        settings="evf_rl.evaluation.adaptation_rule:EvaluateCommandSettings",
+                        run="evf_rl.cli:evaluate_command"),
+    "plan": Command(help="visual MPC: re-positioning / trajectory tracking with CEM",
+                    settings="evf_rl.evaluation.control.settings:PlanSettings", run="evf_rl.cli:plan_command"),
+    "report": Command(help="gather training runs and result files into one results/README.md",
+                      settings="evf_rl.evaluation.report:ReportSettings", run="evf_rl.cli:report_command"),
+    "demo": Command(help="the main job on a small default: generate → train → evaluate → plan",
+                    settings="evf_rl.demo:DemoSettings", run="evf_rl.cli:demo_command"),
+}
+"""Every ``evf-rl`` command, in the order ``evf-rl --help`` lists them."""
+
+
+# ----------------------------------------------------------------------------- parsing
+class _Parser(argparse.ArgumentParser):
+    """argparse reporting a usage error on one line, ``error: PROG: ...``, with exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
+class _CommandParser(_Parser):
+    """A command's parser; its options are added from the settings dataclass when it is first used."""
+
+    def __init__(self, *args: Any, command: Command, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.command = command
+        self._built = False
+
+    def build(self) -> None:
+        """Adds the options (imports the settings' module, once)."""
+        if not self._built:
+            self._built = True
+            add_arguments_from(self, self.command.settings_class())
+
+    def parse_known_args(self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+                         ) -> tuple[argparse.Namespace, list[str]]:
+        self.build()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self.build()
+        return super().format_help()
+
+
+class _WriteReference(argparse.Action):
+    """``--write-reference PATH``: writes the reference (:func:`write_reference`) and exits."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        parser.exit(0, f"wrote {write_reference(values)}\n")
+
+
+def version() -> str:
+    """The installed ``evf-rl`` version (the package's ``__version__`` when it is not installed)."""
+    try:
+        return metadata.version("evf-rl")
+    except metadata.PackageNotFoundError:  # e.g. run from a source tree on PYTHONPATH
+        return __version__
+
+
+def _global_options() -> list[tuple[tuple[str, ...], dict[str, Any]]]:
+    """``(flags, add_argument keywords)`` of the options before the command (the parser's and the reference's)."""
+    return [
+        (("-v", "--verbose"), {"action": "store_true", "dest": "evf_rl_verbose",
+                               "help": "debug logging, and the traceback of an error instead of its one line"}),
+        (("--version",), {"action": "version", "version": f"evf-rl {version()}",
+                          "help": "print evf-rl and its version, and exit"}),
+        (("--write-reference",), {"action": _WriteReference, "metavar": "PATH",
+                                  "help": "write this command-line reference (Markdown) to PATH, and exit"}),
+    ]
+
+
+def build_parser(commands: Mapping[str, Command] | None = None) -> argparse.ArgumentParser:
+    """The full ``evf-rl`` argument parser; each command's options are built when it is parsed.
+
+    Args:
+        commands: the commands (default :data:`COMMANDS`).
+    """
+    parser = _Parser(prog="evf-rl", description=__doc__.splitlines()[0].replace("``", ""))
+    for flags, kw in _global_options():
+        parser.add_argument(*flags, **kw)
+    sub = parser.add_subparsers(dest="evf_rl_command", required=True, metavar="COMMAND",
+                                parser_class=_CommandParser)
+    for name, command in (COMMANDS if commands is None else commands).items():
+        sub.add_parser(name, help=command.help, description=command.help, command=command)
+    return parser
+
+
+def _bad_input(err: BaseException) -> bool:
+    """Whether ``err`` is the user's input being wrong (one line), not a bug (a traceback)."""
+    # lazy: only read when a command failed
+    from evf_rl.data.shards import ShardError
+
+    return isinstance(err, (ValueError, KeyError, FileNotFoundError, FileExistsError, ShardError))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``evf-rl``; returns the process exit code (0 also after ``--help`` / ``--version``)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as done:  # --help, --version, or a usage error already reported on one line
+        return int(done.code or 0)
+    logging.basicConfig(level=logging.DEBUG if args.evf_rl_verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    name = args.evf_rl_command
+    command = COMMANDS[name]
+    try:
+        settings = settings_from_arguments(command.settings_class(), args)
+        return int(command.run_function()(settings) or 0)
+    except Exception as err:
+        if args.evf_rl_verbose or not _bad_input(err):
+            raise
+        message = " ".join(line.strip() for line in str(err).splitlines())
+        print(f"error: evf-rl {name}: {message}", file=sys.stderr)
+        return 2
+
+
+# ----------------------------------------------------------------------------- the reference
+def _metavar(kw: dict[str, Any]) -> str:
+    return f" {kw['metavar']}" if "metavar" in kw else ""
+
+
+def reference_markdown(commands: Mapping[str, Command] | None = None) -> str:
+    """The command-line reference in Markdown: every command's help and options, from its settings.
+
+    Args:
+        commands: the commands (default :data:`COMMANDS`).
+
+    Returns:
+        The text of ``docs/cli.md``.
+    """
+    commands = COMMANDS if commands is None else commands
+    parts = [
+        "# `evf-rl` command-line reference", "",
+        "<!-- Generated from the commands' settings dataclasses by evf_rl.cli.reference_markdown(): do not edit. -->",
+        "",
+        f"Generated from the settings dataclasses of the commands; regenerate it with `{REFERENCE_COMMAND}` "
+        "(`tests/test_cli.py` fails when it is stale). Each option's help is the docstring of its field.", "",
+        "`evf-rl [options] COMMAND [command options]`; `python -m evf_rl COMMAND ...` is the same. Exit codes: 0 "
+        "done, 2 bad input (one line, `error: evf-rl COMMAND: ...`), 3 `train` stopped on a non-finite loss.", "",
+        "| Option | Description |", "|---|---|",
+        *(f"| {', '.join(f'`{flag}{_metavar(kw)}`' for flag in flags)} | {kw['help']} |"
+          for flags, kw in _global_options()), "",
+        "| Command | What it does |", "|---|---|",
+        *(f"| [`{name}`](#evf-rl-{name}) | {command.help} |" for name, command in commands.items()), "",
+    ]
+    for name, command in commands.items():
+        cls = command.settings_class()
+        parts += [f"## `evf-rl {name}`", "", f"{command.help[0].upper()}{command.help[1:]}.", "",
+                  f"Settings: `{cls.__module__}.{cls.__qualname__}`.", "", options_markdown(cls), ""]
+    return "\n".join(parts)
+
+
+def write_reference(path: str | Path = "docs/cli.md") -> Path:
+    """Writes :func:`reference_markdown` to ``path`` (atomically); returns the path."""
+    # lazy: only the reference's writer needs the io helpers
+    from evf_rl.utils.io import atomic_write_text
+
+    path = Path(path)
+    atomic_write_text(path, reference_markdown())
+    return path
+
+
+# ----------------------------------------------------------------------------- the run functions
+def generate_command(settings: GenerateSettings) -> int:
+    """``evf-rl generate``: generates the dataset (or merges parts into it, ``--merge``) and prints its size."""
     # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.data.generate import add_arguments
+    from evf_rl.data.generate import generate_dataset, merge_datasets
 
-    add_arguments(p)
-    p.set_defaults(func=_cmd_generate)
-
-
-def _cmd_generate(args: argparse.Namespace) -> int:
-    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.data.generate import main as generate_main
-
-    manifest = generate_main(args)
+    manifest = merge_datasets(settings.out, settings.merge) if settings.merge else generate_dataset(settings)
     shards = manifest["shards"].values()
     frames = sum(e["num_frames"] for e in shards)
     size = sum(e["bytes"] for e in shards)
-    print(f"{args.out}: {len(manifest['shards'])} objects, {frames} frames, {size / 1e6:.1f} MB")
+    print(f"{settings.out}: {len(manifest['shards'])} objects, {frames} frames, {size / 1e6:.1f} MB")
     return 0
 
 
-def _add_train(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("train", help="train an EVF or SAVP world model with the set-level ELBO")
-    # light: config and settings import no torch, so `evf-rl --help` still starts at once
-    from evf_rl.settings import add_arguments_from
-    from evf_rl.train_settings import TrainSettings
+def prepare_kth_command(settings: PrepareKTHSettings) -> int:
+    """``evf-rl prepare-kth``: converts the KTH folder and prints its groups and frames."""
+    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
+    from evf_rl.data.kth import prepare_kth
 
-    add_arguments_from(p, TrainSettings)
-    p.set_defaults(func=_cmd_train)
+    manifest = prepare_kth(settings.src, settings.out, image_size=settings.image_size, progress=settings.progress)
+    splits = [g["split"] for g in manifest["groups"].values()]
+    frames = sum(e["num_frames"] for e in manifest["shards"].values())
+    print(f"{settings.out}: {len(splits)} (person, action) groups ({splits.count('seen')} train, "
+          f"{splits.count('unseen')} test), {frames} frames")
+    return 0
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
+def train_command(settings: TrainSettings) -> int:
+    """``evf-rl train``: trains (or resumes) a run and prints its final metrics; 3 on a non-finite loss."""
     # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.evaluation.plots import preview_gif
-    from evf_rl.settings import settings_from_arguments
-    from evf_rl.train_settings import TrainSettings
     from evf_rl.training import NonFiniteLossError, train
 
-    settings = settings_from_arguments(TrainSettings, args)
-    try:
-        cfg = settings.to_config()
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    cfg = settings.to_config()
     try:
         result = train(cfg, data=settings.data, out=settings.out, resume=settings.resume, steps=settings.steps,
-                       init_from=settings.init_from, preview_writer=preview_gif,
-                       progress=settings.progress)
-    except NonFiniteLossError as err:
-        print(f"error: {err}", file=sys.stderr)
+                       init_from=settings.init_from, preview_writer=preview_gif, progress=settings.progress)
+    except NonFiniteLossError as err:  # not bad input: the run stopped, its last finite checkpoint is kept
+        print(f"error: evf-rl train: {err}", file=sys.stderr)
         return 3
-    except (FileExistsError, FileNotFoundError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
     metrics = ", ".join(f"{k}={v:.4g}" for k, v in sorted(result.final_metrics.items()))
     print(f"trained {cfg.model.kind} ({cfg.preset}) for {result.steps} steps in {result.wall_time_s:.1f}s "
           f"({result.sequences_per_s:.2f} seq/s): {metrics}")
@@ -79,222 +308,49 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_evaluate(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="video-prediction evaluation of trained runs and baselines")
+def evaluate_command(settings: EvaluateCommandSettings) -> int:
+    """``evf-rl evaluate``: evaluates with the runs' adaptation rule (warning where it breaks) and prints the table."""
     # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.evaluation.prediction import add_arguments
+    from evf_rl.evaluation.prediction import evaluate_prediction
 
-    add_arguments(p)
-    # SAVP-MAML runs are adapted with the inner rule they were meta-trained with (read from their
-    # checkpoints, see _resolve_adaptation_rule); unset flags mean "that rule, else 50 steps at 5e-4".
-    p.set_defaults(func=_cmd_evaluate, finetune_steps=None, finetune_lr=None)
-
-
-_PAPER_FINETUNE = {"steps": 50, "lr": 5e-4}  # SAVP-F: 5 support videos, 50 Adam steps at 5e-4
-
-
-def _resolve_adaptation_rule(args: argparse.Namespace) -> list[str]:
-    """Set ``args.finetune_steps`` / ``args.finetune_lr`` so SAVP-MAML runs adapt as they were meta-trained.
-
-    A SAVP-MAML run's inner loop is :func:`evf_rl.adaptation.finetune`'s rule; its steps and lr are
-    read from the run's checkpoint (:func:`evf_rl.adaptation.maml.finetune_rule`). Flags left unset
-    take that rule (SAVP-F runs, which share the flags, then need the same rule or a separate call),
-    else the paper's 50 steps at 5e-4. Explicit flags are kept.
-
-    Returns:
-        Warnings to print (an explicit flag or an old SGD-meta-trained run that breaks the match).
-
-    Raises:
-        ValueError: SAVP-MAML runs with different rules, or a SAVP-MAML rule that differs from the
-            paper's while plain SAVP runs (SAVP-F) are evaluated in the same call.
-    """
-    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.adaptation.maml import finetune_rule
-    from evf_rl.training import load_checkpoint
-
-    warnings: list[str] = []
-    rules: dict[str, dict] = {}
-    plain_savp = []
-    for run in getattr(args, "runs", None) or []:
-        state = load_checkpoint(run, map_location="cpu")
-        meta = (state.get("config") or {}).get("meta") or {}
-        if meta.get("algorithm", "none") in ("maml", "fomaml"):
-            rule = finetune_rule(meta)
-            if rule is None:
-                warnings.append(f"{run}: meta-trained with an SGD inner loop ({meta.get('inner_steps')} steps at lr "
-                                f"{meta.get('inner_lr')}); evaluation adapts with Adam, so its SAVP-MAML is not "
-                                f"adapted as it was meta-trained (re-train it)")
-            else:
-                rules[str(run)] = rule
-        elif state.get("model_hparams", {}).get("kind") == "savp":
-            plain_savp.append(str(run))
-    explicit = {"steps": args.finetune_steps, "lr": args.finetune_lr}
-    distinct = {(r["steps"], r["lr"]) for r in rules.values()}
-    if len(distinct) > 1 and None in explicit.values():
-        raise ValueError(f"SAVP-MAML runs meta-trained with different inner rules {rules}: evaluate them separately "
-                         f"(or pass --finetune-steps and --finetune-lr)")
-    resolved = dict(_PAPER_FINETUNE)
-    if distinct:
-        steps, lr = next(iter(distinct))
-        resolved = {"steps": steps, "lr": lr}
-        if plain_savp and resolved != _PAPER_FINETUNE and None in explicit.values():
-            raise ValueError(
-                f"SAVP-MAML runs {sorted(rules)} adapt with {steps} Adam steps at lr {lr:g} (their inner rule), while "
-                f"SAVP-F ({', '.join(plain_savp)}) uses the paper's {_PAPER_FINETUNE['steps']} at "
-                f"{_PAPER_FINETUNE['lr']:g}: evaluate them in separate calls (or pass both flags)"
-            )
-    for name, value in explicit.items():
-        if value is None:
-            value = resolved[name]
-        setattr(args, f"finetune_{name}", value)
-    final = {"steps": args.finetune_steps, "lr": args.finetune_lr}
-    for run, rule in rules.items():
-        if rule != final:
-            warnings.append(f"{run}: meta-trained with {rule['steps']} Adam steps at lr {rule['lr']:g}, but adapted "
-                            f"with {final['steps']} at {final['lr']:g} (--finetune-steps/--finetune-lr)")
-    return warnings
-
-
-def _cmd_evaluate(args: argparse.Namespace) -> int:
-    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.evaluation.prediction import main as evaluate_main
-
-    try:
-        warnings = _resolve_adaptation_rule(args)
-    except (FileNotFoundError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    resolved, warnings = settings.resolved()
     for line in warnings:
         print(f"warning: {line}", file=sys.stderr)
-    results = evaluate_main(args)
-    print((Path(args.out) / "results.md").read_text())
-    print(f"wrote {args.out} in {results['wall_time_s']:.1f}s")
+    results = evaluate_prediction(resolved)
+    print((Path(resolved.out) / "results.md").read_text())
+    print(f"wrote {resolved.out} in {results['wall_time_s']:.1f}s")
     return 0
 
 
-def _add_plan(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("plan", help="visual MPC: re-positioning / trajectory tracking with CEM")
+def plan_command(settings: PlanSettings) -> int:
+    """``evf-rl plan``: runs the control task and prints its table."""
     # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.evaluation.control import add_arguments
+    from evf_rl.evaluation.control import run_control
 
-    add_arguments(p)
-    p.set_defaults(func=_cmd_plan)
-
-
-def _cmd_plan(args: argparse.Namespace) -> int:
-    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.evaluation.control import main as plan_main
-
-    results = plan_main(args)
-    print((Path(args.out) / "results.md").read_text())
-    print(f"wrote {args.out}: {', '.join(sorted(results.get('summary', {})))}")
+    results = run_control(settings)
+    print((Path(settings.out) / "results.md").read_text())
+    print(f"wrote {settings.out}: {', '.join(sorted(results.get('summary', {})))}")
     return 0
 
 
-def _add_report(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="gather training runs and result files into one results/README.md")
-    p.add_argument("--out", required=True, type=Path, help="results directory (README.md is written there)")
-    p.add_argument("--runs", nargs="*", default=[], type=Path, help="training run directories for the run table")
-    p.add_argument("--section", nargs=2, action="append", default=[], metavar=("TITLE", "PATH"),
-                   help="a section: a Markdown/text file, or a directory with results.md (repeatable)")
-    p.add_argument("--command", default=None, help="the command that regenerates the directory")
-    p.set_defaults(func=_cmd_report)
-
-
-def _cmd_report(args: argparse.Namespace) -> int:
+def report_command(settings: ReportSettings) -> int:
+    """``evf-rl report``: writes the results index and prints its path."""
     # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.evaluation.report import write_report
 
-    try:
-        index = write_report(args.out, runs=args.runs, sections=[tuple(s) for s in args.section],
-                             command=args.command)
-    except FileNotFoundError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    index = write_report(settings.out, runs=settings.runs, sections=settings.sections, command=settings.command)
     print(f"wrote {index}")
     return 0
 
 
-def _add_demo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the main job on a small default: generate → train → evaluate → plan")
-    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output directory")
-    p.add_argument("--objects", type=int, default=10, help="objects in the demo dataset")
-    p.add_argument("--pushes-per-object", type=int, default=20, help="pushes per object")
-    p.add_argument("--steps", type=int, default=None, help="training steps per model (default: the demo's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=_cmd_demo)
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
+def demo_command(settings: DemoSettings) -> int:
+    """``evf-rl demo``: runs the demo and prints its summary (JSON)."""
     # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
     from evf_rl.demo import run_demo
 
-    summary = run_demo(out=args.out, objects=args.objects, pushes_per_object=args.pushes_per_object,
-                       steps=args.steps, seed=args.seed)
+    summary = run_demo(**{f.name: getattr(settings, f.name) for f in fields(settings)})
     print(json.dumps(summary, indent=2))
     return 0
-
-
-def _add_prepare_kth(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("prepare-kth", help="convert a local copy of KTH Action into the shard format (action-free)")
-    p.add_argument("--src", required=True, type=Path,
-                   help="the KTH folder: <action>/personNN_<action>_dK_uncomp.avi (or flat), optional 00sequences.txt")
-    p.add_argument("--out", required=True, type=Path, help="dataset directory (created; rerun to resume)")
-    p.add_argument("--image-size", type=int, default=64, help="frame size (centre-cropped square, area-resized)")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.set_defaults(func=_cmd_prepare_kth)
-
-
-def _cmd_prepare_kth(args: argparse.Namespace) -> int:
-    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.data.kth import prepare_kth
-
-    manifest = prepare_kth(args.src, args.out, image_size=args.image_size, progress=not args.no_progress)
-    splits = [g["split"] for g in manifest["groups"].values()]
-    frames = sum(e["num_frames"] for e in manifest["shards"].values())
-    print(f"{args.out}: {len(splits)} (person, action) groups ({splits.count('seen')} train, "
-          f"{splits.count('unseen')} test), {frames} frames")
-    return 0
-
-
-_COMMANDS = {
-    "generate": _add_generate,
-    "prepare-kth": _add_prepare_kth,
-    "train": _add_train,
-    "evaluate": _add_evaluate,
-    "plan": _add_plan,
-    "report": _add_report,
-    "demo": _add_demo,
-}
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The full ``evf-rl`` argument parser."""
-    parser = argparse.ArgumentParser(prog="evf-rl", description=__doc__.splitlines()[0])
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in _COMMANDS.values():
-        add(sub)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run ``evf-rl``; returns the process exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
-    # lazy: each command loads only what it uses, so `evf-rl --help` starts at once
-    from evf_rl.data.shards import ShardError
-
-    try:
-        return int(args.func(args) or 0)
-    except (ValueError, KeyError, FileNotFoundError, FileExistsError, ShardError) as err:
-        # bad input: one line naming what was wrong, not a traceback (--verbose shows it)
-        if args.verbose:
-            raise
-        print(f"error: evf-rl {args.command}: {err}", file=sys.stderr)
-        return 2
 
 
 if __name__ == "__main__":

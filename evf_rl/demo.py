@@ -14,15 +14,35 @@ from __future__ import annotations
 import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run_demo", "DEMO_STEPS"]
+__all__ = ["DEMO_STEPS", "DemoSettings", "run_demo"]
 
 log = logging.getLogger(__name__)
 
 DEMO_STEPS = 150
 """Training steps per model in the demo (``cpu``-preset widths, short budget)."""
+
+
+@dataclass(kw_only=True)
+class DemoSettings:
+    """What ``evf-rl demo`` takes: :func:`run_demo`'s arguments, with its defaults (the command's options
+    are derived from these fields, :mod:`evf_rl.settings`)."""
+
+    out: Path = Path("runs/demo")
+    """Output directory (rerun to continue an interrupted demo)."""
+    objects: int = 10
+    """Objects in the demo dataset (30 % of them, at least one, from the unseen split)."""
+    pushes_per_object: int = 20
+    """Stitched pushes per object."""
+    steps: int | None = None
+    """Training steps per model (default: DEMO_STEPS = 150)."""
+    seed: int = 0
+    """Seeds the dataset, training and evaluation."""
+    image_size: int = 64
+    """Frame size of the demo dataset (the models work at the cpu preset's 32 px)."""
 
 
 def _stage(name: str) -> float:

@@ -1,16 +1,18 @@
 """Command-line options derived from a settings dataclass: one source for names, defaults and help.
 
-Each command (``generate``, ``evaluate``, ``plan``) has one settings dataclass. Its fields are the
-command's options; :func:`add_arguments_from` turns them into argparse arguments and
-:func:`settings_from_arguments` turns the parsed namespace back into the dataclass, so a default or a
-help text is written once, on the field:
+Each ``evf-rl`` command has one settings dataclass. Its fields are the command's options;
+:func:`add_arguments_from` turns them into argparse arguments, :func:`settings_from_arguments` turns
+the parsed namespace back into the dataclass and :func:`options_markdown` writes them as the table of
+the command-line reference, so a default or a help text is written once, on the field:
 
 * the flag is ``--field-name`` (``metadata={"flag": "--other"}`` renames it);
 * the help is the string literal written under the field (its attribute docstring);
 * ``int`` / ``float`` / ``str`` / ``Path`` fields take one value, ``X | None`` ones too (``None``
   is the default), ``Literal[...]`` fields get ``choices``, ``tuple[X, ...]`` / ``list[X]`` fields
-  take one or more values (``nargs="+"``, or ``"*"`` with ``metadata={"nargs": "*"}``), and
-  ``bool`` / ``bool | None`` fields get ``--name`` / ``--no-name``;
+  take one or more values (``nargs="+"``, or ``"*"`` with ``metadata={"nargs": "*"}``),
+  ``tuple[tuple[X, Y], ...]`` fields are a repeatable option of two values each (``--section TITLE
+  PATH``, ``metadata={"metavar": ("TITLE", "PATH")}`` names them) and ``bool`` / ``bool | None``
+  fields get ``--name`` / ``--no-name``;
 * a field without a default is a required option; the help shows the others' defaults;
 * ``metadata={"cli": False}`` keeps a field out of the command line (e.g. a callable), and
   ``metadata={"cli_type": int}`` gives a field of a wider type (e.g. ``int | tuple[int, ...]``) the
@@ -37,15 +39,18 @@ import ast
 import dataclasses
 import functools
 import inspect
+import re
 import textwrap
 import types
 import typing
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-__all__ = ["add_arguments_from", "field_docs", "settings_from_arguments"]
+__all__ = ["add_arguments_from", "field_docs", "options_markdown", "settings_from_arguments"]
 
 T = TypeVar("T")
+
+_SCALARS = {int: "int", float: "float", str: "str", Path: "path"}
 
 
 @functools.cache
@@ -81,47 +86,97 @@ def _scalar(tp: Any, name: str) -> dict[str, Any]:
     if typing.get_origin(tp) is Literal:
         values = typing.get_args(tp)
         return {"type": type(values[0]), "choices": values}
-    if tp in (int, float, str, Path):
+    if tp in _SCALARS:
         return {"type": tp}
     raise TypeError(f"settings field {name!r}: no command-line form for type {tp!r} (set metadata cli=False)")
 
 
-def add_arguments_from(parser: argparse.ArgumentParser, cls: type) -> argparse.ArgumentParser:
-    """Adds one option per field of the dataclass ``cls`` to ``parser`` (module docstring)."""
+def _group(tp: Any) -> tuple[Any, ...] | None:
+    """The item types of a fixed-length ``tuple[X, Y]`` (one group of a repeatable option), else None."""
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) is tuple and args and Ellipsis not in args:
+        return args
+    return None
+
+
+def _cli_type(f: dataclasses.Field, hints: dict[str, Any]) -> tuple[Any, bool]:
+    return _unwrap_optional(f.metadata.get("cli_type", hints[f.name]))
+
+
+def _sequence_form(f: dataclasses.Field, tp: Any, kw: dict[str, Any]) -> None:
+    """``kw`` for a ``tuple[...]`` / ``list[...]`` field: several values, or a repeatable group of values."""
+    item = typing.get_args(tp)[0]
+    group = _group(item)
+    if group is None:
+        kw.update(_scalar(item, f.name), nargs=f.metadata.get("nargs", "+"))
+    else:
+        if not all(t in _SCALARS for t in group):
+            raise TypeError(f"settings field {f.name!r}: a repeated group takes int / float / str / Path values, "
+                            f"got {item!r}")
+        types_ = set(group)
+        # one argparse type converts every value of a group; mixed groups are converted per item later
+        kw.update(action="append", nargs=len(group), type=types_.pop() if len(types_) == 1 else str)
+    if isinstance(kw.get("default"), tuple):
+        kw["default"] = list(kw["default"])
+
+
+def _argument(f: dataclasses.Field, hints: dict[str, Any], docs: dict[str, str]) -> tuple[str, dict[str, Any]]:
+    """``(flag, add_argument keywords)`` of one field; the help has no ``[default: ...]`` yet."""
+    flag = f.metadata.get("flag", "--" + f.name.replace("_", "-"))
+    tp, optional = _cli_type(f, hints)
+    kw: dict[str, Any] = {"dest": f.name, "help": docs.get(f.name, "")}
+    if f.default is not dataclasses.MISSING:
+        kw["default"] = f.default
+    elif f.default_factory is not dataclasses.MISSING:
+        kw["default"] = f.default_factory()
+    else:
+        kw["required"] = True
+    if tp is bool:
+        kw["action"] = argparse.BooleanOptionalAction
+    elif typing.get_origin(tp) in (tuple, list):
+        _sequence_form(f, tp, kw)
+    else:
+        kw.update(_scalar(tp, f.name))
+        if optional and "default" not in kw:
+            kw["default"] = None
+    if "metavar" in f.metadata:
+        kw["metavar"] = f.metadata["metavar"]
+    return flag, kw
+
+
+def _arguments(cls: type) -> list[tuple[str, dict[str, Any]]]:
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    for f in dataclasses.fields(cls):
-        if not f.metadata.get("cli", True):
-            continue
-        flag = f.metadata.get("flag", "--" + f.name.replace("_", "-"))
-        tp, optional = _unwrap_optional(f.metadata.get("cli_type", hints[f.name]))
-        kw: dict[str, Any] = {"dest": f.name, "help": docs.get(f.name, "")}
-        if f.default is not dataclasses.MISSING:
-            kw["default"] = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            kw["default"] = f.default_factory()
-        else:
-            kw["required"] = True
-        origin = typing.get_origin(tp)
-        if tp is bool:
-            kw["action"] = argparse.BooleanOptionalAction
-        elif origin in (tuple, list):
-            item = typing.get_args(tp)[0]
-            kw.update(_scalar(item, f.name), nargs=f.metadata.get("nargs", "+"))
-            if isinstance(kw.get("default"), tuple):
-                kw["default"] = list(kw["default"])
-        else:
-            kw.update(_scalar(tp, f.name))
-            if optional and "default" not in kw:
-                kw["default"] = None
+    return [_argument(f, hints, docs) for f in dataclasses.fields(cls) if f.metadata.get("cli", True)]
+
+
+def _shown(value: Any) -> str:
+    """A default as it is typed on the command line (``10 20`` for a sequence)."""
+    if isinstance(value, (list, tuple)):
+        return " ".join(_shown(v) for v in value)
+    return str(value)
+
+
+def add_arguments_from(parser: argparse.ArgumentParser, cls: type) -> argparse.ArgumentParser:
+    """Adds one option per field of the dataclass ``cls`` to ``parser`` (module docstring)."""
+    for flag, kw in _arguments(cls):
+        kw["help"] = kw["help"].replace("%", "%%")  # argparse formats help texts with %
         default = kw.get("default")
-        if default not in (None, (), []) and tp is not bool:
-            shown = " ".join(map(str, default)) if isinstance(default, (list, tuple)) else default
-            kw["help"] = f"{kw['help']} [default: {shown}]".strip()
-        if "metavar" in f.metadata:
-            kw["metavar"] = f.metadata["metavar"]
+        if default not in (None, (), []) and kw.get("action") is not argparse.BooleanOptionalAction:
+            kw["help"] = f"{kw['help']} [default: {_shown(default)}]".strip()
         parser.add_argument(flag, **kw)
     return parser
+
+
+def _converted(tp: Any, value: Any) -> Any:
+    """A parsed value as the field's type: tuples for ``tuple[...]``, each group's items typed."""
+    origin = typing.get_origin(tp)
+    if value is None or origin not in (tuple, list):
+        return value
+    group = _group(typing.get_args(tp)[0])
+    if group is not None:
+        value = [tuple(t(v) for t, v in zip(group, items)) for items in value]
+    return tuple(value) if origin is tuple else list(value)
 
 
 def settings_from_arguments(cls: type[T], namespace: argparse.Namespace) -> T:
@@ -131,9 +186,61 @@ def settings_from_arguments(cls: type[T], namespace: argparse.Namespace) -> T:
     for f in dataclasses.fields(cls):
         if not f.metadata.get("cli", True) or not hasattr(namespace, f.name):
             continue
-        value = getattr(namespace, f.name)
-        tp, _ = _unwrap_optional(f.metadata.get("cli_type", hints[f.name]))
-        if typing.get_origin(tp) is tuple and value is not None:
-            value = tuple(value)
-        values[f.name] = value
+        values[f.name] = _converted(_cli_type(f, hints)[0], getattr(namespace, f.name))
     return cls(**values)
+
+
+# ----------------------------------------------------------------------------- the reference
+def _markdown(text: str) -> str:
+    """``text`` safe in a Markdown table cell: pipes escaped, and ``<`` / ``*`` outside code spans."""
+    parts = re.split(r"(`+[^`]*`+)", text)
+    for i in range(0, len(parts), 2):  # the even parts are outside code spans
+        parts[i] = parts[i].replace("<", "&lt;").replace("*", r"\*")
+    return "".join(parts).replace("|", r"\|")
+
+
+def _value_form(kw: dict[str, Any]) -> str:
+    """The option's values in words: ``int``, ``one of `a`, `b```, ``one or more path`` ..."""
+    if kw.get("action") is argparse.BooleanOptionalAction:
+        return "switch"
+    if kw.get("action") == "append":
+        metavar = kw.get("metavar") or ("VALUE",) * kw["nargs"]
+        return f"`{' '.join(metavar)}`, repeatable"
+    many = {"+": "one or more", "*": "zero or more"}.get(kw.get("nargs"))
+    if "choices" in kw:
+        choices = ", ".join(f"`{c}`" for c in kw["choices"])
+        return f"{many} of {choices}" if many else f"one of {choices}"
+    return f"{_SCALARS[kw['type']]} ({many})" if many else _SCALARS[kw["type"]]
+
+
+def _default_form(kw: dict[str, Any]) -> str:
+    if kw.get("required"):
+        return "required"
+    default = kw.get("default")
+    if default in (None, (), []):
+        return "–"
+    if isinstance(default, bool):
+        return "on" if default else "off"
+    return f"`{_shown(default)}`"
+
+
+def options_markdown(cls: type) -> str:
+    """The options of the settings dataclass ``cls`` as a Markdown table (flag, values, default, help).
+
+    Every row is derived as :func:`add_arguments_from` derives the option, so the table is what the
+    command line takes.
+
+    Args:
+        cls: a settings dataclass (module docstring).
+
+    Returns:
+        The table, one row per option, without a trailing newline.
+    """
+    rows = ["| Option | Value | Default | Description |", "|---|---|---|---|"]
+    for flag, kw in _arguments(cls):
+        flags = f"`{flag}`"
+        if kw.get("action") is argparse.BooleanOptionalAction:
+            flags += f", `--no-{flag[2:]}`"
+        rows.append(f"| {flags} | {_markdown(_value_form(kw))} | {_markdown(_default_form(kw))} "
+                    f"| {_markdown(kw['help'])} |")
+    return "\n".join(rows)

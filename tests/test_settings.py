@@ -11,7 +11,7 @@ from typing import Literal
 import pytest
 
 from evf_rl.evaluation.control import PlanSettings
-from evf_rl.settings import add_arguments_from, field_docs, settings_from_arguments
+from evf_rl.settings import add_arguments_from, field_docs, options_markdown, settings_from_arguments
 
 
 @dataclass(kw_only=True)
@@ -148,3 +148,48 @@ def test_train_settings_resume_the_saved_config_and_refuse_a_different_preset(tm
     assert TrainSettings(data="d", out=tmp_path, resume=True, image_size=32).to_config() == saved  # the same size
     with pytest.raises(ValueError, match="--image-size 64 differs"):
         TrainSettings(data="d", out=tmp_path, resume=True, image_size=64).to_config()
+
+
+@dataclass(kw_only=True)
+class _Grouped:
+    pairs: tuple[tuple[str, Path], ...] = field(default=(), metadata={"flag": "--pair", "metavar": ("NAME", "PATH")})
+    """a | piped <help> with 100 % and `a|b`"""
+    sizes: tuple[tuple[int, int], ...] = ()
+    """int groups"""
+
+
+def test_a_group_field_is_a_repeatable_option_of_typed_values():
+    parser = _parser(_Grouped)
+    s = settings_from_arguments(_Grouped, parser.parse_args(["--pair", "a", "x/y", "--pair", "b", "z",
+                                                             "--sizes", "3", "4"]))
+    assert s == _Grouped(pairs=(("a", Path("x/y")), ("b", Path("z"))), sizes=((3, 4),))
+    assert settings_from_arguments(_Grouped, parser.parse_args([])) == _Grouped()
+    with pytest.raises(argparse.ArgumentError, match="--sizes"):
+        parser.parse_args(["--sizes", "3", "x"])  # a homogeneous group is typed by argparse itself
+    assert "100 % and" in parser.format_help()  # a % in a help text is not a format directive
+
+
+def test_a_group_of_choices_is_refused_by_name():
+    @dataclass
+    class Bad:
+        modes: tuple[tuple[Literal["a"], int], ...] = ()
+
+    with pytest.raises(TypeError, match="'modes'"):
+        _parser(Bad)
+
+
+def test_options_markdown_is_one_row_per_option_as_the_parser_takes_it():
+    assert options_markdown(_Example).splitlines() == [
+        "| Option | Value | Default | Description |",
+        "|---|---|---|---|",
+        "| `--out` | path | required | where to write |",
+        "| `--mode` | one of `fast`, `slow` | `fast` | how to run |",
+        "| `--sizes` | int (one or more) | `1 2` | several sizes |",
+        "| `--limit` | int | – | an optional limit |",
+        "| `--flag`, `--no-flag` | switch | on | a switch |",
+        "| `--other` | float | `0.5` | a renamed option |",
+    ]
+    rows = options_markdown(_Grouped).splitlines()
+    assert rows[2] == (r"| `--pair` | `NAME PATH`, repeatable | – "
+                       r"| a \| piped &lt;help> with 100 % and `a\|b` |")
+    assert rows[3] == "| `--sizes` | `VALUE VALUE`, repeatable | – | int groups |"

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -19,9 +20,25 @@ from evf_rl.utils.io import atomic_write_text
 from evf_rl.config import PRESETS
 from evf_rl.run_dirs import run_name
 
-__all__ = ["training_table", "write_report"]
+__all__ = ["ReportSettings", "training_table", "write_report"]
 
 _PICTURES = (".png", ".gif")
+
+
+@dataclass(kw_only=True)
+class ReportSettings:
+    """What ``evf-rl report`` takes: :func:`write_report`'s arguments (the command's options are derived
+    from these fields, :mod:`evf_rl.settings`)."""
+
+    out: Path
+    """Results directory (README.md is written there)."""
+    runs: tuple[Path, ...] = field(default=(), metadata={"nargs": "*"})
+    """Training run directories for the run table."""
+    sections: tuple[tuple[str, Path], ...] = field(default=(), metadata={"flag": "--section",
+                                                                        "metavar": ("TITLE", "PATH")})
+    """A section: a Markdown/text file, or a directory with results.md (repeatable)."""
+    command: str | None = None
+    """The command that regenerates the directory."""
 
 
 def _sizes_away_from_preset(config: dict) -> list[str]:

@@ -351,7 +351,8 @@ def test_tasks_of_several_items_need_clip_starts():
 def test_cli_meta_trains_from_scratch_and_evaluate_adapts_with_its_rule(tiny_dataset, tmp_path, capsys):
     import json
 
-    from evf_rl.cli import _resolve_adaptation_rule, build_parser, main
+    from evf_rl.cli import build_parser, main
+    from evf_rl.evaluation.adaptation_rule import resolve_adaptation_rule
     from evf_rl.training import load_checkpoint
 
     run = tmp_path / "maml"
@@ -369,7 +370,7 @@ def test_cli_meta_trains_from_scratch_and_evaluate_adapts_with_its_rule(tiny_dat
     def resolve(*runs, flags=()):
         args = build_parser().parse_args(["evaluate", "--data", str(tiny_dataset), "--out", str(tmp_path / "e"),
                                           "--runs", *map(str, runs), *flags])
-        warnings = _resolve_adaptation_rule(args)
+        warnings = resolve_adaptation_rule(args)
         return (args.finetune_steps, args.finetune_lr), warnings
 
     assert resolve(run) == ((2, 1e-3), [])  # the run's own inner rule
