@@ -19,7 +19,7 @@ from evf_rl.objectives.checked import NonFiniteLossError  # re-exported: its hom
 from evf_rl.run_dirs import CHECKPOINT_NAME, EMA_RUN, run_name  # re-exported: the run directory's layout
 
 __all__ = ["CHECKPOINT_NAME", "EMA_RUN", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
-           "run_name", "save_checkpoint"]
+           "run_name", "run_steps", "save_checkpoint"]
 
 _CHECKPOINT_FORMAT = "evf-rl-checkpoint"
 _CHECKPOINT_VERSION = 1
@@ -100,6 +100,20 @@ def load_checkpoint(path: str | Path, *, map_location: str | torch.device = "cpu
             f"(expected {_CHECKPOINT_VERSION})"
         )
     return state
+
+
+def run_steps(run: str | Path) -> int:
+    """The optimisation steps a run has completed: the step its checkpoint was saved at (a finished
+    ``evf-rl train --steps N`` holds ``N``; a cut-off one the last checkpoint's step, where ``--resume``
+    continues).
+
+    Args:
+        run: a run directory holding ``checkpoint.pt`` (``RUN/ema`` too), or the checkpoint file.
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`load_checkpoint` (no checkpoint, or not a readable one).
+    """
+    return int(load_checkpoint(run, map_location="cpu")["step"])
 
 
 def load_world_model(path: str | Path, *, device: str | torch.device | None = None) -> torch.nn.Module:

@@ -1,5 +1,6 @@
-"""Reading an ``evf-rl evaluate`` output back: its ``results.json``, one method's per-clip values, and
-one configuration's lead pooled over several trainings scored on the same clips.
+"""Reading an ``evf-rl evaluate`` output back: its ``results.json``, a method's row by its label, one
+method's per-clip values, its support-swap drop, and one configuration's lead pooled over several
+trainings scored on the same clips.
 
 numpy only, so that scripts comparing evaluations start quickly (no torch import).
 """
@@ -8,14 +9,20 @@ from __future__ import annotations
 
 import json
 import os
+import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 from evf_rl.evaluation.statistics import paired_bootstrap_ci
+from evf_rl.run_dirs import EMA_RUN, run_name
 
-__all__ = ["check_same_clips", "load_evaluation", "pooled_lead", "single_psnr_per_clip"]
+__all__ = ["check_same_clips", "load_evaluation", "method_label", "pooled_lead", "single_psnr_per_clip",
+           "swap_difference"]
+
+_NAMED = re.compile(r"^(?P<base>.+?) \((?P<run>[^()]+)\)$")
 
 
 def load_evaluation(path: str | os.PathLike) -> dict[str, Any]:
@@ -29,6 +36,68 @@ def load_evaluation(path: str | os.PathLike) -> dict[str, Any]:
     if not file.exists():
         raise FileNotFoundError(f"{file}: no results.json of evf-rl evaluate")
     return json.loads(file.read_text())
+
+
+def _run_is(run: str | None, name: str) -> bool:
+    """Whether ``run`` (a row's run directory) is the run ``name``, a weight average's ``NAME/ema`` and its
+    shipped copy alike, or a run of the training ``name`` (``name-sSEED``)."""
+    if run is None:
+        return False
+    have, want = (n.removesuffix("/" + EMA_RUN) for n in (run_name(run), name))
+    return have == want or re.fullmatch(re.escape(want) + r"-s\d+", have) is not None
+
+
+def method_label(rows: Mapping[str, Mapping[str, Any]], wanted: str, source: str = "results") -> str:
+    """The label of the row that ``wanted`` names among an evaluation's method rows (``results["methods"]``,
+    or a plan table's ``"methods"``: label -> ``{"base", "run", ...}``).
+
+    ``wanted`` is a label as the evaluation wrote it, or a method name and a run: ``"BASE (RUN)"`` finds
+    the row of method ``BASE`` from ``RUN`` whether or not the evaluation appended the run's name (it does
+    only where a method name repeats), and ``RUN``, ``RUN/ema`` and a run's shipped copy alike; ``RUN`` may
+    also be a training's name, for the one row from any of its seeds. A bare ``"BASE"`` that the evaluation
+    did not write as a label finds the one row of that method.
+
+    Raises:
+        KeyError: no row, or several, that ``wanted`` names; the message names ``source`` and its labels.
+
+    Examples:
+        >>> rows = {"oracle (oracle-s0/ema)": {"base": "oracle", "run": "runs/oracle-s0/ema"},
+        ...         "oracle (oracle-pose-s0/ema)": {"base": "oracle", "run": "runs/oracle-pose-s0/ema"}}
+        >>> method_label(rows, "oracle (oracle-s0)"), method_label(rows, "oracle (oracle-pose)")
+        ('oracle (oracle-s0/ema)', 'oracle (oracle-pose-s0/ema)')
+    """
+    if wanted in rows:
+        return wanted
+    named = _NAMED.match(wanted)
+    base = named["base"] if named else wanted
+    found = [label for label, row in rows.items()
+             if row.get("base") == base and (named is None or _run_is(row.get("run"), named["run"]))]
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        raise KeyError(f"{source}: no method {wanted!r} (its methods: {sorted(rows)})")
+    raise KeyError(f"{source}: {wanted!r} names {len(found)} rows, {found}: name the run, 'BASE (RUN)', or "
+                   f"its training, 'BASE (TRAINING)'")
+
+
+def swap_difference(results: dict[str, Any], label: str, against: str, horizon: str, source: str = "results",
+                    metric: str = "psnr") -> dict[str, Any]:
+    """``label``'s support-swap drop ``own - against`` (``"twin"`` or ``"random"``) at a horizon, as
+    ``evf-rl evaluate --swap`` computed it: ``{"mean", "ci_low", "ci_high", "n", "se", ...}``.
+
+    Raises:
+        KeyError: no swap drop of that row, horizon or partner (naming ``source`` and the swapped rows), or
+            one that the evaluation could not compute (its note).
+    """
+    methods = (results.get("swap") or {}).get("methods") or {}
+    try:
+        drop = methods[label]["horizons"][horizon]["differences"][f"own - {against}"][metric]
+    except KeyError:
+        raise KeyError(f"{source}: no support-swap {metric} drop own - {against} of {label!r} at horizon {horizon} "
+                       f"(its swapped methods: {sorted(methods)})") from None
+    if "note" in drop:
+        raise KeyError(f"{source}: the support-swap drop own - {against} of {label!r}: {drop['note']}")
+    return drop
 
 
 def single_psnr_per_clip(results: dict[str, Any], label: str, horizon: str, source: str = "results") -> np.ndarray:
