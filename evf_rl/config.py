@@ -254,8 +254,10 @@ class LogConfig:
     """Steps between prediction-vs-ground-truth GIFs on ``eval_split`` objects (0 disables)."""
     gif_clips: int = 4
     """Clips shown in each GIF."""
-    logger: Literal["csv", "tensorboard"] = "csv"
-    """TorchRL logger backend (tensorboard needs the ``tensorboard`` extra)."""
+    logger: Literal["csv", "tensorboard", "wandb", "mlflow"] = "csv"
+    """TorchRL logger backend: ``"csv"`` (no extra package), or ``"tensorboard"``, ``"wandb"``,
+    ``"mlflow"``, each needing the extra of its name (``pip install 'evf-rl[wandb]'``). The run's
+    config goes to it once as hyperparameters, the preview GIFs' frames as videos."""
 
 
 @dataclass

@@ -105,8 +105,9 @@ class TrainSettings:
     """cpu, cuda, cuda:1 ... (default: CUDA when available)."""
     threads: int | None = field(default=None, metadata=_to("threads"))
     """Torch CPU threads."""
-    logger: Literal["csv", "tensorboard"] | None = field(default=None, metadata=_to("log.logger"))
-    """TorchRL logger backend."""
+    logger: Literal["csv", "tensorboard", "wandb", "mlflow"] | None = field(default=None, metadata=_to("log.logger"))
+    """TorchRL logger backend (default csv, RUN/logs); tensorboard, wandb and mlflow need the extra of
+    their name, e.g. pip install 'evf-rl[wandb]' (W&B reads WANDB_PROJECT, WANDB_MODE=offline, ...)."""
     meta: Literal["none", "maml", "fomaml"] | None = field(default=None, metadata=_to("meta.algorithm"))
     """Meta-train with MAML (second order) or first-order MAML: the SAVP-MAML baseline."""
     inner_steps: int | None = field(default=None, metadata=_to("meta.inner_steps"))

@@ -2,7 +2,7 @@
 
 Under torchrun each rank takes its slice of the same seeded global batch (so the set-level ELBO's
 per-object batches are the single-process ones), seeds its latent noise by (seed, step, slice),
-and the gradients are averaged over the ranks before Adam. A one-process run with
+and DistributedDataParallel averages the gradients over the ranks before Adam. A one-process run with
 ``grad_accumulation=2`` processes the same two slices with the same noise, so the weights after
 k steps must agree to float rounding (stated tolerance: 1e-6 absolute).
 """
@@ -21,10 +21,11 @@ from evf_rl.config import preset
 from evf_rl.training import load_checkpoint, train
 
 
-def _config(steps: int):
+def _config(steps: int, grad_accumulation: int = 1):
     cfg = preset("debug", model="evf")
     cfg.data.batch_size = 4
     cfg.optim.steps = steps
+    cfg.optim.grad_accumulation = grad_accumulation
     cfg.log.gif_every = 0
     cfg.log.checkpoint_every = 2
     cfg.threads = 1
@@ -37,20 +38,22 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _worker(rank: int, world: int, port: int, data: str, out: str, steps: int, resume: bool) -> None:
+def _worker(rank: int, world: int, port: int, data: str, out: str, steps: int, resume: bool,
+            grad_accumulation: int) -> None:
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
                       MASTER_PORT=str(port))
     import torch.distributed as dist
 
     try:
-        train(_config(steps), data=data, out=out, progress=False, resume=resume)
+        train(_config(steps, grad_accumulation), data=data, out=out, progress=False, resume=resume)
     finally:
         if dist.is_initialized():
             dist.destroy_process_group()
 
 
-def _ddp(data, out, steps: int, resume: bool = False) -> None:
-    mp.spawn(_worker, args=(2, _free_port(), str(data), str(out), steps, resume), nprocs=2, join=True)
+def _ddp(data, out, steps: int, resume: bool = False, grad_accumulation: int = 1) -> None:
+    mp.spawn(_worker, args=(2, _free_port(), str(data), str(out), steps, resume, grad_accumulation), nprocs=2,
+             join=True)
 
 
 def _weights(run) -> dict[str, torch.Tensor]:
@@ -63,7 +66,7 @@ def test_two_processes_equal_one_process_with_the_same_global_batch(tiny_dataset
     train(single, data=tiny_dataset, out=tmp_path / "one", progress=False)
     _ddp(tiny_dataset, tmp_path / "two", 3)
     a, b = _weights(tmp_path / "one"), _weights(tmp_path / "two")
-    assert a.keys() == b.keys()
+    assert a.keys() == b.keys() and not any(k.startswith("module.") for k in b)  # DDP's wrapper is not saved
     for k in a:
         torch.testing.assert_close(a[k], b[k], atol=1e-6, rtol=0, msg=k)
     la, lb = load_checkpoint(tmp_path / "one")["metrics"], load_checkpoint(tmp_path / "two")["metrics"]
@@ -74,6 +77,21 @@ def test_two_processes_equal_one_process_with_the_same_global_batch(tiny_dataset
     fresh = _config(0)
     train(fresh, data=tiny_dataset, out=tmp_path / "zero", progress=False)
     assert any(not torch.equal(a[k], v) for k, v in _weights(tmp_path / "zero").items())
+
+
+def test_two_processes_accumulating_two_micro_batches_equal_one_process_with_four(tiny_dataset, tmp_path):
+    """Each rank sums two micro-batches' gradients without syncing (DDP's no_sync), then DDP averages once.
+
+    One step: the four chunks' gradients are added as (g0 + g1) + (g2 + g3) instead of ((g0 + g1) + g2) + g3,
+    which moves the weights by ~1e-7 (measured 1.4e-7, as the manual all_reduce did); a second Adam step
+    blows that up in near-zero gradients. A rank that never synced would be ~lr = 1e-3 off.
+    """
+    train(_config(1, grad_accumulation=4), data=tiny_dataset, out=tmp_path / "one", progress=False)
+    _ddp(tiny_dataset, tmp_path / "two", 1, grad_accumulation=2)
+    a, b = _weights(tmp_path / "one"), _weights(tmp_path / "two")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=1e-6, rtol=0, msg=k)
+    assert load_checkpoint(tmp_path / "two")["config"]["optim"]["grad_accumulation"] == 2
 
 
 def test_a_resumed_two_process_run_equals_an_uninterrupted_one(tiny_dataset, tmp_path):

@@ -233,29 +233,37 @@ def test_bf16_autocast_trains_finite_with_float32_weights(tiny_dataset, tmp_path
 
 
 def test_weight_average_follows_the_hand_computed_warm_up_and_decay():
-    """w: 0 -> 1 -> 1; the decays are min(0.5, 2/11) then min(0.5, 3/12): 2/11 and 1/4."""
-    from evf_rl.training.averaging import WeightAverage
+    """w: 0 -> 1 -> 3; the decays are min(0.5, 2/11) then min(0.5, 3/12): 2/11 and 1/4; from the 8th
+    update on (9/18) the long-run 0.5."""
+    from evf_rl.training.averaging import WeightAverage, warm_up_ema
 
     net = torch.nn.Linear(1, 1, bias=False)
     with torch.no_grad():
         net.weight.zero_()
     average = WeightAverage(net, decay=0.5)
-    assert average.model is not net and not any(p.requires_grad for p in average.model.parameters())
+    assert average.module is not net and not any(p.requires_grad for p in average.module.parameters())
+    assert average.updates == 0 and not average.module.training
     with torch.no_grad():
         net.weight.fill_(1.0)
-    average.update(net)
-    assert average.model.weight.item() == pytest.approx(9 / 11)  # 2/11 * 0 + 9/11 * 1
+    average.update_parameters(net)
+    assert average.module.weight.item() == pytest.approx(9 / 11)  # 2/11 * 0 + 9/11 * 1
     net.weight.data.fill_(3.0)
-    average.update(net)
-    assert average.model.weight.item() == pytest.approx(0.25 * 9 / 11 + 0.75 * 3.0)
-    assert average.rate() == pytest.approx(4 / 13)  # the third update's
+    average.update_parameters(net)
+    assert average.module.weight.item() == pytest.approx(0.25 * 9 / 11 + 0.75 * 3.0)
+    state = average.checkpoint_state()
+    assert set(state) == {"model", "updates", "decay"} and state["updates"] == 2  # the layout runs have written
+    assert list(state["model"]) == ["weight"]  # the model's names: no "module." prefix, no n_averaged
     restored = WeightAverage(torch.nn.Linear(1, 1, bias=False), decay=0.5)
-    restored.load_state_dict(average.state_dict())
-    assert restored.updates == 2 and restored.model.weight.item() == average.model.weight.item()
+    restored.load_checkpoint_state(state)
+    assert restored.updates == 2 and restored.module.weight.item() == average.module.weight.item()
     with pytest.raises(ValueError, match="decay must be in"):
         WeightAverage(net, decay=1.0)
-    restored.updates = 7
-    assert restored.rate() == 0.5  # from the 8th update on (9/18), the long-run decay
+    with pytest.raises(ValueError, match="missing"):
+        restored.load_checkpoint_state({"model": state["model"]})
+    f = warm_up_ema(0.5)
+    assert f(torch.tensor(0.0), torch.tensor(1.0), 3).item() == pytest.approx(1 - 4 / 13)  # the 3rd update's
+    assert f(torch.tensor(0.0), torch.tensor(1.0), 8).item() == 0.5  # 9/18: the long-run decay
+    assert f(torch.tensor(5), torch.tensor(7), 1).item() == 7  # integer buffers take the model's value
 
 
 def test_a_weight_average_is_a_run_of_its_own_and_resumes_exactly(tiny_dataset, tmp_path):
@@ -292,3 +300,59 @@ def test_a_weight_average_is_a_run_of_its_own_and_resumes_exactly(tiny_dataset, 
         train(averaged(), data=tiny_dataset, out=tmp_path / "a" / EMA_RUN, resume=True, progress=False)
     with pytest.raises(ValueError, match="ema_decay"):
         averaged().optim.__class__(ema_decay=1.5)
+
+
+def _reference_average(model: torch.nn.Module, decay: float):
+    """The hand-written average this project kept before ``AveragedModel``, verbatim: at the n-th update
+    ``d = min(decay, (1 + n) / (10 + n))``, floating tensors ``lerp_`` towards the model's by ``1 - d``,
+    integer buffers copied. Returns ``(state, update)``."""
+    state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    updates = [0]
+
+    def update(source: torch.nn.Module) -> None:
+        n = updates[0] + 1
+        d = min(decay, (1 + n) / (10 + n))
+        current = source.state_dict()
+        for name, tensor in state.items():
+            if tensor.is_floating_point():
+                tensor.lerp_(current[name].detach().to(tensor.dtype), 1.0 - d)
+            else:
+                tensor.copy_(current[name])
+        updates[0] += 1
+
+    return state, update
+
+
+def test_weight_average_equals_the_warm_up_average_over_seeded_steps():
+    """40 seeded Adam steps of a net with float and integer buffers (BatchNorm): the average equals the
+    reference bit for bit after every step, through the warm-up (d < 0.75 until the 26th update) and
+    after it, and a copy restored from the checkpoint's state mid-way ends with the same weights."""
+    from evf_rl.training.averaging import WeightAverage
+
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4), torch.nn.Tanh(), torch.nn.Linear(4, 1))
+    optimizer = torch.optim.Adam(net.parameters(), lr=0.05)
+    reference, reference_update = _reference_average(net, 0.75)
+    average = WeightAverage(net, decay=0.75)
+    restored = None
+    gen = torch.Generator().manual_seed(1)
+    for step in range(40):
+        x = torch.randn(8, 3, generator=gen)
+        loss = (net(x) - x.sum(1, keepdim=True).sin()).pow(2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        average.update_parameters(net)
+        reference_update(net)
+        if restored is not None:
+            restored.update_parameters(net)
+        if step == 12:  # what a checkpoint keeps, loaded into a fresh average (a resumed run)
+            restored = WeightAverage(torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4),
+                                                         torch.nn.Tanh(), torch.nn.Linear(4, 1)), decay=0.75)
+            restored.load_checkpoint_state(average.checkpoint_state())
+        for k, v in average.module.state_dict().items():
+            assert torch.equal(v, reference[k]), (step, k)
+    assert reference["1.num_batches_tracked"].item() == 40
+    for k, v in restored.module.state_dict().items():
+        assert torch.equal(v, reference[k]), k
+    assert any(not torch.equal(v, net.state_dict()[k]) for k, v in reference.items() if v.is_floating_point())

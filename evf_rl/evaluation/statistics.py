@@ -13,6 +13,14 @@ Resampling, exactly: ``rng = np.random.default_rng(seed)``; the ``[R, n]`` clip 
 ``rng.integers(0, n, size=(R, n))``. Functions called with the same ``seed`` and ``n`` therefore
 resample the same clips, so :func:`share_of_gain`'s numerator and denominator move together.
 
+For ``R * n <= 2**22`` these are exactly the resamples of ``scipy.stats.bootstrap(..., rng=np.random.default_rng(seed))``
+(which draws ``rng.integers(0, n, (R, n))`` too), so the percentile interval is scipy's ``method="percentile"``
+one. The resampling stays this module's own rather than a call to scipy, which is no runtime dependency,
+and because :func:`share_of_gain` and :func:`paired_ratio_ci` need the same resampled clips in their
+numerator and denominator. :func:`paired_bootstrap_ci` also offers the bias-corrected and accelerated
+(BCa) interval, ``method="bca"``, scipy's ``method="BCa"`` on the same resamples; the default stays the
+percentile interval, the one every recorded result used.
+
 Clips of one object are not independent (they share the object and its support set), so with few
 clips per object the interval is somewhat optimistic; it is exact in the limit of many objects.
 """
@@ -21,7 +29,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, Sequence
+from statistics import NormalDist
+from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 
@@ -32,7 +41,7 @@ _BLOCK = 2**22  # index entries per resampling block (32 MiB of int64)
 
 @dataclass(frozen=True)
 class PairedDifference:
-    """Mean of the per-clip differences ``a - b`` and its percentile-bootstrap interval.
+    """Mean of the per-clip differences ``a - b`` and its bootstrap interval.
 
     Attributes:
         mean: mean over clips of ``a_i - b_i``.
@@ -41,6 +50,7 @@ class PairedDifference:
         se: standard error of the mean difference, ``std(d, ddof=1) / sqrt(n)``.
         confidence: the interval's nominal coverage (e.g. 0.95).
         num_resamples: ``R``.
+        method: the interval's, ``"percentile"`` (the default) or ``"bca"``.
     """
 
     mean: float
@@ -50,6 +60,7 @@ class PairedDifference:
     se: float
     confidence: float
     num_resamples: int
+    method: str = "percentile"
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of the fields."""
@@ -153,6 +164,29 @@ def _bounds(means: np.ndarray, confidence: float) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+def _bca_bounds(d: np.ndarray, means: np.ndarray, confidence: float) -> tuple[float, float]:
+    """The BCa interval of the mean of ``d`` from its resampled means (Efron & Tibshirani 1993, 14.3):
+    bias correction ``z0 = Φ⁻¹(share of resampled means below the mean, ties counted half)``,
+    acceleration ``a`` from the jackknife means, then the percentile interval at the adjusted levels
+    ``Φ(z0 + (z0 + z) / (1 - a (z0 + z)))`` for ``z = ±Φ⁻¹((1 - confidence) / 2)`` (scipy's formulas).
+    NaN bounds when every resampled mean lies on one side of the mean (``z0`` infinite)."""
+    theta = float(d.mean())
+    share = (np.count_nonzero(means < theta) + np.count_nonzero(means <= theta)) / (2 * means.size)
+    if not 0.0 < share < 1.0:
+        return math.nan, math.nan
+    normal = NormalDist()
+    z0 = normal.inv_cdf(share)
+    n = d.shape[0]
+    jackknife = (d.sum() - d) / (n - 1)  # the mean without clip i
+    u = (n - 1) * (jackknife.mean() - jackknife)
+    spread = float(np.sum(u**2))
+    accel = float(np.sum(u**3)) / (6.0 * spread**1.5) if spread > 0 else 0.0
+    z = normal.inv_cdf((1.0 - float(confidence)) / 2.0)
+    levels = [normal.cdf(z0 + (z0 + zz) / (1.0 - accel * (z0 + zz))) for zz in (z, -z)]
+    lo, hi = np.quantile(means, levels)
+    return float(lo), float(hi)
+
+
 def paired_bootstrap_ci(
     a: Sequence[float] | np.ndarray,
     b: Sequence[float] | np.ndarray,
@@ -160,8 +194,9 @@ def paired_bootstrap_ci(
     num_resamples: int = 10000,
     confidence: float = 0.95,
     seed: int = 0,
+    method: Literal["percentile", "bca"] = "percentile",
 ) -> PairedDifference:
-    """Mean per-clip difference ``a - b`` with a paired percentile-bootstrap interval (module docstring).
+    """Mean per-clip difference ``a - b`` with a paired bootstrap interval (module docstring).
 
     Args:
         a, b: ``[n]`` per-clip values of two methods on the same clips, in the same order (e.g. the
@@ -169,27 +204,33 @@ def paired_bootstrap_ci(
         num_resamples: ``R``, bootstrap resamples of the clips.
         confidence: nominal coverage of the interval.
         seed: seeds the resampling.
+        method: ``"percentile"`` (default: the quantiles of the resampled means) or ``"bca"`` (bias
+            corrected and accelerated, from the same resamples plus the ``n`` jackknife means; better
+            coverage for skewed differences).
 
     Returns:
         A :class:`PairedDifference`.
 
     Raises:
         ValueError: ``a`` and ``b`` of different shapes or not 1-d, fewer than 2 clips, a NaN or
-            infinite value, ``num_resamples < 1`` or ``confidence`` outside (0, 1).
+            infinite value, ``num_resamples < 1``, ``confidence`` outside (0, 1) or an unknown ``method``.
 
     Examples:
         >>> r = paired_bootstrap_ci([3.0, 4.0, 5.0], [2.0, 3.0, 4.0])  # every clip 1 better
         >>> r.mean, r.ci_low, r.ci_high, r.se, r.n
         (1.0, 1.0, 1.0, 0.0, 3)
     """
+    if method not in ("percentile", "bca"):
+        raise ValueError(f"method: expected 'percentile' or 'bca', got {method!r}")
     va, vb = _check({"a": a, "b": b}, num_resamples=num_resamples, confidence=confidence)
     d = va - vb
     n = d.shape[0]
     (means,) = _resampled_means([d], int(num_resamples), seed)
-    lo, hi = _bounds(means, confidence)
+    lo, hi = _bounds(means, confidence) if method == "percentile" else _bca_bounds(d, means, confidence)
     return PairedDifference(
         mean=float(d.mean()), ci_low=lo, ci_high=hi, n=int(n),
         se=float(d.std(ddof=1) / math.sqrt(n)), confidence=float(confidence), num_resamples=int(num_resamples),
+        method=method,
     )
 
 

@@ -6,10 +6,12 @@ The loop owns the run directory::
     RUN/
       checkpoint.pt     atomic (temp file + os.replace): model, optimiser, step, RNG state, config
       config.json       the resolved TrainConfig
-      logs/             TorchRL CSVLogger (or TensorboardLogger) scalars
+      logs/             the TorchRL logger's (``log.logger``: csv, tensorboard; wandb/ or mlruns/ beside):
+                        scalars, the config as hyperparameters, the previews as videos
       previews/         GIFs of imagined (prior) predictions vs ground truth on unseen objects
       summary.json      final metrics, wall time, throughput
       ema/checkpoint.pt with ``optim.ema_decay > 0``: a run whose model is the weights' moving average
+                        (:class:`WeightAverage`, a ``torch.optim.swa_utils.AveragedModel``)
 
 Reliability:
 
@@ -33,7 +35,7 @@ from evf_rl.checkpoints import (  # re-exported: the checkpoint API predates its
     run_name,
     save_checkpoint,
 )
-from evf_rl.training.averaging import WeightAverage
+from evf_rl.training.averaging import WeightAverage, warm_up_ema
 from evf_rl.training.loop import TrainResult, train
 from evf_rl.training.update import ELBOUpdate
 
@@ -50,4 +52,5 @@ __all__ = [
     "run_name",
     "save_checkpoint",
     "train",
+    "warm_up_ema",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import inspect
@@ -30,7 +31,7 @@ from evf_rl.data.buffer import EpisodicSampler, EpisodicStorage
 from evf_rl.modules import make_world_model
 from evf_rl.objectives import SetELBOLoss
 from evf_rl.training.averaging import WeightAverage
-from evf_rl.training.run_log import _make_logger, _Preview, _scalar_metrics, _truncate_csv_logs
+from evf_rl.training.run_log import Preview, check_logger, flat_hparams, run_logger, scalar_metrics, truncate_csv_logs
 from evf_rl.training.update import ELBOUpdate
 
 __all__ = ["TrainResult", "train"]
@@ -108,9 +109,10 @@ def _train(
         init_from: a run directory or checkpoint whose model weights initialise this run (same
             architecture); ignored when resuming.
         preview_writer: ``writer(videos, path)`` called every ``config.log.gif_every`` steps with
-            ``{"ground truth": [N, T, 3, H, W], "prediction (prior)": [N, T, 3, H, W]}`` (float in
-            [0, 1], CPU) and ``out/previews/step_XXXXXXX.gif``, e.g.
-            :func:`evf_rl.evaluation.plots.video_grid_gif` (what the CLI passes). None: no previews
+            ``{"ground truth": [N, T, 3, H, W] uint8, "prediction (prior)": [N, T, 3, H, W] float in
+            [0, 1]}`` (CPU) and ``out/previews/step_XXXXXXX.gif``, e.g.
+            :func:`evf_rl.evaluation.plots.preview_gif` (what the CLI passes); the same frames also go
+            to the logger as one video (:class:`~evf_rl.training.run_log.Preview`). None: no previews
             (training sits below evaluation and does not draw by itself).
 
     Returns:
@@ -119,6 +121,7 @@ def _train(
     Raises:
         NonFiniteLossError: a loss became NaN/inf (the last checkpoint stays intact).
         FileExistsError: ``out`` already holds a checkpoint and ``resume`` is False.
+        ImportError: ``config.log.logger``'s package is not installed (the message names its extra).
 
     Examples:
         >>> from evf_rl.config import preset
@@ -132,6 +135,8 @@ def _train(
     lead = rank == 0  # only rank 0 writes checkpoints, logs, previews and summaries
     total_steps = _check_run(config, ckpt_path, resume=resume, steps=steps, world_size=world_size)
     out.mkdir(parents=True, exist_ok=True)
+    previews = config.log.gif_every > 0 and lead and preview_writer is not None
+    check_logger(config.log.logger, videos=previews)  # a missing package fails before any work
     device = _device(config, world_size, rank)
     if config.threads is not None:
         torch.set_num_threads(config.threads)
@@ -142,20 +147,19 @@ def _train(
         model, optimizer, ckpt_path, resume=resume, init_from=init_from, device=device, lead=lead)
     if lead:
         atomic_write_text(out / "config.json", json.dumps(config.to_dict(), indent=2))
-    logger = _make_logger(config.log.logger, out) if lead else None
-    preview = None
-    if config.log.gif_every > 0 and lead and preview_writer is not None:
-        preview = _Preview(config, data, out, device, preview_writer)
     update = _make_update(config, loss_fn, optimizer, make_update, world_size=world_size, rank=rank)
     average = _weight_average(config, model, restored_average)
-
-    model.train()
-    t0 = time.perf_counter()
-    final, seen_sequences = _loop(
-        config, model, optimizer, update, dataset, average, device=device, ckpt_path=ckpt_path, start_step=start_step,
-        total_steps=total_steps, restored_metrics=restored_metrics, logger=logger, preview=preview, lead=lead,
-        progress=progress, elapsed=lambda: elapsed_before + time.perf_counter() - t0)
-    wall = time.perf_counter() - t0
+    # the config goes to the logger once per call (a resume sends its own); the logger is closed after the loop
+    with (run_logger(config.log.logger, out, hparams=flat_hparams(config.to_dict()), videos=previews) if lead
+          else contextlib.nullcontext()) as logger:
+        preview = Preview(config, data, out, device, preview_writer, logger=logger) if previews else None
+        model.train()
+        t0 = time.perf_counter()
+        final, seen_sequences = _loop(
+            config, model, optimizer, update, dataset, average, device=device, ckpt_path=ckpt_path,
+            start_step=start_step, total_steps=total_steps, restored_metrics=restored_metrics, logger=logger,
+            preview=preview, lead=lead, progress=progress, elapsed=lambda: elapsed_before + time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
     if lead and total_steps == start_step and not ckpt_path.exists():
         _save(ckpt_path, model, optimizer, average, step=start_step, config=config)
     if world_size > 1:
@@ -260,7 +264,7 @@ def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path
         if torch.cuda.is_available() and state["cuda_rng"]:
             torch.cuda.set_rng_state_all(state["cuda_rng"])
         if lead:
-            _truncate_csv_logs(ckpt_path.parent / "logs", state["step"])
+            truncate_csv_logs(ckpt_path.parent / "logs", state["step"])
         log.info("resumed %s at step %d", ckpt_path, state["step"])
         return state["step"], state["elapsed_s"], dict(state.get("metrics", {})), state.get("ema")
     if init_from is not None:
@@ -281,9 +285,9 @@ def _weight_average(config: TrainConfig, model: torch.nn.Module,
     weights of a run that kept none)."""
     if config.optim.ema_decay <= 0:
         return None
-    average = WeightAverage(model, config.optim.ema_decay)
+    average = WeightAverage(model, decay=config.optim.ema_decay)
     if restored is not None:
-        average.load_state_dict(restored)
+        average.load_checkpoint_state(restored)
     return average
 
 
@@ -292,10 +296,10 @@ def _save(ckpt_path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimi
           metrics: dict[str, float] | None = None) -> None:
     """The checkpoint; with a weight average, also ``RUN/ema/checkpoint.pt``, a run of the averaged weights."""
     save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=step, config=config, elapsed_s=elapsed_s,
-                    metrics=metrics, ema=None if average is None else average.state_dict())
+                    metrics=metrics, ema=None if average is None else average.checkpoint_state())
     if average is not None:
         (ckpt_path.parent / EMA_RUN).mkdir(exist_ok=True)
-        save_checkpoint(ckpt_path.parent / EMA_RUN / CHECKPOINT_NAME, model=average.model, optimizer=None,
+        save_checkpoint(ckpt_path.parent / EMA_RUN / CHECKPOINT_NAME, model=average.module, optimizer=None,
                         step=step, config=config, elapsed_s=elapsed_s, metrics=metrics)
 
 
@@ -354,17 +358,15 @@ def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDatase
             raise NonFiniteLossError(f"{err}; the last good checkpoint is {ckpt_path} "
                                      "(lower the learning rate or enable grad clipping, then resume)") from None
         if average is not None:
-            average.update(model)
+            average.update_parameters(model)
         seen_sequences += dc.batch_size
-        for k, v in _scalar_metrics(loss_td).items():
+        for k, v in scalar_metrics(loss_td).items():
             window.setdefault(k, []).append(v)
         done = step + 1
         if done % config.log.log_every == 0 or done == total_steps:
             final = {k: float(np.mean(v)) for k, v in window.items()}
             if logger is not None:
-                for k, v in final.items():
-                    logger.log_scalar(f"train/{k}", v, step=done)
-                logger.log_scalar("train/lr", lr, step=done)
+                logger.log_metrics({**{f"train/{k}": v for k, v in final.items()}, "train/lr": lr}, step=done)
             window = {}
             bar.set_postfix(loss=f"{final['loss']:.4f}", psnr=f"{final.get('psnr', math.nan):.2f}")
         if lead and (done % config.log.checkpoint_every == 0 or done == total_steps):

@@ -1,7 +1,15 @@
 """One optimisation step of the set-level ELBO (:class:`ELBOUpdate`): loss, finite check, backward,
-clip, Adam; micro-batches, torchrun's ranks and bf16 autocast included."""
+clip, Adam; micro-batches, torchrun's ranks and bf16 autocast included.
+
+Under torchrun the loss module (which owns the model) is wrapped in
+:class:`torch.nn.parallel.DistributedDataParallel`, which averages the gradients over the ranks during
+backward (gloo on CPU, NCCL on GPUs); the model itself is never wrapped, so checkpoints keep its own
+parameter names (no ``module.`` prefix).
+"""
 
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 import torch
@@ -24,6 +32,14 @@ class ELBOUpdate:
             ``loss_*`` terms).
         optimizer: the optimiser over the model's parameters.
         grad_clip: global gradient-norm clip (None disables).
+        micro_batches: equal chunks of this rank's share of the batch, back-propagated one after the
+            other (gradients summed, scaled by ``1 / micro_batches``), then one optimiser step.
+        world_size, rank: torchrun's (the default process group must be initialised when
+            ``world_size > 1``): the global batch is split into ``world_size x micro_batches`` chunks,
+            this rank takes its own, and ``DistributedDataParallel`` averages the gradients.
+        seed: with chunks, chunk ``c``'s latent noise is seeded by ``(seed, step, c)``, so ``N`` ranks
+            equal one process with ``micro_batches=N``.
+        autocast_dtype: run the loss under ``torch.autocast`` with this dtype (None: fp32).
 
     Returns (of ``__call__``):
         The detached loss TensorDict plus ``"loss"``, the summed objective.
@@ -44,13 +60,20 @@ class ELBOUpdate:
         self.params = [p for g in optimizer.param_groups for p in g["params"]]
         self.micro_batches, self.world_size, self.rank, self.seed = micro_batches, world_size, rank, seed
         self.autocast_dtype = autocast_dtype
+        self.forward_fn: torch.nn.Module = loss_fn
+        if world_size > 1:
+            device = self.params[0].device
+            # every parameter of the world models gets a gradient each step: no search for unused ones.
+            # broadcast_buffers=False: each rank keeps its own buffers (the loss's step counter is set alike)
+            self.forward_fn = torch.nn.parallel.DistributedDataParallel(
+                loss_fn, device_ids=[device] if device.type == "cuda" else None, broadcast_buffers=False)
 
     def _loss(self, batch: TensorDictBase) -> TensorDictBase:
         if self.autocast_dtype is None:
-            return self.loss_fn(batch)
+            return self.forward_fn(batch)
         device = batch.device if batch.device is not None else next(iter(self.params)).device
         with torch.autocast(device_type=torch.device(device).type, dtype=self.autocast_dtype):
-            out = self.loss_fn(batch)
+            out = self.forward_fn(batch)
         return out.apply(lambda x: x.float() if x.is_floating_point() else x)
 
     def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
@@ -72,9 +95,12 @@ class ELBOUpdate:
         for j in range(self.micro_batches):
             c = self.rank * self.micro_batches + j
             torch.manual_seed(int(np.random.SeedSequence([self.seed, step, c]).generate_state(1)[0]))
-            loss_td = self._loss(batch[c * size:(c + 1) * size])
-            total = self._checked_total(loss_td, step)
-            (total / self.micro_batches).backward()
+            last = j == self.micro_batches - 1
+            # DDP averages the summed gradients over the ranks in the last micro-batch's backward
+            with contextlib.nullcontext() if last or self.world_size == 1 else self.forward_fn.no_sync():
+                loss_td = self._loss(batch[c * size:(c + 1) * size])
+                total = self._checked_total(loss_td, step)
+                (total / self.micro_batches).backward()
             out = loss_td.detach()
             out["loss"] = total.detach()
             parts.append(out)
@@ -82,14 +108,7 @@ class ELBOUpdate:
         for key in mean.keys(True, True):
             if mean.get(key).is_floating_point():
                 mean.set(key, torch.stack([part.get(key) for part in parts]).mean(0))
-        if self.world_size > 1:
-            import torch.distributed as dist
-
-            for p in self.params:  # average the gradients over the ranks, as DistributedDataParallel does
-                if p.grad is None:
-                    p.grad = torch.zeros_like(p)
-                dist.all_reduce(p.grad)
-                p.grad.div_(self.world_size)
+        if self.world_size > 1:  # the logged terms: the mean over the ranks
             mean = mean.apply(lambda x: _all_mean(x) if x.is_floating_point() else x)
         return self._step(mean, None)
 

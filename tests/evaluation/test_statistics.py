@@ -16,7 +16,10 @@ def test_constant_difference_gives_zero_width_interval():
     assert isinstance(r, PairedDifference)
     assert r.mean == r.ci_low == r.ci_high == 1.0
     assert (r.n, r.se, r.num_resamples, r.confidence) == (5, 0.0, 500, 0.95)
-    assert set(r.to_dict()) == {"mean", "ci_low", "ci_high", "n", "se", "confidence", "num_resamples"}
+    assert set(r.to_dict()) == {"mean", "ci_low", "ci_high", "n", "se", "confidence", "num_resamples", "method"}
+    assert r.method == "percentile"
+    bca = paired_bootstrap_ci(b + 1.0, b, num_resamples=500, method="bca")  # no spread: the same point
+    assert (bca.ci_low, bca.ci_high, bca.method) == (1.0, 1.0, "bca")
 
 
 def test_small_sample_matches_direct_numpy_computation():
@@ -84,7 +87,50 @@ def test_errors(a, b, match):
         paired_bootstrap_ci(a, b)
 
 
+def _skewed_pairs() -> tuple[np.ndarray, np.ndarray]:
+    """30 clips whose differences are right-skewed (exponential): where BCa and percentile part."""
+    rng = np.random.default_rng(5)
+    b = rng.normal(30.0, 2.0, 30)
+    return b + rng.exponential(1.0, 30), b
+
+
+def test_percentile_and_bca_intervals_equal_scipy_bootstrap():
+    """scipy.stats.bootstrap with rng=default_rng(seed) draws its resample indices as rng.integers(0, n,
+    (R, n)), the draw this module makes for R * n <= 2**22, and takes linear-interpolated quantiles, so on the
+    same seed both intervals agree to float rounding (1e-10 on values ~1; BCa's normal quantiles come from
+    the standard library instead of scipy.special). On independent resamples they agree to Monte Carlo error:
+    an endpoint's sd is sqrt(0.025 * 0.975 / R) / phi(1.96) * se ~= 0.038 se at R = 5000, 0.053 se for a
+    difference of two, so 0.25 se is ~5 sd."""
+    stats = pytest.importorskip("scipy.stats")
+    a, b = _skewed_pairs()
+    d = a - b
+    R = 5000
+
+    def scipy_ci(method, seed=11, paired=False):
+        if paired:  # scipy resamples the pairs' indices with the same draw
+            res = stats.bootstrap((a, b), lambda x, y, axis: np.mean(x - y, axis=axis), paired=True, n_resamples=R,
+                                  method=method, confidence_level=0.95, rng=np.random.default_rng(seed))
+        else:
+            res = stats.bootstrap((d,), np.mean, n_resamples=R, method=method, confidence_level=0.95,
+                                  rng=np.random.default_rng(seed))
+        return res.confidence_interval.low, res.confidence_interval.high
+
+    for method, ours in (("percentile", "percentile"), ("BCa", "bca")):
+        r = paired_bootstrap_ci(a, b, num_resamples=R, seed=11, method=ours)
+        for paired in (False, True):
+            assert (r.ci_low, r.ci_high) == pytest.approx(scipy_ci(method, paired=paired), abs=1e-10), (method, paired)
+        lo, hi = scipy_ci(method, seed=12)  # other resamples
+        assert abs(r.ci_low - lo) < 0.25 * r.se and abs(r.ci_high - hi) < 0.25 * r.se
+    percentile = paired_bootstrap_ci(a, b, num_resamples=R, seed=11)
+    bca = paired_bootstrap_ci(a, b, num_resamples=R, seed=11, method="bca")
+    assert bca.ci_low > percentile.ci_low and bca.ci_high > percentile.ci_high  # right skew: BCa shifts up
+    assert bca.mean == percentile.mean and percentile == paired_bootstrap_ci(a, b, num_resamples=R, seed=11,
+                                                                             method="percentile")
+
+
 def test_bad_options():
+    with pytest.raises(ValueError, match="method: expected 'percentile' or 'bca', got 'BCa'"):
+        paired_bootstrap_ci([1.0, 2.0], [0.0, 0.0], method="BCa")
     with pytest.raises(ValueError, match="num_resamples"):
         paired_bootstrap_ci([1.0, 2.0], [0.0, 0.0], num_resamples=0)
     with pytest.raises(ValueError, match="confidence"):
