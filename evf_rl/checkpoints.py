@@ -7,6 +7,7 @@ adaptation and evaluation, so none of them needs another to load a model.
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 from typing import Any
 
@@ -14,15 +15,19 @@ import torch
 
 from evf_rl.utils.io import atomic_torch_save
 from evf_rl.config import TrainConfig
-from evf_rl.modules import make_world_model
+from evf_rl.modules import make_world_model, world_model_defaults
+from evf_rl.modules.world_model import LEGACY_PREFIXES
 from evf_rl.objectives.checked import NonFiniteLossError  # re-exported: its home before objectives/checked.py
 from evf_rl.run_dirs import CHECKPOINT_NAME, EMA_RUN, run_name  # re-exported: the run directory's layout
 
-__all__ = ["CHECKPOINT_NAME", "EMA_RUN", "NonFiniteLossError", "load_checkpoint", "load_world_model", "resolve_device",
-           "run_name", "run_steps", "save_checkpoint"]
+__all__ = ["CHECKPOINT_NAME", "EMA_RUN", "LEGACY_PROPERTY_HEAD", "NonFiniteLossError", "load_checkpoint",
+           "load_world_model", "resolve_device", "run_name", "run_steps", "save_checkpoint", "upgrade_checkpoint",
+           "world_model_hparams"]
 
 _CHECKPOINT_FORMAT = "evf-rl-checkpoint"
-_CHECKPOINT_VERSION = 1
+_CHECKPOINT_VERSION = 2
+"""2 (evf-rl 0.2): the world model composed of parts, optional loss-term state under ``"loss"``; version 1
+checkpoints (0.1, one model with its cores as attributes) are upgraded when loaded (:func:`upgrade_checkpoint`)."""
 
 
 def resolve_device(device: str | torch.device | None) -> torch.device:
@@ -46,12 +51,15 @@ def save_checkpoint(
     elapsed_s: float = 0.0,
     metrics: dict[str, float] | None = None,
     ema: dict[str, Any] | None = None,
+    loss: dict[str, torch.Tensor] | None = None,
 ) -> Path:
     """Write a checkpoint atomically (temporary file, fsync, ``os.replace``).
 
     The file holds only tensors and plain Python containers, so it loads with
     ``torch.load(weights_only=True)``. ``ema``: the state of the run's
     :class:`~evf_rl.training.averaging.WeightAverage`, if it keeps one (stored under ``"ema"``).
+    ``loss``: the loss module's own state (its step counter and the parameters of plugged-in terms,
+    such as a teacher head; stored under ``"loss"``).
     """
     path = Path(path)
     state = {
@@ -69,6 +77,8 @@ def save_checkpoint(
     }
     if ema is not None:
         state["ema"] = ema
+    if loss is not None:
+        state["loss"] = loss
     atomic_torch_save(state, path)
     return path
 
@@ -94,11 +104,44 @@ def load_checkpoint(path: str | Path, *, map_location: str | torch.device = "cpu
         raise ValueError(f"{path}: unreadable checkpoint ({type(err).__name__}: {err})") from err
     if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not an evf-rl checkpoint")
-    if state.get("version") != _CHECKPOINT_VERSION:
+    if state.get("version") not in (1, _CHECKPOINT_VERSION):
         raise ValueError(
             f"{path}: checkpoint version {state.get('version')} is not supported "
-            f"(expected {_CHECKPOINT_VERSION})"
+            f"(expected 1 or {_CHECKPOINT_VERSION})"
         )
+    return upgrade_checkpoint(state)
+
+
+LEGACY_PROPERTY_HEAD = "legacy_property_head"
+"""Where an upgraded 0.1 checkpoint keeps its teacher head (``state["loss"]``), for the training loop to
+move into the :class:`~evf_rl.objectives.PropertyRegression` term it now belongs to."""
+
+
+def upgrade_checkpoint(state: dict[str, Any]) -> dict[str, Any]:
+    """A version-1 checkpoint (evf-rl 0.1) in the version-2 layout; a version-2 one unchanged.
+
+    In 0.1 the world model held its cores as attributes and took the oracle and the teacher head as
+    options: the hparams ``context_source`` (implied by ``kind``) and ``property_dim`` are dropped, the
+    model's ``property_head.*`` tensors move to ``state["loss"]`` (the teacher head is a loss term now)
+    and the cores' state-dict prefixes are renamed (:data:`evf_rl.modules.world_model.LEGACY_PREFIXES`).
+    """
+    if state.get("version") == _CHECKPOINT_VERSION:
+        return state
+    state = dict(state)
+    hparams = dict(state.get("model_hparams", {}))
+    hparams.pop("context_source", None)
+    hparams.pop("property_dim", None)
+    model = dict(state.get("model", {}))
+    head = {k[len("property_head."):]: model.pop(k) for k in list(model) if k.startswith("property_head.")}
+    for old, new in LEGACY_PREFIXES.items():
+        for key in [k for k in model if k.startswith(old)]:
+            model[new + key[len(old):]] = model.pop(key)
+    state.update(version=_CHECKPOINT_VERSION, model_hparams=hparams, model=model)
+    if isinstance(state.get("ema"), dict) and isinstance(state["ema"].get("model"), dict):  # the average's copy
+        ema_model = {k: v for k, v in state["ema"]["model"].items() if not k.startswith("property_head.")}
+        state["ema"] = {**state["ema"], "model": ema_model}
+    if head:
+        state["loss"] = {**state.get("loss", {}), **{f"{LEGACY_PROPERTY_HEAD}.{k}": v for k, v in head.items()}}
     return state
 
 
@@ -121,8 +164,19 @@ def load_world_model(path: str | Path, *, device: str | torch.device | None = No
 
     device = resolve_device(device)
     state = load_checkpoint(path, map_location=device)
-    model = make_world_model(**state["model_hparams"])
+    model = make_world_model(**world_model_hparams(state["model_hparams"]))
     model.load_state_dict(state["model"])
     return model.to(device).eval()
 
 
+def world_model_hparams(saved: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's model hparams with the defaults of options added after it was written.
+
+    Raises:
+        ValueError: naming options that :func:`~evf_rl.modules.make_world_model` does not take.
+    """
+    defaults = world_model_defaults()
+    unknown = sorted(set(saved) - set(inspect.signature(make_world_model).parameters))
+    if unknown:
+        raise ValueError(f"model hparams {unknown}: not options of make_world_model (a newer evf-rl's checkpoint?)")
+    return {**{k: v for k, v in defaults.items() if k not in saved}, **saved}

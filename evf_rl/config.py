@@ -279,6 +279,12 @@ class TrainConfig:
     precision: str = "fp32"
     """``"fp32"``, or ``"bf16"``: the forward pass under ``torch.autocast(dtype=torch.bfloat16)``
     (weights, gradients and Adam stay float32). Off by default until measured on the target GPU."""
+    compile: bool = False
+    """``torch.compile`` the graphs a training step repeats, the generator step (once per predicted frame)
+    and the frame encoder (:func:`evf_rl.training.update.compile_world_model`); on CUDA with CUDA graphs
+    (mode ``"reduce-overhead"``). The first step pays the compilation (minutes on a CPU; inductor caches
+    it for later runs of the same shapes); the weights, and so the checkpoints, are the eager model's.
+    Off by default (``benchmarks/bench_train_step.py --compile`` measures what it gains)."""
     preset: str = "custom"
     """Name of the preset this config came from (informational)."""
 

@@ -64,8 +64,8 @@ def test_evf_kwargs_carry_cs_mode_and_the_teacher_heads_frame():
     cfg.model.context_mode, cfg.model.oracle_frame, cfg.model.context_dim = "mean", "object", 3
     kw = cfg.model.world_model_kwargs(action_dim=4)
     assert (kw["context_mode"], kw["oracle_frame"], kw["context_dim"]) == ("mean", "object", 3)
-    wm = make_world_model(**kw, property_dim=2)  # the teacher head reads the properties in the object frame
-    assert wm.context_mode == "mean" and wm.oracle_frame == "object"
+    wm = make_world_model(**kw)
+    assert wm.context_source.mode == "mean" and wm.hparams["oracle_frame"] == "object"
 
 
 def test_presets_are_fresh_objects():

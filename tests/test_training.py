@@ -180,14 +180,13 @@ def test_runs_saved_before_an_option_existed_still_resume_and_initialise(tiny_da
     """A checkpoint without a later option's key means that option's default; any other change refuses."""
     train(_debug(steps=2), data=tiny_dataset, out=tmp_path / "old", progress=False)
     state = load_checkpoint(tmp_path / "old")
-    del state["model_hparams"]["property_dim"]  # as written before the teacher head existed
+    del state["model_hparams"]["encoder_logvar_init"]  # as written before the option existed
     torch.save(state, tmp_path / "old" / CHECKPOINT_NAME)
     assert train(_debug(steps=4), data=tiny_dataset, out=tmp_path / "old", resume=True, progress=False).steps == 4
     assert train(_debug(steps=1), data=tiny_dataset, out=tmp_path / "new", init_from=tmp_path / "old",
                  progress=False).steps == 1
     changed = _debug(steps=1)
-    changed.loss.property_weight = 1.0  # the saved run has no teacher head: a different model
-    changed.model.oracle_frame = "object"  # the synthetic squares have one hidden property
+    changed.model.ngf = 6  # another generator width: a different model
     with pytest.raises(ValueError, match="differs"):
         train(changed, data=tiny_dataset, out=tmp_path / "other", init_from=tmp_path / "old", progress=False)
 
@@ -356,3 +355,23 @@ def test_weight_average_equals_the_warm_up_average_over_seeded_steps():
     for k, v in restored.module.state_dict().items():
         assert torch.equal(v, reference[k]), k
     assert any(not torch.equal(v, net.state_dict()[k]) for k, v in reference.items() if v.is_floating_point())
+
+
+def test_a_teacher_run_keeps_its_head_in_the_loss_and_resumes_exactly(tiny_dataset, tmp_path):
+    """The teacher head is a loss term: its weights are saved with the loss's state and restored on resume."""
+    cfg = _debug(steps=2)
+    cfg.loss.property_weight = 1.0
+    cfg.model.oracle_frame = "object"  # the synthetic squares have one hidden property
+    train(cfg, data=tiny_dataset, out=tmp_path / "a", progress=False)
+    state = load_checkpoint(tmp_path / "a")
+    heads = [k for k in state["loss"] if k.endswith("head.weight")]
+    assert heads and "step_count" in state["loss"] and not any("property" in k for k in state["model"])
+    cfg4 = _debug(steps=4)
+    cfg4.loss.property_weight, cfg4.model.oracle_frame = 1.0, "object"
+    train(cfg4, data=tiny_dataset, out=tmp_path / "a", resume=True, progress=False)
+    straight = train(cfg4, data=tiny_dataset, out=tmp_path / "b", progress=False)
+    resumed, direct = load_checkpoint(tmp_path / "a"), load_checkpoint(straight.checkpoint)
+    for key, value in direct["loss"].items():
+        assert torch.equal(resumed["loss"][key], value), key
+    for key, value in direct["model"].items():
+        assert torch.equal(resumed["model"][key], value), key

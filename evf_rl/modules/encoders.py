@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["FrameEncoder", "ExperienceEncoder", "LOGVAR_CLIP"]
+__all__ = ["FrameEncoder", "ExperienceEncoder", "LOGVAR_CLIP", "normal_params"]
 
 LOGVAR_CLIP = 10.0
 
@@ -30,7 +30,13 @@ def _tile(x: torch.Tensor, v: torch.Tensor | None) -> torch.Tensor:
     return torch.cat([x, v[:, :, None, None].expand(N, v.shape[1], H, W)], dim=1)
 
 
-def _normal_params(loc: torch.Tensor, logvar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def normal_params(loc: torch.Tensor, logvar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(loc, scale)`` of a head's ``(loc, log σ²)``: ``scale = exp(0.5 · clip(log σ², -10, 10))`` (SAVP).
+
+    Examples:
+        >>> normal_params(torch.zeros(1), torch.zeros(1))[1].tolist()
+        [1.0]
+    """
     return loc, torch.exp(0.5 * logvar.clamp(-LOGVAR_CLIP, LOGVAR_CLIP))
 
 
@@ -111,7 +117,7 @@ class FrameEncoder(nn.Module):
         x = F.leaky_relu(self.norm1(self.conv1(x)), 0.2)  # [N, 2nef, H/4, W/4]
         x = F.leaky_relu(self.norm2(self.conv2(x)), 0.2)  # [N, 4nef, H/8, W/8]
         x = x.mean(dim=(-2, -1))  # [N, 4nef]
-        loc, scale = _normal_params(self.loc(x), self.logvar(x))
+        loc, scale = normal_params(self.loc(x), self.logvar(x))
         return loc.reshape(*lead, -1), scale.reshape(*lead, -1)
 
 
@@ -253,4 +259,4 @@ class ExperienceEncoder(nn.Module):
         if self.query_head is not None:
             q = self._frame_features(query_pixels[:, :Q]).reshape(B, -1)  # [B, Q*F]
             h = F.relu(self.query_head(torch.cat([h, q], dim=-1)))  # [B, hidden]
-        return _normal_params(self.loc(h), self.logvar(h))
+        return normal_params(self.loc(h), self.logvar(h))

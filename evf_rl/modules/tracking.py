@@ -40,7 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from evf_rl.modules.encoders import ExperienceEncoder, _normal_params
+from evf_rl.modules.encoders import ExperienceEncoder, normal_params
 
 __all__ = [
     "TRACK_FEATURES",
@@ -367,4 +367,4 @@ class TrackingExperienceEncoder(ExperienceEncoder):
         delta = torch.diff(f, dim=1, prepend=f[:, :1]) * self.delta_scale
         x = F.relu(self.features(torch.cat([f, delta], dim=-1)))  # [BM, T, F]
         h = self._pool_videos(x, support_action, B, M)  # [B, hidden]
-        return _normal_params(self.loc(h), self.logvar(h))
+        return normal_params(self.loc(h), self.logvar(h))

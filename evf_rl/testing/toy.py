@@ -3,8 +3,8 @@
 * :class:`QuadraticToyEnv`: ``state += scale * action``, ``reward = -||state - target||²``: a
   planner's known optimum (first action ``target - state`` when reachable, clamped otherwise).
 * :class:`ToyVideoWorldModel`: a tiny convolutional recurrent video predictor that implements the
-  world model's step-wise planning API (``predictor.initial_state/state_shapes/step``,
-  ``posterior_z``, ``encode_context`` and the ``action_dim/image_size/z_dim/context_dim``
+  world model's step-wise planning API (``state_shapes``, ``initial_state``, ``imagine_step``,
+  ``encode_context`` and the ``action_dim/image_size/z_dim/context_dim``
   attributes), so :class:`~evf_rl.envs.video_model_env.VideoModelEnv` and the planners can be
   tested and benchmarked without a trained model.
 
@@ -225,6 +225,10 @@ class ToyVideoWorldModel(nn.Module):
         self.post = nn.Linear(3 + context_dim, z_dim)
         self.ctx = nn.Linear(3, max(context_dim, 1))
 
+    def state_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Per-sample shapes of the recurrent state."""
+        return self.predictor.state_shapes()
+
     def posterior_z(
         self, prev_frame: torch.Tensor, frame: torch.Tensor, context: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -235,8 +239,28 @@ class ToyVideoWorldModel(nn.Module):
         loc = self.post(feat)
         return loc, torch.ones_like(loc)
 
+    def initial_state(self, context_pixels: torch.Tensor, context_action: torch.Tensor,
+                      context: torch.Tensor | None = None, *,
+                      generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """Teacher forcing over the context frames ``[n, Tc, 3, H, W]`` with the posterior's mean z."""
+        n, Tc = context_pixels.shape[:2]
+        state = self.predictor.initial_state(n, device=context_pixels.device, dtype=context_pixels.dtype)
+        for t in range(Tc - 1):
+            z, _ = self.posterior_z(context_pixels[:, t], context_pixels[:, t + 1], context)
+            _, state = self.predictor.step(context_pixels[:, t], context_pixels[:, 0], context_action[:, t], z,
+                                           context, state)
+        return state
+
+    def imagine_step(self, frame: torch.Tensor, first_frame: torch.Tensor, action: torch.Tensor,
+                     context: torch.Tensor | None, state: dict[str, torch.Tensor], *,
+                     generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """One imagined frame with z = 0 (the prior's mean)."""
+        z = frame.new_zeros(frame.shape[0], self.z_dim)
+        return self.predictor.step(frame, first_frame, action, z, context, state)
+
     def encode_context(
-        self, support_pixels: torch.Tensor, support_action: torch.Tensor | None = None
+        self, support_pixels: torch.Tensor, support_action: torch.Tensor | None = None,
+        query_pixels: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Support videos ``[B,M,T_s,3,H,W]`` -> context ``(loc, scale)``, each ``[B, Dc]``."""
         if self.context_dim == 0:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import inspect
 import json
 import logging
 import math
@@ -23,13 +22,13 @@ from tqdm.auto import tqdm
 
 from evf_rl.utils.io import atomic_write_text, directory_lock
 from evf_rl.adaptation import MAMLUpdate
-from evf_rl.checkpoints import (CHECKPOINT_NAME, EMA_RUN, NonFiniteLossError, load_checkpoint, resolve_device,
-                                save_checkpoint)
+from evf_rl.checkpoints import (CHECKPOINT_NAME, EMA_RUN, LEGACY_PROPERTY_HEAD, NonFiniteLossError, load_checkpoint,
+                                resolve_device, save_checkpoint, world_model_hparams)
 from evf_rl.config import TrainConfig
 from evf_rl.data import EpisodicDataset
 from evf_rl.data.buffer import EpisodicSampler, EpisodicStorage
 from evf_rl.modules import make_world_model
-from evf_rl.objectives import SetELBOLoss
+from evf_rl.objectives import MotionWeight, PropertyRegression, SetELBOLoss, TwinDifference
 from evf_rl.training.averaging import WeightAverage
 from evf_rl.training.run_log import Preview, check_logger, flat_hparams, run_logger, scalar_metrics, truncate_csv_logs
 from evf_rl.training.update import ELBOUpdate
@@ -73,11 +72,10 @@ def _distributed() -> tuple[int, int]:
     return dist.get_world_size(), dist.get_rank()
 
 
-def _with_defaults(saved: dict[str, Any], model: torch.nn.Module) -> dict[str, Any]:
-    """A checkpoint's model hparams with the constructor defaults of options added after it was written."""
-    params = inspect.signature(type(model).__init__).parameters
-    defaults = {k: p.default for k, p in params.items() if p.default is not inspect.Parameter.empty}
-    return {**{k: v for k, v in defaults.items() if k in model.hparams and k not in saved}, **saved}
+def _check_same_model(saved: dict[str, Any], model: torch.nn.Module, source: Path | str) -> None:
+    """Refuse a checkpoint whose model (its hparams, with the defaults of later options) differs from the config's."""
+    if world_model_hparams(saved) != dict(model.hparams):
+        raise ValueError(f"{source}: checkpoint model {saved} differs from the config's {dict(model.hparams)}")
 
 
 def _train(
@@ -144,7 +142,7 @@ def _train(
     torch.manual_seed(config.seed)
     model, loss_fn, optimizer = _build(config, dataset, data, make_model, device)
     start_step, elapsed_before, restored_metrics, restored_average = _restore(
-        model, optimizer, ckpt_path, resume=resume, init_from=init_from, device=device, lead=lead)
+        model, loss_fn, optimizer, ckpt_path, resume=resume, init_from=init_from, device=device, lead=lead)
     if lead:
         atomic_write_text(out / "config.json", json.dumps(config.to_dict(), indent=2))
     update = _make_update(config, loss_fn, optimizer, make_update, world_size=world_size, rank=rank)
@@ -156,12 +154,12 @@ def _train(
         model.train()
         t0 = time.perf_counter()
         final, seen_sequences = _loop(
-            config, model, optimizer, update, dataset, average, device=device, ckpt_path=ckpt_path,
+            config, model, loss_fn, optimizer, update, dataset, average, device=device, ckpt_path=ckpt_path,
             start_step=start_step, total_steps=total_steps, restored_metrics=restored_metrics, logger=logger,
             preview=preview, lead=lead, progress=progress, elapsed=lambda: elapsed_before + time.perf_counter() - t0)
         wall = time.perf_counter() - t0
     if lead and total_steps == start_step and not ckpt_path.exists():
-        _save(ckpt_path, model, optimizer, average, step=start_step, config=config)
+        _save(ckpt_path, model, optimizer, average, step=start_step, config=config, loss=loss_state(loss_fn))
     if world_size > 1:
         import torch.distributed as dist
 
@@ -225,40 +223,68 @@ def _dataset(config: TrainConfig, data: str | Path) -> EpisodicDataset:
 
 def _build(config: TrainConfig, dataset: EpisodicDataset, data: str | Path,
            make_model: Callable[..., torch.nn.Module] | None, device: torch.device):
-    """The model (from the config and the dataset's action and property sizes), its loss and Adam."""
+    """The model (from the config and the dataset's action and property sizes), its loss with the
+    configured terms, and Adam over both (a term such as the teacher head has parameters of its own)."""
     factory = make_model or make_world_model
     model_kwargs = config.model.world_model_kwargs(action_dim=dataset.action_dim, properties_dim=dataset.properties_dim)
-    if config.loss.property_weight > 0:  # the teacher head regresses the dataset's hidden properties
+    model = factory(**model_kwargs).to(device)
+    lc = config.loss
+    loss_fn = SetELBOLoss(
+        model, beta=lc.beta, gamma=lc.gamma, beta_warmup_steps=lc.beta_warmup_steps,
+        beta_warmup_start=lc.beta_warmup_start, free_nats=lc.free_nats,
+        pixel_weight=MotionWeight(lc.motion_weight) if lc.motion_weight > 0 else None,
+        terms=_terms(config, model, dataset, data)).to(device)
+    return model, loss_fn, torch.optim.Adam(loss_fn.parameters(), lr=config.optim.lr)
+
+
+def _terms(config: TrainConfig, model: torch.nn.Module, dataset: EpisodicDataset, data: str | Path) -> list:
+    """The set-ELBO's optional terms that the ``loss`` section asks for (each off at weight 0)."""
+    lc, terms = config.loss, []
+    if lc.twin_weight > 0:
+        terms.append(TwinDifference(lc.twin_weight))
+    if lc.property_weight > 0:  # the teacher head regresses the dataset's hidden properties
         if dataset.properties_dim < 1:
             raise ValueError(f"property_weight > 0: the dataset {data} records no hidden properties")
-        model_kwargs["property_dim"] = dataset.properties_dim
-        model_kwargs.setdefault("oracle_frame", config.model.oracle_frame)
-    model = factory(**model_kwargs).to(device)
-    loss_fn = SetELBOLoss(
-        model, beta=config.loss.beta, gamma=config.loss.gamma,
-        beta_warmup_steps=config.loss.beta_warmup_steps, beta_warmup_start=config.loss.beta_warmup_start,
-        motion_weight=config.loss.motion_weight, property_weight=config.loss.property_weight,
-        twin_weight=config.loss.twin_weight, free_nats=config.loss.free_nats,
-    )
-    return model, loss_fn, torch.optim.Adam(model.parameters(), lr=config.optim.lr)
+        if not getattr(model, "context_is_inferred", False):
+            raise ValueError(f"property_weight > 0: the teacher head reads E(c|S); a {config.model.kind} model has none")
+        terms.append(PropertyRegression(model.context_dim, dataset.properties_dim, weight=lc.property_weight,
+                                        frame=config.model.oracle_frame))
+    return terms
 
 
-def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path: Path, *, resume: bool,
+def loss_state(loss_fn: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """The loss module's own state, without the world model's (its step counter, the terms' parameters)."""
+    return {k: v for k, v in loss_fn.state_dict().items() if not k.startswith("world_model.")}
+
+
+def _load_loss_state(loss_fn: torch.nn.Module, saved: dict[str, torch.Tensor] | None, source: Path | str) -> None:
+    """Restore :func:`loss_state` (a 0.1 checkpoint's teacher head goes into its PropertyRegression term)."""
+    saved = dict(saved or {})
+    legacy = {k[len(LEGACY_PROPERTY_HEAD) + 1:]: saved.pop(k) for k in list(saved) if k.startswith(LEGACY_PROPERTY_HEAD)}
+    heads = [i for i, t in enumerate(getattr(loss_fn, "terms", [])) if isinstance(t, PropertyRegression)]
+    if legacy and heads:
+        saved.update({f"terms.{heads[0]}.head.{k}": v for k, v in legacy.items()})
+    mine = loss_state(loss_fn)
+    unexpected = sorted(set(saved) - set(mine))
+    if unexpected:
+        raise ValueError(f"{source}: the checkpoint's loss state {unexpected} does not fit this run's loss terms")
+    loss_fn.load_state_dict({**loss_fn.state_dict(), **saved})
+
+
+def _restore(model: torch.nn.Module, loss_fn: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path: Path, *,
+             resume: bool,
              init_from: str | Path | None, device: torch.device, lead: bool
              ) -> tuple[int, float, dict[str, float], dict[str, Any] | None]:
     """Resumes from ``ckpt_path`` (weights, Adam, RNG) or initialises from ``init_from``; returns
     ``(start step, seconds trained before, the checkpoint's metrics, its weight average's state or None)``."""
     if resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path, map_location=device)
-        if _with_defaults(state["model_hparams"], model) != dict(model.hparams):
-            raise ValueError(
-                f"{ckpt_path}: checkpoint model {state['model_hparams']} differs from the config's "
-                f"{dict(model.hparams)}"
-            )
+        _check_same_model(state["model_hparams"], model, ckpt_path)
         if state["optimizer"] is None:
             raise ValueError(f"{ckpt_path}: holds no optimiser state (a weight average's run, RUN/{EMA_RUN}?); "
                              "train on from it with --init-from instead of --resume")
         model.load_state_dict(state["model"])
+        _load_loss_state(loss_fn, state.get("loss"), ckpt_path)
         optimizer.load_state_dict(state["optimizer"])  # its saved rate: the loop sets the config's schedule
         torch.set_rng_state(state["torch_rng"])
         if torch.cuda.is_available() and state["cuda_rng"]:
@@ -269,10 +295,7 @@ def _restore(model: torch.nn.Module, optimizer: torch.optim.Optimizer, ckpt_path
         return state["step"], state["elapsed_s"], dict(state.get("metrics", {})), state.get("ema")
     if init_from is not None:
         source = load_checkpoint(init_from, map_location=device)
-        if _with_defaults(source["model_hparams"], model) != dict(model.hparams):
-            raise ValueError(
-                f"{init_from}: its model {source['model_hparams']} differs from the config's {dict(model.hparams)}"
-            )
+        _check_same_model(source["model_hparams"], model, init_from)
         model.load_state_dict(source["model"])
         log.info("initialised from %s (step %d)", init_from, source["step"])
     return 0, 0.0, {}, None
@@ -293,10 +316,10 @@ def _weight_average(config: TrainConfig, model: torch.nn.Module,
 
 def _save(ckpt_path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
           average: WeightAverage | None, *, step: int, config: TrainConfig, elapsed_s: float = 0.0,
-          metrics: dict[str, float] | None = None) -> None:
+          metrics: dict[str, float] | None = None, loss: dict[str, torch.Tensor] | None = None) -> None:
     """The checkpoint; with a weight average, also ``RUN/ema/checkpoint.pt``, a run of the averaged weights."""
     save_checkpoint(ckpt_path, model=model, optimizer=optimizer, step=step, config=config, elapsed_s=elapsed_s,
-                    metrics=metrics, ema=None if average is None else average.checkpoint_state())
+                    metrics=metrics, ema=None if average is None else average.checkpoint_state(), loss=loss)
     if average is not None:
         (ckpt_path.parent / EMA_RUN).mkdir(exist_ok=True)
         save_checkpoint(ckpt_path.parent / EMA_RUN / CHECKPOINT_NAME, model=average.module, optimizer=None,
@@ -318,13 +341,16 @@ def _make_update(config: TrainConfig, loss_fn: torch.nn.Module, optimizer: torch
             raise ValueError(f"precision: expected 'fp32' or 'bf16', got {config.precision!r}")
         return ELBOUpdate(loss_fn, optimizer, grad_clip=config.optim.grad_clip,
                           micro_batches=config.optim.grad_accumulation, world_size=world_size, rank=rank,
-                          seed=config.seed, autocast_dtype=torch.bfloat16 if config.precision == "bf16" else None)
+                          seed=config.seed, autocast_dtype=torch.bfloat16 if config.precision == "bf16" else None,
+                          compile=config.compile)
+    if config.compile:
+        raise ValueError("compile: only the default ELBO update compiles (not MAML or a given update)")
     if config.optim.grad_accumulation != 1:
         raise ValueError("grad_accumulation > 1 needs the default ELBO update (not MAML)")
     return make_update(loss_fn, optimizer, grad_clip=config.optim.grad_clip)
 
 
-def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDataset,
+def _loop(config: TrainConfig, model, loss_fn, optimizer, update, dataset: EpisodicDataset,
           average: WeightAverage | None, *, device: torch.device,
           ckpt_path: Path, start_step: int, total_steps: int, restored_metrics: dict[str, float], logger, preview,
           lead: bool, progress: bool | None, elapsed: Callable[[], float]) -> tuple[dict[str, float], int]:
@@ -370,7 +396,8 @@ def _loop(config: TrainConfig, model, optimizer, update, dataset: EpisodicDatase
             window = {}
             bar.set_postfix(loss=f"{final['loss']:.4f}", psnr=f"{final.get('psnr', math.nan):.2f}")
         if lead and (done % config.log.checkpoint_every == 0 or done == total_steps):
-            _save(ckpt_path, model, optimizer, average, step=done, config=config, elapsed_s=elapsed(), metrics=final)
+            _save(ckpt_path, model, optimizer, average, step=done, config=config, elapsed_s=elapsed(), metrics=final,
+                  loss=loss_state(loss_fn))
         if preview is not None and (done % config.log.gif_every == 0 or done == total_steps):
             preview.write(model, done)
     bar.close()

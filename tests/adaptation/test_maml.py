@@ -165,7 +165,7 @@ def test_maml_meta_trains_an_evf_model_including_its_encoder(dataset):
                              encoder_conv_channels=(4, 4, 4, 4), encoder_feature_dim=4, encoder_hidden_dim=4)
     g, out = _meta_step(model, dataset.sample(2, generator=np.random.default_rng(2)), first_order=True)
     assert torch.isfinite(out["loss"]) and float(out["loss_kl_context"]) > 0
-    assert any(bool(d.abs().sum() > 0) for k, d in g.items() if k.startswith("experience_encoder."))
+    assert any(bool(d.abs().sum() > 0) for k, d in g.items() if k.startswith("context_source.encoder."))
 
 
 def test_inner_adaptation_lowers_the_query_loss_on_average(dataset):

@@ -254,7 +254,7 @@ def test_constant_oracle_is_the_same_model_blind_to_the_properties():
     assert constant.kind == "oracle" and constant.hparams["oracle_properties"] == "constant"
     assert [p.shape for p in true.parameters()] == [p.shape for p in constant.parameters()]
     rebuilt = make_world_model(**constant.hparams)
-    assert rebuilt.oracle_properties == "constant"
+    assert rebuilt.context_source.properties == "constant"
     td = _oracle_batch()
     torch.testing.assert_close(constant(td.clone())["context", "sample"], torch.zeros(2, 4))
     swapped = td.clone()
@@ -275,7 +275,7 @@ def test_pose_oracle_reads_the_first_yaw_and_none_of_the_properties():
     """The pose control: c = (cos, sin) of the query's first yaw, whatever the properties; the same parameters."""
     true, pose = _model("oracle", context_dim=4), _model("oracle", context_dim=4, oracle_properties="pose")
     assert [p.shape for p in true.parameters()] == [p.shape for p in pose.parameters()]
-    assert make_world_model(**pose.hparams).oracle_properties == "pose"
+    assert make_world_model(**pose.hparams).context_source.properties == "pose"
     td = _oracle_batch()
     yaw = td["query", "object_pose"][:, 0, 2]
     expected = torch.stack([yaw.cos(), yaw.sin(), torch.zeros(2), torch.zeros(2)], dim=-1)
@@ -286,7 +286,7 @@ def test_pose_oracle_reads_the_first_yaw_and_none_of_the_properties():
     turned = td.clone()
     turned["query", "object_pose"][:, 0, 2] += 0.5
     assert not torch.allclose(pose(turned)["context", "sample"], expected)
-    with pytest.raises(ValueError, match="oracle_properties='pose'"):
+    with pytest.raises(ValueError, match="properties='pose'"):
         _model("oracle", context_dim=1, oracle_frame="object", oracle_properties="pose")
 
 
@@ -296,7 +296,7 @@ def test_look_alike_oracle_reads_the_group_mean_turned_like_the_true_properties(
     true = _model("oracle", context_dim=4)
     look = _model("oracle", context_dim=4, oracle_properties="look-alike")
     assert [p.shape for p in true.parameters()] == [p.shape for p in look.parameters()]
-    assert make_world_model(**look.hparams).oracle_properties == "look-alike"
+    assert make_world_model(**look.hparams).context_source.properties == "look-alike"
     assert "look_alike_properties" in look.in_keys and "object_properties" not in look.in_keys
     td = _oracle_batch()
     td["look_alike_properties"] = td["object_properties"].flip(0)
@@ -326,8 +326,8 @@ def test_oracle_has_no_context_kl_and_round_trips_its_hparams():
     assert float(loss["loss_kl_context"]) == 0.0
     again = make_world_model(**oracle.hparams)
     assert again.hparams == oracle.hparams and again.kind == "oracle"
-    with pytest.raises(ValueError, match="context_source"):
-        make_world_model("evf", action_dim=4, context_source="oracle", **TINY)
+    with pytest.raises(ValueError, match="context_dim"):
+        make_world_model("evf", action_dim=4, context_dim=0, **TINY)
 
 
 # ------------------------------------------------------------------ conditioning and query context
@@ -375,28 +375,6 @@ def test_query_conditioned_encoder_reads_the_query_context_frames():
     assert plain.experience_encoder.query_head is None
 
 
-def test_teacher_head_regresses_the_true_properties_in_the_image_frame():
-    from evf_rl.objectives import SetELBOLoss
-
-    wm = _model("evf", property_dim=4)
-    td = _oracle_batch()
-    out = wm(td.clone())
-    target = out["context", "property_target"]
-    oracle = _model("oracle", context_dim=4)
-    torch.testing.assert_close(target, oracle.oracle_context(td))  # the same frame as the oracle's c
-    torch.testing.assert_close(out["context", "property_pred"], wm.property_head(out["context", "loc"]))
-    loss = SetELBOLoss(wm, property_weight=0.5)(td.clone())
-    expected = 0.5 * (out["context", "property_pred"] - target).pow(2).mean()
-    torch.testing.assert_close(loss["loss_property"], expected)
-    loss["loss_property"].backward()
-    assert wm.experience_encoder.loc.weight.grad.abs().sum() > 0  # the teacher signal reaches E
-    assert "loss_property" not in SetELBOLoss(wm)(td.clone()).keys()  # off by default
-    with pytest.raises(ValueError, match="property_dim"):
-        SetELBOLoss(_model("evf"), property_weight=1.0)
-    with pytest.raises(ValueError, match="experience encoder"):
-        _model("savp", property_dim=4)
-
-
 class _MeanColourEncoder(torch.nn.Module):
     """A user's own E(c|S): the support set's mean colour per channel through a linear layer."""
 
@@ -419,7 +397,7 @@ def test_user_supplied_experience_encoder_is_used_and_trains_one_step():
     enc = _MeanColourEncoder()
     wm = _model(experience_encoder=enc)
     assert wm.experience_encoder is enc and wm.hparams["experience_encoder"] == "custom"
-    assert not any(n.startswith("experience_encoder.convs") for n, _ in wm.named_parameters())
+    assert not any(n.startswith("context_source.encoder.convs") for n, _ in wm.named_parameters())
     before = {n: p.detach().clone() for n, p in wm.named_parameters()}
     optim = torch.optim.Adam(wm.parameters(), lr=1e-2)
     losses = SetELBOLoss(wm)(_batch())
@@ -428,8 +406,8 @@ def test_user_supplied_experience_encoder_is_used_and_trains_one_step():
     optim.step()
     assert enc.calls == 1
     changed = {n for n, p in wm.named_parameters() if not torch.equal(p, before[n])}
-    assert {"experience_encoder.loc.weight", "experience_encoder.logvar"} <= changed
-    assert any(n.startswith("predictor.") for n in changed)
+    assert {"context_source.encoder.loc.weight", "context_source.encoder.logvar"} <= changed
+    assert any(n.startswith("generator.predictor.") for n in changed)
     # c depends on the support set only through the user's encoder: same mean colour, same c.
     td = _batch()
     shuffled = td.clone()
@@ -466,10 +444,10 @@ def test_two_stage_world_model_keeps_the_oracles_generator_and_reads_c_from_the_
     enc = TrackingExperienceEncoder(context_dim=2, image_size=16, feature_dim=8, hidden_dim=8)
     wm = two_stage_world_model(oracle, enc)
     assert wm.kind == "evf" and wm.experience_encoder is enc and wm.hparams["context_mode"] == "mean"
-    assert wm.hparams["experience_encoder"] == "track" and not wm.context_query
+    assert wm.hparams["experience_encoder"] == "track" and wm.context_source.query_frames == 0
     oracle_sd = oracle.state_dict()
     for k, v in wm.state_dict().items():
-        if not k.startswith("experience_encoder."):
+        if not k.startswith("context_source.encoder."):
             assert torch.equal(v, oracle_sd[k]), k
     rebuilt = make_world_model(**wm.hparams)  # a named encoder: hparams alone rebuild the run
     rebuilt.load_state_dict(wm.state_dict())

@@ -153,77 +153,6 @@ def test_total_loss_on_a_hand_computed_case():
     assert SetELBOLoss(wm, beta=0.1, gamma=0.0)(td)["loss_kl_context"].item() == 0.0
 
 
-def _motion_case():
-    """One clip of 3 RGB frames of 1x4 pixels. Frame 1: pixel 0 turns on; frame 2: pixel 1 changes by
-    0.5 and pixel 2 by 0.01 (below the 0.02 threshold): moving = {(t=1, px 0), (t=2, px 1)}."""
-    frames = torch.zeros(1, 3, 3, 1, 4)
-    frames[:, 1:, :, :, 0] = 1.0
-    frames[:, 2, :, :, 1] = 0.5
-    frames[:, 2, :, :, 2] = 0.01
-    err = torch.zeros(1, 2, 3, 1, 4)
-    err[:, 0, :, :, 0] = 0.1  # only the moving pixels are wrong
-    err[:, 1, :, :, 1] = 0.1
-    return frames, err
-
-
-@pytest.mark.parametrize("w", [1.0, 3.0])
-def test_motion_weight_scales_the_error_of_moving_pixels(w):
-    frames, err = _motion_case()
-    wm = _FixedModel(frames[:, 1:] + err, torch.zeros(1, 2, 1), torch.ones(1, 2, 1))
-    td = TensorDict({"query": {"pixels": frames}}, [1])
-    plain = SetELBOLoss(wm, beta=0.0)(td)["loss_reconstruction"].item()
-    assert plain == pytest.approx(0.1 * 6 / 24)  # 6 wrong values out of 2 frames x 3 channels x 4 pixels
-    weighted = SetELBOLoss(wm, beta=0.0, motion_weight=w)(td)["loss_reconstruction"].item()
-    assert weighted == pytest.approx((1 + w) * plain)  # still a mean over all 24 values
-    mask = SetELBOLoss(wm, motion_weight=w).motion_mask(td, frames)
-    assert mask.shape == (1, 2, 1, 1, 4) and mask.flatten().tolist() == [1, 0, 0, 0, 0, 1, 0, 0]
-    # an error on a still pixel is not weighted
-    err2 = err.clone()
-    err2[:, 1, :, :, 3] = 0.2
-    wm2 = _FixedModel(frames[:, 1:] + err2, torch.zeros(1, 2, 1), torch.ones(1, 2, 1))
-    got = SetELBOLoss(wm2, beta=0.0, motion_weight=w)(td)["loss_reconstruction"].item()
-    assert got == pytest.approx(((1 + w) * 0.6 + 0.6) / 24)
-    # L2: squared errors, the same weights
-    l2 = SetELBOLoss(wm, beta=0.0, motion_weight=w, reconstruction="l2")(td)["loss_reconstruction"].item()
-    assert l2 == pytest.approx((1 + w) * 0.01 * 6 / 24)
-
-
-def test_motion_weight_excludes_pusher_pixels():
-    frames, err = _motion_case()
-    wm = _FixedModel(frames[:, 1:] + err, torch.zeros(1, 2, 1), torch.ones(1, 2, 1))
-    pusher = torch.zeros(1, 3, 1, 1, 4, dtype=torch.bool)
-    pusher[:, 2, :, :, 1] = True  # the pusher covers pixel 1 at frame 2: its change is the robot's
-    pusher[:, 0, :, :, 0] = True  # at frame 0 only: pixel 0's change into frame 1 stays weighted
-    td = TensorDict({"query": {"pixels": frames, "pusher_mask": pusher}}, [1])
-    w = 3.0
-    out = SetELBOLoss(wm, beta=0.0, motion_weight=w)(td)["loss_reconstruction"].item()
-    assert out == pytest.approx(((1 + w) * 0.3 + 0.3) / 24)
-    # the key is configurable like the others; a remapped, absent key excludes nothing
-    loss = SetELBOLoss(wm, beta=0.0, motion_weight=w)
-    loss.set_keys(pusher_mask=("query", "robot"))
-    assert loss(td)["loss_reconstruction"].item() == pytest.approx((1 + w) * 0.6 / 24)
-    td2 = TensorDict({"query": {"pixels": frames, "robot": pusher}}, [1])
-    assert loss(td2)["loss_reconstruction"].item() == pytest.approx(out)
-    with pytest.raises(ValueError, match="robot"):
-        loss(TensorDict({"query": {"pixels": frames, "robot": pusher[:, :, :, :, :2]}}, [1]))
-
-
-def test_zero_motion_weight_is_exactly_the_plain_loss():
-    wm = _model("savp")
-    td = _batch().exclude("support")
-    td["query", "pusher_mask"] = torch.rand(2, 4, 1, 16, 16) > 0.5
-    torch.manual_seed(0)
-    out = SetELBOLoss(wm, motion_weight=0.0)(td)
-    torch.manual_seed(0)
-    ref = wm.observe(td.copy())
-    plain = (ref["query", "pred_pixels"] - td["query", "pixels"][:, 1:].float() / 255).abs().mean()
-    assert torch.equal(out["loss_reconstruction"], plain)
-    torch.manual_seed(0)
-    assert SetELBOLoss(wm, motion_weight=2.0)(td)["loss_reconstruction"] > plain  # random frames: most pixels move
-    with pytest.raises(ValueError, match="motion_weight"):
-        SetELBOLoss(wm, motion_weight=-1.0)
-
-
 def test_loss_samples_z_and_c_inside_forward():
     wm = _model()
     loss = SetELBOLoss(wm)
@@ -280,9 +209,8 @@ def test_nested_key_remapping():
     assert out["loss_kl_context"] > 0
     with pytest.raises(ValueError, match="not an accepted tensordict key"):
         loss.set_keys(bogus="x")
-    loss.set_keys(context_loc=("nowhere", "cl"))  # a key the model does not write: an error, not a skipped KL
-    with pytest.raises(ValueError, match="'nowhere', 'cl'"):
-        loss(td)
+    loss.set_keys(context_loc=("elsewhere", "cl"))  # a shared key moves on the model too
+    assert wm.context_loc_key == ("elsewhere", "cl") and loss(td)["loss_kl_context"] > 0
     loss.set_keys(context_loc=("out", "cl"), dataset_size="missing")
     with pytest.raises(ValueError, match="dataset_size"):
         loss(td)
@@ -340,29 +268,6 @@ def test_declared_keys_are_what_it_reads_and_writes(kind):
         loss(only_in.exclude(missing))
 
 
-def test_twin_difference_pays_for_drawing_the_twins_apart():
-    # 4 clips of 2 frames (1 predicted) of 1x1x1 "images": twins (0, 2) and (1, 3); targets 0, 0.5, 0.4, 0.1
-    target = torch.tensor([0.0, 0.5, 0.4, 0.1]).reshape(4, 1, 1, 1, 1)
-    frames = torch.cat([torch.zeros(4, 1, 1, 1, 1), target], dim=1)
-    td = TensorDict({"query": {"pixels": frames}, "twin_index": torch.tensor([2, 3, 0, 1])}, [4])
-    hedge = torch.tensor([0.2, 0.3, 0.2, 0.3]).reshape(4, 1, 1, 1, 1)  # each pair's average: no difference drawn
-    wm = _FixedModel(hedge, torch.zeros(4, 1, 1), torch.ones(4, 1, 1))
-    out = SetELBOLoss(wm, beta=0.0, twin_weight=2.0)(td)
-    # |0 - (0 - 0.4)| = 0.4 and |0 - (0.5 - 0.1)| = 0.4, once per pair
-    assert out["loss_twin"].item() == pytest.approx(2.0 * 0.4)
-    assert "loss_twin" in SetELBOLoss(wm, twin_weight=2.0).out_keys and "twin_index" in SetELBOLoss(wm, twin_weight=1.0).in_keys
-    # a prediction off by the same amount for both twins draws their difference exactly: no twin term
-    shifted = _FixedModel(target + 0.1, torch.zeros(4, 1, 1), torch.ones(4, 1, 1))
-    assert SetELBOLoss(shifted, beta=0.0, twin_weight=2.0)(td)["loss_twin"].item() == pytest.approx(0.0, abs=1e-7)
-    assert "loss_twin" not in SetELBOLoss(wm, beta=0.0)(td).keys()
-    with pytest.raises(ValueError, match="must pair"):  # half a paired batch (a micro-batch)
-        SetELBOLoss(_FixedModel(hedge[:2], torch.zeros(2, 1, 1), torch.ones(2, 1, 1)), twin_weight=1.0)(td[:2])
-    with pytest.raises(ValueError, match="pair_twins=True"):
-        SetELBOLoss(wm, twin_weight=1.0)(td.exclude("twin_index"))
-    with pytest.raises(ValueError, match="twin_weight must be >= 0"):
-        SetELBOLoss(wm, twin_weight=-1.0)
-
-
 def test_free_nats_pay_only_the_kl_above_them():
     wm = _model("savp")
     td = _batch()
@@ -380,3 +285,51 @@ def test_free_nats_pay_only_the_kl_above_them():
     assert all(p.grad is None or not p.grad.any() for p in wm.frame_encoder.parameters())  # no gradient below
     with pytest.raises(ValueError, match="free_nats"):
         SetELBOLoss(wm, free_nats=-1.0)
+
+
+def test_the_step_counter_advances_itself_in_training_mode_only():
+    loss = SetELBOLoss(_model("savp"), beta=1e-2, beta_warmup_steps=10)
+    td = _batch().exclude("support")
+    betas = [loss(td)["beta"].item() for _ in range(3)]  # no set_step: the counter moves by itself
+    assert betas == pytest.approx([0.0, 1e-3, 2e-3]) and int(loss.step_count) == 3
+    loss.eval()
+    loss(td)
+    assert int(loss.step_count) == 3  # evaluation does not advance the schedule
+    loss.train()
+    loss.set_step(5)  # the override
+    assert loss(td)["beta"].item() == pytest.approx(5e-3) and int(loss.step_count) == 6
+
+
+def test_non_positive_dataset_size_is_refused():
+    td = _batch()
+    td["dataset_size"] = torch.tensor([10.0, 0.0])
+    with pytest.raises(RuntimeError, match="positive"):
+        SetELBOLoss(_model(), gamma=1.0)(td)
+
+
+def test_set_keys_reaches_the_world_model():
+    wm = _model("savp")
+    loss = SetELBOLoss(wm)
+    loss.set_keys(pixels=("obs", "frames"), pred_pixels=("out", "pred"))
+    assert wm.pixels_key == ("obs", "frames") and wm.pred_pixels_key == ("out", "pred")
+    assert ("obs", "frames") in loss.in_keys
+    b = _batch()
+    td = TensorDict({"obs": {"frames": b["query", "pixels"]}, "query": {"action": b["query", "action"]}}, [2])
+    assert loss(td)["loss_reconstruction"] > 0
+
+
+@pytest.mark.slow
+def test_the_loss_compiles_without_a_graph_break():
+    """torch.compile captures the whole loss (world model's rollout included) as one graph, and runs a step."""
+    import torch._dynamo
+
+    wm = _model("evf")
+    loss = SetELBOLoss(wm, beta_warmup_steps=10)
+    td = _batch()
+    torch._dynamo.reset()
+    explanation = torch._dynamo.explain(loss)(td)
+    assert explanation.graph_break_count == 0, [b.reason for b in explanation.break_reasons]
+    compiled = torch.compile(loss, backend="aot_eager")
+    out = compiled(td)
+    _total(out).backward()
+    assert all(p.grad is not None for p in wm.parameters())
