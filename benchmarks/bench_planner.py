@@ -1,14 +1,25 @@
 """Time per replan and peak memory: VisualCEMPlanner against TorchRL's stock CEMPlanner.
 
-Both planners drive the same :class:`~evf_rl.envs.video_model_env.VideoModelEnv` (same world
-model, start state, candidates, horizon and iterations; the stock planner wrapped in
-``torch.no_grad()`` so that it does not build graphs). Peak memory: each planner in a fresh
-subprocess (``--rounds`` times), two replans, peak RSS (``ru_maxrss``) minus the RSS just before the
-first replan (on CUDA: ``torch.cuda.max_memory_allocated`` minus the memory allocated before).
-Time: one subprocess alternates the two planners (one warm-up replan each, then ``--repeats``
-timed ones), so both see the same interference, and compares the median process CPU time per
-replan (one thread; on CUDA, synchronised wall time). The ratio line is
+Both planners drive a :class:`~evf_rl.envs.video_model_env.VideoModelEnv` over the same world model
+(same start state, candidates, horizon and iterations; the stock planner wrapped in
+``torch.no_grad()`` so that it does not build graphs); with ``--compile`` the visual planner's env
+compiles the model's imagination step (``VideoModelEnv(compile=True)``), the stock planner's does not.
+The visual planner runs with its defaults (``candidate_batch="auto"``: chunks of candidates on a
+CPU) unless ``--candidate-batch`` is given.
+Peak memory: each planner in a fresh subprocess (``--rounds`` times): one warm-up replan (a
+compilation, if any), then the peak resident set is reset (``/proc/self/clear_refs``) and two replans
+run; the peak RSS (``VmHWM``) minus the RSS just before them (on CUDA: ``torch.cuda.max_memory_allocated``
+minus the memory allocated before). Time: one subprocess alternates the two planners (one warm-up
+replan each, then ``--repeats`` timed ones), so both see the same interference, and compares the
+fastest process CPU time per replan (one thread; on CUDA, synchronised wall time): on a shared
+machine the minimum is the least disturbed measurement. The ratio line is
 ``time_ratio=<visual/stock> memory_ratio=<visual/stock> mode=<action mode>``.
+
+With ``--paper-replan``, a line before it times one replan of
+:class:`~evf_rl.modules.planners.VisualMPCPolicy` at the paper's budget (200 candidates, top 10, 3
+iterations, a horizon of 2 pushes) with a 32 px ``cpu``-preset EVF model (ngf 8, FiLM, ConvLSTM
+kernel 3, nef 16; untrained weights) on a :class:`~evf_rl.envs.PushingEnv` observation, the fastest of
+``--repeats``: ``replan_s=<seconds>`` (process CPU seconds on one thread).
 
 With ``--icem``, a last line compares sample efficiency on the same env and start state: the mean
 final cost (minus the imagined return of the final plan, over ``--icem-seeds`` seeds) of plain CEM
@@ -29,10 +40,10 @@ mask as :class:`~evf_rl.modules.planners.VisualMPCPolicy` does.
 
 Examples (a shared 2-core CPU: use one thread and a small model)::
 
-    python benchmarks/bench_planner.py                       # EVF model, 32 px, ngf 4, 200 candidates
+    python benchmarks/bench_planner.py --threads 1                    # EVF model, 32 px, ngf 4, 200 candidates
+    python benchmarks/bench_planner.py --threads 1 --action-mode push --horizon 2 --paper-replan
     python benchmarks/bench_planner.py --model toy --image-size 64
     python benchmarks/bench_planner.py --device cuda --image-size 64 --ngf 8 --action-mode push
-    python benchmarks/bench_planner.py --action-mode push --horizon 2 --candidate-batch 50 --icem
     python benchmarks/bench_planner.py --action-mode push --horizon 2 --candidate-batch 50 --icem \
         --icem-run runs/savp-cpu --icem-data data/omnipush-sim --icem-seeds 8
 
@@ -59,7 +70,29 @@ def _rss_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def _build(args):
+def _reset_peak_rss() -> bool:
+    """Resets the peak resident set (Linux >= 4.0); False where it cannot."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss_bytes() -> int:
+    """``VmHWM``, the peak resident set since the last reset (else ``ru_maxrss``)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _build(args, *, compile: bool = False):
     import torch
     from tensordict import TensorDict
 
@@ -75,7 +108,7 @@ def _build(args):
 
         wm = make_world_model(args.model, action_dim=4, image_size=S, ngf=args.ngf)
     wm = wm.to(args.device).eval()
-    env = VideoModelEnv(wm, action_mode=args.action_mode, device=args.device)
+    env = VideoModelEnv(wm, action_mode=args.action_mode, device=args.device, compile=compile)
     g = torch.Generator().manual_seed(0)
     raw = TensorDict(
         {
@@ -90,7 +123,9 @@ def _build(args):
     return env, td
 
 
-def _planners(args, env) -> dict:
+def _planners(args, which: tuple[str, ...] = ("visual", "stock")) -> tuple[dict, object]:
+    """The planners (each over its own env of the same model, the visual one compiled with ``--compile``)
+    and the start state."""
     from torchrl.modules.planners import CEMPlanner
 
     from evf_rl.modules.planners import VisualCEMPlanner
@@ -98,10 +133,15 @@ def _planners(args, env) -> dict:
     common = dict(
         planning_horizon=args.horizon, optim_steps=args.iters, num_candidates=args.candidates, top_k=args.top_k
     )
-    return {
-        "visual": VisualCEMPlanner(env, **common, seed=0, candidate_batch=args.candidate_batch),
-        "stock": CEMPlanner(env, **common),
-    }
+    env, td = _build(args)
+    planners = {}
+    if "visual" in which:
+        visual_env = _build(args, compile=True)[0] if args.compile else env  # the same seed: the same weights
+        chunk = {} if args.candidate_batch is None else {"candidate_batch": args.candidate_batch}
+        planners["visual"] = VisualCEMPlanner(visual_env, **common, seed=0, **chunk)
+    if "stock" in which:
+        planners["stock"] = CEMPlanner(env, **common)
+    return planners, td
 
 
 def _replan(planner, td, cuda: bool) -> tuple[float, float]:
@@ -122,8 +162,7 @@ def worker(args) -> dict:
 
     torch.set_num_threads(args.threads)
     cuda = args.device.startswith("cuda")
-    env, td = _build(args)
-    planners = _planners(args, env)
+    planners, td = _planners(args, ("visual", "stock") if args.worker == "time" else (args.worker,))
     if args.worker == "time":
         # interleaved in one process: both planners see the same interference; CPU time (one thread)
         # is far less sensitive to other processes than wall time
@@ -137,19 +176,51 @@ def worker(args) -> dict:
         return out
     planner = planners[args.worker]
     del planners
+    _replan(planner, td, cuda)  # warm-up: a compilation's own memory is not the planner's
     if cuda:
         torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
         base = torch.cuda.memory_allocated()
     else:
+        _reset_peak_rss()
         base = _rss_bytes()
     for _ in range(2):  # the second call warm-starts (VisualCEMPlanner)
         _replan(planner, td, cuda)
     if cuda:
         peak = torch.cuda.max_memory_allocated() - base
     else:
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base
+        peak = _peak_rss_bytes() - base
     return {"peak_mb": max(peak, 0) / 2**20}
+
+
+def paper_replan_seconds(args) -> float:
+    """The fastest of ``--repeats`` replans of VisualMPCPolicy at the paper's budget (module docstring)."""
+    import torch
+    from tensordict import TensorDict
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    from evf_rl.envs.pushing_env import PushingEnv
+    from evf_rl.modules import make_world_model
+    from evf_rl.modules.planners import CEMSettings, VisualMPCPolicy
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    wm = make_world_model("evf", action_dim=4, image_size=32, ngf=8, z_dim=8, context_dim=5, conditioning="film",
+                          context_query=True, lstm_kernel_size=3, nef=16, encoder_conv_channels=(8, 16, 16, 16),
+                          encoder_feature_dim=32, encoder_hidden_dim=32).to(args.device).eval()  # the cpu preset
+    env = TransformedEnv(PushingEnv(image_size=64, object_id=3, seed=0), InitTracker())
+    obs = env.reset(TensorDict({"init_object_pose": torch.tensor([0.0, 0.01, 0.3]),
+                                "goal_pose": torch.tensor([0.04, 0.0, 0.3])}, []))
+    env.close()
+    support = torch.randint(0, 256, (3, 10, 3, 64, 64), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    policy = VisualMPCPolicy(wm, planner=CEMSettings(), support=support, compile=args.compile)  # the paper's CEM
+    cuda = args.device.startswith("cuda")
+    best = math.inf
+    for i in range(args.repeats + int(args.compile)):  # with --compile, a first replan compiles
+        wall, cpu = _replan(policy, obs, cuda)
+        if i >= int(args.compile):
+            best = min(best, wall if cuda else cpu)
+    return best
 
 
 def _trained_problems(args) -> list:
@@ -247,10 +318,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--action-mode", choices=["frame", "push"], default="frame", help="VideoModelEnv action mode")
     p.add_argument("--candidates", type=int, default=200, help="CEM candidates per iteration (paper: 200)")
     p.add_argument("--top-k", type=int, default=10, help="CEM elites (paper: 10)")
-    p.add_argument("--candidate-batch", type=int, default=None, help="VisualCEMPlanner chunk size (default: all)")
+    p.add_argument("--candidate-batch", type=int, default=None,
+                   help="VisualCEMPlanner chunk size (default: the planner's, 'auto')")
+    p.add_argument("--compile", action="store_true", help="the visual planner's env compiles the imagination step")
+    p.add_argument("--paper-replan", action="store_true",
+                   help="also time one VisualMPCPolicy replan at the paper's budget (replan_s=, before the ratios)")
     p.add_argument("--horizon", type=int, default=5, help="planning horizon in env steps")
     p.add_argument("--iters", type=int, default=2, help="CEM iterations per replan")
-    p.add_argument("--repeats", type=int, default=3, help="timed replans per planner (after one warm-up each)")
+    p.add_argument("--repeats", type=int, default=3, help="timed replans per planner (after one warm-up each; the "
+                   "fastest counts)")
     p.add_argument("--rounds", type=int, default=1, help="fresh-subprocess memory measurements per planner")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads in each subprocess")
     p.add_argument("--device", default="cpu", help="torch device")
@@ -281,17 +357,20 @@ def main(argv: list[str] | None = None) -> None:
         wall = ", ".join(f"{t:.0f}" for t in times[which]["wall_ms"])
         cpu = ", ".join(f"{t:.0f}" for t in times[which]["cpu_ms"])
         print(f"{which:>6}: wall ms/replan [{wall}]  cpu ms/replan [{cpu}]", flush=True)
-    ms = {k: statistics.median(times[k][metric]) for k in times}
-    mb = {k: statistics.median(v) for k, v in peaks.items()}
+    ms = {k: min(times[k][metric]) for k in times}
+    mb = {k: min(v) for k, v in peaks.items()}
     print(
         f"config: model={args.model} S={args.image_size} ngf={args.ngf} mode={args.action_mode} "
         f"N={args.candidates} K={args.top_k} T={args.horizon} iters={args.iters} device={args.device} "
-        f"threads={args.threads} candidate_batch={args.candidate_batch}"
+        f"threads={args.threads} candidate_batch={args.candidate_batch or 'auto'} compile={args.compile}"
     )
     print(
-        f"visual: {ms['visual']:.1f} ms/replan ({metric}, median), {mb['visual']:.1f} MB peak; "
+        f"visual: {ms['visual']:.1f} ms/replan ({metric}, fastest), {mb['visual']:.1f} MB peak; "
         f"stock: {ms['stock']:.1f} ms/replan, {mb['stock']:.1f} MB peak"
     )
+    if args.paper_replan:
+        print(f"replan_s={paper_replan_seconds(args):.2f} (VisualMPCPolicy, cpu preset 32 px, 200 candidates, top 10, "
+              f"3 iterations, 2 pushes, {args.threads} thread(s), compile={args.compile})", flush=True)
     print(f"time_ratio={ms['visual'] / ms['stock']:.3f} memory_ratio={mb['visual'] / mb['stock']:.3f} "
           f"mode={args.action_mode}", flush=True)
     if args.icem:

@@ -24,6 +24,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import InitTracker, TransformedEnv
 
+from evf_rl.checkpoints import load_world_model
 from evf_rl.envs import PushingEnv, catalogue
 from evf_rl.modules import make_world_model
 from evf_rl.modules.planners import VisualMPCPolicy
@@ -48,8 +49,6 @@ def main() -> None:
 
     # 1. the world model: a trained run, or an untrained tiny SAVP (the smoke run)
     if args.run is not None:
-        from evf_rl.training import load_world_model
-
         wm = load_world_model(args.run)
     else:
         wm = make_world_model("savp", action_dim=4, image_size=32, ngf=4, z_dim=2, nef=4)

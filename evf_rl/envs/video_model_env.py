@@ -1,10 +1,23 @@
 """The learned video model (imagination mode) as a TorchRL model-based env, for visual MPC.
 
-One env step imagines the frames of one action with the world model's step-wise API
-(``wm.predictor.step``) and scores the last imagined frame against a goal image with a pixel L2
-that ignores the pusher (or another objective, :mod:`~evf_rl.envs.rewards`). Everything the next step needs is in ``observation_spec`` (current
-frame, first frame, every recurrent tensor of ``wm.predictor.state_shapes()``, the context ``c``,
-the goal and its mask), because ``ModelBasedEnvBase._step`` silently drops every other key.
+One env step imagines the frames of one action with the world model's step-wise API and scores the
+last imagined frame against a goal image with a pixel L2 that ignores the pusher (or another
+objective, :mod:`~evf_rl.envs.rewards`). Everything the next step needs is in ``observation_spec``
+(current frame, first frame, every recurrent tensor of ``wm.state_shapes()``, the context ``c``, the
+goal and its mask), because ``ModelBasedEnvBase._step`` silently drops every other key.
+
+The world model is anything with this small protocol (:class:`~evf_rl.modules.EVFWorldModel` has it;
+:class:`~evf_rl.testing.toy.ToyVideoWorldModel` is a minimal one):
+
+* ``image_size``, ``action_dim``, ``context_dim`` (0: no context);
+* ``state_shapes() -> {name: per-sample shape}`` of the recurrent state;
+* ``initial_state(context_pixels [n, Tc, 3, H, W], context_action [n, Tc, A], context [n, Dc] | None,
+  *, generator) -> state``: the state after the context frames;
+* ``imagine_step(frame, first_frame, action [n, A], context, state, *, generator) -> (next frame, state)``:
+  one imagined frame (its latent drawn as TorchRL's exploration type says: the prior's mean under
+  ``DETERMINISTIC``, a draw under ``RANDOM``);
+* ``encode_context(support_pixels, support_action=None) -> (loc, scale)``: only for resets that give a
+  support set instead of c.
 
 Action parametrisations (``action_mode``):
 
@@ -73,6 +86,14 @@ def _to_float_pixels(x: torch.Tensor) -> torch.Tensor:
     return to_float_pixels(x).float()
 
 
+def _compiled(fn: Callable, options: bool | dict[str, Any]) -> Callable | None:
+    """``torch.compile(fn, **options)`` (``True``: the defaults below), or None for ``False``."""
+    if options is False:
+        return None
+    kwargs = {"dynamic": False} if options is True else dict(options)
+    return torch.compile(fn, **kwargs)
+
+
 class _ImagineStep(TensorDictModuleBase):
     """``td -> td`` with the next frame, recurrent state and reward (the env's world model)."""
 
@@ -119,14 +140,9 @@ class _ImagineStep(TensorDictModuleBase):
         if action is None:
             raise KeyError(f"VideoModelEnv: the action key {c['action_key']!r} is missing from the tensordict.")
         actions = self.per_frame_actions(td, flat(action))  # [n, K, A]
+        step = c["imagine_step"] if c["imagine_step"] is not None else wm.imagine_step
         for k in range(actions.shape[1]):
-            if c["z_mode"] == "sample":
-                gen = c["generator"]
-                z = torch.randn(n, wm.z_dim, generator=gen, device=gen.device if gen is not None else frame.device)
-                z = z.to(device=frame.device, dtype=frame.dtype)
-            else:
-                z = frame.new_zeros(n, wm.z_dim)
-            frame, state = wm.predictor.step(frame, first, actions[:, k], z, context, state)
+            frame, state = step(frame, first, actions[:, k], context, state, generator=c["generator"])
         xy = actions[:, -1, :2] * (c["view_size"] / 2.0)  # pusher position in the last imagined frame
         pusher = c["mask_fn"](xy, S).reshape(n, 1, S, S)
         goal = _to_float_pixels(flat(td.get(c["goal_key"])))
@@ -147,7 +163,7 @@ class VideoModelEnv(ModelBasedEnvBase):
 
     Observation spec (all float32 unless noted): ``pixels [3, H, W]`` (current frame in [0, 1]),
     ``first_pixels [3, H, W]``, ``predictor_state/<name>`` for every entry of
-    ``wm.predictor.state_shapes()``, ``context [Dc]`` (EVF only), ``goal_pixels [3, H, W]``,
+    ``wm.state_shapes()``, ``context [Dc]`` (EVF only), ``goal_pixels [3, H, W]``,
     ``goal_mask [1, H, W]`` bool (True where the goal counts), and ``push_centre [2]`` (metres, push
     mode only). Constant entries (first frame, context, goal) are shared, not copied, between steps.
 
@@ -155,10 +171,11 @@ class VideoModelEnv(ModelBasedEnvBase):
     the current frame), ``context_action [Tc, 4]`` (per-frame actions; the last one is unused), the
     context (``context [Dc]``, or ``support_pixels [M, T_s, 3, H, W]`` to encode with
     ``wm.encode_context``; EVF only), ``goal_pixels`` and optionally ``goal_mask`` and
-    ``push_centre``. The predictor state is warmed up by teacher forcing over the context frames,
-    with ``z`` of each context transition from the posterior ``wm.posterior_z``. ``env.reset()``
-    without these keys returns zeros (for spec checks). During imagination ``z`` is the prior mean
-    (``z_mode="zero"``, deterministic) or a fresh prior sample per frame (``z_mode="sample"``).
+    ``push_centre``. The predictor state is warmed up by teacher forcing over the context frames
+    (``wm.initial_state``). ``env.reset()`` without these keys returns zeros (for spec checks).
+    Every latent is drawn as TorchRL's exploration type says (``set_exploration_type``): the mean
+    under ``DETERMINISTIC`` / ``MEAN`` / ``MODE`` (the planners' default), a fresh draw per frame under
+    ``RANDOM``.
 
     Reward: ``reward`` (default :func:`~evf_rl.envs.rewards.masked_l2_reward`, the paper's pixel L2) of
     the last imagined frame of the step against the goal, the pusher masked out by
@@ -174,13 +191,15 @@ class VideoModelEnv(ModelBasedEnvBase):
         approach_radius: push start distance from ``push_centre`` for the default ``start_fn``.
         start_fn: ``(direction [n] rad, offset [n] m, centre [n, 2] m) -> start [n, 2] m``; default
             :func:`circle_push_start` with ``radius=approach_radius``.
-        z_mode: ``"zero"`` or ``"sample"`` (see above).
-        generator: random generator for ``z_mode="sample"``.
+        generator: random generator of the latent draws (under ``RANDOM``).
         mask_fn: ``(xy [n, 2] m, image_size) -> bool [n, 1, H, W]`` pusher mask
             (default ``pusher_mask_from_xy``).
         view_size: metres covered by the view.
         reward: the planner's objective, a name of :data:`~evf_rl.envs.rewards.REWARDS` (``"pixel"``,
             ``"moments"``) or ``reward(pred, goal, pusher_mask, goal_mask) -> [..., 1]``.
+        compile: ``torch.compile`` the world model's ``imagine_step`` (``True``, or a dict of
+            ``torch.compile`` arguments): the same frames to float tolerance, faster once compiled
+            (the first steps of each new batch size wait for the compilation, minutes on a CPU).
         pixels_key, first_pixels_key, state_key, context_key, goal_key, goal_mask_key,
         push_centre_key, action_key, reward_key: the env's keys.
         context_pixels_key, context_action_key, support_pixels_key, support_action_key: reset inputs.
@@ -211,11 +230,11 @@ class VideoModelEnv(ModelBasedEnvBase):
         max_offset: float = 0.03,
         approach_radius: float = 0.07,
         start_fn: StartFn | None = None,
-        z_mode: Literal["zero", "sample"] = "zero",
         generator: torch.Generator | None = None,
         mask_fn: MaskFn | None = None,
         view_size: float = VIEW_SIZE,
         reward: str | RewardFn = "pixel",
+        compile: bool | dict[str, Any] = False,
         pixels_key: NestedKey = "pixels",
         first_pixels_key: NestedKey = "first_pixels",
         state_key: NestedKey = "predictor_state",
@@ -233,8 +252,6 @@ class VideoModelEnv(ModelBasedEnvBase):
     ):
         if action_mode not in ("push", "frame"):
             raise ValueError(f"action_mode: expected 'push' or 'frame', got {action_mode!r}.")
-        if z_mode not in ("zero", "sample"):
-            raise ValueError(f"z_mode: expected 'zero' or 'sample', got {z_mode!r}.")
         if action_mode == "push" and frames_per_push < 2:
             raise ValueError(f"frames_per_push must be >= 2, got {frames_per_push}.")
         if start_fn is None:
@@ -242,15 +259,16 @@ class VideoModelEnv(ModelBasedEnvBase):
             def start_fn(direction, offset, centre):
                 return circle_push_start(direction, offset, centre, radius=approach_radius)
 
-        state_shapes = dict(world_model.predictor.state_shapes())
+        state_shapes = dict(world_model.state_shapes())
         cfg = {
             "action_mode": action_mode, "frames_per_push": frames_per_push, "push_distance": push_distance,
-            "max_offset": max_offset, "start_fn": start_fn, "z_mode": z_mode, "generator": generator,
+            "max_offset": max_offset, "start_fn": start_fn, "generator": generator,
             "mask_fn": mask_fn if mask_fn is not None else pusher_mask_from_xy, "view_size": view_size,
             "pixels_key": pixels_key, "first_pixels_key": first_pixels_key, "state_key": state_key,
             "context_key": context_key, "goal_key": goal_key, "goal_mask_key": goal_mask_key,
             "push_centre_key": push_centre_key, "action_key": action_key, "reward_key": reward_key,
             "state_names": list(state_shapes), "reward_fn": resolve_reward(reward),
+            "imagine_step": _compiled(world_model.imagine_step, compile),
         }  # fmt: skip
         super().__init__(_ImagineStep(cfg, world_model), device=device)
         self.cfg = cfg
@@ -334,12 +352,7 @@ class VideoModelEnv(ModelBasedEnvBase):
                     f"{self.support_pixels_key!r} [M, T_s, 3, {S}, {S}] in the reset tensordict."
                 )
         with torch.no_grad():
-            state = wm.predictor.initial_state(n, device=frames.device, dtype=frames.dtype)
-            for t in range(Tc - 1):  # teacher forcing over the context frames
-                # models whose posterior also sees the action (posterior_action=True) get it
-                extra = {"action": actions[:, t]} if getattr(wm, "posterior_action", False) else {}
-                z, _ = wm.posterior_z(frames[:, t], frames[:, t + 1], context, **extra)
-                _, state = wm.predictor.step(frames[:, t], frames[:, 0], actions[:, t], z, context, state)
+            state = wm.initial_state(frames, actions, context, generator=c["generator"])
         out = TensorDict(
             {
                 c["pixels_key"]: frames[:, -1].reshape(*bs, 3, S, S),

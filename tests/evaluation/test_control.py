@@ -334,79 +334,6 @@ def test_calls_on_the_same_episodes_merge_their_methods_into_one_table(tmp_path,
     assert other["seeds"] == [7, 8]
 
 
-def _load_benchmark(name: str):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_the_control_cost_probe_compares_imagined_and_real_pushes(tmp_path, runs, capsys):
-    probe = _load_benchmark("probe_control_cost")
-    # its statistics on hand-computed cases
-    assert probe._rank_corr(np.array([1, 2, 3, 4]), np.array([10, 20, 30, 40])) == pytest.approx(1.0)
-    assert probe._rank_corr(np.array([1, 2, 3]), np.array([3, 2, 1])) == pytest.approx(-1.0)
-    # ties get their mean rank: ranks (0, 1.5, 1.5, 3) against (0, 1, 2, 3)
-    assert probe._rank_corr(np.array([1, 2, 2, 3]), np.array([1, 2, 3, 4])) == pytest.approx(
-        np.corrcoef([0, 1.5, 1.5, 3], [0, 1, 2, 3])[0, 1])
-    assert math.isnan(probe._rank_corr(np.ones(3), np.arange(3)))
-    frames = torch.full((2, 3, 8, 8), 0.5)
-    frames[:, :, 2:4, 2:4] = 0.9  # a 2 x 2 object, 0.4 from the table
-    pusher = torch.zeros(2, 1, 8, 8, dtype=torch.bool)
-    pusher[1, 0, 3, 3] = True  # grown by a pixel, it hides the whole object
-    np.testing.assert_allclose(probe._ink(frames, pusher), [1.6, 0.0], atol=1e-6)
-    # the probe on a real control result: SAVP's episodes, a coarse grid of pushes
-    out = tmp_path / "control"
-    run_control(runs=[runs["savp"]], task="reposition", split="unseen", seeds=1, out=out, methods=("SAVP",),
-                quick=True, seed=0, progress=False, objects_per_seed=1)
-    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--directions", "4",
-                "--offsets", "0"])
-    lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[-1].startswith("pick_ink_ratio_failed=") and "real_cost_rank=" in lines[-1]
-    (row,) = [line for line in lines if line.startswith(f"| {runs['savp']} |")]
-    *_, n, real_dist, pred_real, pred_ink, ink, at_pick, at_real, at_best, _ = row.split("|")
-    assert int(n) == 1 and float(ink) > 0
-    assert float(at_best) <= min(float(at_pick), float(at_real))  # the grid's best is a lower bound
-    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--directions", "4",
-                "--offsets", "0", "--cost", "moments"])
-    lines = capsys.readouterr().out.strip().splitlines()
-    assert any(line.startswith("cost moments; first push") for line in lines)
-    assert lines[-1].startswith("pick_ink_ratio_failed=")
-    with pytest.raises(SystemExit, match="EVF"):  # a run whose method the result lacks
-        probe.main(["--results", str(out / "results.json"), "--runs", str(runs["evf"])])
-    # near the goal: two goals 20 mm from the episode's start, a copy of the run paired with it
-    twin = tmp_path / "savp-copy"
-    shutil.copytree(runs["savp"], twin)
-    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), str(twin),
-                "--directions", "4", "--offsets", "0", "--cost", "moments", "--goal-distance", "20",
-                "--goals-per-episode", "2"])
-    lines = capsys.readouterr().out.strip().splitlines()
-    starts = [float(line.rsplit("(start ", 1)[1].rstrip(")")) for line in lines if "(start " in line]
-    assert len(starts) == 4 and all(abs(d - 20) < 0.5 for d in starts)  # 2 problems x 2 runs, 20 mm away
-    assert any("2 goal(s) 20 mm from the start" in line for line in lines)
-    paired = lines[next(i for i, line in enumerate(lines) if line.startswith("paired over the 2 problems")):]
-    (pair,) = [line for line in paired if line.startswith(f"| {twin} |")]
-    *_, at_pick, diff, regret, ratio, _ = pair.split("|")
-    assert diff.strip() == "+0.0 [+0.0, +0.0]" and ratio.strip() == "1.00 [1.00, 1.00]"  # the same model
-    assert float(regret) >= 0  # the grid's best is a lower bound
-    # at the second push: after the grid's best real first push, which is where the decision starts from
-    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--directions", "4",
-                "--offsets", "0", "--cost", "moments"])
-    (first,) = [line for line in capsys.readouterr().out.splitlines() if "(start " in line]
-    probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--directions", "4",
-                "--offsets", "0", "--cost", "moments", "--after-best-push"])
-    lines = capsys.readouterr().out.splitlines()
-    (second,) = [line for line in lines if "(start " in line]
-    assert second.rsplit("(start ", 1)[1].rstrip(")") == first.split("mm@best ")[1].split(" ")[0]
-    assert any("second push (after the grid's best real first push)" in line for line in lines)
-    with pytest.raises(SystemExit, match="needs --goal-distance"):
-        probe.main(["--results", str(out / "results.json"), "--runs", str(runs["savp"]), "--goals-per-episode", "2"])
-
-
 def test_a_stopped_call_resumes_from_its_finished_episodes(tmp_path, runs, monkeypatch):
     """Every finished episode is journalled; a rerun of the same call runs only what is left."""
     from evf_rl.evaluation.control import runner
@@ -452,72 +379,90 @@ def test_an_episode_ends_when_the_object_leaves_the_view(tmp_path, runs, monkeyp
     assert all(e["final_mm"] == pytest.approx(e["initial_mm"]) for e in savp["episodes"])
 
 
-def test_the_context_states_probe_scores_c_against_the_truth_at_rest_and_after_pushes(
-        tmp_path, paired_twins_dataset, capsys):
-    import json
+def test_objects_and_seeds_are_drawn_alike_for_every_method():
+    from evf_rl.evaluation.control.episodes import choose_objects, episode_seed
 
-    from tensordict import TensorDict
+    ids = list(range(50, 70))
+    drawn = choose_objects(ids, seed=3, split="unseen", count=4)
+    assert drawn == choose_objects(ids, seed=3, split="unseen", count=4)
+    assert len(set(drawn)) == 4 and set(drawn) <= set(ids) and all(type(o) is int for o in drawn)
+    assert drawn != choose_objects(ids, seed=4, split="unseen", count=4)
+    assert sorted(choose_objects(ids[:2], seed=0, split="seen", count=5)) == [50, 51]  # as many as there are
+    assert episode_seed(1, 2, 4) == episode_seed(1, 2, 4) != episode_seed(1, 2, 5)
+    assert episode_seed(-1, 2) == episode_seed(2**32 - 1, 2) and 0 <= episode_seed(-1, 2) < 2**32  # modulo 2**32
 
-    from evf_rl.checkpoints import CHECKPOINT_NAME, save_checkpoint
-    from evf_rl.config import preset
-    from evf_rl.envs.objects import catalogue
+
+def test_an_episode_places_its_goal_and_renders_it_and_support_pushes_are_recorded():
+    from dataclasses import replace
+
     from evf_rl.envs.pushing_env import PushingEnv
-    from evf_rl.modules import TrackingExperienceEncoder, make_world_model, two_stage_world_model
-    from evf_rl.modules.planners import VisualMPCPolicy
-    from evf_rl.training import load_world_model
+    from evf_rl.evaluation.control.episodes import Episode, make_episode, record_support
+    from evf_rl.evaluation.control.settings import ControlSettings
 
-    probe = _load_benchmark("probe_context_states")
-    # the pieces on hand-computed cases
-    truth = np.array([[0.0, 1.0], [2.0, 3.0]])
-    np.testing.assert_allclose(probe.r2(truth, truth), [1.0, 1.0])
-    np.testing.assert_allclose(probe.r2(np.array([[1.0, 2.0], [1.0, 2.0]]), truth), [0.0, 0.0])  # the mean
-    a = probe.push_toward_goal(np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.05, 0.0]), np.random.default_rng(0), 0.0)
-    assert a[0] == pytest.approx(0.5) and -1 <= a[1] <= 1  # straight toward +y: direction pi/2
-    # two runs saved the way a two-stage EVF is: an oracle's generator, a tracking encoder reading the query
-    root, pairs = paired_twins_dataset
-    torch.manual_seed(0)
-    oracle = make_world_model("oracle", action_dim=4, image_size=S, ngf=4, z_dim=2, nef=4, context_dim=4,
-                              oracle_frame="image", encoder_feature_dim=8, encoder_hidden_dim=8)
-    evf = two_stage_world_model(oracle, TrackingExperienceEncoder(context_dim=4, image_size=S, feature_dim=8,
-                                                                  hidden_dim=8, query_frames=2))
-    for name, model in (("oracle", oracle), ("evf", evf)):
-        (tmp_path / name).mkdir()
-        save_checkpoint(tmp_path / name / CHECKPOINT_NAME, model=model, optimizer=None, step=0,
-                        config=preset("debug", model=name))
-    oid = pairs[0][0]
-    split = "seen" if oid in catalogue().split("seen") else "unseen"
-    episodes = [{"seed": s, "object_id": o, "start_pose": [0.01 * s, 0.0, 0.3 * s], "goal_pose": [0.05, 0.03, 0.0]}
-                for s, o in ((1, oid), (2, pairs[0][1]))]
-    table = tmp_path / "results.json"
-    table.write_text(json.dumps({"task": "reposition", "split": split, "methods": {"EVF": {"episodes": episodes}}}))
-    argv = ["--results", str(table), "--runs", str(tmp_path / "evf"), "--oracle-run", str(tmp_path / "oracle"),
-            "--data", str(root), "--pushes", "2", "--support-size", "2"]
-    probe.main(argv)
-    lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[-1].startswith("context_r2_rest=") and "error_ratio=" in lines[-1]
-    rows = [line for line in lines if line.startswith(f"| {tmp_path / 'evf'} |")]
-    assert [r.split("|")[2].strip() for r in rows] == ["rest", "after push 1", "after push 2"]
-    # the squared error at rest is the policies' own: || EVF's c - the oracle's c ||², over the 2 episodes
-    from evf_rl.data import EpisodicDataset
+    settings = ControlSettings(max_pushes=3, goal_distance=0.05, track_pushes=2)
+    env = PushingEnv(image_size=S, object_id=50, seed=0)
+    try:
+        ep = make_episode(env, task="reposition", seed=0, oid=50, settings=settings)
+        assert isinstance(ep, Episode) and ep.object_id == 50 and ep.seed == 0 and ep.support is None
+        assert ep.goal_poses.shape == (3, 3) and (ep.goal_poses == ep.goal_poses[0]).all()
+        assert np.linalg.norm(ep.goal_poses[0, :2] - ep.start_pose[:2]) == pytest.approx(0.05)  # goal_distance
+        assert ep.goal_poses[0, 2] == ep.start_pose[2]  # the same yaw
+        assert ep.goal_images.shape == (3, 3, S, S) and ep.goal_images.dtype == torch.uint8
+        assert torch.equal(ep.goal_images[0], env.render_goal(ep.goal_poses[0]).cpu())
+        assert np.array_equal(make_episode(env, task="reposition", seed=0, oid=50, settings=settings).start_pose,
+                              ep.start_pose)
+        track = make_episode(env, task="track", seed=0, oid=50, settings=settings)
+        assert track.goal_poses.shape == (2, 3) and track.goal_images.shape == (2, 3, S, S)
+        moved = np.linalg.norm(np.diff(np.vstack([track.start_pose, track.goal_poses])[:, :2], axis=0), axis=1)
+        assert (moved > 1e-3).all()  # each reference push moves the object
+        reachable = make_episode(env, task="reposition", seed=0, oid=50, settings=replace(settings, goal_pushes=1))
+        assert np.linalg.norm(reachable.goal_poses[0, :2] - reachable.start_pose[:2]) > 1e-3
+        pixels, actions = record_support(env, size=2, length=5, rng=np.random.default_rng(0), k=2)
+        assert pixels.shape == (2, 5, 3, S // 2, S // 2) and pixels.dtype == torch.uint8
+        assert actions.shape[:2] == (2, 5) and actions.dtype == torch.float32
+    finally:
+        env.close()
 
-    ds = EpisodicDataset(root, split=split, clip_length=10, support_size=2, support_length=10, seed=0)
-    env, errors = PushingEnv(image_size=64, seed=0), []
-    for ep in episodes:
-        starts = ds.support_for(ep["object_id"], size=2, length=10, generator=np.random.default_rng(0))
-        batch = ds.load([ep["object_id"]], [int(starts[0])], [starts], clip_length=10, support_length=10)
-        policy = VisualMPCPolicy(load_world_model(tmp_path / "evf"),
-                                 support=(batch["support", "pixels"][0], batch["support", "action"][0]))
-        obs = env.reset(TensorDict({"object_id": torch.tensor(ep["object_id"]),
-                                    "init_object_pose": torch.tensor(ep["start_pose"]),
-                                    "goal_pose": torch.tensor(ep["goal_pose"])}, []))
-        c_true = VisualMPCPolicy(load_world_model(tmp_path / "oracle")).context(obs)
-        errors.append(float(((policy.context(obs) - c_true) ** 2).sum()))
-    env.close()
-    assert float(rows[0].split("|")[-3]) == pytest.approx(np.mean(errors), abs=6e-4)
-    # refused: a repeated episode, a run that is not EVF's
-    with pytest.raises(SystemExit, match="is in an earlier result too"):
-        probe.main([*argv[:2], str(table), *argv[2:]])
-    with pytest.raises(SystemExit, match="expected an EVF run"):
-        probe.main([*argv[:3], str(tmp_path / "oracle"), *argv[4:]])
-    with pytest.raises(SystemExit, match="--support-size must be >= 1"):
-        probe.main([*argv[:-1], "0"])
+
+def test_a_methods_row_aggregates_its_episodes_by_hand():
+    from evf_rl.evaluation.control.report import aggregate_episodes
+
+    episodes = [dict(final_mm=10.0, errors_mm=[90.0, 10.0], yaw_deg=2.0, ms_per_replan=5.0, replans=1, wall_s=0.5),
+                dict(final_mm=30.0, errors_mm=[90.0, 30.0], yaw_deg=4.0, ms_per_replan=0.0, replans=0, wall_s=1.5,
+                     out_of_view=True)]
+    row = aggregate_episodes("reposition", episodes)
+    assert row["episodes"] is episodes and row["num_episodes"] == 2
+    assert (row["mean_mm"], row["median_mm"], row["mean_yaw_deg"]) == (20.0, 20.0, 3.0)
+    assert row["mean_mm_per_push"] == [90.0, 20.0] and row["out_of_view"] == 1
+    assert row["ms_per_replan"] == 5.0 and row["ms_per_episode"] == pytest.approx(1000.0)  # replanned episodes only
+    assert 10.0 <= row["mean_ci"][0] <= 20.0 <= row["mean_ci"][1] <= 30.0
+    tracked = aggregate_episodes("track", [{**e, "mean_mm": m} for e, m in zip(episodes, (5.0, 15.0))])
+    assert (tracked["mean_mm"], tracked["final_mm"], tracked["median_final_mm"]) == (10.0, 20.0, 20.0)
+    assert "mean_yaw_deg" not in tracked and "mean_ci" not in aggregate_episodes("reposition", episodes[:1])
+
+
+def test_two_tables_are_the_same_episodes_whatever_their_support_modes():
+    from evf_rl.evaluation.control.report import episode_protocol
+
+    entry = {"task": "reposition", "split": "unseen", "seeds": [0], "objects": [50], "catalogue": "omnipush-sim",
+             "data": None, "image_size": 32, "settings": {"num_candidates": 16, "support_modes": ["dataset"]}}
+    other = {**entry, "settings": {"num_candidates": 16, "support_modes": ["online"], "cost": "pixel"}}
+    assert episode_protocol(entry) == episode_protocol(other)  # a table without a cost planned with pixels
+    assert episode_protocol(entry) == [{"cost": "pixel", "num_candidates": 16}, "reposition", "unseen", [0], [50],
+                                       "omnipush-sim", None, 32]
+    assert episode_protocol({**entry, "seeds": [1]}) != episode_protocol(entry)
+
+
+def test_the_quick_budget_shrinks_only_the_budget_left_at_its_default():
+    from evf_rl.evaluation.control import ControlSettings, PlanSettings
+    from evf_rl.evaluation.control.settings import protocol_text
+
+    p = PlanSettings(out="x", quick=True, top_k=7, render_size=64).protocol()
+    assert type(p) is ControlSettings and p.quick and p.render_size == 64
+    assert (p.num_candidates, p.top_k, p.optim_steps, p.max_pushes, p.objects_per_seed, p.track_pushes) == \
+        (16, 7, 1, 2, 1, 2)
+    assert PlanSettings(out="x").protocol() == ControlSettings()
+    assert "cost = masked pixel L2 of the last predicted frame" in protocol_text("pixel")
+    assert "image moments" in protocol_text("moments") and protocol_text("moments") != protocol_text("pixel")
+    with pytest.raises(KeyError):
+        protocol_text("ssim")

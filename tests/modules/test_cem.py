@@ -58,7 +58,7 @@ def test_actions_stay_in_bounds(monkeypatch):
         return step(td)
 
     monkeypatch.setattr(env, "_step", recording_step)
-    planner = _planner(env, init_std=3.0, max_std=3.0)  # wide sampling: clamping must do the work
+    planner = _planner(env, init_std=3.0, max_std=3.0, candidate_batch=None)  # wide: clamping must do the work
     td = planner(env.reset())
     actions = torch.stack(seen)
     assert actions.shape[1:] == (200, 2) and len(seen) == 3 * 8

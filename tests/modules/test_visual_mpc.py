@@ -113,13 +113,13 @@ def test_the_warm_start_resets_at_each_episode_start(monkeypatch):
     env = TransformedEnv(PushingEnv(image_size=64, seed=0, goal_radius=0.05), InitTracker())
     policy = VisualMPCPolicy(_tiny(), planning_horizon=2, num_candidates=8, top_k=2, optim_steps=1)
     warm = []
-    original = policy.planner._initial_mean
+    original = policy.planner.initial_mean
 
-    def spy(shape, centre):
-        warm.append(policy.planner._prev_mean is not None)
-        return original(shape, centre)
+    def spy(previous, **kwargs):
+        warm.append(previous is not None)
+        return original(previous, **kwargs)
 
-    monkeypatch.setattr(policy.planner, "_initial_mean", spy)
+    monkeypatch.setattr(policy.planner, "initial_mean", spy)
     env.rollout(3, policy)  # episode 1: cold, warm, warm
     env.rollout(2, policy)  # episode 2 starts cold again (is_init), then warm
     assert warm == [False, True, True, False, True]
@@ -303,7 +303,7 @@ def test_context_is_the_c_the_plan_uses_and_reads_the_observed_frames():
     after = policy.context(pushed)
     assert not torch.allclose(after, first)  # the pushed object's frames set the query's orientation
     policy(pushed.clone())
-    torch.testing.assert_close(policy._last_reset["context"], after)
+    torch.testing.assert_close(policy._last_reset["context"][0], after)
     with pytest.raises(ValueError, match="one observation"):
         policy.context(rest.unsqueeze(0))
     env.close()

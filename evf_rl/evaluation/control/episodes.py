@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -15,26 +14,25 @@ from tensordict import TensorDict
 from evf_rl.evaluation.control.settings import ControlSettings
 from evf_rl.utils.pixels import downsample_pixels
 
+__all__ = ["Episode", "choose_objects", "episode_seed", "make_episode", "record_support"]
+
 # ------------------------------------------------------------------------------------ helpers
 
 
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
-def _seed(*ints: int) -> int:
+def episode_seed(*ints: int) -> int:
+    """A 32-bit seed derived from ``ints`` (each taken modulo 2**32; ``numpy.random.SeedSequence``): a control
+    seed, an object and a purpose (1 poses, 2 objects, 4 support set, 5 planner) give independent streams."""
     return int(np.random.SeedSequence([int(i) & 0xFFFFFFFF for i in ints]).generate_state(1, np.uint32)[0])
-
-
-def _slug(label: str) -> str:
-    return re.sub(r"[^A-Za-z0-9]+", "-", label).strip("-").lower() or "method"
 
 
 # ------------------------------------------------------------------------------------ episodes
 
 
 @dataclass
-class _Episode:
+class Episode:
+    """One control episode of one object: where it starts, the goals of its pushes and their images, and
+    (set per method) EVF's support set."""
+
     seed: int
     object_id: int
     start_pose: np.ndarray
@@ -43,9 +41,20 @@ class _Episode:
     support: tuple[torch.Tensor, torch.Tensor] | None = None  # uint8 [M, T_s, 3, S, S], float [M, T_s, 4]
 
 
-def _record_support(env: Any, *, size: int, length: int, rng: np.random.Generator, k: int = 1
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``size`` clips of ``length`` frames from random pushes of the env's object from the centre."""
+def record_support(env: Any, *, size: int, length: int, rng: np.random.Generator, k: int = 1
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``size`` clips of ``length`` frames from random pushes of the env's object from the centre.
+
+    Args:
+        env: a :class:`~evf_rl.envs.pushing_env.PushingEnv` set to the object (it is reset here).
+        size, length: ``M`` clips of ``T_s`` frames.
+        rng: draws the start yaw and the push directions.
+        k: frames are area-downsampled by this factor (render size / the models' size).
+
+    Returns:
+        ``(pixels, actions)``: uint8 ``[M, T_s, 3, S, S]`` and float ``[M, T_s, A]``, the env's pushes
+        cut into consecutive clips.
+    """
     # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import FRAMES_PER_PUSH
 
@@ -76,8 +85,22 @@ def _inward_direction(pose: np.ndarray, rng: np.random.Generator, *, radius: flo
     return float(math.atan2(-pose[1], -pose[0]))  # toward the centre
 
 
-def _make_episode(env: Any, *, task: str, seed: int, oid: int, settings: ControlSettings, k: int = 1) -> _Episode:
-    rng = np.random.default_rng(_seed(seed, oid, 1))
+def make_episode(env: Any, *, task: str, seed: int, oid: int, settings: ControlSettings) -> Episode:
+    """The episode of object ``oid`` under ``seed`` (the same for every method): a start pose near the view
+    centre and, for re-positioning, a goal ``settings.goal_distance`` away (or where ``settings.goal_pushes``
+    random pushes take the object), repeated ``max_pushes`` times; for tracking, the poses after each
+    push of a reference video recorded with the simulator. The goal images are rendered by ``env``.
+
+    Args:
+        env: a :class:`~evf_rl.envs.pushing_env.PushingEnv` (reset and stepped here).
+        task: ``"reposition"`` or ``"track"``.
+        seed, oid: the control seed and the object.
+        settings: the protocol (goal distance or pushes, start radius, pushes).
+
+    Returns:
+        The :class:`Episode`, goal images uint8 ``[K, 3, R, R]`` at the env's render size, no support set.
+    """
+    rng = np.random.default_rng(episode_seed(seed, oid, 1))
     r = settings.start_radius * math.sqrt(rng.uniform())
     phi = rng.uniform(-math.pi, math.pi)
     start = np.array([r * math.cos(phi), r * math.sin(phi), rng.uniform(-math.pi, math.pi)])
@@ -110,12 +133,11 @@ def _make_episode(env: Any, *, task: str, seed: int, oid: int, settings: Control
             poses.append(env.object_pose())
         goals = np.stack(poses)
         images = torch.stack([env.render_goal(p).cpu() for p in goals])
-    return _Episode(seed=seed, object_id=oid, start_pose=start, goal_poses=goals, goal_images=images)
+    return Episode(seed=seed, object_id=oid, start_pose=start, goal_poses=goals, goal_images=images)
 
 
-def _choose_objects(ids: Sequence[int], *, seed: int, split: str, count: int) -> list[int]:
-    rng = np.random.default_rng(_seed(seed, 0 if split == "seen" else 1, 2))
+def choose_objects(ids: Sequence[int], *, seed: int, split: str, count: int) -> list[int]:
+    """``min(count, len(ids))`` distinct objects of ``ids``, drawn by ``seed`` and the split (in draw order)."""
+    rng = np.random.default_rng(episode_seed(seed, 0 if split == "seen" else 1, 2))
     ids = list(ids)
     return [int(i) for i in rng.choice(ids, size=min(count, len(ids)), replace=False)]
-
-

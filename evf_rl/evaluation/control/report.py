@@ -6,6 +6,7 @@ import json
 import logging
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,6 @@ import torch
 
 from evf_rl.utils.io import atomic_write_text, directory_lock
 from evf_rl.checkpoints import run_name
-from evf_rl.evaluation.control.episodes import _slug
 from evf_rl.evaluation.control.settings import CONTROL_METHODS
 from evf_rl.evaluation.statistics import (
     bootstrap_ci,
@@ -22,12 +22,32 @@ from evf_rl.evaluation.statistics import (
     paired_ratio_ci,
 )
 
+__all__ = ["aggregate_episodes", "episode_protocol", "merge_control_results", "merge_entries", "protocol_difference",
+           "refuse_other_episodes", "write_results"]
+
 logger = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------------------------ reporting
 
 
-def _aggregate(task: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
+def _slug(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "-", label).strip("-").lower() or "method"
+
+
+def aggregate_episodes(task: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """One method's row of a task/split table from its episodes.
+
+    Args:
+        task: ``"reposition"`` (the figure is the final error) or ``"track"`` (the mean error over time).
+        episodes: the episodes' results (``final_mm``, ``errors_mm``, ``yaw_deg``, ``ms_per_replan``,
+            ``replans``, ``wall_s``; tracking also ``mean_mm``).
+
+    Returns:
+        ``{"episodes", "num_episodes", "mean_mm", "median_mm", "mean_mm_per_push", "ms_per_replan",
+        "ms_per_episode", "out_of_view", ...}``: re-positioning adds ``mean_yaw_deg``, tracking
+        ``final_mm`` and ``median_final_mm``; with two episodes or more, 95 % bootstrap intervals
+        ``mean_ci`` and ``median_ci``.
+    """
 
     final = np.array([e["final_mm"] for e in episodes], dtype=float)
     out: dict[str, Any] = {"episodes": episodes, "num_episodes": len(episodes)}
@@ -138,7 +158,10 @@ def _markdown(results: dict[str, Any]) -> str:
 _EPISODE_KEYS = ("task", "split", "seeds", "objects", "catalogue", "data", "image_size")
 
 
-def _episode_protocol(entry: dict[str, Any]) -> Any:
+def episode_protocol(entry: dict[str, Any]) -> list[Any]:
+    """What makes two task/split tables' episodes the same ones: the protocol settings (the support modes
+    aside; a table without ``cost`` planned with the pixel cost) and the task, split, seeds, objects,
+    catalogue, data and image size, as JSON values."""
     settings = {"cost": "pixel", **{k: v for k, v in entry["settings"].items() if k != "support_modes"}}
     return json.loads(json.dumps([settings] + [entry.get(k) for k in _EPISODE_KEYS]))
 
@@ -146,7 +169,7 @@ def _episode_protocol(entry: dict[str, Any]) -> Any:
 def protocol_difference(old: dict[str, Any], new: dict[str, Any]) -> str | None:
     """The first setting in which two task/split tables' episodes differ, in words; ``None`` when they are
     the same episodes (what :func:`merge_entries` joins)."""
-    a, b = _episode_protocol(old), _episode_protocol(new)
+    a, b = episode_protocol(old), episode_protocol(new)
     names = ["settings"] + list(_EPISODE_KEYS)
     for name, x, y in zip(names, a, b):
         if name == "settings":
@@ -236,9 +259,12 @@ def merge_entries(old: dict[str, Any] | None, new: dict[str, Any], *, replace: b
     return merged
 
 
-def _write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]], *,
-                   replace: bool = False) -> dict[str, Any]:
+def write_results(out: Path, entry: dict[str, Any], videos: dict[str, dict[str, torch.Tensor]], *,
+                  replace: bool = False) -> dict[str, Any]:
     """Writes one task/split's GIFs, and ``results.json`` / ``results.md`` merged with earlier ones.
+
+    Returns the results dict written to ``results.json`` (the merged entry, its ``"summary"`` and
+    ``"files"``, and every task/split of ``out`` under ``"results"``).
 
     Holds ``out``'s lock only while it reads, merges and writes, so calls with other methods on the
     same episodes may run in parallel into one ``out`` (:func:`merge_entries`)."""

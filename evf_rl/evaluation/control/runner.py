@@ -8,36 +8,28 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType
 
 from evf_rl.utils.io import atomic_torch_save
 from evf_rl.checkpoints import resolve_device
 from evf_rl.data import EpisodicDataset
 from evf_rl.data.shards import read_manifest
 from evf_rl.envs.objects import catalogue as get_catalogue
-from evf_rl.evaluation.control.episodes import (
-    _choose_objects,
-    _Episode,
-    _make_episode,
-    _record_support,
-    _seed,
-    _wrap,
+from evf_rl.evaluation.control.episodes import Episode, choose_objects, episode_seed, make_episode, record_support
+from evf_rl.evaluation.control.report import (
+    aggregate_episodes,
+    episode_protocol,
+    refuse_other_episodes,
+    write_results,
 )
-from evf_rl.evaluation.control.report import _aggregate, _episode_protocol, _write_results, refuse_other_episodes
-from evf_rl.evaluation.control.settings import (
-    _DEFAULTS,
-    _protocol_text,
-    _QUICK,
-    CONTROL_TASKS,
-    ControlSettings,
-    PlanSettings,
-)
+from evf_rl.evaluation.control.settings import CONTROL_TASKS, ControlSettings, PlanSettings, protocol_text
 from evf_rl.evaluation.methods import Method as _Method
 from evf_rl.evaluation.methods import methods_from_runs
 from evf_rl.utils.pixels import downsample_pixels
@@ -63,20 +55,26 @@ def _policy(method: _Method, *, settings: ControlSettings, image_size: int, devi
             support_length: int = 10, candidate_batch: int | None = None) -> Any:
     """The method's :class:`~evf_rl.modules.planners.VisualMPCPolicy` (None for no-motion)."""
     # lazy: the planners load MuJoCo and dm_control (push starts), needed only when an episode runs
-    from evf_rl.modules.planners import VisualMPCPolicy
+    from evf_rl.modules.planners import CEMSettings, SupportSet, VisualMPCPolicy
 
     if method.base == "no-motion":
         return None
-    budget = dict(planning_horizon=settings.planning_horizon, optim_steps=settings.optim_steps,
-                  num_candidates=settings.num_candidates, top_k=settings.top_k, noop_check=settings.stop_early,
-                  cost=settings.cost, candidate_batch=candidate_batch)
+    planner = CEMSettings(planning_horizon=settings.planning_horizon, optim_steps=settings.optim_steps,
+                          num_candidates=settings.num_candidates, top_k=settings.top_k,
+                          candidate_batch="auto" if candidate_batch is None else candidate_batch)
+    budget = dict(planner=planner, noop_check=settings.stop_early, cost=settings.cost)
     if method.base == "simulator":
         return VisualMPCPolicy.simulator_ceiling(image_size=image_size, render_size=settings.render_size, **budget)
-    return VisualMPCPolicy(method.model, z_mode=settings.z_mode, device=device,
-                           online_support=method.support_mode == "online", support_length=support_length, **budget)
+    latent = ExplorationType.RANDOM if settings.z_mode == "sample" else ExplorationType.DETERMINISTIC
+    support = SupportSet(online=method.support_mode == "online", length=support_length)
+    return VisualMPCPolicy(method.model, support=support, latent_exploration=latent, device=device, **budget)
 
 
-def _run_episode(policy: Any, episode: _Episode, *, env: Any, task: str, seed: int, stop_early: bool,
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _run_episode(policy: Any, episode: Episode, *, env: Any, task: str, seed: int, stop_early: bool,
                  shrink: int = 1) -> dict[str, Any]:
     """One episode: the policy sees the env's observation (images, its own pusher) and pushes."""
     t0 = time.perf_counter()
@@ -194,15 +192,6 @@ def _check(s: PlanSettings) -> None:
                          f"got {list(s.support_modes)}")
 
 
-def _protocol(s: PlanSettings) -> ControlSettings:
-    """The recorded protocol; with ``quick`` every budget setting left at its default is shrunk."""
-    protocol = s.protocol()
-    if s.quick:
-        left = {k: v for k, v in _QUICK.items() if getattr(protocol, k) == getattr(_DEFAULTS, k)}
-        protocol = replace(protocol, **left)
-    return protocol
-
-
 def _model_size(methods: list[_Method], image_size: int | None) -> int:
     sizes = {m.model.image_size for m in methods if m.model is not None}
     if len(sizes) > 1:
@@ -229,10 +218,25 @@ def _support_plan(methods: list[_Method], protocol: ControlSettings, dataset: An
     return size, length, source
 
 
+@dataclass
+class _Call:
+    """What one :func:`run_control` call plans: the protocol, methods, frame sizes, support and episodes."""
+
+    protocol: ControlSettings  # its render_size resolved
+    methods: list[_Method]
+    image_size: int  # S, the models' frame size
+    shrink: int  # render size / S
+    dataset: Any  # EVF's support clips (None: recorded env pushes)
+    support_size: dict[str, int]  # EVF label -> M
+    support_length: dict[str, int]  # EVF label -> T_s
+    support_source: str
+    plan: list[tuple[int, int]]  # (seed, object id) of every episode
+    drawn: dict[str, Any]  # which episodes these are (what merge_entries compares)
+    run_of: dict[str, str | None]  # label -> run directory
+
+
 def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]:
     """:func:`run_control` once its settings are checked."""
-    from tqdm.auto import tqdm
-
     # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing_env import PushingEnv
 
@@ -240,7 +244,35 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
     out = Path(s.out)
     out.mkdir(parents=True, exist_ok=True)
     dev = resolve_device(s.device)
-    protocol = _protocol(s)
+    call = _prepare(s, dev)
+    R = call.protocol.render_size
+    env = PushingEnv(image_size=R, catalogue=s.catalogue) if make_env is None else make_env(image_size=R)
+    if not s.overwrite:  # before hours of planning, not after
+        refuse_other_episodes(out, call.drawn, runs=call.run_of)
+    # every finished episode goes to a journal, so that a call stopped part-way resumes where it stopped
+    journal = out / f".plan-journal-{_journal_key(call.drawn, call.methods)}.pt"
+    done = torch.load(journal, weights_only=False) if journal.exists() else {"episodes": {}, "videos": {}}
+    _run_episodes(s, call, env=env, device=dev, done=done, journal=journal)
+
+    episodes = {m.label: [done["episodes"][m.label][f"{sd}:{oid}"] for sd, oid in call.plan] for m in call.methods}
+    entry = {**call.drawn, "protocol": protocol_text(call.protocol.cost),
+             "support_source": call.support_source,
+             "support": {"size": call.support_size, "length": call.support_length},
+             "device": str(dev),
+             "methods": {m.label: {**aggregate_episodes(s.task, episodes[m.label]),
+                                   "run": call.run_of[m.label], "base": m.base}
+                         for m in call.methods},
+             "wall_s": time.perf_counter() - t_all}
+    written = write_results(out, entry, {m.label: done["videos"][m.label] for m in call.methods},
+                            replace=s.overwrite)
+    journal.unlink(missing_ok=True)
+    return written
+
+
+def _prepare(s: PlanSettings, dev: torch.device) -> _Call:
+    """The call's protocol and methods, the models' frame size and the render size, EVF's support plan, and
+    the episodes it draws."""
+    protocol = s.protocol()
     available = _available_methods(s.runs, device=dev)
     all_methods = _with_support_modes(_select_methods(available, s.methods), protocol.support_modes)
     # the frame size of the chosen models, else of all the runs given (a simulator-only call beside them)
@@ -260,48 +292,44 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
     R = protocol.render_size
     if R % S:
         raise ValueError(f"render_size={R} must be a multiple of the models' image size {S}")
-    k = R // S
-    env = PushingEnv(image_size=R, catalogue=s.catalogue) if make_env is None else make_env(image_size=R)
     seed_list = [s.seed + i for i in range(s.seeds)]
-    plan = [(sd, oid) for sd in seed_list for oid in _choose_objects(ids, seed=sd, split=s.split,
-                                                                     count=protocol.objects_per_seed)]
-    # which episodes these are (what merge_entries compares); with the methods, it names this call's journal
+    plan = [(sd, oid) for sd in seed_list for oid in choose_objects(ids, seed=sd, split=s.split,
+                                                                    count=protocol.objects_per_seed)]
     drawn = {"task": s.task, "split": s.split, "seeds": seed_list, "settings": asdict(protocol),
              "image_size": S, "catalogue": s.catalogue, "data": str(s.data) if s.data is not None else None,
              "objects": sorted({oid for _, oid in plan})}
-    run_of = {m.label: None if m.run is None else str(m.run) for m in all_methods}
-    if not s.overwrite:  # before hours of planning, not after
-        refuse_other_episodes(out, drawn, runs=run_of)
+    return _Call(protocol=protocol, methods=all_methods, image_size=S, shrink=R // S, dataset=dataset,
+                 support_size=sup_size, support_length=sup_len, support_source=support_source, plan=plan,
+                 drawn=drawn, run_of={m.label: None if m.run is None else str(m.run) for m in all_methods})
+
+
+def _run_episodes(s: PlanSettings, call: _Call, *, env: Any, device: torch.device, done: dict[str, Any],
+                  journal: Path) -> None:
+    """Every method on every episode not in ``done`` (an earlier, stopped call's), each result journalled into
+    ``done`` as it finishes; closes the policies' simulators and ``env``."""
+    from tqdm.auto import tqdm
+
     policies: dict[str, Any] = {}
-    # every finished episode goes to a journal, so that a call stopped part-way resumes where it stopped
-    journal = out / f".plan-journal-{_journal_key(drawn, all_methods)}.pt"
-    done = torch.load(journal, weights_only=False) if journal.exists() else {"episodes": {}, "videos": {}}
     try:
-        env.set_object(plan[0][1])
-        for m in all_methods:
-            policies[m.label] = _policy(m, settings=protocol, image_size=S, device=dev,
-                                        support_length=sup_len.get(m.label, 10), candidate_batch=s.candidate_batch)
-        bar = tqdm(total=len(plan) * len(all_methods), desc=f"plan {s.task}/{s.split}", unit="episode",
+        env.set_object(call.plan[0][1])
+        for m in call.methods:
+            policies[m.label] = _policy(m, settings=call.protocol, image_size=call.image_size, device=device,
+                                        support_length=call.support_length.get(m.label, 10),
+                                        candidate_batch=s.candidate_batch)
+        bar = tqdm(total=len(call.plan) * len(call.methods), desc=f"plan {s.task}/{s.split}", unit="episode",
                    disable=False if s.progress else None if s.progress is None else True)
-        for sd, oid in plan:
+        for sd, oid in call.plan:
             env.set_object(oid)
-            base = _make_episode(env, task=s.task, seed=sd, oid=oid, settings=protocol, k=k)
-            for m in all_methods:
+            base = make_episode(env, task=s.task, seed=sd, oid=oid, settings=call.protocol)
+            for m in call.methods:
                 if f"{sd}:{oid}" in done["episodes"].get(m.label, {}):  # finished by an earlier, stopped call
                     bar.update(1)
                     continue
-                episode = base
-                if m.label in sup_size and m.support_mode == "dataset":
-                    rng = np.random.default_rng(_seed(sd, oid, 4))
-                    if dataset is not None:
-                        support = dataset.support_videos(oid, size=sup_size[m.label], length=sup_len[m.label],
-                                                         generator=rng)
-                    else:
-                        support = _record_support(env, size=sup_size[m.label], length=sup_len[m.label], rng=rng,
-                                                  k=k)
-                    episode = replace(base, support=support)
-                result = _run_episode(policies[m.label], episode, env=env, task=s.task, seed=_seed(sd, oid, 5),
-                                      stop_early=protocol.stop_early and s.task == "reposition", shrink=k)
+                episode = _with_support(base, m, call, env=env, seed=sd, oid=oid)
+                result = _run_episode(policies[m.label], episode, env=env, task=s.task,
+                                      seed=episode_seed(sd, oid, 5),
+                                      stop_early=call.protocol.stop_early and s.task == "reposition",
+                                      shrink=call.shrink)
                 done["videos"].setdefault(m.label, result.pop("_video"))
                 done["episodes"].setdefault(m.label, {})[f"{sd}:{oid}"] = result
                 atomic_torch_save(done, journal)
@@ -314,23 +342,24 @@ def _run(s: PlanSettings, make_env: Callable[..., Any] | None) -> dict[str, Any]
                 policy.simulator.close()
         env.close()
 
-    episodes = {m.label: [done["episodes"][m.label][f"{sd}:{oid}"] for sd, oid in plan] for m in all_methods}
-    entry = {**drawn, "protocol": _protocol_text(protocol.cost),
-             "support_source": support_source, "support": {"size": sup_size, "length": sup_len},
-             "device": str(dev),
-             "methods": {m.label: {**_aggregate(s.task, episodes[m.label]),
-                                   "run": run_of[m.label], "base": m.base}
-                         for m in all_methods},
-             "wall_s": time.perf_counter() - t_all}
-    written = _write_results(out, entry, {m.label: done["videos"][m.label] for m in all_methods},
-                             replace=s.overwrite)
-    journal.unlink(missing_ok=True)
-    return written
+
+def _with_support(base: Episode, method: _Method, call: _Call, *, env: Any, seed: int, oid: int) -> Episode:
+    """``base`` with the method's support set: an EVF method of the ``"dataset"`` mode gets clips of the object
+    from the data, or pushes recorded by ``env``; the other methods plan without."""
+    if method.label not in call.support_size or method.support_mode != "dataset":
+        return base
+    rng = np.random.default_rng(episode_seed(seed, oid, 4))
+    size, length = call.support_size[method.label], call.support_length[method.label]
+    if call.dataset is not None:
+        support = call.dataset.support_videos(oid, size=size, length=length, generator=rng)
+    else:
+        support = record_support(env, size=size, length=length, rng=rng, k=call.shrink)
+    return replace(base, support=support)
 
 
 def _journal_key(drawn: dict[str, Any], methods: Sequence[_Method]) -> str:
     """A call's journal name: the episodes drawn (as :func:`merge_entries` compares them) and its methods."""
-    what = [_episode_protocol(drawn), [(m.label, str(m.run) if m.run is not None else None) for m in methods]]
+    what = [episode_protocol(drawn), [(m.label, str(m.run) if m.run is not None else None) for m in methods]]
     return hashlib.sha1(json.dumps(what, default=str).encode()).hexdigest()[:12]
 
 

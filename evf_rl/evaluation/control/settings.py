@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Literal
+
+__all__ = ["CONTROL_METHODS", "CONTROL_TASKS", "ControlSettings", "PlanSettings", "protocol_text"]
 
 CONTROL_TASKS = ("reposition", "track")
 """Task names of :func:`run_control`."""
@@ -122,8 +124,13 @@ class PlanSettings(ControlSettings):
     """tqdm bar over episodes (default: only on a terminal)."""
 
     def protocol(self) -> ControlSettings:
-        """The protocol part (what ``results.json`` records under ``"settings"``)."""
-        return ControlSettings(**{f.name: getattr(self, f.name) for f in fields(ControlSettings)})
+        """The protocol part (what ``results.json`` records under ``"settings"``); with ``quick`` every
+        budget setting left at its default is shrunk to the quick budget."""
+        protocol = ControlSettings(**{f.name: getattr(self, f.name) for f in fields(ControlSettings)})
+        if self.quick:
+            left = {k: v for k, v in _QUICK.items() if getattr(protocol, k) == getattr(_DEFAULTS, k)}
+            protocol = replace(protocol, **left)
+        return protocol
 
 
 _QUICK = {"num_candidates": 16, "top_k": 4, "optim_steps": 1, "max_pushes": 2, "objects_per_seed": 1,
@@ -133,8 +140,13 @@ _COSTS = {"pixel": "masked pixel L2", "moments": "squared distance of the object
                                                 "orientation)"}
 
 
-def _protocol_text(cost: str) -> str:
-    """What ``results.json`` records under ``"protocol"``: the MPC loop in words."""
+def protocol_text(cost: str) -> str:
+    """What ``results.json`` records under ``"protocol"``: the MPC loop in words, with the planner's
+    ``cost`` (``"pixel"`` or ``"moments"``) named.
+
+    Raises:
+        KeyError: an unknown cost.
+    """
     return _PROTOCOL.format(cost=_COSTS[cost])
 
 

@@ -1,5 +1,9 @@
 """Planners for visual model-predictive control, and visual MPC as a TensorDict policy.
 
+:class:`VisualMPCPolicy` composes a planner (:class:`CEMSettings`, which builds the
+:class:`VisualCEMPlanner`), a support set (:class:`SupportSet`) and a context source
+(:class:`PlanningContext`).
+
 Reference: EVF paper §Real World Pushing (CEM, 200 candidates, refit to the 10 best).
 """
 
@@ -19,6 +23,9 @@ from evf_rl.modules.planners.mpc import (
            object_mask,
 )
 from evf_rl.modules.planners.perception import table_deviation
+from evf_rl.modules.planners.planning_context import PlanningContext
+from evf_rl.modules.planners.settings import CEMSettings, MPCKeys
 
-__all__ = ["CEMResult", "MaskPushStart", "SupportSet", "VisualCEMPlanner", "VisualMPCPolicy", "cem_optimize",
-           "colored_noise", "mask_centroid", "object_mask", "table_deviation"]
+__all__ = ["CEMResult", "CEMSettings", "MPCKeys", "MaskPushStart", "PlanningContext", "SupportSet",
+           "VisualCEMPlanner", "VisualMPCPolicy", "cem_optimize", "colored_noise", "mask_centroid", "object_mask",
+           "table_deviation"]

@@ -16,7 +16,7 @@ Planning" (CoRL 2020).
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Literal
 
 import torch
@@ -27,9 +27,13 @@ from torchrl.modules.planners import CEMPlanner
 
 from evf_rl.modules.planners.cem_core import CEMResult, cem_optimize, colored_noise
 
-__all__ = ["CEMResult", "VisualCEMPlanner", "cem_optimize", "colored_noise"]
+__all__ = ["CPU_CANDIDATE_BATCH", "CEMResult", "VisualCEMPlanner", "cem_optimize", "colored_noise"]
 
 logger = logging.getLogger(__name__)
+
+CPU_CANDIDATE_BATCH = 50
+"""Candidates imagined at once on a CPU with ``candidate_batch="auto"`` (``benchmarks/bench_planner.py``:
+chunks of 50-100 were the fastest for the 32 px models, and hold a quarter of the activations of 200)."""
 
 
 def _done_keys_ending_in_done(env: EnvBase) -> list[NestedKey]:
@@ -86,8 +90,10 @@ class VisualCEMPlanner(CEMPlanner):
         execute: ``"mean"`` (CEM) or ``"best"`` (iCEM): which sequence's first step is returned.
         seed: seeds a private ``torch.Generator`` (same seed, same plans).
         generator: an explicit generator (overrides ``seed``).
-        candidate_batch: ``None`` (default) steps all candidates as one batch; an int rolls them
-            out in chunks of that many (same result, peak memory of the model divided accordingly).
+        candidate_batch: ``None`` steps all candidates as one batch; an int rolls them out in chunks
+            of that many (same result, peak memory of the model divided accordingly); ``"auto"``
+            (default): chunks of :data:`CPU_CANDIDATE_BATCH` on a CPU (where a chunk's activations stay
+            in cache: faster, and a fraction of the memory), all at once on an accelerator.
 
     Examples:
         >>> from evf_rl.testing.toy import QuadraticToyEnv
@@ -124,7 +130,7 @@ class VisualCEMPlanner(CEMPlanner):
         execute: Literal["mean", "best"] = "mean",
         seed: int | None = None,
         generator: torch.Generator | None = None,
-        candidate_batch: int | None = None,
+        candidate_batch: int | Literal["auto"] | None = "auto",
     ):
         if top_k < 2:
             raise ValueError(
@@ -139,8 +145,8 @@ class VisualCEMPlanner(CEMPlanner):
             )
         if not 0.0 < min_std <= max_std:
             raise ValueError(f"need 0 < min_std <= max_std, got min_std={min_std}, max_std={max_std}.")
-        if candidate_batch is not None and candidate_batch < 1:
-            raise ValueError(f"candidate_batch must be None or >= 1, got {candidate_batch}.")
+        if candidate_batch != "auto" and candidate_batch is not None and candidate_batch < 1:
+            raise ValueError(f"candidate_batch must be None, 'auto' or >= 1, got {candidate_batch}.")
         if not 0.0 <= keep_elites_frac <= 1.0:
             raise ValueError(f"keep_elites_frac must be in [0, 1], got {keep_elites_frac}.")
         if execute not in ("mean", "best"):
@@ -208,9 +214,28 @@ class VisualCEMPlanner(CEMPlanner):
         centre = torch.where(finite, (high + low) / 2, torch.zeros_like(low))
         return low, high, centre, half
 
+    def initial_mean(self, previous: torch.Tensor | None, *, batch_size: tuple[int, ...] = (),
+                     device: torch.device | str = "cpu") -> torch.Tensor:
+        """The sampling mean a search starts from: ``previous`` (a plan ``[*B, T, *A]``) shifted by one
+        step, its last step the centre of the bounds; the centre everywhere without ``warm_start`` or
+        when ``previous`` is None or of another shape.
+
+        Examples:
+            >>> from evf_rl.testing.toy import QuadraticToyEnv
+            >>> planner = VisualCEMPlanner(QuadraticToyEnv(target=[0.5, -0.25]), planning_horizon=3, optim_steps=1)
+            >>> planner.initial_mean(torch.tensor([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]])).tolist()
+            [[0.30000001192092896, 0.4000000059604645], [0.5, 0.6000000238418579], [0.0, 0.0]]
+        """
+        device = torch.device(device)
+        centre = self._bounds(device, self.action_spec.dtype)[2]
+        shape = (*batch_size, self.planning_horizon, *self.action_spec.shape)
+        return self._shifted(previous, shape, centre)
+
     def _initial_mean(self, shape: tuple[int, ...], centre: torch.Tensor) -> torch.Tensor:
+        return self._shifted(self._prev_mean, shape, centre)
+
+    def _shifted(self, prev: torch.Tensor | None, shape: tuple[int, ...], centre: torch.Tensor) -> torch.Tensor:
         default = centre.expand(shape).clone()
-        prev = self._prev_mean
         if not self.warm_start or prev is None or tuple(prev.shape) != shape or prev.device != centre.device:
             return default
         t_dim = len(shape) - self.action_spec.ndim - 1
@@ -221,58 +246,103 @@ class VisualCEMPlanner(CEMPlanner):
 
     def _objective(self, start: TensorDictBase) -> Callable[[torch.Tensor], torch.Tensor]:
         """Returns candidates ``[*B, N, T, *A]`` -> summed imagined rewards ``[*B, N]``."""
-        env = self.env
-        done_keys = _done_keys_ending_in_done(env)
-        action_ndim = self.action_spec.ndim
         n_batch = start.batch_dims  # len(*B) + 1
 
         def objective(actions: torch.Tensor) -> torch.Tensor:
             chunk = self.candidate_batch
+            if chunk == "auto":
+                chunk = CPU_CANDIDATE_BATCH if actions.device.type == "cpu" else None
             n = actions.shape[n_batch - 1]
             if chunk is not None and chunk < n:
                 parts = [
-                    rollout(start[..., i : i + chunk], actions.narrow(n_batch - 1, i, min(chunk, n - i)))
+                    self._rollout(start[..., i : i + chunk], actions.narrow(n_batch - 1, i, min(chunk, n - i)))
                     for i in range(0, n, chunk)
                 ]
                 return torch.cat(parts, dim=-1)
-            return rollout(start, actions)
-
-        def rollout(start: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
-            t_dim = actions.ndim - action_ndim - 1
-            cur = start.clone(recurse=False)
-            total = None
-            alive = None
-            for t in range(actions.shape[t_dim]):
-                cur.set(self.action_key, actions.select(t_dim, t))
-                cur = env.step(cur)
-                reward = cur.get(self.reward_key)
-                reward = reward.reshape(*reward.shape[:n_batch], -1).sum(-1)  # [*B, N]
-                if alive is not None:
-                    reward = torch.where(alive, reward, torch.zeros_like(reward))
-                total = reward if total is None else total + reward
-                done = None
-                for key in done_keys:
-                    flag = cur.get(key, None)
-                    if flag is not None:
-                        flag = flag.reshape(*flag.shape[:n_batch], -1).any(-1)
-                        done = flag if done is None else done | flag
-                if done is not None:
-                    alive = ~done if alive is None else alive & ~done
-                cur = step_mdp(
-                    cur,
-                    keep_other=True,
-                    exclude_action=False,
-                    reward_keys=env.reward_keys,
-                    done_keys=env.done_keys,
-                    action_keys=env.action_keys,
-                )
-            return total
+            return self._rollout(start, actions)
 
         return objective
+
+    def _rollout(self, start: TensorDictBase, actions: torch.Tensor,
+                 first_step: list[TensorDictBase] | None = None) -> torch.Tensor:
+        """Summed rewards ``[*B, N]`` of ``actions`` ``[*B, N, T, *A]`` from ``start`` ``[*B, N]``, no history
+        (rewards after a ``done`` count 0); ``first_step`` receives the first step's ``"next"``."""
+        env = self.env
+        n_batch = start.batch_dims
+        t_dim = actions.ndim - self.action_spec.ndim - 1
+        done_keys = _done_keys_ending_in_done(env)
+        cur = start.clone(recurse=False)
+        total = alive = None
+        for t in range(actions.shape[t_dim]):
+            cur.set(self.action_key, actions.select(t_dim, t))
+            cur = env.step(cur)
+            if first_step is not None and t == 0:
+                first_step.append(cur.get("next"))
+            reward = cur.get(self.reward_key)
+            reward = reward.reshape(*reward.shape[:n_batch], -1).sum(-1)  # [*B, N]
+            if alive is not None:
+                reward = torch.where(alive, reward, torch.zeros_like(reward))
+            total = reward if total is None else total + reward
+            done = None
+            for key in done_keys:
+                flag = cur.get(key, None)
+                if flag is not None:
+                    flag = flag.reshape(*flag.shape[:n_batch], -1).any(-1)
+                    done = flag if done is None else done | flag
+            if done is not None:
+                alive = ~done if alive is None else alive & ~done
+            cur = step_mdp(cur, keep_other=True, exclude_action=False, reward_keys=env.reward_keys,
+                           done_keys=env.done_keys, action_keys=env.action_keys)
+        return total
+
+    @torch.no_grad()
+    def evaluate(self, tensordict: TensorDictBase, plans: torch.Tensor) -> tuple[torch.Tensor, TensorDictBase]:
+        """Scores given plans as the search scores its candidates, without keeping their history.
+
+        Args:
+            tensordict: start state(s), batch ``[*B]``.
+            plans: ``[*B, M, T, *A]``, ``M`` plans per start state.
+
+        Returns:
+            ``(returns [*B, M], first)``: the summed imagined rewards and the env's ``"next"`` after the
+            first step of each plan (e.g. its imagined frame), batch ``[*B, M]``.
+        """
+        bs = tensordict.batch_size
+        if tuple(plans.shape[: len(bs)]) != tuple(bs) or plans.ndim != len(bs) + 2 + self.action_spec.ndim:
+            raise ValueError(f"plans: expected [*B, M, T, *A] with B = {list(bs)}, got {list(plans.shape)}.")
+        start = tensordict.exclude("next", self.action_key, *self.env.reward_keys)
+        start = start.unsqueeze(-1).expand(*bs, plans.shape[len(bs)])
+        first: list[TensorDictBase] = []
+        returns = self._rollout(start, plans, first_step=first)
+        return returns, first[0]
 
     @torch.no_grad()
     def planning(self, tensordict: TensorDictBase) -> torch.Tensor:
         """Plans from the state(s) in ``tensordict`` and returns the first action ``[*B, *A]``."""
+        self.search(tensordict)
+        return self.executed_plan.select(tensordict.batch_dims, 0)
+
+    @torch.no_grad()
+    def search(
+        self,
+        tensordict: TensorDictBase,
+        *,
+        initial_mean: torch.Tensor | None = None,
+        generator: torch.Generator | Sequence[torch.Generator] | None = None,
+    ) -> CEMResult:
+        """CEM from the start state(s) in ``tensordict`` (batch ``[*B]``): all of them in one search.
+
+        Args:
+            tensordict: the start states, batch ``[*B]``.
+            initial_mean: the sampling mean to start from, ``[*B, T, *A]`` (default: the shifted
+                previous plan, :meth:`initial_mean`); e.g. each start state's own warm start.
+            generator: the random stream(s) of the candidates (default the planner's own); one
+                generator per start state makes each plan independent of the others in the batch
+                (:func:`cem_optimize`).
+
+        Returns:
+            The :class:`CEMResult` (also kept as :attr:`last_plan`, :attr:`last_best_plan`, ...).
+        """
         batch_size = tensordict.batch_size
         device = tensordict.device
         if device is None:
@@ -280,7 +350,12 @@ class VisualCEMPlanner(CEMPlanner):
         dtype = self.action_spec.dtype
         low, high, centre, half = self._bounds(device, dtype)
         shape = (*batch_size, self.planning_horizon, *self.action_spec.shape)
-        mean = self._initial_mean(shape, centre)
+        if initial_mean is None:
+            mean = self._initial_mean(shape, centre)
+        elif tuple(initial_mean.shape) != shape:
+            raise ValueError(f"initial_mean: expected shape {list(shape)} ([*B, T, *A]), got {list(initial_mean.shape)}.")
+        else:
+            mean = initial_mean.to(device=device, dtype=dtype)
         std = (self.init_std * half).expand(shape)
         # the start state, shared by every candidate as an expanded view (no copy per candidate)
         start = tensordict.exclude("next", self.action_key, *self.env.reward_keys)
@@ -301,15 +376,14 @@ class VisualCEMPlanner(CEMPlanner):
             keep_elites=self.keep_elites,
             momentum=self.momentum,
             include_mean=self.include_mean,
-            generator=self.generator,
+            generator=self.generator if generator is None else generator,
         )
         self._prev_mean = result.mean
         self.last_plan = result.mean
         self.last_return = result.elite_return
         self.last_best_plan = result.best_action
         self.last_best_return = result.best_return
-        t_dim = len(batch_size)
-        return self.executed_plan.select(t_dim, 0)
+        return result
 
     @property
     def executed_plan(self) -> torch.Tensor | None:

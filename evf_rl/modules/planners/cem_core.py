@@ -124,6 +124,23 @@ def _scored(objective: Callable[[torch.Tensor], torch.Tensor], actions: torch.Te
     return torch.nan_to_num(returns.to(dtype), nan=-math.inf)
 
 
+def _noise(batch_shape: torch.Size, num_candidates: int, seq_shape: torch.Size, *, beta: float,
+           generator: torch.Generator | Sequence[torch.Generator] | None, device: torch.device,
+           dtype: torch.dtype) -> torch.Tensor:
+    """Candidate noise ``[*B, N, T, *A]``, from one generator or from one per start state."""
+    tail = (num_candidates, *seq_shape[1:], seq_shape[0])  # [N, *A, T]: time last for the FFT
+    if generator is None or isinstance(generator, torch.Generator):
+        noise = colored_noise((*batch_shape, *tail), beta=beta, generator=generator, device=device, dtype=dtype)
+    else:
+        generators = list(generator)
+        if len(generators) != math.prod(batch_shape):
+            raise ValueError(f"generator: expected one generator per start state ({math.prod(batch_shape)} for "
+                             f"batch {list(batch_shape)}), got {len(generators)}.")
+        rows = [colored_noise(tail, beta=beta, generator=g, device=device, dtype=dtype) for g in generators]
+        noise = torch.stack(rows).reshape(*batch_shape, *tail)
+    return noise.movedim(-1, len(batch_shape) + 1)  # time back before the action dims
+
+
 def _elites(returns: torch.Tensor, actions: torch.Tensor, top_k: int, n_dim: int, seq_shape: torch.Size
             ) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``top_k`` best returns ``[*B, K]`` (sorted) and their sequences ``[*B, K, T, *A]``."""
@@ -149,7 +166,7 @@ def cem_optimize(
     keep_elites: int = 0,
     momentum: float = 0.0,
     include_mean: bool = False,
-    generator: torch.Generator | None = None,
+    generator: torch.Generator | Sequence[torch.Generator] | None = None,
 ) -> CEMResult:
     """Maximises ``objective`` over action sequences with the cross-entropy method.
 
@@ -176,7 +193,9 @@ def cem_optimize(
         keep_elites: elites carried over between iterations (iCEM), ``< num_candidates``.
         momentum: ``mean = momentum * old + (1 - momentum) * elite_mean`` (same for std).
         include_mean: score the mean as a candidate in the last iteration (iCEM).
-        generator: random generator for reproducible plans.
+        generator: random generator for reproducible plans, or one generator per start state (a
+            sequence of ``prod(B)`` of them, in row-major order): each start state then draws its
+            noise from its own stream, so its plan does not depend on the other start states.
 
     Returns:
         A :class:`CEMResult`.
@@ -210,9 +229,8 @@ def cem_optimize(
     best_return = torch.full(batch_shape, -math.inf, device=device, dtype=dtype)
     elite_return = best_return.clone()
     for it in range(iterations):
-        # noise [*B, N, *A, T] (time last for the FFT), then time back before the action dims
-        noise = colored_noise((*batch_shape, num_candidates, *seq_shape[1:], seq_shape[0]), beta=noise_beta,
-                              generator=generator, device=device, dtype=dtype).movedim(-1, n_dim + 1)
+        noise = _noise(batch_shape, num_candidates, seq_shape, beta=noise_beta, generator=generator, device=device,
+                       dtype=dtype)
         actions = _clamp(mean.unsqueeze(n_dim) + std.unsqueeze(n_dim) * noise)
         if kept is not None:
             actions = torch.cat([actions.narrow(n_dim, 0, num_candidates - keep_elites), kept], n_dim)
