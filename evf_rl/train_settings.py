@@ -122,6 +122,9 @@ class TrainSettings:
     half of each batch from one object, half from its twin, with the same query starts."""
     precision: Literal["fp32", "bf16"] | None = field(default=None, metadata=_to("precision"))
     """bf16: the forward pass under torch.autocast (default fp32)."""
+    compile: bool | None = field(default=None, metadata=_to("compile"))
+    """torch.compile the graphs a step repeats (the generator step, the frame encoder; with CUDA graphs on
+    a GPU): the first step compiles (minutes on a CPU), checkpoints stay those of an eager run."""
     grad_accumulation: int | None = field(default=None, metadata=_to("optim.grad_accumulation"))
     """Micro-batches per step (the same global batch in less memory); under torchrun the batch is
     split over the processes instead (torchrun --nproc_per_node N -m evf_rl train ...)."""

@@ -49,6 +49,12 @@ Initialisation (SAVP): conv and linear weights truncated normal (std 0.02), bias
 γ = 1, β = 0; the z LSTM keeps the PyTorch default. With this init the CDNA kernels start as
 near-identity and the masks near-uniform, so an untrained model roughly copies its input frame.
 
+Speed (the numerics are those of the layout above, to float rounding): the tiled maps are never built;
+each conditioned conv adds their share from the vector (:func:`~evf_rl.modules.convlstm.constant_map_conv`,
+a third to three quarters of those convs' FLOPs at SAVP's widths), and the convolutions run on
+channels-last activations (oneDNN's fast layout). :meth:`VideoPredictor.forward` is one step, the
+graph that ``torch.compile`` should see (the unrolled rollout is too large to compile).
+
 Reference: EVF paper §Model Architectures; SAVP ``SAVPCell`` (``video_prediction/models/savp_model.py``).
 """
 
@@ -61,24 +67,37 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from evf_rl.modules.convlstm import ConvLSTMCell
+from evf_rl.modules.convlstm import ConvLSTMCell, constant_map_conv
 
 __all__ = ["VideoPredictor", "scheduled_sampling_probability"]
 
 RELU_SHIFT = 1e-12
 
 
-def scheduled_sampling_probability(step: int, k: float = 900.0) -> float:
+def scheduled_sampling_probability(step: int | torch.Tensor, k: float = 900.0) -> float | torch.Tensor:
     """Probability of feeding the ground-truth frame at training step ``step`` (inverse sigmoid).
 
     ``p = k / (k + exp(step / k))``, forced to 0 once below 1e-3 (SAVP).
+
+    Args:
+        step: the training step, a Python int or a 0-d tensor (the loss's step counter: then ``p`` is
+            computed on its device, without reading the step back to the host).
+        k: the schedule's scale (SAVP: 900).
+
+    Returns:
+        ``p``, a float for an int ``step``, a float32 0-d tensor for a tensor ``step``.
 
     Examples:
         >>> round(scheduled_sampling_probability(0), 4)
         0.9989
         >>> scheduled_sampling_probability(20000)
         0.0
+        >>> scheduled_sampling_probability(torch.tensor(20000))
+        tensor(0.)
     """
+    if isinstance(step, torch.Tensor):
+        p = k / (k + torch.exp(step.to(torch.float32) / k))  # exp overflows to inf: p = 0
+        return torch.where(p >= 1e-3, p, torch.zeros_like(p))
     x = step / k
     if x > 700:  # exp overflow guard; p is 0 long before
         return 0.0
@@ -94,17 +113,13 @@ def _init_savp(module: nn.Module) -> None:
                 nn.init.zeros_(m.bias)
 
 
-def _tile(cond: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-    """Concatenate ``cond`` ``[N, U]`` tiled over the spatial dims of ``h`` ``[N, C, H, W]``."""
-    N, _, H, W = h.shape
-    return torch.cat([h, cond[:, :, None, None].expand(N, cond.shape[1], H, W)], dim=1)
-
-
 class _ConvBlock(nn.Module):
     """conv → (2×2 avg-pool | ×2 bilinear upsample before the conv | none) → IN (→ FiLM) → ReLU.
 
-    With ``film_dim > 0`` the normalised maps are modulated by ``1 + γ(u)`` and shifted by ``β(u)``,
-    both linear in the conditioning vector ``u`` ``[N, film_dim]`` (zero-initialised).
+    The conv's last ``c_in - C`` input channels are the tiled conditioning, given as ``tiled``
+    ``[N, U]`` (:func:`~evf_rl.modules.convlstm.constant_map_conv`; upsampling a constant map leaves
+    it constant). With ``film_dim > 0`` the normalised maps are modulated by ``1 + γ(u)`` and shifted
+    by ``β(u)``, both linear in ``film`` ``[N, film_dim]`` (zero-initialised).
     """
 
     def __init__(self, c_in: int, c_out: int, kernel_size: int, resample: str, film_dim: int = 0) -> None:
@@ -114,15 +129,20 @@ class _ConvBlock(nn.Module):
         self.norm = nn.InstanceNorm2d(c_out, affine=True)
         self.film = nn.Linear(film_dim, 2 * c_out) if film_dim > 0 else None
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, *, tiled: torch.Tensor | None = None,
+                film: torch.Tensor | None = None) -> torch.Tensor:
         if self.resample == "up":
             x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
-        x = self.conv(x)
+        C = x.shape[1]
+        w, b = self.conv.weight, self.conv.bias
+        x = F.conv2d(x, w[:, :C], b, padding=self.conv.padding)
+        if tiled is not None:
+            x = x + constant_map_conv(tiled, w[:, C:], (x.shape[-2], x.shape[-1]))
         if self.resample == "down":
             x = F.avg_pool2d(x, 2)
         x = self.norm(x)
         if self.film is not None:
-            gamma, beta = self.film(cond)[:, :, None, None].chunk(2, dim=1)  # [N, c_out, 1, 1] each
+            gamma, beta = self.film(film)[:, :, None, None].chunk(2, dim=1)  # [N, c_out, 1, 1] each
             x = x * (1.0 + gamma) + beta
         return F.relu(x)
 
@@ -266,7 +286,10 @@ class VideoPredictor(nn.Module):
         kernels = kernels / kernels.sum(dim=(-2, -1), keepdim=True)
         # one grouped conv for all samples: group (n, c) holds the K kernels of sample n
         weight = kernels[:, None].expand(N, C, K, k, k).reshape(N * C * K, 1, k, k)
-        padded = F.pad(frame, [k // 2] * 4, mode="replicate").reshape(1, N * C, H + k - 1, W + k - 1)
+        p = k // 2  # replicate padding from edge copies (inductor mis-strides replication_pad2d's backward)
+        rows = torch.cat([frame[:, :, :1].expand(N, C, p, W), frame, frame[:, :, -1:].expand(N, C, p, W)], dim=2)
+        padded = torch.cat([rows[..., :1].expand(-1, -1, -1, p), rows, rows[..., -1:].expand(-1, -1, -1, p)], dim=3)
+        padded = padded.reshape(1, N * C, H + 2 * p, W + 2 * p)
         out = F.conv2d(padded, weight, groups=N * C)  # [1, N*C*K, H, W]
         return out.view(N, C, K, H, W).transpose(1, 2)
 
@@ -279,7 +302,25 @@ class VideoPredictor(nn.Module):
         context: torch.Tensor | None,
         state: dict[str, torch.Tensor],
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """One step, :meth:`forward`, on inputs made contiguous here, outside a compiled graph (after
+        ``predictor.compile()``): every step of a rollout then has the same strides, and compiles once."""
+        c = None if context is None else context.contiguous()
+        return self(frame.contiguous(), first_frame.contiguous(), action.contiguous(), z.contiguous(), c,
+                    {k: v.contiguous() for k, v in state.items()})
+
+    def forward(
+        self,
+        frame: torch.Tensor,
+        first_frame: torch.Tensor,
+        action: torch.Tensor,
+        z: torch.Tensor,
+        context: torch.Tensor | None,
+        state: dict[str, torch.Tensor],
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Predict the next frame from the current one; leading dims of all inputs are batch dims.
+
+        ``predictor.compile()`` compiles it in place (the parameter names, and so the checkpoints, stay
+        those of the eager module); :meth:`rollout` calls it through :meth:`step`.
 
         Args:
             frame: current frame ``I_t`` ``[..., C, H, W]`` float in [0, 1] (GT or generated).
@@ -304,7 +345,14 @@ class VideoPredictor(nn.Module):
                 f"context: expected {'None' if self.context_dim == 0 else f'[..., {self.context_dim}]'}, "
                 f"got {None if context is None else tuple(context.shape)}"
             )
-        flat = {k: v.reshape(N, *v.shape[len(lead):]) for k, v in state.items()}
+        cl = torch.channels_last  # the convolutions' fast layout on CPU (oneDNN) and GPU
+
+        def flat_(v: torch.Tensor) -> torch.Tensor:
+            v = v.reshape(N, *v.shape[len(lead):])
+            return v.contiguous(memory_format=cl) if v.ndim == 4 else v
+
+        flat = {k: flat_(v) for k, v in state.items()}
+        # the frames stay contiguous: the CDNA convolves their (n, c) planes
         frame, first_frame = frame.reshape(N, C, H, W), first_frame.reshape(N, C, H, W)
         zh, zc = self.z_lstm(z.reshape(N, -1), (flat["z_lstm_h"], flat["z_lstm_c"]))
         parts = [action.reshape(N, -1), zh] + ([] if context is None else [context.reshape(N, -1)])
@@ -313,26 +361,27 @@ class VideoPredictor(nn.Module):
         new = {"z_lstm_h": zh, "z_lstm_c": zc}
 
         def lstm(i: int, x: torch.Tensor) -> torch.Tensor:
-            h, (h, c) = self.lstms[i](_tile(cond, x), (flat[f"convlstm{i}_h"], flat[f"convlstm{i}_c"]))
+            h, (h, c) = self.lstms[i](x, (flat[f"convlstm{i}_h"], flat[f"convlstm{i}_c"]), cond=cond)
             new[f"convlstm{i}_h"], new[f"convlstm{i}_c"] = h, c
             return h
 
-        e0 = lstm(0, self.enc0(_tile(cond, torch.cat([frame, first_frame], 1)), mod))  # [N, g, S/2, S/2]
-        e1 = lstm(1, self.enc1(_tile(cond, e0), mod))  # [N, 2g, S/4, S/4]
-        e2 = lstm(2, self.enc2(_tile(cond, e1), mod))  # [N, 4g, S/8, S/8]
-        d0 = lstm(3, self.dec0(_tile(cond, e2), mod))  # [N, 2g, S/4, S/4]
-        d1 = lstm(4, self.dec1(_tile(cond, torch.cat([d0, e1], 1)), mod))  # [N, g, S/2, S/2]
-        d2 = self.dec2(_tile(cond, torch.cat([d1, e0], 1)), mod)  # [N, g, S, S]
+        frames = torch.cat([frame, first_frame], 1).contiguous(memory_format=cl)  # [N, 2C, S, S]
+        e0 = lstm(0, self.enc0(frames, tiled=cond, film=mod))  # [N, g, S/2, S/2]
+        e1 = lstm(1, self.enc1(e0, tiled=cond, film=mod))  # [N, 2g, S/4, S/4]
+        e2 = lstm(2, self.enc2(e1, tiled=cond, film=mod))  # [N, 4g, S/8, S/8]
+        d0 = lstm(3, self.dec0(e2, tiled=cond, film=mod))  # [N, 2g, S/4, S/4]
+        d1 = lstm(4, self.dec1(torch.cat([d0, e1], 1), tiled=cond, film=mod))  # [N, g, S/2, S/2]
+        d2 = self.dec2(torch.cat([d1, e0], 1), tiled=cond, film=mod)  # [N, g, S, S]
 
-        scratch = torch.sigmoid(self.scratch_out(self.scratch_features(d2, mod)))  # [N, C, S, S]
+        scratch = torch.sigmoid(self.scratch_out(self.scratch_features(d2, film=mod)))  # [N, C, S, S]
         candidates = torch.cat(
             [self._cdna(frame, e2, mod), frame[:, None], first_frame[:, None], scratch[:, None]], dim=1
         )  # [N, K+3, C, S, S]
-        logits = self.mask_out(torch.cat([self.mask_features(d2, mod), candidates.flatten(1, 2)], 1))
+        logits = self.mask_out(torch.cat([self.mask_features(d2, film=mod), candidates.flatten(1, 2)], 1))
         masks = torch.softmax(logits, dim=1)  # [N, K+3, S, S]
         pred = (masks[:, :, None] * candidates).sum(1)  # [N, C, S, S]
         pred = pred.reshape(*lead, C, H, W)
-        return pred, {k: v.reshape(*lead, *v.shape[1:]) for k, v in new.items()}
+        return pred.contiguous(), {k: v.reshape(*lead, *v.shape[1:]).contiguous() for k, v in new.items()}
 
     # --------------------------------------------------------------------------------------- rollout
     def rollout(
@@ -343,7 +392,7 @@ class VideoPredictor(nn.Module):
         context: torch.Tensor | None = None,
         *,
         context_frames: int = 2,
-        sampling_step: int | None = None,
+        sampling_step: int | torch.Tensor | None = None,
         state: dict[str, torch.Tensor] | None = None,
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
@@ -361,7 +410,9 @@ class VideoPredictor(nn.Module):
             z: ``[B, T-1, Dz]``.
             context: ``[B, Dc]`` or ``None``.
             context_frames: number of ground-truth frames always fed.
-            sampling_step: training step for scheduled sampling.
+            sampling_step: training step for scheduled sampling, an int or a 0-d tensor (the loss's
+                counter; with a tensor the draws are made whatever ``p`` is, so that nothing waits
+                for the device).
             state: initial recurrent state (default zeros).
             generator: random generator for the scheduled-sampling draws.
 
@@ -374,15 +425,17 @@ class VideoPredictor(nn.Module):
             raise ValueError(f"frames: expected at least {context_frames} frames, got {T_f}")
         if z.shape[:2] != (B, T - 1):
             raise ValueError(f"z: expected [{B}, {T - 1}, {self.z_dim}], got {tuple(z.shape)}")
-        p_gt = 0.0
+        p_gt: float | torch.Tensor = 0.0
         if self.schedule_sampling_k is not None and self.training and sampling_step is not None:
             p_gt = scheduled_sampling_probability(sampling_step, self.schedule_sampling_k)
+        # a tensor p (a tensor step) is never read back: each item is drawn for, even when p = 0
+        sample = isinstance(p_gt, torch.Tensor) or p_gt > 0.0
         state = self.initial_state(B, device=frames.device, dtype=frames.dtype) if state is None else state
         first, preds = frames[:, 0], []
         for t in range(T - 1):
             if t == 0 or t < context_frames:
                 frame = frames[:, t]
-            elif t < T_f and p_gt > 0.0:
+            elif t < T_f and sample:
                 use_gt = torch.rand(B, generator=generator, device=frames.device) < p_gt  # per batch item
                 frame = torch.where(use_gt[:, None, None, None], frames[:, t], preds[-1])
             else:

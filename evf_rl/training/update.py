@@ -5,6 +5,17 @@ Under torchrun the loss module (which owns the model) is wrapped in
 :class:`torch.nn.parallel.DistributedDataParallel`, which averages the gradients over the ranks during
 backward (gloo on CPU, NCCL on GPUs); the model itself is never wrapped, so checkpoints keep its own
 parameter names (no ``module.`` prefix).
+
+With ``compile=True`` the graphs that a step repeats are compiled in place
+(:func:`compile_world_model`): the generator step, which the rollout calls once per predicted frame,
+and the frame encoder. Compiling the whole unrolled rollout (or the loss around it) instead hands
+inductor one graph of ``T - 1`` copies of the step, which on a 2-core CPU had not compiled after
+9 minutes; the loss's own arithmetic and the clipped Adam update are about 1 % of a step at the
+``cpu`` preset (4 ms of clip + Adam over 0.33 M parameters in 121 tensors), so they stay eager.
+``nn.Module.compile`` keeps the module and its parameter names (no ``_orig_mod.`` prefix), so a
+compiled run's checkpoints load in an eager process and resume as an eager run would. On CUDA the
+parts run under CUDA graphs (mode ``"reduce-overhead"``: the shapes of a training step are static)
+and each update starts a new CUDA-graph step (``torch.compiler.cudagraph_mark_step_begin``).
 """
 
 from __future__ import annotations
@@ -14,10 +25,42 @@ import contextlib
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torch import nn
 
 from evf_rl.objectives.checked import check_finite, total_loss
 
-__all__ = ["ELBOUpdate"]
+__all__ = ["COMPILED_PARTS", "ELBOUpdate", "compile_world_model"]
+
+COMPILED_PARTS = ("predictor", "frame_encoder")
+"""The world-model attributes :func:`compile_world_model` compiles: the graphs a training step repeats
+(the generator step, ``T - 1`` times per clip) or that are small and stable (the frame encoder)."""
+
+
+def compile_world_model(world_model: nn.Module, *, mode: str | None = None) -> list[str]:
+    """Compile, in place, the parts of a world model that a training step repeats (:data:`COMPILED_PARTS`).
+
+    Each part is compiled with ``nn.Module.compile`` (static shapes): the module object, its
+    parameters and their names stay as they are, so ``state_dict`` and checkpoints are those of the
+    eager model, and copies (a weight average) compile their own. The generator step is the
+    predictor's ``forward``, which its ``rollout`` calls once per frame; a new batch size or train /
+    eval mode compiles once more.
+
+    Args:
+        world_model: an :class:`~evf_rl.modules.EVFWorldModel` (or any module with such attributes).
+        mode: ``torch.compile``'s mode; ``"reduce-overhead"`` adds CUDA graphs (CUDA only).
+
+    Returns:
+        The names of the compiled parts.
+
+    Raises:
+        ValueError: the model has none of the parts.
+    """
+    parts = [name for name in COMPILED_PARTS if isinstance(getattr(world_model, name, None), nn.Module)]
+    if not parts:
+        raise ValueError(f"compile_world_model: {type(world_model).__name__} has none of {list(COMPILED_PARTS)}")
+    for name in parts:
+        getattr(world_model, name).compile(mode=mode, dynamic=False)
+    return parts
 
 
 class ELBOUpdate:
@@ -40,17 +83,20 @@ class ELBOUpdate:
         seed: with chunks, chunk ``c``'s latent noise is seeded by ``(seed, step, c)``, so ``N`` ranks
             equal one process with ``micro_batches=N``.
         autocast_dtype: run the loss under ``torch.autocast`` with this dtype (None: fp32).
+        compile: compile the world model's repeated graphs in place (:func:`compile_world_model`; CUDA
+            graphs on CUDA); needs ``loss_fn.world_model``.
 
     Returns (of ``__call__``):
         The detached loss TensorDict plus ``"loss"``, the summed objective.
 
     Raises:
         NonFiniteLossError: before any parameter is touched.
+        ValueError: ``compile`` with a loss that has no ``world_model``.
     """
 
     def __init__(self, loss_fn: torch.nn.Module, optimizer: torch.optim.Optimizer, *,
                  grad_clip: float | None = None, micro_batches: int = 1, world_size: int = 1, rank: int = 0,
-                 seed: int = 0, autocast_dtype: torch.dtype | None = None) -> None:
+                 seed: int = 0, autocast_dtype: torch.dtype | None = None, compile: bool = False) -> None:
         if micro_batches < 1 or world_size < 1 or not 0 <= rank < world_size:
             raise ValueError(f"ELBOUpdate: need micro_batches >= 1 and 0 <= rank < world_size, got "
                              f"{micro_batches}, rank {rank} of {world_size}")
@@ -60,6 +106,13 @@ class ELBOUpdate:
         self.params = [p for g in optimizer.param_groups for p in g["params"]]
         self.micro_batches, self.world_size, self.rank, self.seed = micro_batches, world_size, rank, seed
         self.autocast_dtype = autocast_dtype
+        self.cuda_graphs = False
+        if compile:
+            world_model = getattr(loss_fn, "world_model", None)
+            if not isinstance(world_model, nn.Module):
+                raise ValueError(f"ELBOUpdate(compile=True): {type(loss_fn).__name__} has no world_model to compile")
+            self.cuda_graphs = self.params[0].device.type == "cuda"
+            compile_world_model(world_model, mode="reduce-overhead" if self.cuda_graphs else None)
         self.forward_fn: torch.nn.Module = loss_fn
         if world_size > 1:
             device = self.params[0].device
@@ -78,6 +131,8 @@ class ELBOUpdate:
 
     def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
         self.loss_fn.set_step(step)
+        if self.cuda_graphs:  # the last step's graph outputs may be overwritten from here on
+            torch.compiler.cudagraph_mark_step_begin()
         if self.micro_batches == 1 and self.world_size == 1:  # the plain step (the global torch RNG stream)
             loss_td = self._loss(batch)
             total = self._checked_total(loss_td, step)
