@@ -104,7 +104,7 @@ def fast_breakdown(object_ids, pushes: int, image_size: int) -> dict[str, float]
     ``simulate`` is the physics with push sampling and bookkeeping, ``render`` the rasteriser,
     ``write`` the atomic shard write (checksums, fsync).
     """
-    from evf_rl.data.generate import _simulate_one
+    from evf_rl.data.generate import simulate_object
     from evf_rl.data.shards import write_shard
     from evf_rl.envs.pushing import pusher_mask_np
     from evf_rl.envs.rendering import RasterRenderer
@@ -116,7 +116,8 @@ def fast_breakdown(object_ids, pushes: int, image_size: int) -> dict[str, float]
         for oid in object_ids:
             spec = cat.objects[oid]
             t0 = time.process_time()
-            arrays, poses, pusher = _simulate_one(spec, np.random.default_rng(oid), pushes, image_size)
+            arrays, poses, pusher = simulate_object(spec, rng=np.random.default_rng(oid), num_pushes=pushes,
+                                                    image_size=image_size)
             t1 = time.process_time()
             renderer.set_objects([spec])
             arrays["pixels"] = renderer.render(poses, pusher)

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from evf_rl.data.episodic_index import _as_int
+from evf_rl.data.episodic_index import as_int
 from evf_rl.data.shards import Shard, open_shard
 from evf_rl.data.twins import twin_index
 from evf_rl.utils.pixels import downsample_mask, downsample_pixels
@@ -43,6 +43,19 @@ class ClipLoader:
         state["_shards"] = OrderedDict()  # never pickle memory maps (that would copy their contents)
         return state
 
+    @staticmethod
+    def _starts(object_ids, query_starts, support_starts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ids ``[B]``, query starts ``[B]`` and support starts ``[B, M]`` of :meth:`load`, checked."""
+        oids = np.asarray(object_ids, dtype=np.int64).reshape(-1)
+        qs = np.asarray(query_starts, dtype=np.int64).reshape(-1)
+        b = len(oids)
+        if len(qs) != b:
+            raise ValueError(f"query_starts must have shape [{b}] like object_ids, got {list(np.shape(query_starts))}")
+        ss = np.zeros((b, 0), np.int64) if support_starts is None else np.asarray(support_starts, dtype=np.int64)
+        if ss.ndim != 2 or ss.shape[0] != b:
+            raise ValueError(f"support_starts must have shape [{b}, M], got {list(ss.shape)}")
+        return oids, qs, ss
+
     def load(
         self,
         object_ids: Sequence[int] | np.ndarray,
@@ -67,17 +80,10 @@ class ClipLoader:
         Raises:
             ValueError: a clip runs past the shard's end or crosses a segment start.
         """
-        t = self.clip_length if clip_length is None else _as_int(clip_length, "clip_length", minimum=1)
-        ts = self.support_length if support_length is None else _as_int(support_length, "support_length", minimum=1)
-        oids = np.asarray(object_ids, dtype=np.int64).reshape(-1)
-        qs = np.asarray(query_starts, dtype=np.int64).reshape(-1)
-        b = len(oids)
-        if len(qs) != b:
-            raise ValueError(f"query_starts must have shape [{b}] like object_ids, got {list(np.shape(query_starts))}")
-        ss = np.zeros((b, 0), np.int64) if support_starts is None else np.asarray(support_starts, dtype=np.int64)
-        if ss.ndim != 2 or ss.shape[0] != b:
-            raise ValueError(f"support_starts must have shape [{b}, M], got {list(ss.shape)}")
-        m = ss.shape[1]
+        t = self.clip_length if clip_length is None else as_int(clip_length, "clip_length", minimum=1)
+        ts = self.support_length if support_length is None else as_int(support_length, "support_length", minimum=1)
+        oids, qs, ss = self._starts(object_ids, query_starts, support_starts)
+        b, m = ss.shape
         s = self.stored_image_size
 
         q_pix = np.empty((b, t, 3, s, s), np.uint8)

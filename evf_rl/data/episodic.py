@@ -88,8 +88,8 @@ from tensordict.utils import NestedKey
 from torch.utils.data import IterableDataset, get_worker_info
 
 from evf_rl.data.clip_loading import ClipLoader
-from evf_rl.data.episodic_index import EpisodicIndex, _as_int
-from evf_rl.data.intervals import _segments
+from evf_rl.data.episodic_index import EpisodicIndex, as_int
+from evf_rl.data.intervals import segment_ids
 from evf_rl.data.properties import split_properties
 from evf_rl.data.shards import Shard, open_shard, read_manifest, shard_dir
 from evf_rl.data.twins import draw_twin_queries
@@ -202,17 +202,17 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         self.support_exclude = support_exclude
         self.path = Path(path)
         self.split = split
-        self.clip_length = _as_int(clip_length, "clip_length", minimum=2)
-        self.support_size = _as_int(support_size, "support_size", minimum=0)
+        self.clip_length = as_int(clip_length, "clip_length", minimum=2)
+        self.support_size = as_int(support_size, "support_size", minimum=0)
         self.support_length = (
-            self.clip_length if support_length is None else _as_int(support_length, "support_length", minimum=1)
+            self.clip_length if support_length is None else as_int(support_length, "support_length", minimum=1)
         )
-        self.objects_per_batch = _as_int(objects_per_batch, "objects_per_batch", minimum=1)
+        self.objects_per_batch = as_int(objects_per_batch, "objects_per_batch", minimum=1)
         self.pair_twins = bool(pair_twins)
         if self.pair_twins and self.objects_per_batch % 2:
             raise ValueError(f"pair_twins=True draws look-alike pairs: objects_per_batch must be even, "
                              f"got {self.objects_per_batch}")
-        self.batch_size = _as_int(batch_size, "batch_size", minimum=1)
+        self.batch_size = as_int(batch_size, "batch_size", minimum=1)
         self.with_actions = bool(with_actions)
         self.with_support_pose = bool(with_support_pose)
         self.device = None if device is None else torch.device(device)
@@ -255,7 +255,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
                 shard = open_shard(self.path, oid, verify=True)
             self._meta[oid] = shard.meta
             # Small per-frame index arrays are copied into RAM; pixels stay on disk.
-            self._segments[oid] = _segments(np.asarray(shard.arrays["segment_start"], dtype=bool))
+            self._segments[oid] = segment_ids(np.asarray(shard.arrays["segment_start"], dtype=bool))
             if self.support_exclude == "video":
                 self._video_runs[oid] = _runs(np.asarray(shard.arrays["push_index"]))
             image_sizes[oid] = shard.image_size
@@ -279,7 +279,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
         """The served frame size (area-downsampled from the stored one) and the hidden properties' size."""
         self.image_size: int = self.stored_image_size
         if image_size is not None:
-            size = _as_int(image_size, "image_size", minimum=1)
+            size = as_int(image_size, "image_size", minimum=1)
             if size > self.stored_image_size or self.stored_image_size % size:
                 raise ValueError(
                     f"image_size={size} must divide the stored frame size {self.stored_image_size} "
@@ -324,7 +324,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             return self._rng
         if isinstance(generator, np.random.Generator):
             return generator
-        return np.random.default_rng(_as_int(generator, "generator", minimum=0))
+        return np.random.default_rng(as_int(generator, "generator", minimum=0))
 
     def sample(self, batch_size: int | None = None, *, generator: np.random.Generator | int | None = None) -> TensorDict:
         """Draws one batch: K objects, random query crops, disjoint support sets.
@@ -352,7 +352,7 @@ class EpisodicDataset(EpisodicIndex, ClipLoader, IterableDataset):
             manifest lists now (:meth:`refresh`).
         """
         self.refresh()  # new pushes or shards written since the last draw (one os.stat)
-        b = self.batch_size if batch_size is None else _as_int(batch_size, "batch_size", minimum=1)
+        b = self.batch_size if batch_size is None else as_int(batch_size, "batch_size", minimum=1)
         k = self.objects_per_batch
         if b < k:
             raise ValueError(f"batch_size={b} is smaller than objects_per_batch={k}")

@@ -9,16 +9,16 @@ from typing import Any
 
 import numpy as np
 
-from evf_rl.data.intervals import _capacity, _draw_disjoint
+from evf_rl.data.intervals import capacity, draw_disjoint
 from evf_rl.data.shards import manifest_stamp
 from evf_rl.data.twins import look_alike_pairs
 
-__all__ = ["EpisodicIndex"]
+__all__ = ["EpisodicIndex", "as_int"]
 
 logger = logging.getLogger(__name__)
 
 
-def _as_int(value: Any, name: str, *, minimum: int) -> int:
+def as_int(value: Any, name: str, *, minimum: int) -> int:
     try:
         if isinstance(value, bool):
             raise TypeError
@@ -81,13 +81,13 @@ class EpisodicIndex:
         """
         oid = self._check_object(object_id)
         if clip_length is not None:
-            length = _as_int(clip_length, "clip_length", minimum=1)
+            length = as_int(clip_length, "clip_length", minimum=1)
         elif self._meta[oid].get("frames_per_push") is not None:
-            length = _as_int(self._meta[oid]["frames_per_push"], "frames_per_push", minimum=1)
+            length = as_int(self._meta[oid]["frames_per_push"], "frames_per_push", minimum=1)
         else:
             length = self.clip_length
         seg = self._segments[oid]
-        return int(_capacity(seg[:, 1] - seg[:, 0], length).sum())
+        return int(capacity(seg[:, 1] - seg[:, 0], length).sum())
 
     def _check_object(self, object_id: int) -> int:
         oid = operator.index(object_id)
@@ -123,14 +123,14 @@ class EpisodicIndex:
     def _min_support_capacity(seg: np.ndarray, t: int, ts: int) -> int:
         """Fewest disjoint support clips left over any valid query placement."""
         lengths = seg[:, 1] - seg[:, 0]
-        caps = _capacity(lengths, ts)
+        caps = capacity(lengths, ts)
         total = int(caps.sum())
         worst = None
         for (b, e), cap in zip(seg, caps):
             if e - b < t:
                 continue
             q = np.arange(b, e - t + 1)
-            left = _capacity(q - b, ts) + _capacity(e - q - t, ts)
+            left = capacity(q - b, ts) + capacity(e - q - t, ts)
             w = total - int(cap) + int(left.min())
             worst = w if worst is None else min(worst, w)
         assert worst is not None
@@ -148,8 +148,8 @@ class EpisodicIndex:
         Returns:
             int64 array of start frames; each clip ``[s, s + clip_length)`` lies inside one segment.
         """
-        length = self.clip_length if clip_length is None else _as_int(clip_length, "clip_length", minimum=1)
-        step = length if stride is None else _as_int(stride, "stride", minimum=1)
+        length = self.clip_length if clip_length is None else as_int(clip_length, "clip_length", minimum=1)
+        step = length if stride is None else as_int(stride, "stride", minimum=1)
         seg = self._segments[self._check_object(object_id)]
         starts = [np.arange(b, e - length + 1, step) for b, e in seg if e - b >= length]
         return np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, np.int64)
@@ -189,8 +189,8 @@ class EpisodicIndex:
             ValueError: fewer than ``size`` disjoint clips fit.
         """
         oid = self._check_object(object_id)
-        size = self.support_size if size is None else _as_int(size, "size", minimum=0)
-        length = self.support_length if length is None else _as_int(length, "length", minimum=1)
+        size = self.support_size if size is None else as_int(size, "size", minimum=0)
+        length = self.support_length if length is None else as_int(length, "length", minimum=1)
         rng = self._resolve_rng(generator)
         intervals = []
         for b, e in self._segments[oid]:
@@ -205,4 +205,4 @@ class EpisodicIndex:
                 intervals.append((int(b), a))
             if z < e:
                 intervals.append((z, int(e)))
-        return _draw_disjoint(intervals, size, length, rng, oid)
+        return draw_disjoint(intervals, size, length, rng, oid)

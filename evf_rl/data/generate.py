@@ -7,10 +7,8 @@ expensive first. Every object has its own physics model and its own seed
 :class:`~evf_rl.envs.rendering.RasterRenderer`, each frame depending only on the object, its pose
 and the pusher position. The data are therefore identical for any ``workers`` and after any resume.
 
-Reliability: shards are written atomically and recorded in ``manifest.json`` (rewritten atomically
-after every shard). Rerunning the same command completes the missing shards, re-validates the
-existing ones (checksums, metadata, object spec) and regenerates those that fail; temporary
-directories of killed runs are removed.
+Reliability: shards and ``manifest.json`` are written atomically after every shard. Rerunning the
+command completes the missing shards, re-validates the others and regenerates those that fail.
 
 Speed (``benchmarks/bench_generate.py``, against TorchRL's ``DMControlWrapper(from_pixels=True)``
 stepping the same task frame by frame): frames are filled as 2-D polygons without GL (the
@@ -23,6 +21,7 @@ Reference: paper §4.1 (Omnipush: random 5 cm pushes, stitched per object).
 from __future__ import annotations
 
 import argparse
+import atexit
 import concurrent.futures
 import dataclasses
 import logging
@@ -55,9 +54,11 @@ from evf_rl.data.twins import start_pose, twin_stream
 from evf_rl.data.walkers import NUM_PERSONS, generate_walkers
 from evf_rl.envs.objects import ObjectSpec
 from evf_rl.envs.objects import catalogue as get_catalogue
+from evf_rl.envs.scene import FRAMES_PER_PUSH
 from evf_rl.settings import add_arguments_from, settings_from_arguments
 
-__all__ = ["GenerateSettings", "add_arguments", "generate_dataset", "main", "merge_datasets", "simulate_objects"]
+__all__ = ["GenerateSettings", "add_arguments", "generate_dataset", "main", "merge_datasets", "simulate_object",
+           "simulate_objects"]
 
 logger = logging.getLogger(__name__)
 
@@ -96,7 +97,8 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
     result = {}
     for oid, spec in items:
         rng = np.random.default_rng(np.random.SeedSequence([seed, oid]))
-        arrays, poses, pusher = _simulate_one(spec, rng, num_pushes, image_size, paired_twins=paired_twins, seed=seed)
+        arrays, poses, pusher = simulate_object(spec, rng=rng, num_pushes=num_pushes, image_size=image_size,
+                                                paired_twins=paired_twins, seed=seed)
         renderer.set_objects([spec])
         arrays["pixels"] = renderer.render(poses, pusher)
         arrays["pusher_mask"] = pusher_mask_np(arrays["pusher_pos"], image_size)
@@ -104,16 +106,25 @@ def simulate_objects(items: Sequence[tuple[int, ObjectSpec]], *, num_pushes: int
     return result
 
 
-def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, image_size: int, *,
-                  paired_twins: int = 0, seed: int = 0) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
-    """One object's stitched pushes: ``(arrays without pixels and mask, poses [N, 3], pusher [N, 2])``.
+def simulate_object(spec: ObjectSpec, *, rng: np.random.Generator, num_pushes: int, image_size: int = 64,
+                    paired_twins: int = 0, seed: int = 0) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """One object's stitched pushes, simulated but not drawn (the physics stage of :func:`simulate_objects`).
 
-    The poses and pusher positions are returned in float64 for rendering; the arrays hold them as
-    float32. ``paired_twins``: see :func:`simulate_objects`.
+    Args:
+        spec: the object.
+        rng: its random generator (:func:`simulate_objects` seeds it ``SeedSequence([seed, object_id])``).
+        num_pushes: P pushes.
+        image_size: S (the size of the model's offscreen buffer).
+        paired_twins: see :func:`simulate_objects`.
+        seed: the dataset seed (``paired_twins`` draws its segments' starts from it).
+
+    Returns:
+        ``(arrays, poses, pusher)``: the shard arrays but ``pixels`` and ``pusher_mask``
+        (N = P * 12 frames), and the poses ``[N, 3]`` and pusher positions ``[N, 2]`` in float64
+        for rendering (the arrays hold them as float32).
     """
     # lazy: MuJoCo and dm_control load only when a simulation runs
     from evf_rl.envs.pushing import (
-        FRAMES_PER_PUSH,
         VIEW_SIZE,
         PushingPhysics,
         push_actions,
@@ -143,7 +154,7 @@ def _simulate_one(spec: ObjectSpec, rng: np.random.Generator, num_pushes: int, i
         segment_start[first] = push == 0 or recentred
         action[first:first + f - 1] = push_actions(start, direction, steps=f - 1)
         if push > 0:  # the interval before this push teleports the pusher to its start
-            action[first - 1] = np.r_[np.clip(start / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
+            action[first - 1, :2] = np.clip(start / (VIEW_SIZE / 2), -1, 1)  # velocity 0: the zeros it holds
         poses[first:first + f], pusher[first:first + f] = physics.execute_push(start, direction, frames=f)
     pusher32 = pusher.astype(np.float32)
     action[-1] = np.r_[np.clip(pusher32[-1] / (VIEW_SIZE / 2), -1, 1), 0.0, 0.0]
@@ -168,9 +179,6 @@ class _Job:
 
 
 def _run_job(job: _Job) -> tuple[int, dict]:
-    # lazy: MuJoCo and dm_control load only when a simulation runs
-    from evf_rl.envs.pushing import FRAMES_PER_PUSH
-
     arrays = simulate_objects([(job.object_id, ObjectSpec.from_dict(job.spec))], num_pushes=job.num_pushes,
                               seed=job.seed, image_size=job.image_size, paired_twins=job.paired_twins)[job.object_id]
     meta = {"spec": job.spec, "split": job.split, "num_pushes": job.num_pushes, "frames_per_push": FRAMES_PER_PUSH,
@@ -178,6 +186,13 @@ def _run_job(job: _Job) -> tuple[int, dict]:
     if job.paired_twins:  # recorded only when set: shards written before the setting stay valid
         meta["paired_twins"] = job.paired_twins
     return job.object_id, write_shard(job.out, job.object_id, arrays, meta).manifest_entry()
+
+
+def _worker_init() -> None:
+    """Runs in each spawned worker: it skips the interpreter's teardown (0.1-0.2 s of CPU per worker,
+    which the pool's shutdown waits for) when the worker exits. Nothing needs finalising by then: every
+    shard was written, fsynced and renamed, and ``multiprocessing`` has flushed its queues and streams."""
+    atexit.register(os._exit, 0)
 
 
 def _physics_cost(spec: ObjectSpec) -> float:
@@ -274,10 +289,8 @@ def _selected_ids(cat: Any, s: GenerateSettings) -> list[int]:
 
 
 def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
-    """:func:`generate_dataset` once the settings are checked and ``out`` is locked."""
-    # lazy: MuJoCo and dm_control load only when a simulation runs
-    from evf_rl.envs.pushing import FRAMES_PER_PUSH
-
+    """:func:`generate_dataset` once the settings are checked and ``out`` is locked (this process never
+    loads MuJoCo: the workers do)."""
     out, split, seed, image_size, pushes_per_object = Path(s.out), s.split, s.seed, s.image_size, s.pushes_per_object
     settings = {"catalogue": s.catalogue, "split": split, "seed": seed, "image_size": image_size,
                 "frames_per_push": FRAMES_PER_PUSH, "pushes_per_object": pushes_per_object}
@@ -324,7 +337,7 @@ def _generate(s: GenerateSettings, cat: Any, ids: list[int]) -> dict:
                 _record(out, manifest, oid, entry, bar)
         else:
             # ProcessPoolExecutor, not Pool: a worker that dies raises BrokenProcessPool instead of hanging
-            with concurrent.futures.ProcessPoolExecutor(min(s.workers, len(jobs)),
+            with concurrent.futures.ProcessPoolExecutor(min(s.workers, len(jobs)), initializer=_worker_init,
                                                         mp_context=multiprocessing.get_context("spawn")) as pool:
                 for future in concurrent.futures.as_completed([pool.submit(_run_job, job) for job in jobs]):
                     _record(out, manifest, *future.result(), bar)

@@ -1,7 +1,7 @@
 """Interval combinatorics of the episodic sampler: segments, capacities, and uniform disjoint clip sets.
 
 A support set is ``size`` pairwise non-overlapping clips of ``length`` frames inside the free
-intervals of an object's frames (its segments, minus the query's window). :func:`_draw_disjoint`
+intervals of an object's frames (its segments, minus the query's window). :func:`draw_disjoint`
 draws such a set uniformly among all of them.
 """
 
@@ -15,7 +15,7 @@ _REJECTION_ROUNDS = 4
 _REJECTION_TRIES = 8
 
 
-def _segments(segment_start: np.ndarray) -> np.ndarray:
+def segment_ids(segment_start: np.ndarray) -> np.ndarray:
     """[S, 2] (begin, end) of every segment, end exclusive."""
     n = len(segment_start)
     begins = np.flatnonzero(segment_start)
@@ -23,11 +23,11 @@ def _segments(segment_start: np.ndarray) -> np.ndarray:
     return np.stack([begins, ends], axis=1).astype(np.int64)
 
 
-def _capacity(lengths: np.ndarray, length: int) -> np.ndarray:
+def capacity(lengths: np.ndarray, length: int) -> np.ndarray:
     return np.maximum(lengths, 0) // length
 
 
-def _draw_disjoint(
+def draw_disjoint(
     intervals: list[tuple[int, int]], size: int, length: int, rng: np.random.Generator, oid: int
 ) -> np.ndarray:
     """Uniform draw of ``size`` pairwise non-overlapping clips of ``length`` inside free intervals.

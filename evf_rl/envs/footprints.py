@@ -9,24 +9,24 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FAMILIES", "footprint_parts"]
+__all__ = ["FAMILIES", "bounding_radius", "centre_of_mass", "footprint_parts", "point_in_convex", "polygon_area"]
 
 FAMILIES = ("box", "cylinder", "ellipse", "triangle", "polygon", "L", "T", "omni")
 _ROUND_SEGMENTS = 24  # polygon resolution of circles, ellipses and bumps
 
 
-def _radius(parts: list[np.ndarray]) -> float:
+def bounding_radius(parts: list[np.ndarray]) -> float:
     """Radius of the smallest origin-centred circle containing the parts."""
     return float(max(np.linalg.norm(q, axis=1).max() for q in parts))
 
 
-def _com(weights, mass: float) -> np.ndarray:
+def centre_of_mass(weights, mass: float) -> np.ndarray:
     """Centre of mass ``[2]`` of a body of ``mass`` centred at the origin carrying ``(x, y, m)`` weights."""
     w = np.asarray(weights, dtype=float)
     return (w[:, :2] * w[:, 2:]).sum(0) / (mass + w[:, 2].sum())
 
 
-def _polygon_area(p: np.ndarray) -> float:
+def polygon_area(p: np.ndarray) -> float:
     x, y = p[:, 0], p[:, 1]
     return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
@@ -124,12 +124,12 @@ def footprint_parts(family: str, params: dict[str, Any]) -> list[np.ndarray]:
         [(4, 2), (4, 2)]
     """
     parts = [_convex_hull(q) for q in _raw_parts(family, params)]
-    areas = np.array([_polygon_area(q) for q in parts])
+    areas = np.array([polygon_area(q) for q in parts])
     centre = sum(a * _polygon_centroid(q) for a, q in zip(areas, parts)) / areas.sum()
     return [q - centre for q in parts]
 
 
-def _point_in_convex(q: np.ndarray, pt: np.ndarray) -> bool:
+def point_in_convex(q: np.ndarray, pt: np.ndarray) -> bool:
     edges = np.roll(q, -1, axis=0) - q
     rel = pt - q
     return bool(np.all(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0))

@@ -40,11 +40,11 @@ import numpy as np
 
 from evf_rl.envs.footprints import (
     FAMILIES,
-    _com,
-    _point_in_convex,
-    _polygon_area,
-    _radius,
+    bounding_radius,
+    centre_of_mass,
     footprint_parts,
+    point_in_convex,
+    polygon_area,
 )
 
 __all__ = [
@@ -147,11 +147,11 @@ class ObjectSpec:
     @functools.cached_property
     def footprint_radius(self) -> float:
         """Radius of the smallest origin-centred circle containing the footprint (metres)."""
-        return _radius(self.parts)
+        return bounding_radius(self.parts)
 
     @property
     def area(self) -> float:
-        return float(sum(_polygon_area(p) for p in self.parts))
+        return float(sum(polygon_area(p) for p in self.parts))
 
     @property
     def total_mass(self) -> float:
@@ -163,7 +163,7 @@ class ObjectSpec:
         """Centre of mass in the object frame (metres); the body's own centroid is the origin."""
         if not self.weights:
             return (0.0, 0.0)
-        com = _com(self.weights, self.mass)
+        com = centre_of_mass(self.weights, self.mass)
         return (float(com[0]), float(com[1]))
 
     def hidden_properties(self) -> np.ndarray:
@@ -270,7 +270,7 @@ def _shape_key(family: str, params: dict[str, Any]) -> str:
 def _inside(parts: list[np.ndarray], pt: np.ndarray, inset: float = 0.0) -> bool:
     """Whether ``pt`` and the four points ``inset`` away from it lie in the footprint."""
     probes = [pt] + ([pt + inset * np.array(d) for d in ((1, 0), (-1, 0), (0, 1), (0, -1))] if inset else [])
-    return all(any(_point_in_convex(q, x) for q in parts) for x in probes)
+    return all(any(point_in_convex(q, x) for q in parts) for x in probes)
 
 
 def _rotational_symmetries(family: str, parts: list[np.ndarray]) -> list[float] | None:
@@ -306,7 +306,7 @@ def _weights(parts: list[np.ndarray], mass: float, rng: np.random.RandomState
              ) -> list[tuple[float, float, float]] | None:
     """One or two hidden weights of 1.5-4x the shell's mass at >= 0.55 R, moving the CoM >= 0.3 R
     (``None`` for a shape where no placement was found in ``_MAX_PLACEMENTS`` tries: the caller redraws it)."""
-    radius = _radius(parts)
+    radius = bounding_radius(parts)
     lo, hi = np.min([q.min(0) for q in parts], 0), np.max([q.max(0) for q in parts], 0)
     tries = 0
     while True:
@@ -321,7 +321,7 @@ def _weights(parts: list[np.ndarray], mass: float, rng: np.random.RandomState
             if np.linalg.norm(pt) >= 0.55 * radius and _inside(parts, pt, inset=0.004):
                 points.append(pt)
         weights = [(round(float(x), 4), round(float(y), 4), round(ratio * mass / count, 4)) for x, y in points]
-        if np.linalg.norm(_com(weights, mass)) >= 0.3 * radius:
+        if np.linalg.norm(centre_of_mass(weights, mass)) >= 0.3 * radius:
             return weights
 
 
@@ -331,17 +331,17 @@ def _twin_weights(parts: list[np.ndarray], weights: list[tuple[float, float, flo
 
     ``None`` when 30 fresh placements were all equivalent to ``weights`` (the caller draws anew).
     """
-    com_a = _com(weights, mass)
+    com_a = centre_of_mass(weights, mass)
     for sx, sy in ((-1, -1), (1, -1), (-1, 1)):  # opposite, mirrored in the x axis, mirrored in the y axis
         moved = [(round(sx * x, 4), round(sy * y, 4), m) for x, y, m in weights]
         if all(_inside(parts, np.array(w[:2]), inset=0.004) for w in moved) and _distinct(
-                com_a, _com(moved, mass), symmetries):
+                com_a, centre_of_mass(moved, mass), symmetries):
             return moved
     for _ in range(30):  # no mirror is both inside and distinct (e.g. a disc): place the weights anew
         moved = _weights(parts, mass, rng)
         if moved is None:
             return None
-        if _distinct(com_a, _com(moved, mass), symmetries):
+        if _distinct(com_a, centre_of_mass(moved, mass), symmetries):
             return moved
     return None
 

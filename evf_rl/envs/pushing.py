@@ -1,4 +1,5 @@
-"""The planar pushing task: MJCF model, dm_control ``Physics``/``Task`` and the push primitive.
+"""The planar pushing task: dm_control ``Physics`` and the push primitive (the MJCF is built by
+:mod:`evf_rl.envs.push_model`).
 
 Scene: a flat table, one object (convex mesh prisms, hidden extra weights) and a cylindrical pusher
 on two slide joints driven by ``intvelocity`` servos (the action is the pusher velocity, m/s), seen by
@@ -23,8 +24,10 @@ Reference: paper §4.1 (Omnipush: random direction, 5 cm straight push in 1 s).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
+from collections.abc import Callable
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control picks a GL backend (headless machines)
 
@@ -52,6 +55,14 @@ from evf_rl.envs.scene import (  # noqa: E402  (re-exported: the constants preda
     PUSH_DURATION,
     PUSH_SPEED,
     VIEW_SIZE,
+)
+from evf_rl.envs.push_model import (  # noqa: E402,F401  (re-exported: they predate their module)
+    FLOOR_MATERIAL_XML,
+    LIGHT_XML,
+    PUSHER_MATERIAL_XML,
+    VISUAL_XML,
+    make_model_xml,
+    object_mjcf,
 )
 from evf_rl.envs.pusher_masks import pusher_mask_from_xy, pusher_mask_np  # noqa: E402
 
@@ -84,12 +95,13 @@ __all__ = [
 _RAYS = 9  # rays across the pusher width
 _RAY_OFFSETS = np.linspace(-PUSHER_RADIUS, PUSHER_RADIUS, _RAYS)  # lateral offset of each ray
 _RAY_GROUPS = np.array([1, 1, 1, 0, 1, 1], dtype=np.uint8)  # geom groups rays see: 3 holds the hidden weights
+_CENTRE_RAY = _RAYS // 2  # its offset is exactly 0
+_RAY_ORDER = (_CENTRE_RAY, *(k for k in range(_RAYS) if k != _CENTRE_RAY))
+# how far behind its ray's hit the pusher disc's rim touches: sqrt(r^2 - u^2) per ray
+_RAY_SETBACK = [math.sqrt(max(0.0, PUSHER_RADIUS**2 - u * u)) for u in _RAY_OFFSETS]
+_TRAVEL = np.arange(1, FRAMES_PER_PUSH)[:, None] * (PUSH_SPEED * FRAME_DT)  # [11, 1] nominal travel per frame
 _VIEW_MARGIN = 0.01  # keep the footprint this far inside the view when re-centring
 _MAX_RECENTRE = 0.07
-
-def _fmt(values) -> str:
-    return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
-
 
 def push_action_to_metres(action) -> tuple[float, float]:
     """A push action ``[direction / pi, offset / MAX_PUSH_OFFSET]`` -> ``(direction rad, offset m)``.
@@ -126,102 +138,6 @@ def ray_push_start(physics: PushingPhysics, direction: float, offset: float, *, 
 def recentre_radius(spec: ObjectSpec) -> float:
     """Distance from the view centre beyond which the object is re-centred (metres)."""
     return float(min(_MAX_RECENTRE, VIEW_SIZE / 2 - spec.footprint_radius - _VIEW_MARGIN))
-
-
-def object_mjcf(spec: ObjectSpec, *, prefix: str = "", physics: bool = True) -> tuple[str, str]:
-    """MJCF snippets (assets, geoms) of an object's footprint prisms (and hidden weights).
-
-    Args:
-        spec: the object.
-        prefix: name prefix (arenas of a tiled render model).
-        physics: include masses, friction, contact bits and the hidden weights; ``False`` gives
-            visual-only geoms for render models.
-
-    Returns:
-        ``(asset_xml, geom_xml)``.
-    """
-    assets, geoms = [], []
-    h = spec.half_height
-    area = spec.area
-    assets.append(f'<material name="{prefix}object" rgba="{_fmt(spec.rgba)}" emission="{EMISSION}" '
-                  f'specular="0" shininess="0"/>')
-    for k, part in enumerate(spec.parts):
-        verts = np.concatenate([np.c_[part, np.full(len(part), -h)], np.c_[part, np.full(len(part), h)]])
-        assets.append(f'<mesh name="{prefix}part{k}" vertex="{_fmt(verts)}"/>')
-        extra = (f'mass="{spec.mass * abs(_area(part)) / area:.6g}" contype="2" conaffinity="1" condim="3" '
-                 f'friction="{spec.friction:.6g} 0.005 0.0001"' if physics else 'contype="0" conaffinity="0"')
-        geoms.append(f'<geom name="{prefix}object_part{k}" type="mesh" mesh="{prefix}part{k}" '
-                     f'material="{prefix}object" {extra}/>')
-    if physics:
-        for k, (x, y, m) in enumerate(spec.weights):
-            geoms.append(f'<geom name="weight{k}" type="sphere" size="0.005" pos="{x:.6g} {y:.6g} 0" '
-                         f'mass="{m:.6g}" contype="0" conaffinity="0" group="3" rgba="0 0 0 0"/>')
-    return "\n".join(assets), "\n".join(geoms)
-
-
-def _area(part: np.ndarray) -> float:
-    x, y = part[:, 0], part[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-
-
-VISUAL_XML = """
-  <visual>
-    <global offwidth="{offsize}" offheight="{offsize}"/>
-    <quality offsamples="0" shadowsize="0"/>
-    <headlight active="0"/>
-  </visual>"""
-# Only a directional light (no headlight, no specular): shading does not depend on where an object
-# is in the frame, so a tile of a tiled render equals a single-view render.
-LIGHT_XML = (f'<light name="sun" directional="true" castshadow="false" pos="0 0 2" dir="0 0 -1" '
-             f'ambient="{_fmt([LIGHT_AMBIENT] * 3)}" diffuse="{_fmt([LIGHT_DIFFUSE] * 3)}" specular="0 0 0"/>')
-FLOOR_MATERIAL_XML = f'<material name="floor" rgba="{_fmt(FLOOR_RGBA)}" specular="0" shininess="0"/>'
-PUSHER_MATERIAL_XML = f'<material name="pusher" rgba="{_fmt(PUSHER_RGBA)}" specular="0" emission="{EMISSION}"/>'
-
-
-def make_model_xml(spec: ObjectSpec, *, image_size: int = 64) -> str:
-    """The MJCF of the pushing scene for one object.
-
-    Args:
-        spec: the object.
-        image_size: largest render size needed (sets the offscreen buffer).
-
-    Returns:
-        the MJCF string (no external assets).
-    """
-    obj_assets, obj_geoms = object_mjcf(spec)
-    return f"""<mujoco model="pushing-{spec.name}">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{PHYSICS_DT}" cone="elliptic" integrator="implicitfast" solver="Newton"/>
-  {VISUAL_XML.format(offsize=max(64, image_size))}
-  <asset>
-    {FLOOR_MATERIAL_XML}
-    {PUSHER_MATERIAL_XML}
-    {obj_assets}
-  </asset>
-  <worldbody>
-    {LIGHT_XML}
-    <geom name="floor" type="plane" size="1 1 0.1" material="floor" contype="1" conaffinity="0"
-          friction="0.1 0.005 0.0001"/>
-    <camera name="top" pos="0 0 1" projection="orthographic" fovy="{VIEW_SIZE}"/>
-    <body name="object" pos="0 0 {spec.half_height:.6g}">
-      <freejoint name="object"/>
-      {obj_geoms}
-    </body>
-    <body name="pusher" pos="0 0 {PUSHER_HALF_HEIGHT + 0.001}">
-      <joint name="pusher_x" type="slide" axis="1 0 0" range="-0.2 0.2" armature="0.1"/>
-      <joint name="pusher_y" type="slide" axis="0 1 0" range="-0.2 0.2" armature="0.1"/>
-      <geom name="pusher" type="cylinder" size="{PUSHER_RADIUS} {PUSHER_HALF_HEIGHT}" mass="1" material="pusher"
-            contype="4" conaffinity="2" condim="3" priority="1"
-            friction="{spec.pusher_friction:.6g} 0.005 0.0001"/>
-    </body>
-  </worldbody>
-  <actuator>
-    <intvelocity name="pusher_x" joint="pusher_x" kp="3000" kv="100" ctrlrange="-0.3 0.3" actrange="-0.2 0.2"
-                 forcerange="-40 40"/>
-    <intvelocity name="pusher_y" joint="pusher_y" kp="3000" kv="100" ctrlrange="-0.3 0.3" actrange="-0.2 0.2"
-                 forcerange="-40 40"/>
-  </actuator>
-</mujoco>"""
 
 
 def _yaw(quat: np.ndarray) -> float:
@@ -266,7 +182,7 @@ class PushingPhysics(dm_mujoco.Physics):
     def object_pose(self) -> np.ndarray:
         """``(x, y, yaw)`` of the object frame (the footprint centroid), float64 [3]."""
         a = self._addr()["obj_q"]
-        q = self.data.qpos[a:a + 7]
+        q = self.data.ptr.qpos[a:a + 7]  # .ptr: MuJoCo's own MjData (dm_control's wrapper costs ~1 us per field)
         return np.array([q[0], q[1], _yaw(q[3:7])])
 
     def object_velocity(self) -> np.ndarray:
@@ -277,25 +193,25 @@ class PushingPhysics(dm_mujoco.Physics):
     def pusher_pos(self) -> np.ndarray:
         """``(x, y)`` of the pusher axis, float64 [2]."""
         a = self._addr()["pus_q"]
-        return self.data.qpos[a:a + 2].copy()
+        return self.data.ptr.qpos[a:a + 2].copy()
 
     def set_object_pose(self, pose, *, height: float | None = None) -> None:
         """Places the object at rest at ``(x, y, yaw)`` flat on the table."""
         x, y, yaw = (float(v) for v in pose)
         z = self.spec.half_height if height is None else height
-        a, v = self._addr()["obj_q"], self._addr()["obj_v"]
-        self.data.qpos[a:a + 7] = [x, y, z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-        self.data.qvel[v:v + 6] = 0.0
+        a, v, data = self._addr()["obj_q"], self._addr()["obj_v"], self.data.ptr
+        data.qpos[a:a + 7] = [x, y, z, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        data.qvel[v:v + 6] = 0.0
         self.forward()
 
     def set_pusher(self, xy) -> None:
         """Teleports the pusher to ``xy`` at rest; the servo set-points (``act``) follow."""
         xy = np.asarray(xy, dtype=float)
-        addr = self._addr()
-        self.data.qpos[addr["pus_q"]:addr["pus_q"] + 2] = xy
-        self.data.qvel[addr["pus_v"]:addr["pus_v"] + 2] = 0.0
-        self.data.act[addr["act"]:addr["act"] + 2] = xy
-        self.data.ctrl[:] = 0.0
+        addr, data = self._addr(), self.data.ptr
+        data.qpos[addr["pus_q"]:addr["pus_q"] + 2] = xy
+        data.qvel[addr["pus_v"]:addr["pus_v"] + 2] = 0.0
+        data.act[addr["act"]:addr["act"] + 2] = xy
+        data.ctrl[:] = 0.0
         self.forward()
 
     def set_pusher_velocity(self, velocity) -> None:
@@ -306,6 +222,29 @@ class PushingPhysics(dm_mujoco.Physics):
         """Runs one frame interval (``FRAME_SUBSTEPS`` physics steps) at a commanded velocity."""
         self.set_pusher_velocity(velocity)
         self.step(FRAME_SUBSTEPS)
+
+    def frame_stepper(self) -> Callable[[], None]:
+        """One frame interval at the current controls, as a function for a tight loop.
+
+        It makes exactly the MuJoCo calls of ``self.step(FRAME_SUBSTEPS)`` (dm_control's default,
+        "legacy" step: ``mj_step2``, ``mj_step`` x 17, ``mj_step1``, so the state and the kinematics
+        the ray casts read are bit for bit the same), without dm_control's per-call overhead and
+        warning check: the caller wraps its loop in one ``check_invalid_state()``.
+
+        Returns:
+            a function of no arguments; ``self.step`` itself where dm_control would step otherwise
+            (``legacy_step`` off, or the RK4 integrator).
+        """
+        if not self.legacy_step or self.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
+            return functools.partial(self.step, FRAME_SUBSTEPS)  # the other cases: dm_control's own step
+        m, d, rest = self.model.ptr, self.data.ptr, FRAME_SUBSTEPS - 1
+
+        def step() -> None:
+            mujoco.mj_step2(m, d)
+            mujoco.mj_step(m, d, rest)
+            mujoco.mj_step1(m, d)
+
+        return step
 
     def execute_push(self, start, direction: float, *, frames: int = FRAMES_PER_PUSH
                      ) -> tuple[np.ndarray, np.ndarray]:
@@ -319,10 +258,16 @@ class PushingPhysics(dm_mujoco.Physics):
         self.set_pusher(start)
         velocity = PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)])
         poses, pusher = np.empty((frames, 3)), np.empty((frames, 2))
-        for t in range(frames):
-            if t:
-                self.advance(velocity)
-            poses[t], pusher[t] = self.object_pose(), self.pusher_pos()
+        addr, step, data = self._addr(), self.frame_stepper(), self.data.ptr
+        q, p, qpos, ctrl = addr["obj_q"], addr["pus_q"], data.qpos, data.ctrl  # views of MjData's buffers
+        with self.check_invalid_state():
+            for t in range(frames):
+                if t:
+                    ctrl[:] = velocity
+                    step()
+                x, y, _, w, qx, qy, qz = qpos[q:q + 7].tolist()
+                poses[t] = x, y, _yaw((w, qx, qy, qz))
+                pusher[t] = qpos[p:p + 2]
         return poses, pusher
 
     # ----------------------------------------------------------------- diagnostics
@@ -364,15 +309,16 @@ class PushingPhysics(dm_mujoco.Physics):
         object_body, pusher_body = self._addr()["obj_body"], self._addr()["pusher_body"]
         base_pt = np.array([pose[0], pose[1], self.data.xpos[object_body][2]]) - reach * d + offset * n
         geomid = np.zeros(1, dtype=np.int32)
-        m, data, bodies = self.model.ptr, self.data.ptr, self.model.geom_bodyid
+        m, data, bodies = self.model.ptr, self.data.ptr, self.model.ptr.geom_bodyid
+        origins = base_pt + _RAY_OFFSETS[:, None] * n
         best = math.inf
-        for u, origin in zip(_RAY_OFFSETS, base_pt + _RAY_OFFSETS[:, None] * n):
-            dist = mujoco.mj_ray(m, data, origin, d, _RAY_GROUPS, 0, pusher_body, geomid)
-            if dist < 0 or int(bodies[geomid[0]]) != object_body:
-                if abs(u) < 1e-9:
+        for k in _RAY_ORDER:  # the centre ray first: a push whose centre ray misses is rejected at once
+            dist = mujoco.mj_ray(m, data, origins[k], d, _RAY_GROUPS, 0, pusher_body, geomid)
+            if dist < 0 or bodies[geomid[0]] != object_body:
+                if k == _CENTRE_RAY:
                     return None
                 continue
-            best = min(best, dist - math.sqrt(max(0.0, PUSHER_RADIUS**2 - u * u)))
+            best = min(best, dist - _RAY_SETBACK[k])
         start = base_pt + (best - CONTACT_GAP) * d
         return start[:2].copy()
 
@@ -397,10 +343,11 @@ def push_actions(start_xy, direction: float, *, steps: int = FRAMES_PER_PUSH - 1
         ((11, 4), [0.0, -0.033, 0.0, 1.0])
     """
     d = np.array([math.cos(direction), math.sin(direction)])
-    k = np.arange(1, steps + 1)[:, None]
-    pos = np.asarray(start_xy, dtype=float)[None] + k * (PUSH_SPEED * FRAME_DT) * d
-    out = np.concatenate([pos / (VIEW_SIZE / 2), np.broadcast_to(d, pos.shape)], axis=1)
-    return np.clip(out, -1.0, 1.0).astype(np.float32)
+    travel = _TRAVEL if steps == FRAMES_PER_PUSH - 1 else np.arange(1, steps + 1)[:, None] * (PUSH_SPEED * FRAME_DT)
+    out = np.empty((steps, 4))
+    np.divide(np.asarray(start_xy, dtype=float)[None] + travel * d, VIEW_SIZE / 2, out=out[:, :2])
+    out[:, 2:] = d
+    return np.clip(out, -1.0, 1.0, out=out).astype(np.float32)
 
 
 def sample_push(physics: PushingPhysics, rng: np.random.Generator, *, max_tries: int = 64) -> tuple[float, np.ndarray]:

@@ -137,10 +137,13 @@ class RasterRenderer:
         if len(self._specs) not in (1, k):
             raise ValueError(f"RasterRenderer.render: {k} poses for {len(self._specs)} arenas")
         pusher = np.full((k, 2), np.nan) if pusher_xy is None else np.asarray(pusher_xy, dtype=float).reshape(k, 2)
-        return np.concatenate([self._render(poses[i:i + self.chunk], pusher[i:i + self.chunk], i)
-                               for i in range(0, k, self.chunk)])
+        frames = np.empty((k, 3, self.image_size, self.image_size), np.uint8)
+        for i in range(0, k, self.chunk):
+            self._render(poses[i:i + self.chunk], pusher[i:i + self.chunk], i, frames[i:i + self.chunk])
+        return frames
 
-    def _render(self, poses: np.ndarray, pusher: np.ndarray, first: int) -> np.ndarray:
+    def _render(self, poses: np.ndarray, pusher: np.ndarray, first: int, frames: np.ndarray) -> None:
+        """Fills ``frames`` [k, 3, S, S] with the frames of arenas ``first..first + k`` (or of the one arena)."""
         k, s = len(poses), self.image_size
         arena = np.zeros(k, int) if len(self._specs) == 1 else np.arange(first, first + k)
         label = np.zeros((k, s, s), np.uint8)  # 0 floor, 1 object, 2 pusher
@@ -158,16 +161,15 @@ class RasterRenderer:
             self._paint(label, self._disc[None, :, 0] + pusher[shown, 0, None],
                         self._disc[None, :, 1] + pusher[shown, 1, None], shown, 2)
         # colours: floor + (label == 1) * (object - floor) + (label == 2) * (pusher - floor), in
-        # uint8 arithmetic (wrapping differences are exact: exactly one term is non-zero)
+        # uint8 arithmetic (wrapping differences are exact: exactly one term is non-zero; whole-frame
+        # arithmetic is several times faster than a palette lookup by fancy indexing)
         is_object, is_pusher = (label == 1).view(np.uint8), (label == 2).view(np.uint8)
         floor = self._floor.astype(np.int16)
         to_object = (self._colours[arena].astype(np.int16) - floor).astype(np.uint8)  # [k, 3], mod 256
         to_pusher = (self._pusher_colour.astype(np.int16) - floor).astype(np.uint8)
-        frames = np.empty((k, 3, s, s), np.uint8)
         for ch in range(3):
             np.multiply(is_object, to_object[:, ch, None, None], out=frames[:, ch])
             frames[:, ch] += is_pusher * to_pusher[ch] + self._floor[ch]
-        return frames
 
     def _paint(self, label: np.ndarray, x: np.ndarray, y: np.ndarray, owner: np.ndarray, value: int) -> None:
         """Writes ``value`` where pixel centres lie inside convex polygons (world ``x``, ``y`` [P, E]).
@@ -192,14 +194,23 @@ class RasterRenderer:
         cross_u = u[:, None] + (centre - v[:, None]) * slope[:, None]  # [P, H, E]
         left = np.where(crosses, cross_u, np.inf).min(-1)  # [P, H]: the span between the two crossings
         right = np.where(crosses, cross_u, -np.inf).max(-1)
-        cols = np.arange(s)
-        inside = (cols >= np.ceil(left - 0.5)[..., None]) & (cols < np.ceil(right - 0.5)[..., None])  # c + .5 in span
-        inside = inside.view(np.uint8) * np.uint8(value)
+        # pixel c is inside when c + 0.5 lies in the span: ceil(left - 0.5) <= c < ceil(right - 0.5); the
+        # bounds clipped to [0, S] (no crossing: +-inf) give the same answer for every c in [0, S) in int16
+        first = np.clip(np.ceil(left - 0.5), 0, s).astype(np.int16)[..., None]
+        stop = np.clip(np.ceil(right - 0.5), 0, s).astype(np.int16)[..., None]
+        cols = np.arange(s, dtype=np.int16)
+        inside = ((cols >= first) & (cols < stop)).view(np.uint8)  # [P, H, S]
+        if value != 1:
+            inside *= np.uint8(value)
+        label_rows = label.reshape(-1, s)  # row r of frame f is row f * S + r
+        index = owner[:, None] * s + rows  # [P, H]
         rank = np.arange(len(owner)) - np.searchsorted(owner, owner)  # owner is non-decreasing
+        if not rank.any():  # one polygon per frame: one assignment
+            label_rows[index] = np.maximum(label_rows[index], inside)
+            return
         for j in range(int(rank.max()) + 1):
             sel = np.flatnonzero(rank == j)
-            f, r = owner[sel, None], rows[sel]
-            label[f, r] = np.maximum(label[f, r], inside[sel])
+            label_rows[index[sel]] = np.maximum(label_rows[index[sel]], inside[sel])
 
     def close(self) -> None:
         """Nothing to free (kept so both renderers can be used alike)."""

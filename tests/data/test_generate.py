@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from evf_rl.data.generate import generate_dataset
+from evf_rl.data.generate import generate_dataset, simulate_object, simulate_objects
 from evf_rl.data.shards import ARRAY_NAMES, open_shard, read_manifest, shard_dir
 from evf_rl.envs.objects import ObjectSpec, catalogue
 from evf_rl.envs.pushing import FRAMES_PER_PUSH, VIEW_SIZE, pusher_mask_from_xy
@@ -124,6 +124,21 @@ def test_a_dataset_is_never_completed_or_merged_across_simulator_releases(baseli
     (older / "manifest.json").write_text(json.dumps(manifest))
     generate_dataset(older, workers=1, **KW)
     assert read_manifest(older)["versions"]["mujoco"] == mujoco.__version__
+
+
+def test_simulate_object_is_the_physics_stage_of_a_shard(baseline):
+    _, data = baseline
+    spec = catalogue().objects[1]
+    arrays, poses, pusher = simulate_object(spec, rng=np.random.default_rng(np.random.SeedSequence([5, 1])),
+                                            num_pushes=3, image_size=16)
+    assert sorted(arrays) == sorted(set(ARRAY_NAMES) - {"pixels", "pusher_mask"})
+    for name, value in arrays.items():
+        np.testing.assert_array_equal(value, data[1][name], err_msg=name)
+    assert poses.dtype == pusher.dtype == np.float64 and poses.shape == (3 * FRAMES_PER_PUSH, 3)
+    np.testing.assert_array_equal(poses.astype(np.float32), data[1]["object_pose"])
+    np.testing.assert_array_equal(pusher.astype(np.float32), data[1]["pusher_pos"])
+    drawn = simulate_objects([(1, spec)], num_pushes=3, seed=5, image_size=16)[1]
+    np.testing.assert_array_equal(drawn["pixels"], data[1]["pixels"])
 
 
 def test_workers_do_not_change_the_data(baseline, tmp_path):

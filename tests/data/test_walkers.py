@@ -64,12 +64,12 @@ def test_cli_generate_walkers(tmp_path):
 
 
 def test_the_swap_partner_of_a_video_group_is_another_persons(tmp_path):
-    from evf_rl.evaluation.clips import _swap_partners
+    from evf_rl.evaluation.clips import swap_partners
 
     out = tmp_path / "walkers"
     generate_dataset(out, catalogue="walkers", objects=19, frames_per_video=6, image_size=16, progress=False)
     ds = EpisodicDataset(out, split="unseen", clip_length=4, support_size=0)
-    twin_of, random_of = _swap_partners(ds, support_size=1, support_length=4, seed=0, objects=ds.object_ids)
+    twin_of, random_of = swap_partners(ds, support_size=1, support_length=4, seed=0, objects=ds.object_ids)
     assert all(t is None for t in twin_of.values())  # no look-alikes among video groups
     for o, r in random_of.items():
         assert r is not None and ds.spec(r)["person"] != ds.spec(o)["person"]

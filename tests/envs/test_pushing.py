@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from evf_rl.envs.objects import FAMILIES, catalogue
-from evf_rl.envs.pushing import (FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics, push_actions,
-                                 pusher_mask_from_xy, recentre_if_drifted, sample_push)
+from evf_rl.envs.pushing import (FRAME_SUBSTEPS, FRAMES_PER_PUSH, PUSH_SPEED, VIEW_SIZE, PushingPhysics,
+                                 push_actions, pusher_mask_from_xy, recentre_if_drifted, sample_push)
 from evf_rl.envs.push_tasks import make_environment
 from evf_rl.envs.rendering import RasterRenderer, shaded_rgb
 from evf_rl.testing import TiledRenderer
@@ -45,6 +45,39 @@ def test_pushes_are_plausible(family):
         travel = physics.pusher_pos() - start
         assert abs(np.cross(travel, velocity / PUSH_SPEED)) < 3e-3 and np.linalg.norm(travel) > 0.04
     assert min(moved) > 0.005, moved
+
+
+def _state(physics: PushingPhysics) -> np.ndarray:
+    d = physics.data.ptr
+    return np.concatenate([d.qpos, d.qvel, d.act, d.ctrl, d.qacc_warmstart, d.qacc])
+
+
+@pytest.mark.parametrize("legacy_step", [True, False])
+def test_execute_push_is_bit_identical_to_dm_control_stepping(legacy_step):
+    # the push loop calls MuJoCo directly; a frame must be exactly physics.step(FRAME_SUBSTEPS), in
+    # dm_control's legacy stepping (mj_step2, mj_step, mj_step1: the default) and in its plain one
+    spec = next(o for o in catalogue().objects if o.family == "L")
+    fast, slow = PushingPhysics.from_spec(spec), PushingPhysics.from_spec(spec)
+    for physics in (fast, slow):
+        physics.legacy_step = legacy_step
+        physics.set_object_pose((0.01, -0.02, 0.7))
+    direction, start = sample_push(fast, np.random.default_rng(3))
+    poses, pusher = fast.execute_push(start, direction)
+    slow.set_pusher(start)
+    want_poses, want_pusher = [slow.object_pose()], [slow.pusher_pos()]
+    for _ in range(FRAMES_PER_PUSH - 1):
+        slow.set_pusher_velocity(PUSH_SPEED * np.array([math.cos(direction), math.sin(direction)]))
+        slow.step(FRAME_SUBSTEPS)
+        want_poses.append(slow.object_pose())
+        want_pusher.append(slow.pusher_pos())
+    assert np.hypot(*(poses[-1, :2] - poses[0, :2])) > 0.005  # it was pushed
+    np.testing.assert_array_equal(poses, want_poses)
+    np.testing.assert_array_equal(pusher, want_pusher)
+    np.testing.assert_array_equal(_state(fast), _state(slow))  # every bit, the solver's warm start included
+    fast.advance((0.0, 0.0))
+    slow.set_pusher_velocity((0.0, 0.0))
+    slow.step(FRAME_SUBSTEPS)
+    np.testing.assert_array_equal(_state(fast), _state(slow))
 
 
 def test_push_start_rejects_grazing_and_touches_on_contact():
@@ -131,6 +164,22 @@ def test_raster_frames_equal_the_gl_frames(size):
     assert differ.sum() <= max(3, 1e-4 * differ.size), differ.sum()
     row, col = int((0.5 - poses[0, 1] / VIEW_SIZE) * size), int((poses[0, 0] / VIEW_SIZE + 0.5) * size)
     assert (got[0, :, row, col] == shaded_rgb(specs[0].rgba, 0.3)).all()  # the box's centre has its colour
+
+
+def test_raster_frames_do_not_depend_on_the_chunking():
+    cat = catalogue()
+    specs = [next(o for o in cat.objects if o.family == f) for f in FAMILIES]  # L, T, omni: several parts
+    poses, pusher = _random_scenes(np.random.default_rng(1), specs * 3)
+    pusher[4] = np.nan
+    for arenas in ([specs[-1]], specs * 3):  # one object drawn at every pose, or one object per arena
+        frames = []
+        for chunk in (1, 7, 64):
+            raster = RasterRenderer(image_size=24, chunk=chunk)
+            raster.set_objects(arenas)
+            frames.append(raster.render(poses, pusher))
+        assert frames[0].shape == (24, 3, 24, 24) and len(np.unique(frames[0])) > 3
+        np.testing.assert_array_equal(frames[1], frames[0])
+        np.testing.assert_array_equal(frames[2], frames[0])
 
 
 def test_raster_arenas_broadcast_empty_and_errors():
