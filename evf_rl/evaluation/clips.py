@@ -10,6 +10,8 @@ import numpy as np
 from evf_rl.data.twins import spec_appearance
 from evf_rl.envs.objects import ObjectSpec
 
+__all__ = ["retrieval_sets", "select_clips", "spec_labels", "support_starts", "swap_partners"]
+
 # ------------------------------------------------------------------------------------------ clips
 
 
@@ -52,7 +54,7 @@ def select_clips(
     skipped: dict[int, str] = {}
     L = int(clip_length)
     for oid in dataset.object_ids:
-        s_starts = _support_starts(dataset, oid, support_size, support_length)
+        s_starts = support_starts(dataset, oid, support_size, support_length)
         if len(s_starts) < support_size:
             skipped[oid] = f"only {len(s_starts)} non-overlapping support clips of {support_length} frames"
             continue
@@ -77,13 +79,16 @@ def select_clips(
     return support, queries, skipped
 
 
-def _support_starts(dataset: Any, oid: int, size: int, length: int) -> np.ndarray:
-    """The evaluation's support set of one object: its first ``size`` non-overlapping clips."""
+def support_starts(dataset: Any, oid: int, size: int, length: int) -> np.ndarray:
+    """The evaluation's support set of one object: the starts of its first ``size`` non-overlapping clips
+    of ``length`` frames (:meth:`EpisodicDataset.clips`), fewer where fewer fit."""
     return np.asarray(dataset.clips(oid, length), np.int64)[:size]
 
 
-def _retrieval_sets(dataset: Any, oid: int, *, size: int, length: int, num_sets: int, seed: int) -> np.ndarray:
-    """``[k, M]`` starts of ``k <= num_sets`` pairwise disjoint support sets of one object."""
+def retrieval_sets(dataset: Any, oid: int, *, size: int, length: int, num_sets: int, seed: int) -> np.ndarray:
+    """``[k, M]`` starts (each row sorted) of ``k <= num_sets`` pairwise disjoint support sets of ``M = size``
+    clips of ``length`` frames of one object, drawn (seeded by ``seed`` and the object) among its
+    non-overlapping clips: as many sets as fit."""
     clips = np.asarray(dataset.clips(oid, length), np.int64)  # non-overlapping
     k = min(int(num_sets), len(clips) // max(size, 1))
     rng = np.random.default_rng([int(seed), int(oid), 1])
@@ -91,15 +96,20 @@ def _retrieval_sets(dataset: Any, oid: int, *, size: int, length: int, num_sets:
     return np.sort(picked.reshape(k, size), axis=1)
 
 
-def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed: int,
-                   objects: Sequence[int]) -> tuple[dict[int, int | None], dict[int, int | None]]:
+def swap_partners(dataset: Any, *, support_size: int, support_length: int, seed: int,
+                  objects: Sequence[int]) -> tuple[dict[int, int | None], dict[int, int | None]]:
     """Per evaluated object: its look-alike twin and a seeded random other object (not a twin; for
-    video groups whose spec names a ``"person"``, a group of another person).
+    video groups whose spec names a ``"person"``, a group of another person): the partners of the
+    support-swap test.
 
-    Only objects of the split with room for a support set qualify; ``None`` where there is none.
+    Only objects of the split with room for a support set of ``support_size`` clips of
+    ``support_length`` frames qualify; ``None`` where there is none.
+
+    Returns:
+        ``(twin_of, random_of)``: object id -> partner id or ``None``, for every id of ``objects``.
     """
     ids = [int(o) for o in dataset.object_ids
-           if len(_support_starts(dataset, o, support_size, support_length)) == support_size]
+           if len(support_starts(dataset, o, support_size, support_length)) == support_size]
     specs = {o: dataset.spec(o) for o in {*ids, *(int(o) for o in objects)}}
     look = {o: spec_appearance(specs[o]) for o in ids}
     twin_of: dict[int, int | None] = {}
@@ -117,8 +127,14 @@ def _swap_partners(dataset: Any, *, support_size: int, support_length: int, seed
     return twin_of, random_of
 
 
-def _spec_labels(dataset: Any, oid: int) -> dict[str, Any]:
-    """Family and hidden properties of one object, from its spec (ObjectSpec, else the raw dict)."""
+def spec_labels(dataset: Any, oid: int) -> dict[str, Any]:
+    """Family and hidden properties of one object, from its spec (ObjectSpec, else the raw dict): what the
+    t-SNE of the context embeddings is coloured by.
+
+    Returns:
+        ``{"family", "centre-of-mass offset (mm)", "extra mass (kg)", "mass (kg)", "friction"}`` (those the
+        spec records; ``"gain"`` for the synthetic squares).
+    """
     spec = dataset.spec(oid) or {}
     out: dict[str, Any] = {"family": str(spec.get("family", "unknown"))}
     try:

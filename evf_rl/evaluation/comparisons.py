@@ -8,15 +8,12 @@ from typing import Any, Callable
 import torch
 from tensordict import TensorDict
 
-from evf_rl.evaluation.clips import _support_starts, _swap_partners
-from evf_rl.evaluation.sampling import (
-    _VARIANTS,
-    _derive_seed,
-    _make_draw,
-    _num,
-    _step_metrics,
-)
+from evf_rl.evaluation.clips import support_starts, swap_partners
+from evf_rl.evaluation.results_file import frame_windows
+from evf_rl.evaluation.sampling import VARIANTS, derive_seed, finite_or_none, make_draw, step_metrics
 from evf_rl.evaluation.statistics import paired_bootstrap_ci, share_of_gain
+
+__all__ = ["paired_differences", "support_swap", "with_context_of"]
 
 logger = logging.getLogger(__name__)
 
@@ -29,14 +26,30 @@ _SWAP_VARIANTS = ("own", "twin", "random")
 
 def _stats_or_note(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> dict[str, Any]:
     try:
-        return {k: (_num(v) if isinstance(v, float) else v) for k, v in fn(*args, **kwargs).to_dict().items()}
+        return {k: (finite_or_none(v) if isinstance(v, float) else v) for k, v in fn(*args, **kwargs).to_dict().items()}
     except ValueError as err:
         return {"note": str(err)}
 
 
-def _paired_differences(all_methods, per_clip_values, *, horizons, metrics, notes, num_resamples, confidence,
-                        seed) -> dict[str, Any]:
-    """Every method minus SAVP (paired over clips) and EVF's share of the oracle's gain."""
+def paired_differences(all_methods, per_clip_values, *, horizons, metrics, notes, num_resamples, confidence,
+                       seed) -> dict[str, Any]:
+    """Every method minus SAVP (paired over clips) and EVF's share of the oracle's gain.
+
+    Args:
+        all_methods: the evaluated :class:`~evf_rl.evaluation.methods.Method` s; the reference is the one
+            labelled ``"SAVP"``, else the first of base SAVP.
+        per_clip_values: label -> ``{(horizon, variant, metric): [clips]}`` time averages and
+            ``{("per_step", metric): [clips, K]}`` (as :func:`~evf_rl.evaluation.sampling.score_method`
+            returns them).
+        horizons, metrics: what to compare; ``notes`` collects what was skipped.
+        num_resamples, confidence, seed: the paired bootstrap's.
+
+    Returns:
+        The ``"paired"`` block of ``results.json``: per horizon, variant, metric and method the
+        :func:`~evf_rl.evaluation.statistics.paired_bootstrap_ci` fields, the shares of the oracle's gain,
+        and the differences by predicted frame (``"per_frame"``, ``"frame_windows"``); a ``"note"`` when
+        no SAVP was evaluated.
+    """
 
     labels = [m.label for m in all_methods]
     ref = "SAVP" if "SAVP" in labels else next((m.label for m in all_methods if m.base == "SAVP"), None)
@@ -53,7 +66,7 @@ def _paired_differences(all_methods, per_clip_values, *, horizons, metrics, note
     for h in horizons:
         diffs: dict[str, Any] = {}
         shares: dict[str, Any] = {}
-        for v in _VARIANTS:
+        for v in VARIANTS:
             diffs[v] = {k: {f"{lbl} - {ref}": _stats_or_note(paired_bootstrap_ci, per_clip_values[lbl][h, v, k],
                                                               per_clip_values[ref][h, v, k], **boot)
                             for lbl in labels if lbl != ref} for k in metrics}
@@ -73,17 +86,10 @@ def _paired_differences(all_methods, per_clip_values, *, horizons, metrics, note
     return out
 
 
-def frame_windows(horizons: tuple[int, ...]) -> list[tuple[int, int]]:
-    """The predicted frames ``(first, last)`` (1-based) that :func:`_by_frame` groups: the first frame alone,
-    then the frames up to each horizon, e.g. ``(10, 20)`` -> ``[(1, 1), (2, 10), (11, 20)]``."""
-    edges = sorted({1, *horizons})
-    return [(a + 1, b) for a, b in zip([0] + edges[:-1], edges)]
-
-
 def _by_frame(per_clip_values, ref, others, *, horizons, metrics, boot) -> tuple[dict[str, Any], dict[str, Any]]:
     """Single-sample differences to ``ref``, paired over clips, at every predicted frame and over
-    :func:`frame_windows` (where along the rollout a method gains: the first frames or the later ones),
-    from each method's ``("per_step", metric)`` values ``[clips, K]``."""
+    :func:`~evf_rl.evaluation.results_file.frame_windows` (where along the rollout a method gains: the first
+    frames or the later ones), from each method's ``("per_step", metric)`` values ``[clips, K]``."""
     def stats(lbl, k, cols):
         a, b = per_clip_values[lbl]["per_step", k], per_clip_values[ref]["per_step", k]
         return _stats_or_note(paired_bootstrap_ci, a[:, cols].mean(1), b[:, cols].mean(1), **boot)
@@ -100,9 +106,10 @@ def _by_frame(per_clip_values, ref, others, *, horizons, metrics, boot) -> tuple
 # ---------------------------------------------------------------------------------- support swap
 
 
-def _with_context_of(td: TensorDict, other: TensorDict, props: torch.Tensor | None) -> TensorDict:
-    """``td`` with its support set replaced by ``other``'s ``[1]``, and (if given) its object properties and
-    ``other``'s look-alike mean."""
+def with_context_of(td: TensorDict, other: TensorDict, props: torch.Tensor | None) -> TensorDict:
+    """``td`` with its support set replaced by ``other``'s ``[1]``, and (if given) its object properties by
+    ``props`` ``[1, P]`` and its look-alike mean by ``other``'s: the batch of the support-swap test, whose
+    queries are untouched (a clone; ``td`` is not changed)."""
     B = td.batch_size[0]
     swapped = td.clone()
     for key in td["support"].keys(include_nested=True, leaves_only=True):
@@ -116,11 +123,24 @@ def _with_context_of(td: TensorDict, other: TensorDict, props: torch.Tensor | No
     return swapped
 
 
-def _support_swap(swap_methods, dataset, objects, batches, queries, *, support_size, support_length, C, horizons,
-                  metrics, lpips_model, seed, device, notes, boot) -> dict[str, Any]:
-    """The support-swap test (module docstring): own / twin / random context, one seeded sample each."""
+def support_swap(swap_methods, dataset, objects, batches, queries, *, support_size, support_length, C, horizons,
+                 metrics, lpips_model, seed, device, notes, boot) -> dict[str, Any]:
+    """The support-swap test (:mod:`evf_rl.evaluation.prediction`): one seeded sample per clip predicted from
+    the object's own support set, its look-alike twin's and a random other object's, the same draws each.
 
-    twin_of, random_of = _swap_partners(dataset, support_size=support_size, support_length=support_length,
+    Args:
+        swap_methods: the methods to swap (EVF, oracle, and SAVP as the control whose drop is 0).
+        dataset, objects, batches, queries: the evaluation's data and query clips (``batches[o]`` per object).
+        support_size, support_length, C, horizons, metrics, lpips_model, seed, device: as the evaluation's.
+        notes: collects what could not be swapped.
+        boot: the paired bootstrap's ``num_resamples``, ``confidence`` and ``seed``.
+
+    Returns:
+        The ``"swap"`` block of ``results.json``: the partners, and per method and horizon the paired drops
+        ``own - twin`` and ``own - random`` and the per-clip values of each context.
+    """
+
+    twin_of, random_of = swap_partners(dataset, support_size=support_size, support_length=support_length,
                                         seed=seed, objects=objects)
     no_twin = [o for o in objects if twin_of[o] is None]
     if no_twin:
@@ -132,7 +152,7 @@ def _support_swap(swap_methods, dataset, objects, batches, queries, *, support_s
     has_props = bool(getattr(dataset, "properties_dim", 0))
     other_td = {}
     for p in partners:
-        s = _support_starts(dataset, p, support_size, support_length)
+        s = support_starts(dataset, p, support_size, support_length)
         other_td[p] = dataset.load([p], [int(s[0])], [s], clip_length=support_length, support_length=support_length)
     other_props = {p: torch.as_tensor(dataset.object_properties(p))[None] if has_props else None for p in partners}
 
@@ -154,12 +174,12 @@ def _support_swap(swap_methods, dataset, objects, batches, queries, *, support_s
             variants = {"own": td}
             for name, p in (("twin", twin_of[o]), ("random", random_of[o])):
                 if p is not None:
-                    variants[name] = _with_context_of(td, other_td[p], other_props[p])
+                    variants[name] = with_context_of(td, other_td[p], other_props[p])
             for name, tdv in variants.items():
-                gen = torch.Generator(device=device).manual_seed(_derive_seed(seed, o, 3))  # same draws each
+                gen = torch.Generator(device=device).manual_seed(derive_seed(seed, o, 3))  # same draws each
                 with torch.no_grad():
-                    s = _make_draw(meth.model, tdv, C)(1, gen)
-                    per_step = _step_metrics(s, target, metrics, lpips_model)
+                    s = make_draw(meth.model, tdv, C)(1, gen)
+                    per_step = step_metrics(s, target, metrics, lpips_model)
                 for k in metrics:
                     for h in horizons:
                         clip_means = per_step[k][:, 0, :h].mean(-1).tolist()
@@ -176,8 +196,8 @@ def _support_swap(swap_methods, dataset, objects, batches, queries, *, support_s
                         paired_bootstrap_ci, [a for a, _ in pairs], [b for _, b in pairs], **boot)
             entry["horizons"][str(h)] = {
                 "differences": diffs,
-                "per_clip": {v: {k: [None if x is None else _num(x) for x in values[h, v, k]] for k in metrics}
-                             for v in _SWAP_VARIANTS},
+                "per_clip": {v: {k: [None if x is None else finite_or_none(x) for x in values[h, v, k]]
+                                 for k in metrics} for v in _SWAP_VARIANTS},
             }
         result["methods"][meth.label] = entry
     return result

@@ -10,21 +10,38 @@ from typing import Any
 import numpy as np
 import torch
 
-from evf_rl.evaluation.clips import _retrieval_sets, _spec_labels
+from evf_rl.evaluation.clips import retrieval_sets as draw_retrieval_sets
+from evf_rl.evaluation.clips import spec_labels
 from evf_rl.evaluation.retrieval import retrieval_scores
 
+__all__ = ["context_embeddings"]
+
 logger = logging.getLogger(__name__)
-
-
 
 
 # --------------------------------------------------------------------------- context embeddings
 
 
-def _context_embeddings(evf_methods, dataset, objects, *, out, device, support_size, support_length,
-                        retrieval_sets, seed, notes):
+def context_embeddings(evf_methods, dataset, objects, *, out, device, support_size, support_length,
+                       retrieval_sets, seed, notes
+                       ) -> tuple[dict[str, Any], list[tuple[str, torch.Tensor, dict, Path]]]:
     """Retrieval scores of E(c|S) (into the results) and the t-SNE jobs ``(key, emb, colour, path)``
-    (drawn later, after the results are written)."""
+    (drawn later, after the results are written).
+
+    Args:
+        evf_methods: the EVF methods (their models' ``encode_context``).
+        dataset, objects: the evaluation's dataset and objects.
+        out: the output directory the t-SNE pictures will be drawn into.
+        device: where the encoders run.
+        support_size, support_length: ``M`` and ``T_s`` of each support set.
+        retrieval_sets: disjoint support sets per object (:func:`~evf_rl.evaluation.clips.retrieval_sets`).
+        seed: seeds the sets' draw.
+        notes: collects what was skipped and why.
+
+    Returns:
+        ``(retrieval, jobs)``: label -> the :func:`~evf_rl.evaluation.retrieval_scores` entry (or a
+        ``"note"``), and the t-SNE jobs (none for fewer than 4 embeddings or identical ones).
+    """
 
     if not evf_methods:
         note = "no EVF run given (or selected): context t-SNE and retrieval skipped"
@@ -33,10 +50,10 @@ def _context_embeddings(evf_methods, dataset, objects, *, out, device, support_s
     if retrieval_sets < 1:
         notes.append("retrieval_sets=0: context t-SNE and retrieval skipped")
         return {"note": "retrieval_sets=0: skipped"}, []
-    sets = {o: _retrieval_sets(dataset, o, size=support_size, length=support_length, num_sets=retrieval_sets,
-                               seed=seed) for o in objects}
+    sets = {o: draw_retrieval_sets(dataset, o, size=support_size, length=support_length, num_sets=retrieval_sets,
+                                   seed=seed) for o in objects}
     sets = {o: s for o, s in sets.items() if len(s)}
-    labels_of = {o: _spec_labels(dataset, o) for o in sets}
+    labels_of = {o: spec_labels(dataset, o) for o in sets}
     retrieval: dict[str, Any] = {}
     jobs: list[tuple[str, torch.Tensor, dict, Path]] = []
     for i, meth in enumerate(evf_methods):

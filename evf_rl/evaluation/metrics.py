@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-__all__ = ["DEFAULT_PSNR_MAX_DB", "to_float_image", "psnr", "ssim"]
+__all__ = ["DEFAULT_PSNR_MAX_DB", "check_finite", "to_float_image", "psnr", "ssim"]
 
 #: Clamp used when PSNR values are aggregated (identical frames would otherwise give ``inf``).
 DEFAULT_PSNR_MAX_DB = 100.0
@@ -221,7 +221,24 @@ def ssim(
     return values.reshape(lead)
 
 
-def _finite_or_raise(values: torch.Tensor, *, name: str) -> None:
+def check_finite(values: torch.Tensor, *, name: str) -> None:
+    """Raises ``ValueError`` when ``values`` holds a non-finite entry (before metric values are averaged).
+
+    Args:
+        values: metric values, any shape.
+        name: what they are, for the message (e.g. ``"psnr of the predictions"``).
+
+    Raises:
+        ValueError: naming ``name`` and the count of non-finite values, with the hint to clamp PSNR
+            (identical frames give ``inf``).
+
+    Examples:
+        >>> check_finite(torch.tensor([30.0, 40.0]), name="psnr")
+        >>> check_finite(torch.tensor([30.0, float("inf")]), name="psnr")
+        Traceback (most recent call last):
+        ...
+        ValueError: psnr: 1 non-finite value(s); clamp PSNR with max_db (e.g. 100.0) before aggregating
+    """
     if not torch.isfinite(values).all():
         bad = (~torch.isfinite(values)).sum().item()
         raise ValueError(

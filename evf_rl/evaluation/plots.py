@@ -32,7 +32,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from evf_rl.utils.io import atomic_write
-from evf_rl.evaluation.video_grids import _to_numpy, contact_sheet_png, preview_gif, video_grid_gif
+from evf_rl.evaluation.video_grids import contact_sheet_png, preview_gif, to_numpy, video_grid_gif
 
 __all__ = [
     "contact_sheet_png",
@@ -115,7 +115,7 @@ def per_step_curves(
             entry = per[metric]
             if hasattr(entry, "se") and hasattr(entry, "mean"):  # a video.Summary
                 entry = (entry.mean, entry.se)
-            mean, se = (_to_numpy(v).astype(np.float64).reshape(-1) for v in entry)
+            mean, se = (to_numpy(v).astype(np.float64).reshape(-1) for v in entry)
             if mean.shape != se.shape:
                 raise ValueError(
                     f"results[{method!r}][{metric!r}]: mean {mean.shape} and se {se.shape} differ"
@@ -221,7 +221,7 @@ def tsne_plot(
     """
     from sklearn.manifold import TSNE
 
-    x = _to_numpy(embeddings).astype(np.float64)
+    x = to_numpy(embeddings).astype(np.float64)
     if x.ndim != 2 or x.shape[0] < 4:
         raise ValueError(f"embeddings must be [N, D] with N >= 4, got shape {x.shape}")
     if not np.isfinite(x).all():
@@ -231,7 +231,7 @@ def tsne_plot(
     n = x.shape[0]
     cols = {}
     for name, vals in labels.items():
-        v = _to_numpy(vals)
+        v = to_numpy(vals)
         if v.shape[:1] != (n,) or v.ndim != 1:
             raise ValueError(f"labels[{name!r}] must have {n} values, got shape {v.shape}")
         cols[name] = v
@@ -334,9 +334,9 @@ def learning_curves(
         series = {}
         for name, v in scalars.items():
             if isinstance(v, tuple) and len(v) == 2:
-                steps, vals = (_to_numpy(u).astype(np.float64).reshape(-1) for u in v)
+                steps, vals = (to_numpy(u).astype(np.float64).reshape(-1) for u in v)
             else:
-                a = _to_numpy(v).astype(np.float64)
+                a = to_numpy(v).astype(np.float64)
                 if a.ndim == 2 and a.shape[1] == 2:
                     steps, vals = a[:, 0], a[:, 1]
                 elif a.ndim == 1:

@@ -64,7 +64,7 @@ import argparse
 import logging
 import os
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -74,28 +74,17 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from evf_rl.utils.io import directory_lock
-from evf_rl.adaptation.finetune import finetune
 from evf_rl.checkpoints import resolve_device
 from evf_rl.data import EpisodicDataset
 from evf_rl.evaluation.clips import select_clips
-from evf_rl.evaluation.comparisons import _paired_differences, _support_swap
-from evf_rl.evaluation.embeddings import _context_embeddings
+from evf_rl.evaluation.comparisons import paired_differences, support_swap
+from evf_rl.evaluation.embeddings import context_embeddings
 from evf_rl.evaluation.lpips import load_lpips
 from evf_rl.evaluation.methods import Method as _Method
 from evf_rl.evaluation.methods import methods_from_runs
-from evf_rl.evaluation.prediction_report import _draw_plots, _write_results
+from evf_rl.evaluation.prediction_report import draw_plots, write_results
 from evf_rl.evaluation.prediction_settings import EvaluateSettings
-from evf_rl.evaluation.sampling import (
-    _VARIANTS,
-    _derive_seed,
-    _horizons,
-    _make_draw,
-    _model_kind,
-    _num,
-    _Sampler,
-    _summary_dict,
-)
-from evf_rl.evaluation.video import summarize
+from evf_rl.evaluation.sampling import model_kind, score_method
 from evf_rl.settings import add_arguments_from, settings_from_arguments
 
 __all__ = ["METHOD_NAMES", "EvaluateSettings", "add_arguments", "evaluate_prediction", "main", "select_clips"]
@@ -164,6 +153,13 @@ def evaluate_prediction(settings: EvaluateSettings | None = None, /, **overrides
         return _evaluate(s, horizons)
 
 
+def _horizons(horizon: int | Sequence[int]) -> tuple[int, ...]:
+    hs = [horizon] if isinstance(horizon, (int, np.integer)) and not isinstance(horizon, bool) else list(horizon)
+    if not hs or any(not isinstance(h, (int, np.integer)) or isinstance(h, bool) or h < 1 for h in hs):
+        raise ValueError(f"horizon must be a positive int or a non-empty list of them, got {horizon!r}")
+    return tuple(sorted({int(h) for h in hs}))
+
+
 def _check(s: EvaluateSettings) -> tuple[int, ...]:
     """Checks the settings' ranges; returns the sorted horizons."""
     horizons = _horizons(s.horizon)
@@ -221,7 +217,7 @@ def _open_dataset(s: EvaluateSettings, models: list[_Method], K: int, notes: lis
                 f"{m.run}: model expects {m.model.image_size}px frames and {m.model.action_dim}-d actions, "
                 f"dataset {s.data} has {dataset.image_size}px and {dataset.action_dim}-d"
             )
-        if _model_kind(m.model) == "oracle" and not getattr(dataset, "properties_dim", 0):
+        if model_kind(m.model) == "oracle" and not getattr(dataset, "properties_dim", 0):
             raise ValueError(f"{m.run}: an oracle run needs a dataset whose objects record hidden properties; "
                              f"{s.data} has none")
     return dataset, C, support_length, train_lengths
@@ -244,75 +240,6 @@ def _choose_clips(s: EvaluateSettings, dataset: Any, L: int, support_length: int
         notes.append(f"{len(short)} of {len(objects)} objects have fewer than {s.clips_per_object} query clips "
                      f"of {L} frames (object: clips) {short}")
     return support, queries, objects
-
-
-def _evaluate_method(meth: _Method, s: EvaluateSettings, *, objects, batches, queries, C, horizons, metrics,
-                     lpips_model, gif_objects, dev, bar):
-    """One method on every clip; returns its results entry, per-clip values and GIF frames."""
-    t0 = time.perf_counter()
-    finetune_s = 0.0
-    vals: dict[tuple[int, str, str], list[torch.Tensor]] = {
-        (h, v, k): [] for h in horizons for v in _VARIANTS for k in metrics}
-    idx: dict[tuple[int, str], list[torch.Tensor]] = {(h, k): [] for h in horizons for k in metrics}
-    gif_frames = []
-    n = 1 if meth.model is None else s.samples
-    for o in objects:
-        bar.set_postfix(method=meth.label, object=o)
-        td = batches[o].to(dev)
-        model = meth.model
-        if meth.adapts:
-            tf = time.perf_counter()
-            sup = TensorDict({"pixels": td["support", "pixels"][0], "action": td["support", "action"][0]},
-                             batch_size=[s.support_size])
-            beta = (meth.config.get("loss") or {}).get("beta")
-            gen_ft = torch.Generator(device=dev).manual_seed(_derive_seed(s.seed, o, 2))
-            model = finetune(model, sup, steps=s.finetune_steps, lr=s.finetune_lr, beta=beta,
-                             generator=gen_ft, progress=False)
-            finetune_s += time.perf_counter() - tf
-        target = td["query", "pixels"][:, C:]
-        sampler = _Sampler(_make_draw(model, td, C), target, metrics, lpips_model, horizons)
-        gen = torch.Generator(device=dev).manual_seed(_derive_seed(s.seed, o, 1))
-        sampler.run(n, chunk=s.chunk, generator=gen)
-        for h in horizons:
-            for k in metrics:
-                for v in _VARIANTS:
-                    vals[h, v, k].append(sampler.values(v, k, h))
-                idx[h, k].append(sampler.best_index[h, k])
-        if o in gif_objects:
-            gif_frames.append(torch.cat([td["query", "pixels"][0, :C].cpu(), sampler.best_frames[0]]))
-        bar.update(len(queries[o]))
-        del model
-    wall = time.perf_counter() - t0
-    cat = {key: torch.cat(v) for key, v in vals.items()}
-
-    def block(h: int) -> dict[str, Any]:
-        return {
-            "metrics": {k: _summary_dict(summarize(cat[h, "best", k])) for k in metrics},
-            "single_sample": {k: _summary_dict(summarize(cat[h, "single", k])) for k in metrics},
-            "mean_over_n": {k: _summary_dict(summarize(cat[h, "mean_over_n", k])) for k in metrics},
-            "per_clip": {k: {"best": [_num(x) for x in cat[h, "best", k].mean(1).tolist()],
-                             "single": [_num(x) for x in cat[h, "single", k].mean(1).tolist()],
-                             "mean_over_n": [_num(x) for x in cat[h, "mean_over_n", k].mean(1).tolist()],
-                             "best_index": torch.cat(idx[h, k]).tolist(),
-                             **({"single_per_step": [[_num(x) for x in row] for row in cat[h, "single", k].tolist()]}
-                                if h == horizons[-1] else {})} for k in metrics},
-        }
-
-    blocks = {h: block(h) for h in horizons}
-    entry: dict[str, Any] = {
-        "base": meth.base,
-        "run": str(meth.run) if meth.run is not None else None,
-        "num_samples": n,
-        "finetuned": meth.adapts,
-        **blocks[horizons[-1]],
-        "horizons": {str(h): b for h, b in blocks.items()},
-        "wall_time_s": wall,
-        "finetune_time_s": finetune_s,
-    }
-    logger.info("%s: %.1f s (finetuning %.1f s)", meth.label, wall, finetune_s)
-    values = {key: v.mean(1).numpy() for key, v in cat.items()}
-    values.update({("per_step", k): cat[horizons[-1], "single", k].numpy() for k in metrics})  # [clips, K]
-    return entry, values, gif_frames
 
 
 def _protocol(s: EvaluateSettings, *, horizons, C, support_length, train_lengths, clip_list, objects, metrics,
@@ -349,71 +276,51 @@ def _protocol(s: EvaluateSettings, *, horizons, C, support_length, train_lengths
     }
 
 
+@dataclass
+class _Data:
+    """What one evaluation scores: the dataset, the frame counts, the metrics and every object's clips."""
+
+    dataset: Any
+    C: int  # context frames
+    support_length: int
+    train_lengths: set[int]
+    metrics: tuple[str, ...]
+    lpips_model: Any
+    support: dict[int, np.ndarray]  # object -> support starts [M]
+    queries: dict[int, np.ndarray]  # object -> query starts
+    objects: list[int]
+    clip_list: list[dict[str, int]]
+    gif_objects: list[int]
+    batches: dict[int, TensorDict]  # object -> its query clips with its support set
+
+
 def _evaluate(s: EvaluateSettings, horizons: tuple[int, ...]) -> dict[str, Any]:
     """:func:`evaluate_prediction` once its settings are checked and ``out`` is locked."""
     t_total = time.perf_counter()
-    K = horizons[-1]
     out = Path(s.out)
     out.mkdir(parents=True, exist_ok=True)
     dev = resolve_device(s.device)
     notes: list[str] = []
     all_methods = _select_methods(s, dev)
-    models = [m for m in all_methods if m.model is not None]
-    dataset, C, support_length, train_lengths = _open_dataset(s, models, K, notes)
-    L = C + K
-    metrics = _METRICS if dataset.image_size >= 32 else ("psnr", "ssim")
-    if "lpips" not in metrics:
-        notes.append(f"LPIPS skipped: {dataset.image_size}px frames are below AlexNet's 31px minimum")
-    lpips_model = load_lpips(s.lpips_weights, device=dev) if "lpips" in metrics else None
-    support, queries, objects = _choose_clips(s, dataset, L, support_length, notes)
-    clip_list = [{"object_id": int(o), "start": int(st), "length": L} for o in objects for st in queries[o]]
-    gif_objects = objects[: max(int(s.gif_clips), 0)]
-    batches = {o: dataset.load([o] * len(queries[o]), queries[o], [support[o]] * len(queries[o]),
-                               clip_length=L, support_length=support_length) for o in objects}
-
-    method_results: dict[str, Any] = {}
-    per_clip_values: dict[str, dict[tuple[int, str, str], np.ndarray]] = {}
-    gif_rows: dict[str, torch.Tensor] = {
-        "ground truth": torch.stack([batches[o]["query", "pixels"][0] for o in gif_objects])
-    } if gif_objects else {}
-    bar = tqdm(total=len(all_methods) * len(clip_list), disable=None if s.progress is None else not s.progress,
-               desc="evaluate", unit="clip", dynamic_ncols=True)
-    try:
-        for meth in all_methods:
-            entry, values, gif_frames = _evaluate_method(
-                meth, s, objects=objects, batches=batches, queries=queries, C=C, horizons=horizons,
-                metrics=metrics, lpips_model=lpips_model, gif_objects=gif_objects, dev=dev, bar=bar)
-            method_results[meth.label], per_clip_values[meth.label] = entry, values
-            if gif_frames:
-                gif_rows[meth.label] = torch.stack(gif_frames)
-    finally:
-        bar.close()
+    data = _load_data(s, [m for m in all_methods if m.model is not None], horizons[-1], dev, notes)
+    method_results, per_clip_values, gif_rows = _score_methods(s, all_methods, data, horizons, dev)
 
     boot = dict(num_resamples=s.bootstrap_resamples, confidence=float(s.confidence), seed=s.seed)
-    paired = _paired_differences(all_methods, per_clip_values, horizons=horizons, metrics=metrics, notes=notes,
-                                 **boot)
-    swap_methods = [m for m in all_methods if m.base in ("EVF", "oracle")]
-    do_swap = bool(swap_methods) if s.swap is None else bool(s.swap)
-    if do_swap:
-        controls = [m for m in all_methods if m.base == "SAVP"]
-        swap_results = _support_swap(
-            swap_methods + controls, dataset, objects, batches, queries, support_size=s.support_size,
-            support_length=support_length, C=C, horizons=horizons, metrics=metrics, lpips_model=lpips_model,
-            seed=s.seed, device=dev, notes=notes, boot=boot,
-        )
-    else:
-        swap_results = {"note": "not run" + (" (no EVF or oracle method)" if not swap_methods else " (swap=False)")}
-    retrieval, tsne_jobs = _context_embeddings(
-        [m for m in all_methods if m.base == "EVF"], dataset, objects, out=out, device=dev,
-        support_size=s.support_size, support_length=support_length, retrieval_sets=s.retrieval_sets, seed=s.seed,
-        notes=notes,
+    paired = paired_differences(all_methods, per_clip_values, horizons=horizons, metrics=data.metrics, notes=notes,
+                                **boot)
+    do_swap, swap_results = _swap(s, all_methods, data, horizons, dev, notes, boot)
+    retrieval, tsne_jobs = context_embeddings(
+        [m for m in all_methods if m.base == "EVF"], data.dataset, data.objects, out=out, device=dev,
+        support_size=s.support_size, support_length=data.support_length, retrieval_sets=s.retrieval_sets,
+        seed=s.seed, notes=notes,
     )
 
     results: dict[str, Any] = {
-        "protocol": _protocol(s, horizons=horizons, C=C, support_length=support_length, train_lengths=train_lengths,
-                              clip_list=clip_list, objects=objects, metrics=metrics, do_swap=do_swap, dev=dev),
-        "clips": clip_list,
-        "support": {str(o): support[o].tolist() for o in objects},
+        "protocol": _protocol(s, horizons=horizons, C=data.C, support_length=data.support_length,
+                              train_lengths=data.train_lengths, clip_list=data.clip_list, objects=data.objects,
+                              metrics=data.metrics, do_swap=do_swap, dev=dev),
+        "clips": data.clip_list,
+        "support": {str(o): data.support[o].tolist() for o in data.objects},
         "methods": method_results,
         "paired": paired,
         "swap": swap_results,
@@ -423,14 +330,72 @@ def _evaluate(s: EvaluateSettings, horizons: tuple[int, ...]) -> dict[str, Any]:
     }
     # Results before pictures: the numbers are on disk before any plot is attempted.
     results["wall_time_s"] = time.perf_counter() - t_total
-    _write_results(out, results)
+    write_results(out, results)
 
-    files = _draw_plots(results, method_results, gif_rows, tsne_jobs, out=out, metrics=metrics, C=C,
-                        train_lengths=train_lengths, samples=s.samples, split=s.split, seed=s.seed, notes=notes)
+    files = draw_plots(results, method_results, gif_rows, tsne_jobs, out=out, metrics=data.metrics, C=data.C,
+                       train_lengths=data.train_lengths, samples=s.samples, split=s.split, seed=s.seed, notes=notes)
     results["files"].update(files)
     results["wall_time_s"] = time.perf_counter() - t_total
-    _write_results(out, results)
+    write_results(out, results)
     return results
+
+
+def _load_data(s: EvaluateSettings, models: list[_Method], K: int, dev: torch.device, notes: list[str]) -> _Data:
+    """The dataset at the models' size, the metrics it allows (and the LPIPS network), and every object's
+    support set and query clips, loaded."""
+    dataset, C, support_length, train_lengths = _open_dataset(s, models, K, notes)
+    L = C + K
+    metrics = _METRICS if dataset.image_size >= 32 else ("psnr", "ssim")
+    if "lpips" not in metrics:
+        notes.append(f"LPIPS skipped: {dataset.image_size}px frames are below AlexNet's 31px minimum")
+    lpips_model = load_lpips(s.lpips_weights, device=dev) if "lpips" in metrics else None
+    support, queries, objects = _choose_clips(s, dataset, L, support_length, notes)
+    clip_list = [{"object_id": int(o), "start": int(st), "length": L} for o in objects for st in queries[o]]
+    batches = {o: dataset.load([o] * len(queries[o]), queries[o], [support[o]] * len(queries[o]),
+                               clip_length=L, support_length=support_length) for o in objects}
+    return _Data(dataset=dataset, C=C, support_length=support_length, train_lengths=train_lengths, metrics=metrics,
+                 lpips_model=lpips_model, support=support, queries=queries, objects=objects, clip_list=clip_list,
+                 gif_objects=objects[: max(int(s.gif_clips), 0)], batches=batches)
+
+
+def _score_methods(s: EvaluateSettings, all_methods: list[_Method], data: _Data, horizons: tuple[int, ...],
+                   dev: torch.device) -> tuple[dict[str, Any], dict[str, dict], dict[str, torch.Tensor]]:
+    """Every method on every clip (:func:`~evf_rl.evaluation.sampling.score_method`); returns the methods'
+    results entries, their per-clip values and the GIF rows (ground truth first)."""
+    method_results: dict[str, Any] = {}
+    per_clip_values: dict[str, dict[tuple[int, str, str], np.ndarray]] = {}
+    gif_rows: dict[str, torch.Tensor] = {
+        "ground truth": torch.stack([data.batches[o]["query", "pixels"][0] for o in data.gif_objects])
+    } if data.gif_objects else {}
+    bar = tqdm(total=len(all_methods) * len(data.clip_list), disable=None if s.progress is None else not s.progress,
+               desc="evaluate", unit="clip", dynamic_ncols=True)
+    try:
+        for meth in all_methods:
+            entry, values, gif_frames = score_method(
+                meth, settings=s, objects=data.objects, batches=data.batches, queries=data.queries,
+                context_frames=data.C, horizons=horizons, metrics=data.metrics, lpips_model=data.lpips_model,
+                gif_objects=data.gif_objects, device=dev, bar=bar)
+            method_results[meth.label], per_clip_values[meth.label] = entry, values
+            if gif_frames:
+                gif_rows[meth.label] = torch.stack(gif_frames)
+    finally:
+        bar.close()
+    return method_results, per_clip_values, gif_rows
+
+
+def _swap(s: EvaluateSettings, all_methods: list[_Method], data: _Data, horizons: tuple[int, ...],
+          dev: torch.device, notes: list[str], boot: dict[str, Any]) -> tuple[bool, dict[str, Any]]:
+    """The support-swap test of the EVF and oracle methods, SAVP as its control (unless ``s.swap`` is False)."""
+    swap_methods = [m for m in all_methods if m.base in ("EVF", "oracle")]
+    do_swap = bool(swap_methods) if s.swap is None else bool(s.swap)
+    if not do_swap:
+        return False, {"note": "not run" + (" (no EVF or oracle method)" if not swap_methods else " (swap=False)")}
+    controls = [m for m in all_methods if m.base == "SAVP"]
+    return True, support_swap(
+        swap_methods + controls, data.dataset, data.objects, data.batches, data.queries, support_size=s.support_size,
+        support_length=data.support_length, C=data.C, horizons=horizons, metrics=data.metrics,
+        lpips_model=data.lpips_model, seed=s.seed, device=dev, notes=notes, boot=boot,
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:

@@ -23,6 +23,8 @@ percentile interval, the one every recorded result used.
 
 Clips of one object are not independent (they share the object and its support set), so with few
 clips per object the interval is somewhat optimistic; it is exact in the limit of many objects.
+
+:func:`r_squared` scores a regression of the hidden properties (the experiments' probes of c).
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 
-__all__ = ["GainShare", "PairedDifference", "bootstrap_ci", "paired_bootstrap_ci", "paired_ratio_ci", "share_of_gain"]
+__all__ = ["GainShare", "PairedDifference", "bootstrap_ci", "paired_bootstrap_ci", "paired_ratio_ci", "r_squared",
+           "share_of_gain"]
 
 _BLOCK = 2**22  # index entries per resampling block (32 MiB of int64)
 
@@ -326,3 +329,24 @@ def paired_ratio_ci(
     m_a, m_b = _resampled_means([va, vb], int(num_resamples), seed)
     lo, hi = _ratio_bounds(m_a, m_b, confidence)
     return (float(va.mean() / vb.mean()) if vb.mean() != 0 else math.nan), lo, hi
+
+
+def r_squared(pred: Any, truth: Any) -> np.ndarray:
+    """Per column, the coefficient of determination ``1 - MSE / variance of the truth`` of ``[n, P]``
+    predictions against ``[n, P]`` targets (0 is predicting the mean, 1 is exact; the variance is floored
+    at 1e-12, so a constant column gives a large negative score rather than a division by zero).
+
+    Raises:
+        ValueError: the two are not 2-d arrays of one shape.
+
+    Examples:
+        >>> r_squared([[0.0, 1.0], [2.0, 3.0]], [[0.0, 1.0], [2.0, 3.0]]).tolist()
+        [1.0, 1.0]
+        >>> r_squared([[1.0], [1.0]], [[0.0], [2.0]]).tolist()
+        [0.0]
+    """
+    pred, truth = np.asarray(pred, dtype=np.float64), np.asarray(truth, dtype=np.float64)
+    if pred.ndim != 2 or pred.shape != truth.shape:
+        raise ValueError(f"r_squared: expected predictions and targets [n, P] of one shape, got {pred.shape} and "
+                         f"{truth.shape}")
+    return 1.0 - ((pred - truth) ** 2).mean(axis=0) / np.maximum(truth.var(axis=0), 1e-12)

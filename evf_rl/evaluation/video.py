@@ -39,13 +39,13 @@ from tqdm.auto import tqdm
 from evf_rl.evaluation.lpips import LPIPS, load_lpips
 from evf_rl.evaluation.metrics import (
     DEFAULT_PSNR_MAX_DB,
-    _finite_or_raise,
+    check_finite,
     psnr,
     ssim,
     to_float_image,
 )
 
-__all__ = ["METRIC_MODES", "BestOfNResult", "Summary", "best_of_n", "summarize"]
+__all__ = ["METRIC_MODES", "BestOfNResult", "Summary", "best_of_n", "per_step_metrics", "summarize"]
 
 MetricName = Literal["psnr", "ssim", "lpips"]
 
@@ -128,7 +128,7 @@ def summarize(values: torch.Tensor) -> Summary:
     if not isinstance(values, torch.Tensor) or values.dim() != 2 or values.numel() == 0:
         shape = tuple(values.shape) if isinstance(values, torch.Tensor) else type(values).__name__
         raise ValueError(f"values must be a non-empty tensor [num_clips, T'], got {shape}")
-    _finite_or_raise(values, name="summarize(values)")
+    check_finite(values, name="summarize(values)")
     v = values.detach().to(torch.float64).cpu()
     mean = v.mean(0)
     se = _se(v, 0)
@@ -144,7 +144,7 @@ def summarize(values: torch.Tensor) -> Summary:
     )
 
 
-def _per_step_metrics(
+def per_step_metrics(
     pred: torch.Tensor,
     target: torch.Tensor,
     metrics: Sequence[str],
@@ -153,7 +153,26 @@ def _per_step_metrics(
     psnr_max_db: float,
     metric_chunk: int,
 ) -> dict[str, torch.Tensor]:
-    # pred [B, k, T', 3, H, W] float, target [B, T', 3, H, W]; returns metric -> [B, k, T'].
+    """Every metric of ``k`` samples per clip against the clip's target, frame by frame.
+
+    Args:
+        pred: ``[B, k, T', 3, H, W]`` float predictions in [0, 1].
+        target: ``[B, T', 3, H, W]`` float ground truth in [0, 1].
+        metrics: names among ``"psnr"``, ``"ssim"``, ``"lpips"``.
+        lpips_model: the LPIPS network (required when ``"lpips"`` is asked for).
+        psnr_max_db: PSNR clamp (identical frames would be ``inf``).
+        metric_chunk: frames per PSNR/SSIM call (bounds memory).
+
+    Returns:
+        metric -> ``[B, k, T']`` float64 (on ``pred``'s device). One clip is scored at a time, so the
+        expanded target is only ``k * T'`` frames.
+
+    Examples:
+        >>> pred = torch.zeros(1, 2, 3, 3, 16, 16)
+        >>> per_step_metrics(pred, torch.zeros(1, 3, 3, 16, 16), ["psnr"], lpips_model=None,
+        ...                  psnr_max_db=100.0, metric_chunk=8)["psnr"].shape
+        torch.Size([1, 2, 3])
+    """
     b, k = pred.shape[:2]
     out: dict[str, list[torch.Tensor]] = {m: [] for m in metrics}
     for i in range(b):  # one clip at a time: the expanded target is only k * T' frames
@@ -190,7 +209,7 @@ def _keep_best(m: str, v: torch.Tensor, done: int, sign: float, best_score: dict
                best_steps: dict, oracle: dict | None) -> None:
     """Folds one chunk's per-step values ``v`` ``[B, k, T']`` of metric ``m`` into the running best."""
     b, _, t_pred = v.shape
-    _finite_or_raise(v, name=f"{m} of sample_fn output")
+    check_finite(v, name=f"{m} of sample_fn output")
     score = sign * v.mean(-1)  # [B, k]
     chunk_best, arg = score.max(dim=1)  # first maximum within the chunk
     better = chunk_best > best_score[m]  # strict: ties keep the earlier sample
@@ -295,7 +314,7 @@ def best_of_n(
                     f"sample_fn({k}) must return predictions [B, k, T', 3, H, W] = {expected}, got {got}"
                 )
             samples = to_float_image(samples.detach(), name="sample_fn output")
-            values = _per_step_metrics(
+            values = per_step_metrics(
                 samples,
                 target_f.to(samples.device),
                 metrics,

@@ -15,11 +15,17 @@ from PIL import Image, ImageDraw, ImageFont
 
 from evf_rl.utils.io import atomic_write
 
-__all__ = ["contact_sheet_png", "preview_gif", "video_grid_gif"]
+__all__ = ["contact_sheet_png", "preview_gif", "to_numpy", "video_grid_gif"]
 
 
-def _to_numpy(x: Any) -> np.ndarray:
-    # Duck-typed so that this module does not import torch (plots stay cheap to import).
+def to_numpy(x: Any) -> np.ndarray:
+    """``x`` as a numpy array: a tensor is detached and moved to the CPU, anything else goes through
+    ``np.asarray``. Duck-typed, so that this module does not import torch (plots stay cheap to import).
+
+    Examples:
+        >>> to_numpy([[1, 2], [3, 4]]).shape
+        (2, 2)
+    """
     if hasattr(x, "detach") and hasattr(x, "cpu"):
         return x.detach().cpu().numpy()
     return np.asarray(x)
@@ -27,7 +33,7 @@ def _to_numpy(x: Any) -> np.ndarray:
 
 def _frames_uint8(x: Any, *, name: str) -> np.ndarray:
     # Any [..., 3, H, W] (uint8, or float in [0, 1]) -> uint8 [..., H, W, 3].
-    a = _to_numpy(x)
+    a = to_numpy(x)
     if a.ndim < 3 or a.shape[-3] != 3:
         raise ValueError(f"{name}: expected frames [..., 3, H, W], got shape {a.shape}")
     if a.dtype != np.uint8:

@@ -148,3 +148,11 @@ def test_errors_name_shapes_and_dtypes():
         psnr(a.long(), a.long())
     with pytest.raises(ValueError, match="chunk_size"):
         psnr(a, a, chunk_size=0)
+
+
+def test_non_finite_values_are_refused_before_they_are_averaged():
+    from evf_rl.evaluation.metrics import check_finite
+
+    check_finite(torch.tensor([[30.0, 40.0]]), name="psnr")  # finite: nothing raised
+    with pytest.raises(ValueError, match=r"^psnr of clip 3: 2 non-finite value\(s\); clamp PSNR with max_db"):
+        check_finite(torch.tensor([30.0, math.inf, math.nan]), name="psnr of clip 3")

@@ -243,3 +243,12 @@ def test_tsne_survives_degenerate_embeddings(tmp_path, kind):
     x = np.ones((8, 5)) if kind == "constant" else np.repeat(np.random.default_rng(0).normal(size=(2, 5)), 4, axis=0)
     path = tsne_plot(x, {"object": [i // 2 for i in range(8)]}, tmp_path / "t.png")
     assert path.stat().st_size > 1000
+
+
+def test_to_numpy_takes_tensors_off_the_graph_and_the_device_and_arrays_as_they_are():
+    from evf_rl.evaluation.video_grids import to_numpy
+
+    x = torch.ones(2, 3, requires_grad=True) * 2
+    a = to_numpy(x)
+    assert isinstance(a, np.ndarray) and a.shape == (2, 3) and (a == 2).all()
+    assert to_numpy([1.5, 2.5]).tolist() == [1.5, 2.5] and to_numpy(np.zeros(3)).dtype == np.float64

@@ -11,7 +11,7 @@ import pytest
 import torch
 from PIL import Image
 
-from evf_rl.evaluation import clips, prediction
+from evf_rl.evaluation import clips, prediction, sampling
 from evf_rl.evaluation.prediction import (
     _Method,
     _methods_from_runs,
@@ -206,7 +206,7 @@ def test_paired_differences_to_savp(setup):
 
 def test_paired_differences_by_predicted_frame(setup):
     """The single sample's value at every frame is kept per clip, and paired over clips frame by frame."""
-    from evf_rl.evaluation.comparisons import frame_windows
+    from evf_rl.evaluation.results_file import frame_windows
 
     assert frame_windows((3, 6)) == [(1, 1), (2, 3), (4, 6)] and frame_windows((1, 4)) == [(1, 1), (2, 4)]
     res = setup["res"]
@@ -444,7 +444,7 @@ def test_make_draw_keys_for_real_models(tiny_dataset):
 
         model.imagine = recording
         with torch.no_grad():
-            pred = prediction._make_draw(model, td, 2)(3, torch.Generator().manual_seed(0))
+            pred = sampling.make_draw(model, td, 2)(3, torch.Generator().manual_seed(0))
         assert pred.shape == (2, 3, 5, 3, 32, 32) and 0 <= pred.min() and pred.max() <= 1
         assert ("object_properties" in got["keys"]) == (kind == "oracle"), kind  # learned models never see them
         if kind == "oracle":
@@ -460,7 +460,7 @@ def test_sampler_matches_best_of_n():
     def draw(k, generator=None):
         return torch.rand(3, k, 5, 3, 16, 16, generator=generator)
 
-    sampler = prediction._Sampler(draw, target, ("psnr", "ssim"), None, horizons=(2, 5))
+    sampler = sampling.Sampler(draw, target, ("psnr", "ssim"), None, horizons=(2, 5))
     sampler.run(7, chunk=3, generator=torch.Generator().manual_seed(0))
     assert sampler.done == 7
     for h in (2, 5):
@@ -522,19 +522,19 @@ def test_swap_partners_twins_and_random(tiny_dataset):
     from evf_rl.data import EpisodicDataset
 
     ds = EpisodicDataset(tiny_dataset, split="all", clip_length=8, support_size=0)
-    twin, rand = clips._swap_partners(ds, support_size=2, support_length=5, seed=0, objects=ds.object_ids)
+    twin, rand = clips.swap_partners(ds, support_size=2, support_length=5, seed=0, objects=ds.object_ids)
     assert twin == {0: 1, 1: 0, 2: 3, 3: 2, 4: 5, 5: 4}
     for o, r in rand.items():
         assert r not in (o, twin[o])
-    assert clips._swap_partners(ds, support_size=2, support_length=5, seed=0, objects=ds.object_ids)[1] == rand
+    assert clips.swap_partners(ds, support_size=2, support_length=5, seed=0, objects=ds.object_ids)[1] == rand
     unseen = EpisodicDataset(tiny_dataset, split="unseen", clip_length=8, support_size=0)  # one pair only
-    t, r = clips._swap_partners(unseen, support_size=2, support_length=5, seed=0, objects=unseen.object_ids)
+    t, r = clips.swap_partners(unseen, support_size=2, support_length=5, seed=0, objects=unseen.object_ids)
     assert t == {4: 5, 5: 4} and r == {4: None, 5: None}
 
 
 def test_spec_labels_objectspec_and_dict_fallback():
     from evf_rl.envs.objects import ObjectSpec
-    from evf_rl.evaluation.clips import _spec_labels
+    from evf_rl.evaluation.clips import spec_labels
 
     spec = ObjectSpec(name="b", family="box", params={"width": 0.08, "length": 0.05},
                       rgba=(0.8, 0.2, 0.2, 1.0), weights=[(0.02, 0.0, 0.1)])
@@ -545,9 +545,9 @@ def test_spec_labels_objectspec_and_dict_fallback():
         def spec(self, oid):
             return spec.to_dict() if oid == 0 else square
 
-    box = _spec_labels(Fake(), 0)
+    box = spec_labels(Fake(), 0)
     assert box["family"] == "box"
     assert box["centre-of-mass offset (mm)"] == pytest.approx(5.0)  # 0.1 kg at 2 cm on a 0.3 kg body
     assert box["extra mass (kg)"] == pytest.approx(0.1)
-    sq = _spec_labels(Fake(), 1)
+    sq = spec_labels(Fake(), 1)
     assert sq["family"] == "square" and sq["gain"] == 0.7 and sq["extra mass (kg)"] == 0.0

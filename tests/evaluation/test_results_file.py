@@ -64,3 +64,36 @@ def test_a_lead_is_pooled_clip_by_clip_over_the_trainings_and_other_clips_are_na
     other = {**results(1.0), "clips": _results()["clips"][:1]}
     with pytest.raises(ValueError, match=r"c scores other clips than a \(at 4k\): evaluate both with the same --seed"):
         check_same_clips([(results(1.0), "a"), (other, "c")], note=" (at 4k)")
+
+
+def test_the_first_clip_two_evaluations_differ_in_is_named():
+    from evf_rl.evaluation.results_file import check_same_clips, clip_difference
+
+    clips = _results()["clips"]
+    assert clip_difference(clips, list(clips)) is None
+    assert clip_difference(clips, clips[:1]) == "2 against 1 clips"
+    assert clip_difference(clips, [clips[0], {"object_id": 51, "start": 0}]) == (
+        "clip 1: {'object_id': 51, 'start': 9} against {'object_id': 51, 'start': 0}")
+    with pytest.raises(ValueError, match=r"b scores other clips than a: .* \(first difference: 2 against 1 clips\)"):
+        check_same_clips([({"clips": clips}, "a"), ({"clips": clips[:1]}, "b")])
+
+
+def test_a_plan_table_is_read_by_task_and_split_from_a_directory_or_its_file(tmp_path):
+    from evf_rl.evaluation.results_file import load_plan_table
+
+    seen = {"task": "reposition", "split": "seen", "methods": {"SAVP": {"episodes": []}}}
+    unseen = {**seen, "split": "unseen"}
+    track = {**seen, "task": "track"}
+    # a plan output: every table under results/<task>/<split>, the last call's at the top level
+    (tmp_path / "results.json").write_text(json.dumps(
+        {**unseen, "summary": {}, "results": {"reposition": {"seen": seen, "unseen": unseen}, "track": {"seen": track}}}))
+    assert load_plan_table(tmp_path, task="reposition", split="seen") == seen
+    assert load_plan_table(tmp_path / "results.json", task="track", split="seen") == track
+    assert load_plan_table(tmp_path, task="reposition") == unseen  # the last call's split
+    with pytest.raises(ValueError, match=r"results.json: no track/unseen table \(it holds reposition/unseen\)"):
+        load_plan_table(tmp_path, task="track", split="unseen")
+    (tmp_path / "one").mkdir()  # a single table at the top level (no "results")
+    (tmp_path / "one" / "results.json").write_text(json.dumps(seen))
+    assert load_plan_table(tmp_path / "one", task="reposition", split="seen") == seen
+    with pytest.raises(FileNotFoundError, match="no results.json of evf-rl plan"):
+        load_plan_table(tmp_path / "none", task="reposition", split="seen")

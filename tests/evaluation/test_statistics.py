@@ -153,3 +153,14 @@ def test_share_of_gain():
     assert not flat.stable
     zero = share_of_gain(evf, savp, savp, num_resamples=100)
     assert math.isnan(zero.share) and math.isnan(zero.ci_low)
+
+
+def test_r_squared_per_column_by_hand():
+    from evf_rl.evaluation.statistics import r_squared
+
+    truth = np.array([[0.0, 1.0], [2.0, 3.0]])  # each column's variance: 1
+    np.testing.assert_allclose(r_squared(truth, truth), [1.0, 1.0])
+    np.testing.assert_allclose(r_squared([[1.0, 2.0], [1.0, 2.0]], truth), [0.0, 0.0])  # predicting the mean
+    np.testing.assert_allclose(r_squared([[2.0, 1.0], [0.0, 3.0]], truth), [-3.0, 1.0])  # MSE 4 on column 0
+    with pytest.raises(ValueError, match=r"of one shape, got \(2, 2\) and \(2, 1\)"):
+        r_squared(truth, truth[:, :1])

@@ -190,3 +190,20 @@ def _serve(samples: torch.Tensor, k: int, done: list[int]) -> torch.Tensor:
     out = samples[:, done[0]:done[0] + k]
     done[0] += k
     return out
+
+
+def test_per_step_metrics_score_each_sample_of_each_clip_frame_by_frame(lpips_model):
+    from evf_rl.evaluation.video import per_step_metrics
+
+    g = torch.Generator().manual_seed(3)
+    target = smooth((B, T, 3, H, H), g)
+    pred = smooth((B, 2, T, 3, H, H), g)
+    pred[1, 0] = target[1]  # clip 1's first sample is exact
+    got = per_step_metrics(pred, target, ("psnr", "ssim", "lpips"), lpips_model=lpips_model, psnr_max_db=50.0,
+                           metric_chunk=2)
+    assert all(v.shape == (B, 2, T) and v.dtype == torch.float64 for v in got.values())
+    for b in range(B):
+        for k in range(2):
+            torch.testing.assert_close(got["psnr"][b, k], psnr(pred[b, k], target[b], max_db=50.0).double())
+            torch.testing.assert_close(got["ssim"][b, k], ssim(pred[b, k], target[b]).double())
+    assert got["psnr"][1, 0].tolist() == [50.0] * T and got["lpips"][1, 0].abs().max() < 1e-6

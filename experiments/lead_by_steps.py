@@ -15,7 +15,7 @@ single-sample PSNR:
 With ``--out FILE.png`` it draws the leads against the steps, one panel per horizon, with the
 intervals and a dashed line at ``--target`` (default 1 dB, the oracle's gate).
 
-Usage: ``python benchmarks/lead_by_steps.py --point seed0 4000 DIR_A --point seed0 8000 DIR_B --point
+Usage: ``python experiments/lead_by_steps.py --point seed0 4000 DIR_A --point seed0 8000 DIR_B --point
 seed1 4000 DIR_C ... --out results/lead_by_steps.png``. The evaluations pooled at one step count must
 score the same clips; a difference is named. The last line is ``lead_last=<dB> ci_low=<dB>
 ci_high=<dB> steps=<the largest step count> trainings=<n>``: the lead at the largest step count over

@@ -12,7 +12,7 @@ tenth of the rate). Per horizon it prints, over the clips, with 95 % paired-boot
 The interval holds the clips' noise only. It does not hold the spread between two trainings of the
 same configuration, which only more trainings measure.
 
-Usage: ``python benchmarks/compare_evaluations.py --before results/prediction-interaction-5k --after
+Usage: ``python experiments/compare_evaluations.py --before results/prediction-interaction-5k --after
 results/prediction-interaction-lr1e-4``. Both must score the same clips (the same ``--seed``,
 ``--split``, ``--clips-per-object`` and data); a difference is named. The last line is
 ``lead_change=<dB, first method and horizon> ci_low=<dB> ci_high=<dB>``.
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evf_rl.evaluation.results_file import load_evaluation, single_psnr_per_clip
+from evf_rl.evaluation.results_file import clip_difference, load_evaluation, single_psnr_per_clip
 from evf_rl.evaluation.statistics import paired_bootstrap_ci
 
 
@@ -36,13 +36,8 @@ def compare(before: dict, after: dict, *, reference: str, methods: list[str] | N
     Raises:
         ValueError: the two evaluations score different clips, or share no horizon or method.
     """
-    clips_b, clips_a = before["clips"], after["clips"]
-    if clips_b != clips_a:
-        if len(clips_b) != len(clips_a):
-            where = f"{len(clips_b)} against {len(clips_a)} clips"
-        else:
-            i = next(i for i, (b, a) in enumerate(zip(clips_b, clips_a)) if b != a)
-            where = f"clip {i}: {clips_b[i]} against {clips_a[i]}"
+    where = clip_difference(before["clips"], after["clips"])
+    if where is not None:
         raise ValueError(f"{names[0]} and {names[1]} score different clips ({where}): evaluate both with the "
                          "same data, split, seed and clips per object")
     shared = [m for m in before["methods"] if m in after["methods"]]

@@ -39,7 +39,7 @@ and the ratio of the mean ``mm@pick``, with 95 % paired-bootstrap intervals over
 whose control result is a labelled row (``evf-rl plan`` calls a second run of a kind ``"EVF (run)"``)
 is matched by that label (a weight average's run ``RUN/ema`` by ``"EVF (RUN/ema)"``).
 
-Usage: ``python benchmarks/probe_control_cost.py --results results/control/results.json
+Usage: ``python experiments/probe_control_cost.py --results results/control/results.json
 --runs runs/savp-cpu runs/oracle-cpu runs/evf-2stage-cpu --data data/omnipush-sim``. The last line
 is ``pick_ink_ratio_failed=<mean ink@pick, failed episodes, all runs> pick_ink_ratio_other=<the same,
 the other episodes> real_cost_rank=<mean real~dist>``.
@@ -48,7 +48,6 @@ the other episodes> real_cost_rank=<mean real~dist>``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from pathlib import Path
@@ -64,7 +63,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 METHOD_NAMES = {"savp": "SAVP", "oracle": "oracle", "evf": "EVF"}
 
 
-def _rank_corr(a: np.ndarray, b: np.ndarray) -> float:
+def rank_corr(a: np.ndarray, b: np.ndarray) -> float:
     """Spearman's rank correlation (ties get their mean rank; NaN for a constant input)."""
     def ranks(x: np.ndarray) -> np.ndarray:
         order = np.argsort(x, kind="stable")
@@ -81,7 +80,7 @@ def _rank_corr(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def _ink(frames: torch.Tensor, pusher: torch.Tensor) -> np.ndarray:
+def object_ink(frames: torch.Tensor, pusher: torch.Tensor) -> np.ndarray:
     """Summed per-pixel deviation from the table colour (:func:`table_deviation`), outside the pusher
     (grown by a pixel, as :func:`object_mask` removes it).
 
@@ -192,13 +191,15 @@ def main(argv: list[str] | None = None) -> None:
 
     from evf_rl.envs import PushingEnv
     from evf_rl.envs.rewards import resolve_reward
+    from evf_rl.evaluation.results_file import load_plan_table
     from evf_rl.modules.planners import VisualMPCPolicy
     from evf_rl.utils.pixels import downsample_mask, downsample_pixels
     from evf_rl.training import load_world_model, run_name
 
-    result = json.loads(args.results.read_text())
-    if result.get("task") != "reposition":
-        raise SystemExit(f"{args.results}: expected a re-positioning result (task 'reposition'), got {result.get('task')!r}")
+    try:
+        result = load_plan_table(args.results, task="reposition")
+    except ValueError as err:
+        raise SystemExit(f"expected a re-positioning result: {err}") from None
     models = {}
     for run in args.runs:
         wm = load_world_model(run).eval()
@@ -248,7 +249,7 @@ def main(argv: list[str] | None = None) -> None:
                 masks = downsample_mask(torch.stack(real_masks), shrink).bool()
                 goal = downsample_pixels(obs["goal_pixels"], shrink).float().div(255)
                 real[wm.image_size] = (masks, cost(frames, goal.expand_as(frames), masks).reshape(-1).numpy(),
-                                       _ink(frames, masks))
+                                       object_ink(frames, masks))
             masks, real_r, real_ink = real[wm.image_size]
             policy = policies[run]
             if support is not None and getattr(wm, "kind", "") == "evf":
@@ -256,11 +257,11 @@ def main(argv: list[str] | None = None) -> None:
                                                           generator=np.random.default_rng(args.seed)))
             seen = policy.imagine(obs, actions)
             pred_r = seen["reward"].numpy()
-            pred_ink = _ink(seen["pixels"], masks)
+            pred_ink = object_ink(seen["pixels"], masks)
             pick, real_pick = int(pred_r.argmax()), int(real_r.argmax())
             failed = episodes[oid]["final_mm"] > episodes[oid]["initial_mm"]
-            rows.append((run, failed, _rank_corr(real_r, -dist), _rank_corr(pred_r, real_r),
-                         _rank_corr(pred_r, pred_ink), pred_ink[pick] / max(real_ink[pick], 1e-6),
+            rows.append((run, failed, rank_corr(real_r, -dist), rank_corr(pred_r, real_r),
+                         rank_corr(pred_r, pred_ink), pred_ink[pick] / max(real_ink[pick], 1e-6),
                          dist[pick], dist[real_pick], dist.min(), problem))
             print(f"{run} object {oid} ({'failed' if failed else 'other'}): real~dist {rows[-1][2]:+.2f} "
                   f"pred~real {rows[-1][3]:+.2f} pred~ink {rows[-1][4]:+.2f} ink@pick {rows[-1][5]:.2f} "

@@ -10,7 +10,7 @@ the means, and the mean distance to the goal after each push.
 Several ``--results`` of the same protocol on other episodes (e.g. ``evf-rl plan --seed 1``, the next
 20 episodes) are pooled into one set of pairs: their settings must agree and no episode may repeat.
 
-Usage: ``python benchmarks/pair_control.py --results results/control-moments --method oracle
+Usage: ``python experiments/pair_control.py --results results/control-moments --method oracle
 --reference "oracle (oracle-twin-const-cpu)"``. The last line is ``ratio=<the first method's mean
 error / the reference's> ci_low=<> ci_high=<> diff_mm=<>``.
 """
@@ -18,22 +18,12 @@ error / the reference's> ci_low=<> ci_high=<> diff_mm=<>``.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
+from evf_rl.evaluation.results_file import load_plan_table
 from evf_rl.evaluation.statistics import paired_bootstrap_ci, paired_ratio_ci
-
-
-def _table(path: Path, task: str, split: str) -> dict:
-    file = path / "results.json" if path.is_dir() else path
-    if not file.exists():
-        raise FileNotFoundError(f"{file}: no results.json of evf-rl plan")
-    table = json.loads(file.read_text()).get("results", {}).get(task, {}).get(split)
-    if table is None:
-        raise ValueError(f"{file}: no {task}/{split} table")
-    return table
 
 
 def pool(tables: list[dict], names: list[str]) -> dict:
@@ -100,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--split", default="unseen", choices=["seen", "unseen"])
     args = p.parse_args(argv)
     names = [str(r) for r in args.results]
-    table = pool([_table(r, args.task, args.split) for r in args.results], names)
+    table = pool([load_plan_table(r, task=args.task, split=args.split) for r in args.results], names)
     rows = [(m, pair(table, m, args.reference)) for m in args.method]
     print(f"{' + '.join(names)}: {args.task}/{args.split}, cost {table['settings'].get('cost', 'pixel')}; final error in "
           f"mm, 95 % paired-bootstrap intervals over the episodes")

@@ -21,7 +21,7 @@ Printed per run and state: the R² of each property over the episodes (1 − MSE
 truth; 0 is predicting the mean), and the squared error summed over the properties, with the paired
 difference to the state at rest and its 95 % paired-bootstrap interval over the episodes.
 
-Usage: ``python benchmarks/probe_context_states.py --results results/control-moments/results.json
+Usage: ``python experiments/probe_context_states.py --results results/control-moments/results.json
 --runs runs/evf-2stage-twin-cpu --oracle-run runs/oracle-twin-cpu --data data/omnipush-sim``. The
 last line is ``context_r2_rest=<mean R² over the properties and runs at rest>
 context_r2_pushed=<the same after the pushes, all states pooled> error_ratio=<mean squared error
@@ -31,7 +31,6 @@ after the pushes / at rest>``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from pathlib import Path
@@ -52,11 +51,14 @@ def episodes_of(paths: list[Path]) -> tuple[str, list[dict]]:
     Raises:
         SystemExit: a result is not a re-positioning one, the splits differ, or an episode repeats.
     """
+    from evf_rl.evaluation.results_file import load_plan_table
+
     split, seen, out = None, set(), []
     for path in paths:
-        result = json.loads(Path(path).read_text())
-        if result.get("task") != "reposition":
-            raise SystemExit(f"{path}: expected a re-positioning result (task 'reposition'), got {result.get('task')!r}")
+        try:
+            result = load_plan_table(path, task="reposition")
+        except ValueError as err:
+            raise SystemExit(f"expected a re-positioning result: {err}") from None
         if split is not None and result["split"] != split:
             raise SystemExit(f"{path}: split {result['split']!r}, the first result's is {split!r}")
         split = result["split"]
@@ -75,11 +77,6 @@ def push_toward_goal(pose: np.ndarray, goal: np.ndarray, rng: np.random.Generato
     direction = math.atan2(goal[1] - pose[1], goal[0] - pose[0]) + math.radians(rng.uniform(-spread_deg, spread_deg))
     direction = (direction + math.pi) % (2 * math.pi) - math.pi
     return torch.tensor([direction / math.pi, rng.uniform(-1.0, 1.0)], dtype=torch.float32)
-
-
-def r2(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """Per-column ``1 - MSE / variance of the truth`` (``[n, P]`` inputs)."""
-    return 1.0 - ((pred - truth) ** 2).mean(axis=0) / np.maximum(truth.var(axis=0), 1e-12)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -103,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from evf_rl.data import EpisodicDataset
     from evf_rl.envs import PushingEnv
-    from evf_rl.evaluation.statistics import paired_bootstrap_ci
+    from evf_rl.evaluation.statistics import paired_bootstrap_ci, r_squared
     from evf_rl.modules.planners import VisualMPCPolicy
     from evf_rl.training import load_world_model
 
@@ -156,7 +153,7 @@ def main(argv: list[str] | None = None) -> None:
     for run in policies:
         err = ((est[run] - truth) ** 2).sum(-1)  # [n, states]
         for k in range(states):
-            scores = r2(est[run][:, k], truth[:, k])
+            scores = r_squared(est[run][:, k], truth[:, k])
             (r2_rest if k == 0 else r2_pushed).append(scores.mean())
             diff = "–" if k == 0 else (lambda d: f"{d.mean:+.3f} [{d.ci_low:+.3f}, {d.ci_high:+.3f}]")(
                 paired_bootstrap_ci(err[:, k], err[:, 0]))

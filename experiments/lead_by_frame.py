@@ -12,7 +12,7 @@ sharper first prediction). Comparing the oracle with its control (``evf-rl train
 --oracle-properties constant``, the same recipe with c = 0) tells the two apart: ``--method
 "oracle (oracle-twin-cpu)" --reference "oracle (oracle-twin-const-cpu)"``.
 
-Usage: ``python benchmarks/lead_by_frame.py --results results/prediction-control --method A
+Usage: ``python experiments/lead_by_frame.py --results results/prediction-control --method A
 [B ...] --reference R``. The last line is ``lead_first=<dB> lead_last=<dB> ci_last=<low>,<high>``:
 the first method's lead on the first frame and in the last window (PSNR).
 """
@@ -24,8 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evf_rl.evaluation.comparisons import frame_windows
-from evf_rl.evaluation.results_file import load_evaluation
+from evf_rl.evaluation.results_file import frame_windows, load_evaluation
 from evf_rl.evaluation.statistics import paired_bootstrap_ci
 
 

@@ -29,14 +29,16 @@ pushes where twins barely differ as much as the others; it is the higher, strict
 ``--measure-size 64`` takes the same figures at 64 px (the last line's keys then read ``twin_psnr64``
 ...), the reference for a model trained at 64 px.
 
-Usage: ``MUJOCO_GL=egl python benchmarks/bench_adaptation_signal.py [--pushes 8 --pairs 35 --chained 5]``
+Usage: ``MUJOCO_GL=egl python experiments/adaptation_signal.py [--pushes 8 --pairs 35 --chained 5]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -44,6 +46,7 @@ import numpy as np  # noqa: E402
 
 from evf_rl.envs.objects import FAMILIES, catalogue  # noqa: E402
 from evf_rl.envs.pushing import MAX_PUSH_OFFSET, PUSH_DISTANCE, VIEW_SIZE, recentre_radius  # noqa: E402
+from evf_rl.utils.io import atomic_write_text  # noqa: E402
 
 # torch, tensordict and the env are imported in main(): ``--help`` stays instant.
 
@@ -108,6 +111,8 @@ def main() -> None:
     parser.add_argument("--measure-size", type=int, default=SIZE,
                         help=f"the resolution the figures are taken at (default {SIZE}, the target's)")
     parser.add_argument("--chained", type=int, default=5, help="pushes per chained sequence (1: single pushes only)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="also write the last line's figures to OUT/results.json (what `evf-rl reproduce` reads)")
     args = parser.parse_args()
     size = args.measure_size
     if size < 1 or args.image_size % size or args.chained < 1 or args.pushes < 1:
@@ -170,8 +175,13 @@ def main() -> None:
         mse_c, disp_c = np.array(last).T
         print(f"chained, end of push {args.chained} (not the target; twin b needed a smaller offset in "
               f"{shrunk} of {len(last) * (args.chained - 1)} later pushes): {summary(mse_c, disp_c, size)}")
-    print(f"twin_psnr{size}={float(psnr(mse.mean())):.2f} frac_ge1px={np.mean(disp >= 1):.3f} "
-          f"twin_psnr{size}_mean={psnr(mse).mean():.2f}")
+    figures = {f"twin_psnr{size}": round(float(psnr(mse.mean())), 2), "frac_ge1px": round(float(np.mean(disp >= 1)), 3),
+               f"twin_psnr{size}_mean": round(float(psnr(mse).mean()), 2)}
+    if args.out is not None:
+        record = {"figures": figures, "pairs": len(pairs), "pushes": args.pushes, "seed": args.seed,
+                  "image_size": args.image_size, "measure_size": size, "chained": args.chained}
+        atomic_write_text(args.out / "results.json", json.dumps(record, indent=2) + "\n")
+    print(" ".join(f"{k}={v}" for k, v in figures.items()))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ much the properties move the prediction: the PSNR between the own and the twin p
 ``hedge - SAVP`` is about 0, SAVP behaves like the hedge, and the oracle's gain over it is bounded by
 how far apart the generator draws the twins' futures.
 
-Usage: ``python benchmarks/probe_context_hedge.py --data data/omnipush-sim --oracle runs/oracle-cpu
+Usage: ``python experiments/probe_context_hedge.py --data data/omnipush-sim --oracle runs/oracle-cpu
 --savp runs/savp-cpu``. The clips, support sets and twins are those of ``evf-rl evaluate`` with the
 same ``--seed``, ``--clips-per-object``, ``--support-size`` and horizon. ``--score-size 32`` scores a
 64 px model's predictions and the ground truth area-averaged to 32 px, on the scale of a 32 px model's
@@ -38,7 +38,7 @@ import torch
 from tqdm import tqdm
 
 
-def _psnr(pred: torch.Tensor, target: torch.Tensor, horizon: int, factor: int = 1) -> torch.Tensor:
+def clip_psnr(pred: torch.Tensor, target: torch.Tensor, horizon: int, factor: int = 1) -> torch.Tensor:
     """Per clip: the mean over the first ``horizon`` frames of the per-frame PSNR (``evf-rl evaluate``'s),
     ``[B, K, 3, H, W]`` in [0, 1] -> ``[B]``; both area-averaged by ``factor`` first."""
     from evf_rl.evaluation.metrics import DEFAULT_PSNR_MAX_DB, psnr
@@ -67,9 +67,9 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
 
     from evf_rl.data import EpisodicDataset
-    from evf_rl.evaluation.clips import _swap_partners, select_clips
-    from evf_rl.evaluation.comparisons import _with_context_of
-    from evf_rl.evaluation.sampling import _derive_seed, _make_draw
+    from evf_rl.evaluation.clips import select_clips, swap_partners
+    from evf_rl.evaluation.comparisons import with_context_of
+    from evf_rl.evaluation.sampling import derive_seed, make_draw
     from evf_rl.evaluation.statistics import paired_bootstrap_ci
     from evf_rl.training import load_world_model
 
@@ -92,8 +92,8 @@ def main(argv: list[str] | None = None) -> None:
                                        support_length=args.support_length, clips_per_object=args.clips_per_object,
                                        seed=args.seed)
     objects = sorted(queries)
-    twin_of, _ = _swap_partners(dataset, support_size=args.support_size, support_length=args.support_length,
-                                seed=args.seed, objects=objects)
+    twin_of, _ = swap_partners(dataset, support_size=args.support_size, support_length=args.support_length,
+                               seed=args.seed, objects=objects)
     objects = [o for o in objects if twin_of[o] is not None]
     if not objects:
         raise SystemExit(f"{args.data}: no {args.split!r} object has a look-alike twin with room for a support set")
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> None:
         td = dataset.load([o] * len(queries[o]), queries[o], [support[o]] * len(queries[o]), clip_length=L,
                           support_length=args.support_length)
         target = td["query", "pixels"][:, C:].float().div(255.0)
-        swapped = _with_context_of(td, td[:1], torch.as_tensor(dataset.object_properties(twin_of[o]))[None])
+        swapped = with_context_of(td, td[:1], torch.as_tensor(dataset.object_properties(twin_of[o]))[None])
         pair_mean = td.copy().set("object_properties", td["look_alike_properties"])  # shallow: no pixels copied
         preds = {}
         with torch.no_grad():
@@ -111,13 +111,13 @@ def main(argv: list[str] | None = None) -> None:
                                        ("SAVP", td, savp)):
                 if model is None:
                     continue
-                gen = torch.Generator().manual_seed(_derive_seed(args.seed, o, 3))  # evaluate's swap draws
-                preds[name] = _make_draw(model, batch, C)(1, gen)[:, 0]
+                gen = torch.Generator().manual_seed(derive_seed(args.seed, o, 3))  # evaluate's swap draws
+                preds[name] = make_draw(model, batch, C)(1, gen)[:, 0]
         preds["hedge"] = 0.5 * (preds["own"] + preds["twin"])
         for h in args.horizon:
             for name, pred in preds.items():
-                scores[h, name].extend(_psnr(pred, target, h, factor).tolist())
-            scores[h, "own vs twin"].extend(_psnr(preds["twin"], preds["own"], h, factor).tolist())
+                scores[h, name].extend(clip_psnr(pred, target, h, factor).tolist())
+            scores[h, "own vs twin"].extend(clip_psnr(preds["twin"], preds["own"], h, factor).tolist())
 
     boot = {"num_resamples": 10_000, "confidence": 0.95, "seed": args.seed}
     diffs = {}

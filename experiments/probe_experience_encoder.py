@@ -28,7 +28,7 @@ Variants, all at the ``cpu`` preset's widths and support set (3 videos × 10 fra
 * ``state-position``: the same without the yaw (positions, their changes and the actions): how
   much of what the state probe reads comes from the object's rotation.
 
-Usage: ``python benchmarks/probe_experience_encoder.py [--data data/omnipush-sim --steps 1500]``.
+Usage: ``python experiments/probe_experience_encoder.py [--data data/omnipush-sim --steps 1500]``.
 The last line is ``probe_r2=<best visual variant's mean R²> best=<its name> paper_r2=<paper encoder's>
 state_r2=<the privileged state probe's>``.
 """
@@ -47,6 +47,7 @@ from tqdm import tqdm
 
 from evf_rl.config import preset
 from evf_rl.data import EpisodicDataset
+from evf_rl.evaluation.statistics import r_squared
 from evf_rl.modules import ExperienceEncoder, TrackingExperienceEncoder
 
 VARIANTS = {
@@ -120,8 +121,7 @@ def _r2(encoder, head, ds, args, use_actions: bool) -> np.ndarray:
             loc, _ = _encode(encoder, pixels, extra, use_actions)
             preds.append(head(loc))
             targets.append(target)
-    pred, target = torch.cat(preds).numpy(), torch.cat(targets).numpy()
-    return 1.0 - ((pred - target) ** 2).mean(axis=0) / np.maximum(target.var(axis=0), 1e-12)
+    return r_squared(torch.cat(preds).numpy(), torch.cat(targets).numpy())
 
 
 def run_variant(name: str, args, train_ds, test_ds, widths: dict) -> tuple[np.ndarray, np.ndarray]:

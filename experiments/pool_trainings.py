@@ -13,7 +13,7 @@ REFERENCE``; e.g. one evaluation per seed), and prints per horizon, single-sampl
 * with ``--share-of LABEL`` (e.g. ``oracle``, a row of every evaluation): the pooled method's share of
   LABEL's pooled gain over the reference, with its 95 % interval over the clips.
 
-Usage: ``python benchmarks/pool_trainings.py --pair results/prediction-ema-r2/evf-averaged-at4000
+Usage: ``python experiments/pool_trainings.py --pair results/prediction-ema-r2/evf-averaged-at4000
 oracle SAVP --pair results/prediction-ema-r2/averaged-s1-at4000 oracle "SAVP (savp-ema-cpu-s1-r2/ema)"``.
 All evaluations must score the same clips; a difference is named. The last line is
 ``pooled_lead=<dB, first horizon> ci_low=<dB> ci_high=<dB> sd_between=<dB> trainings=<n>``.

@@ -9,7 +9,7 @@ episodes (the same resampled episodes for every figure):
 * its mean final error before and after and the change ``after − before`` (mm);
 * its mean error over ``--reference``'s (SAVP) before and after, and the change of that ratio.
 
-Usage: ``python benchmarks/compare_control.py --before results/control-twin --after
+Usage: ``python experiments/compare_control.py --before results/control-twin --after
 results/control-moments``. Both must hold the same episodes (seeds, objects, start and goal poses);
 a difference is named. The last line is ``ratio_change=<the change of the first learned method's
 ratio to the reference, in table order (EVF before the oracle)> ci_low=<> ci_high=<> method=<label>``.
@@ -18,26 +18,14 @@ ratio to the reference, in table order (EVF before the oracle)> ci_low=<> ci_hig
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
+from evf_rl.evaluation.results_file import load_plan_table
+
 TABLE_ORDER = ("no-motion", "SAVP", "EVF", "oracle", "simulator")  # evf-rl plan's row order (numpy only: a quick start)
-
-
-def _load(path: Path, task: str, split: str) -> dict:
-    file = path / "results.json" if path.is_dir() else path
-    if not file.exists():
-        raise FileNotFoundError(f"{file}: no results.json of evf-rl plan")
-    entry = json.loads(file.read_text())
-    blocks = entry.get("results", {}).get(task, {})
-    if split in blocks:  # a directory with several tasks or splits keeps each under results/<task>/<split>
-        entry = blocks[split]
-    if entry.get("task") != task or entry.get("split") != split:
-        raise ValueError(f"{file}: no {task}/{split} table (it holds {entry.get('task')}/{entry.get('split')})")
-    return entry
 
 
 def _episode_keys(method: dict) -> list[tuple]:
@@ -98,7 +86,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--task", default="reposition", choices=["reposition", "track"])
     p.add_argument("--split", default="unseen", choices=["seen", "unseen"])
     args = p.parse_args(argv)
-    before, after = _load(args.before, args.task, args.split), _load(args.after, args.task, args.split)
+    before, after = (load_plan_table(d, task=args.task, split=args.split) for d in (args.before, args.after))
     rows, n = compare(before, after, reference=args.reference)
     print(f"{args.task}/{args.split}, {n} episodes; before: {args.before} (cost "
           f"{before['settings'].get('cost', 'pixel')}), after: {args.after} (cost {after['settings'].get('cost', 'pixel')})")
