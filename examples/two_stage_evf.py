@@ -90,6 +90,7 @@ def main() -> None:
     model = two_stage_world_model(oracle, encoder)
     mc.kind, mc.experience_encoder, mc.context_query = "evf", model.hparams["experience_encoder"], True
     mc.context_dim, mc.context_mode = model.context_dim, "mean"  # the config describes the saved model
+    mc.oracle_frame = model.hparams["oracle_frame"]  # (an EVF model's: the frame of a teacher head's target)
     save_checkpoint(args.out / CHECKPOINT_NAME, model=model, optimizer=None, step=args.steps, config=config)
     (args.out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
     print(f"wrote {args.out}: kind {model.kind}, E(c|S) = {type(model.experience_encoder).__name__}")
