@@ -345,8 +345,11 @@ def _load_data(s: EvaluateSettings, models: list[_Method], K: int, dev: torch.de
     support set and query clips, loaded."""
     dataset, C, support_length, train_lengths = _open_dataset(s, models, K, notes)
     L = C + K
-    metrics = _METRICS if dataset.image_size >= 32 else ("psnr", "ssim")
-    if "lpips" not in metrics:
+    if "psnr" not in s.metrics:
+        raise ValueError(f"metrics: psnr is required (the paired tables and the swaps read it), got {list(s.metrics)}")
+    metrics = tuple(m for m in _METRICS if m in s.metrics)  # in the table's order
+    if "lpips" in metrics and dataset.image_size < 32:
+        metrics = tuple(m for m in metrics if m != "lpips")
         notes.append(f"LPIPS skipped: {dataset.image_size}px frames are below AlexNet's 31px minimum")
     lpips_model = load_lpips(s.lpips_weights, device=dev) if "lpips" in metrics else None
     support, queries, objects = _choose_clips(s, dataset, L, support_length, notes)

@@ -50,6 +50,9 @@ class EvaluateSettings:
     swap: bool | None = None
     """Support-swap test: own / look-alike twin's / a random object's support set (default: on when an
     EVF or oracle run is evaluated)."""
+    metrics: tuple[Literal["psnr", "ssim", "lpips"], ...] = ("psnr", "ssim", "lpips")
+    """The metrics scored (LPIPS, an AlexNet pass per frame, is most of a swap's time: leave it out when
+    no figure reads it; below 32 px it is skipped anyway)."""
     bootstrap_resamples: int = 10000
     """Resamples of the paired-bootstrap intervals."""
     confidence: float = 0.95

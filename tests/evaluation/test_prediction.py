@@ -74,7 +74,7 @@ def setup(tmp_path_factory):
     runs["maml"] = root / "maml"
     order = [runs["evf"], runs["savp"], runs["maml"]] + ([runs["oracle"]] if ORACLE else [])
     res = evaluate_prediction(data=data, runs=order, out=root / "out", **KW)
-    return {"root": root, "data": data, "runs": runs, "res": res}
+    return {"root": root, "data": data, "runs": runs, "res": res, "order": order}
 
 
 def test_outputs_exist_and_parse(setup):
@@ -551,3 +551,15 @@ def test_spec_labels_objectspec_and_dict_fallback():
     assert box["extra mass (kg)"] == pytest.approx(0.1)
     sq = spec_labels(Fake(), 1)
     assert sq["family"] == "square" and sq["gain"] == 0.7 and sq["extra mass (kg)"] == 0.0
+
+
+def test_metrics_leave_out_lpips_and_the_psnr_figures_stay_those_of_a_full_run(setup, tmp_path):
+    full = setup["res"]
+    res = evaluate_prediction(data=setup["data"], runs=setup["order"], out=tmp_path / "out",
+                              **{**KW, "metrics": ("psnr",)})
+    assert res["protocol"]["metrics"] == ["psnr"]
+    block, full_block = (r["swap"]["methods"]["EVF"]["horizons"]["6"] for r in (res, full))
+    assert set(block["per_clip"]["own"]) == {"psnr"}
+    assert block["per_clip"] == {v: {"psnr": full_block["per_clip"][v]["psnr"]} for v in block["per_clip"]}
+    with pytest.raises(ValueError, match="metrics: psnr is required"):
+        evaluate_prediction(data=setup["data"], runs=setup["order"], out=tmp_path / "o2", **{**KW, "metrics": ("ssim",)})
