@@ -99,6 +99,8 @@ COMMANDS: dict[str, Command] = {
                         run="evf_rl.cli:evaluate_command"),
     "plan": Command(help="visual MPC: re-positioning / trajectory tracking with CEM",
                     settings="evf_rl.evaluation.control.settings:PlanSettings", run="evf_rl.cli:plan_command"),
+    "reproduce": Command(help="run a study spec of experiments/: what is missing, skipping what is done",
+                         settings="evf_rl.reproduce:ReproduceSettings", run="evf_rl.reproduce:main"),
     "report": Command(help="gather training runs and result files into one results/README.md",
                       settings="evf_rl.evaluation.report:ReportSettings", run="evf_rl.cli:report_command"),
     "demo": Command(help="the main job on a small default: generate → train → evaluate → plan",

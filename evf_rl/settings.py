@@ -14,6 +14,7 @@ the command-line reference, so a default or a help text is written once, on the 
   PATH``, ``metadata={"metavar": ("TITLE", "PATH")}`` names them) and ``bool`` / ``bool | None``
   fields get ``--name`` / ``--no-name``;
 * a field without a default is a required option; the help shows the others' defaults;
+* ``metadata={"positional": True}`` makes a field without a default a positional argument;
 * ``metadata={"cli": False}`` keeps a field out of the command line (e.g. a callable), and
   ``metadata={"cli_type": int}`` gives a field of a wider type (e.g. ``int | tuple[int, ...]``) the
   command-line form of a narrower one.
@@ -122,8 +123,10 @@ def _sequence_form(f: dataclasses.Field, tp: Any, kw: dict[str, Any]) -> None:
 
 def _argument(f: dataclasses.Field, hints: dict[str, Any], docs: dict[str, str]) -> tuple[str, dict[str, Any]]:
     """``(flag, add_argument keywords)`` of one field; the help has no ``[default: ...]`` yet."""
-    flag = f.metadata.get("flag", "--" + f.name.replace("_", "-"))
     tp, optional = _cli_type(f, hints)
+    if f.metadata.get("positional"):  # a required argument without a flag (e.g. the spec of `reproduce`)
+        return f.name, {"help": docs.get(f.name, ""), "metavar": f.name.upper(), **_scalar(tp, f.name)}
+    flag = f.metadata.get("flag", "--" + f.name.replace("_", "-"))
     kw: dict[str, Any] = {"dest": f.name, "help": docs.get(f.name, "")}
     if f.default is not dataclasses.MISSING:
         kw["default"] = f.default
@@ -238,7 +241,7 @@ def options_markdown(cls: type) -> str:
     """
     rows = ["| Option | Value | Default | Description |", "|---|---|---|---|"]
     for flag, kw in _arguments(cls):
-        flags = f"`{flag}`"
+        flags = f"`{kw.get('metavar', flag)}`" if not flag.startswith("-") else f"`{flag}`"  # positional: SPEC
         if kw.get("action") is argparse.BooleanOptionalAction:
             flags += f", `--no-{flag[2:]}`"
         rows.append(f"| {flags} | {_markdown(_value_form(kw))} | {_markdown(_default_form(kw))} "

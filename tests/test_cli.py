@@ -23,8 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _flags(cls: type) -> list[str]:
-    return [f.metadata.get("flag", "--" + f.name.replace("_", "-")) for f in dataclasses.fields(cls)
-            if f.metadata.get("cli", True)]
+    """The options of a settings class; a positional argument appears as its metavar (``SPEC``)."""
+    return [f.name.upper() if f.metadata.get("positional") else f.metadata.get("flag", "--" + f.name.replace("_", "-"))
+            for f in dataclasses.fields(cls) if f.metadata.get("cli", True)]
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))
@@ -83,7 +84,7 @@ def test_the_reference_documents_every_option_and_writes_atomically(tmp_path, ca
     (["train", "--data", "d", "--out", "o", "--steps", "many"], "error: evf-rl train: argument --steps: invalid int"),
     (["plan", "--out", "o", "--task", "fly"], "error: evf-rl plan: argument --task: invalid choice: 'fly'"),
     (["report"], "error: evf-rl report: the following arguments are required: --out"),
-    (["reproduce"], "error: evf-rl: argument COMMAND: invalid choice: 'reproduce'"),
+    (["fly"], "error: evf-rl: argument COMMAND: invalid choice: 'fly'"),
     ([], "error: evf-rl: the following arguments are required: COMMAND"),
 ])
 def test_a_bad_command_line_gives_exit_2_and_one_error_line(argv, starts, capsys):

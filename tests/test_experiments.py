@@ -492,3 +492,24 @@ def test_the_context_states_probe_scores_c_against_the_truth_at_rest_and_after_p
         probe.main([*argv[:3], str(tmp_path / "oracle"), *argv[4:]])
     with pytest.raises(SystemExit, match="--support-size must be >= 1"):
         probe.main([*argv[:-1], "0"])
+
+
+def test_walkers_style_twins_compare_identical_draws_and_write_their_figures(tmp_path):
+    ws = _experiment("walkers_signal")
+    a = np.zeros((2, 3, 4, 4), np.uint8)
+    assert ws.pooled_psnr(a, a) == ws.MAX_DB
+    b = a.copy()
+    b[..., 0, 0] = 255  # one pixel of 16 fully off: MSE 1/16, 12.04 dB
+    assert math.isclose(ws.pooled_psnr(a, b), 10 * math.log10(16), rel_tol=1e-9)
+    with pytest.raises(SystemExit):
+        ws.main(["--frames", "10"])  # no future frame after the 10 context frames
+
+
+@pytest.mark.slow  # about 25 s: 9 persons x 24 videos
+def test_walkers_signal_writes_the_figures_its_spec_claims(tmp_path):
+    import json
+
+    figures = _experiment("walkers_signal").main(["--frames", "12", "--out", str(tmp_path)])
+    written = json.loads((tmp_path / "results.json").read_text())["figures"]
+    assert written == figures and written["future_minus_context"]["n"] == 6 * 4 * 36
+    assert 0 < written["context_psnr32"] < 60 and 0 < written["future_psnr32"] < 60

@@ -104,13 +104,36 @@ def test_every_function_level_import_of_the_package_says_why():
     assert not missing, "function-level imports without a reason:\n" + "\n".join(missing)
 
 
-def test_no_module_over_450_lines_and_no_function_over_100():
+def _body_lines(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """Lines of a function's body, its docstring not counted (the signature is not body)."""
+    body = node.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) and isinstance(
+            body[0].value.value, str):
+        body = body[1:]
+    return 0 if not body else body[-1].end_lineno - body[0].lineno + 1
+
+
+def test_no_module_over_450_lines_and_no_function_body_over_70():
     """One concept per file, functions in named steps (the architecture's size limits)."""
     long_files = {str(f.relative_to(ROOT)): n for f in ROOT.rglob("*.py") if (n := len(f.read_text().splitlines())) > 450}
     long_functions = {}
     for f in ROOT.rglob("*.py"):
         for node in ast.walk(ast.parse(f.read_text())):
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 100:
-                long_functions[f"{f.relative_to(ROOT)}:{node.name}"] = node.end_lineno - node.lineno + 1
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and (n := _body_lines(node)) > 70:
+                long_functions[f"{f.relative_to(ROOT)}:{node.name}"] = n
     assert not long_files, f"modules over 450 lines: {long_files}"
-    assert not long_functions, f"functions over 100 lines: {long_functions}"
+    assert not long_functions, f"function bodies over 70 lines (docstring excluded): {long_functions}"
+
+
+def test_no_module_imports_another_modules_private_names():
+    """The package, its recipes, benchmarks and experiments use each module's public names only."""
+    offenders = []
+    for top in ("evf_rl", "examples", "benchmarks", "experiments"):
+        for f in (ROOT.parent / top).rglob("*.py"):
+            for node in ast.walk(ast.parse(f.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                    parts = node.module.split(".")
+                    private = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+                    private += [node.module] if any(p.startswith("_") and p != "__main__" for p in parts[1:]) else []
+                    offenders += [f"{f.relative_to(ROOT.parent)}:{node.lineno}: {name}" for name in private]
+    assert not offenders, "private cross-module imports:\n" + "\n".join(offenders)

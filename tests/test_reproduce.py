@@ -122,12 +122,24 @@ def test_imports_lend_their_data_and_trainings_and_only_the_runs_used_are_planne
         load_spec(_spec(tmp_path, other, "more"))
 
 
+
+def test_an_importing_spec_may_add_seeds_to_a_training_but_not_change_it(tmp_path):
+    _spec(tmp_path, BASE)
+    savp = dict(BASE["trainings"]["savp"], seeds=[1])
+    savp.pop("pretrained")
+    replica = {"name": "replica", "question": "q", "budget": "b", "imports": ["tiny"], "trainings": {"savp": savp},
+               "evaluations": {"s1": {"data": "tiny", "runs": ["savp-s1/ema"], "options": "--samples 1"}}}
+    spec = load_spec(_spec(tmp_path, replica, "replica"))
+    assert spec.trainings["savp"].seeds == (0, 1) and spec.trainings["savp"].pretrained == (0,)
+    assert "train:savp-s1" in [s.name for s in plan_steps(spec, Layout(tmp_path))]
+    replica["trainings"]["savp"] = dict(savp, steps=9)
+    with pytest.raises(SpecError, match="replica.yaml: training 'savp' differs from its definition"):
+        load_spec(_spec(tmp_path, replica, "replica"))
+
+
 # ------------------------------------------------------------------------------------------- dry runs
 
-@pytest.mark.parametrize("path", [
-    pytest.param(p, marks=pytest.mark.xfail(strict=True, raises=AssertionError,
-                                            reason="init_from evf-two-stage-s0 names a training no spec defines"))
-    if p.stem == "evf-end-to-end" else p for p in SPECS], ids=[p.stem for p in SPECS])
+@pytest.mark.parametrize("path", SPECS, ids=[p.stem for p in SPECS])
 def test_the_dry_run_of_every_spec_lists_its_steps_and_runs_nothing(tmp_path, capsys, path):
     calls = []
     code = main(ReproduceSettings(spec=path, dry_run=True, root=tmp_path, runner=calls.append))
@@ -137,7 +149,8 @@ def test_the_dry_run_of_every_spec_lists_its_steps_and_runs_nothing(tmp_path, ca
     assert calls == [] and not any(tmp_path.iterdir())
     for step in steps:  # an empty root: everything is missing, with its command
         assert f"  {step.name} " in out and step.status.state == "missing"
-    assert f"evf-rl train --data {tmp_path}/data/" in out
+    if any(step.kind == "train" for step in steps):
+        assert f"evf-rl train --data {tmp_path}/data/" in out
 
 
 def test_the_dry_run_shows_a_two_stage_training_and_its_resolved_start(tmp_path, capsys):
@@ -271,7 +284,10 @@ def test_ship_copies_the_averaged_weights_and_later_calls_resolve_to_them(tmp_pa
 
     steps = {s.name: s for s in plan_steps(load_spec(spec), Layout(tmp_path))}
     assert str(steps["train:savp-s0"].status) == f"pretrained ({shipped})"
-    assert str(shipped) in steps["eval:pred"].command and steps["eval:pred"].status.state == "changed"
+    # the evaluation now reads the shipped copy, the same weights: it is not made again
+    assert str(shipped) in steps["eval:pred"].command and steps["eval:pred"].status.state == "done"
+    stamp = json.loads((tmp_path / "results/tiny/pred/reproduce.json").read_text())
+    assert "savp-s0/ema" in stamp["command"] and set(stamp["runs"]) == {"savp-s0/ema", "oracle-s0/ema"}
     retrain = {s.name: s for s in plan_steps(load_spec(spec), Layout(tmp_path, retrain=True))}
     assert retrain["train:savp-s0"].status.state == "done" and retrain["eval:pred"].status.state == "done"
     assert main(ReproduceSettings(spec=spec, root=tmp_path, runner=fake, only="train:savp-s0")) == 2
@@ -304,7 +320,7 @@ def test_each_claim_kind_is_computed_from_its_results(tmp_path):
            "evaluations": {n: {"command": "script", "script": "x.py"} for n in ("a", "plan")},
            "claims": {"share": {"what": "w", "share": {"evaluations": ["a"], "method": "EVF", "oracle": "oracle",
                                                        "reference": "SAVP", "horizon": 3}},
-                      "swap": {"what": "w", "swap": {"evaluation": "a", "method": "EVF", "against": "twin",
+                      "swap": {"what": "w", "swap": {"evaluations": ["a"], "method": "EVF", "against": "twin",
                                                      "horizon": 3}},
                       "ratio": {"what": "w", "ratio": {"evaluation": "plan", "method": "EVF", "reference": "SAVP",
                                                        "metric": "final_error_mm"}},
@@ -385,7 +401,7 @@ def test_run_steps_reads_the_step_a_checkpoint_was_saved_at(tmp_path):
 @pytest.mark.slow
 def test_a_tiny_spec_runs_end_to_end_skips_resumes_and_ships(tmp_path, capsys):
     raw = _with(lambda r: [r["trainings"][t].update(steps=3) for t in ("savp", "oracle")])
-    raw["claims"]["oracle_swap"] = {"what": "own - twin", "swap": {"evaluation": "pred", "method": "oracle (oracle-s0)",
+    raw["claims"]["oracle_swap"] = {"what": "own - twin", "swap": {"evaluations": ["pred"], "method": "oracle (oracle-s0)",
                                                                    "against": "twin", "horizon": 3}}
     spec = _spec(tmp_path, raw)
     calls: list[list[str]] = []
@@ -419,3 +435,34 @@ def test_a_tiny_spec_runs_end_to_end_skips_resumes_and_ships(tmp_path, capsys):
     assert main(settings) == 0 and [c[3] for c in calls] == ["evaluate"]  # now on the shipped weights
     results = json.loads((tmp_path / "results" / "tiny" / "pred" / "results.json").read_text())
     assert results["methods"]["SAVP"]["run"] == str(tmp_path / "pretrained" / "savp-s0")
+
+
+def test_the_readme_headline_block_is_rewritten_from_the_headline_file():
+    from evf_rl.reproduce.claims import format_claim
+    from evf_rl.reproduce.headline import readme_table_is_current, render_readme
+
+    headline = {"a": {"value": 0.5, "ci": [0.1, 0.9], "n": 80, "unit": "dB", "what": "A lead", "spec": "s"},
+                "b": {"value": 0.5, "ci": [0.2, 0.8], "n": 20, "unit": "ratio", "what": "a ratio", "spec": "s"}}
+    readme = "# x\n<!-- headline: b a -->\nstale\n<!-- /headline -->\ntail\n"
+    fresh = render_readme(readme, headline)
+    assert fresh.splitlines()[4:6] == ["| `b` | a ratio | 0.50x [0.20, 0.80] | 20 |",
+                                       "| `a` | A lead | +0.50 [+0.10, +0.90] dB | 80 |"]
+    assert fresh.endswith("<!-- /headline -->\ntail\n") and readme_table_is_current(fresh, headline)
+    assert not readme_table_is_current(readme, headline)
+    assert format_claim({"value": 28.0, "ci": [None, None], "unit": ""}) == "28.00"
+    with pytest.raises(ValueError, match=r"lacks: \['c'\]"):
+        render_readme(readme.replace("b a", "c"), headline)
+    with pytest.raises(ValueError, match="no '<!-- headline"):
+        render_readme("# x\n", headline)
+
+
+def test_the_readme_carries_the_committed_headline_numbers():
+    from evf_rl.reproduce.headline import readme_table_is_current
+
+    headline = json.loads((REPO / "results" / "headline.json").read_text())
+    for name, claim in headline.items():  # well-formed: each claim with its value, interval, n and spec
+        assert {"value", "ci", "n", "unit", "what", "spec"} <= set(claim) and len(claim["ci"]) == 2, name
+        assert (REPO / claim["spec"]).is_file(), f"{name}: its spec {claim['spec']} is missing"
+    assert readme_table_is_current((REPO / "README.md").read_text(), headline), (
+        "README.md's headline table differs from results/headline.json: run `python -m evf_rl.reproduce.headline "
+        "README.md`")

@@ -29,13 +29,14 @@ from evf_rl.evaluation.results_file import (
     pooled_lead,
     single_psnr_per_clip,
     swap_difference,
+    swap_drop_per_clip,
 )
-from evf_rl.evaluation.statistics import paired_ratio_ci, share_of_gain
+from evf_rl.evaluation.statistics import paired_bootstrap_ci, paired_ratio_ci, share_of_gain
 from evf_rl.reproduce.spec import ClaimSpec, Spec
 from evf_rl.reproduce.steps import Layout
 from evf_rl.utils.io import atomic_write_text
 
-__all__ = ["ClaimError", "compute_claims", "spec_reference", "write_claims"]
+__all__ = ["ClaimError", "compute_claims", "format_claim", "headline_table", "spec_reference", "write_claims"]
 
 _EPISODE_KEYS = {"final_error_mm": "final_mm", "mean_error_mm": "mean_mm"}
 
@@ -68,9 +69,16 @@ def _share(results: list[tuple[dict, str]], p: dict[str, Any]) -> tuple[float, l
 
 
 def _swap(results: list[tuple[dict, str]], p: dict[str, Any]) -> tuple[float, list, int, str]:
-    (r, src), = results
-    drop = swap_difference(r, method_label(r["methods"], p["method"], src), p["against"], str(p["horizon"]), src)
-    return drop["mean"], [drop["ci_low"], drop["ci_high"]], drop["n"], "dB"
+    h = str(p["horizon"])
+    if len(results) == 1:  # one training: the drop as evaluate computed it
+        (r, src), = results
+        drop = swap_difference(r, method_label(r["methods"], p["method"], src), p["against"], h, src)
+        return drop["mean"], [drop["ci_low"], drop["ci_high"]], drop["n"], "dB"
+    check_same_clips(results)  # several trainings: per-clip drops averaged over them, one paired interval
+    drops = np.mean([swap_drop_per_clip(r, method_label((r.get("swap") or {}).get("methods") or {}, p["method"], src),
+                                        p["against"], h, src) for r, src in results], axis=0)
+    pooled = paired_bootstrap_ci(drops, np.zeros_like(drops))
+    return pooled.mean, [pooled.ci_low, pooled.ci_high], pooled.n, "dB"
 
 
 def _plan_table(results: dict[str, Any], p: dict[str, Any], src: str) -> dict[str, Any]:
@@ -180,3 +188,37 @@ def write_claims(spec: Spec, layout: Layout, claims: dict[str, dict[str, Any]]) 
     atomic_write_text(claims_path, json.dumps(claims, indent=2, sort_keys=True) + "\n")
     atomic_write_text(headline_path, json.dumps(merged, indent=2, sort_keys=True) + "\n")
     return claims_path, headline_path
+
+
+def format_claim(claim: dict[str, Any]) -> str:
+    """A claim as the README prints it: the value and its 95 % interval with signs for differences,
+    ratios as ``0.51x [0.17, 0.88]``, plain values without an interval.
+
+    Examples:
+        >>> format_claim({"value": 0.3612, "ci": [0.11, 0.63], "unit": "dB"})
+        '+0.36 [+0.11, +0.63] dB'
+        >>> format_claim({"value": 0.51, "ci": [0.17, 0.88], "unit": "ratio"})
+        '0.51x [0.17, 0.88]'
+        >>> format_claim({"value": 28.31, "ci": [None, None], "unit": "dB"})
+        '28.31 dB'
+    """
+    value, (lo, hi), unit = claim["value"], claim["ci"], claim.get("unit", "")
+    if value is None:
+        return "n/a"
+    if unit in ("x", "ratio"):
+        return f"{value:.2f}x" + ("" if lo is None else f" [{lo:.2f}, {hi:.2f}]")
+    if unit == "share of the oracle's gain":
+        unit = "of the oracle's gain"
+    if lo is None:
+        return f"{value:.2f}" + (f" {unit}" if unit else "")
+    return f"{value:+.2f} [{lo:+.2f}, {hi:+.2f}]" + (f" {unit}" if unit else "")
+
+
+def headline_table(headline: dict[str, dict[str, Any]], names: list[str] | None = None) -> str:
+    """The Markdown table of ``results/headline.json`` (every claim, or ``names`` in that order) that the
+    README carries: one row per claim with its name, what it measures, the figure and n."""
+    rows = ["| claim | what | value [95 % CI] | n |", "|---|---|---|---|"]
+    for name in names or sorted(headline):
+        c = headline[name]
+        rows.append(f"| `{name}` | {c['what']} | {format_claim(c)} | {c['n'] if c['n'] is not None else '-'} |")
+    return "\n".join(rows)

@@ -20,7 +20,7 @@ from evf_rl.reproduce.options import SpecError
 from evf_rl.reproduce.ship import ship
 from evf_rl.reproduce.spec import Spec, load_spec
 from evf_rl.reproduce.steps import STAMP_NAME, Layout, Status, Step, plan_steps, read_stamp, run_steps
-from evf_rl.settings import add_arguments_from, field_docs
+from evf_rl.settings import add_arguments_from
 from evf_rl.utils.io import atomic_write_text
 
 __all__ = ["ReproduceSettings", "add_arguments", "describe", "main", "run_streaming", "settings_from_namespace"]
@@ -30,7 +30,7 @@ __all__ = ["ReproduceSettings", "add_arguments", "describe", "main", "run_stream
 class ReproduceSettings:
     """What ``evf-rl reproduce`` takes (its options are derived from these fields)."""
 
-    spec: Path = field(metadata={"cli": False})
+    spec: Path = field(metadata={"positional": True})
     """The study's spec, experiments/NAME.yaml."""
     dry_run: bool = False
     """List every step with its status and command; run nothing."""
@@ -53,7 +53,6 @@ class ReproduceSettings:
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Adds ``reproduce``'s arguments to ``parser``: the spec (positional) and one option per other
     :class:`ReproduceSettings` field."""
-    parser.add_argument("spec", type=Path, help=field_docs(ReproduceSettings)["spec"])
     return add_arguments_from(parser, ReproduceSettings)
 
 
@@ -125,7 +124,8 @@ def _only(steps: list[Step], name: str) -> list[Step]:
 def _eval_record(step: Step) -> dict:
     """An evaluation's record now: its command and the steps its runs hold (after this call's trainings)."""
     record = dict(step.record or {})
-    record["runs"] = {r: run_steps(Path(r)) for r in record.get("runs", {})}
+    paths = step.run_paths or {}
+    record["runs"] = {r: run_steps(paths.get(r, Path(r))) for r in record.get("runs", {})}
     return record
 
 

@@ -66,13 +66,32 @@ def ship(spec: Spec, layout: Layout, *, dry_run: bool = False) -> list[Shipped]:
     shipped = []
     for run in todo:
         source, target = layout.run(run), layout.pretrained(run)
-        files = [(source / "config.json", target / "config.json"),
-                 (source / EMA_RUN / CHECKPOINT_NAME, target / CHECKPOINT_NAME)]
-        for src, _ in files:
+        averaged = spec.trainings[run.rsplit("-s", 1)[0]].ema
+        weights = source / EMA_RUN / CHECKPOINT_NAME if averaged else source / CHECKPOINT_NAME
+        for src in (source / "config.json", weights):
             if not src.is_file():
-                raise SpecError(f"--ship: {src} is missing (a run of a training with --ema-decay writes it)")
+                raise SpecError(f"--ship: {src} is missing")
         if not dry_run:
-            for src, dst in files:
-                _copy(src, dst)
-        shipped.append(Shipped(run, source, target, sum(src.stat().st_size for src, _ in files)))
+            _copy(source / "config.json", target / "config.json")
+            if averaged:
+                _copy(weights, target / CHECKPOINT_NAME)
+            else:
+                _save_weights_only(weights, target / CHECKPOINT_NAME)
+        size = (source / "config.json").stat().st_size + (
+            (target / CHECKPOINT_NAME).stat().st_size if not dry_run else weights.stat().st_size)
+        shipped.append(Shipped(run, source, target, size))
     return shipped
+
+
+def _save_weights_only(source: Path, target: Path) -> None:
+    """A run without a weight average ships its final weights: its checkpoint without the optimiser's
+    state, the loss's extra parameters and the average (as an ``ema/`` checkpoint is written)."""
+    import torch  # lazy: only --ship of such a run needs it
+
+    from evf_rl.checkpoints import load_checkpoint
+
+    state = dict(load_checkpoint(source))
+    state.update(optimizer=None)
+    for key in ("ema", "loss"):
+        state.pop(key, None)
+    atomic_write(target, lambda f: torch.save(state, f), binary=True)

@@ -4,6 +4,8 @@ the command takes. A spec that loads is one that can run as written.
 
 from __future__ import annotations
 
+import dataclasses
+
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +28,7 @@ _TWO_STAGE = {"oracle": str, "options": str}
 _EVALUATION = {"command": str, "data": str, "runs": list, "options": str, "script": str, "needs": list}
 CLAIM_KINDS: dict[str, dict[str, type]] = {
     "lead": {"evaluations": list, "method": str, "reference": str, "horizon": int},
-    "swap": {"evaluation": str, "method": str, "against": str, "horizon": int},
+    "swap": {"evaluations": list, "method": str, "against": str, "horizon": int},
     "share": {"evaluations": list, "method": str, "oracle": str, "reference": str, "horizon": int},
     "ratio": {"evaluation": str, "method": str, "reference": str, "metric": str, "task": str, "split": str},
     "value": {"evaluation": str, "key": str, "unit": str},
@@ -232,9 +234,9 @@ def _training(name: str, raw: Any, where: str) -> TrainingSpec:
     two_stage, ema = None, False
     if "two_stage" in t:
         ts = _mapping(t["two_stage"], _TWO_STAGE, f"{where}.two_stage", required=("oracle",))
-        if options or init_from is not None or pretrained:
-            raise SpecError(f"{where}: a two_stage training takes no options, init_from or pretrained (its "
-                            f"options go under two_stage.options)")
+        if options or init_from is not None:
+            raise SpecError(f"{where}: a two_stage training takes no options or init_from (its options go "
+                            f"under two_stage.options)")
         two_stage = TwoStage(parse_run(ts["oracle"], f"{where}.two_stage.oracle"),
                              split_options(ts.get("options"), f"{where}.two_stage"))
         check_options(two_stage.options, forbidden=("--oracle-run", "--data", "--out", "--seed", "--steps"),
@@ -247,8 +249,6 @@ def _training(name: str, raw: Any, where: str) -> TrainingSpec:
             ema = settings.to_config().optim.ema_decay > 0
         except ValueError as err:
             raise SpecError(f"{where}: options {t.get('options')!r}: {err}") from None
-        if pretrained and not ema:
-            raise SpecError(f"{where}.pretrained: the runs keep no weight average to ship (add --ema-decay)")
     return TrainingSpec(name, t["data"], options, seeds, t["steps"], init_from, pretrained, two_stage, ema)
 
 
@@ -313,12 +313,23 @@ def _read(path: Path) -> dict[str, Any]:
 
 
 def _merge(scope: dict[str, Any], origin: dict[str, str], items: dict[str, Any], source: str, what: str) -> None:
-    """Adds ``items`` (defined in ``source``) to ``scope``; one name defined twice must be defined alike."""
+    """Adds ``items`` (defined in ``source``) to ``scope``; one name defined twice must be defined alike,
+    except that a training may add seeds (a replication spec trains seed 1 of an imported training)."""
     for name, item in items.items():
         if name in scope and scope[name] != item:
-            raise SpecError(f"{source}: {what} {name!r} differs from its definition in {origin[name]}")
+            known = scope[name]
+            if not (isinstance(item, TrainingSpec) and _same_but_seeds(known, item)):
+                raise SpecError(f"{source}: {what} {name!r} differs from its definition in {origin[name]}")
+            item = dataclasses.replace(known, seeds=tuple(sorted({*known.seeds, *item.seeds})),
+                                       pretrained=tuple(sorted({*known.pretrained, *item.pretrained})))
+            scope[name] = item
         scope.setdefault(name, item)
         origin.setdefault(name, source)
+
+
+def _same_but_seeds(a: TrainingSpec, b: TrainingSpec) -> bool:
+    """Whether two definitions of a training differ at most in their seeds and shipped seeds."""
+    return dataclasses.replace(a, seeds=(), pretrained=()) == dataclasses.replace(b, seeds=(), pretrained=())
 
 
 def _check_run(ref: RunRef, trainings: dict[str, TrainingSpec], where: str) -> None:

@@ -60,7 +60,10 @@ class Step:
     steps: int | None = None
     """Trainings: the steps the run must hold when done."""
     record: dict[str, Any] | None = None
-    """Data and evaluations: what :data:`STAMP_NAME` records once the step succeeded."""
+    """Data and evaluations: what :data:`STAMP_NAME` records once the step succeeded (an evaluation's runs
+    by their spec names, ``savp-s0/ema``, whether they resolve to ``runs/`` or to ``pretrained/``)."""
+    run_paths: dict[str, Path] | None = None
+    """Evaluations: each run's spec name and the directory it resolves to."""
 
     def argv(self) -> list[str]:
         """The process to start: ``evf-rl X`` as ``python -m evf_rl X``, scripts with this interpreter."""
@@ -250,7 +253,11 @@ def _eval_step(spec: Spec, layout: Layout, e: EvaluationSpec, trainings: dict[st
     head = ("python", e.script) if e.command == "script" else ("evf-rl", e.command)
     data = ("--data", str(layout.data(e.data))) if e.data else ()
     command = (*head, *data, *(("--runs", *map(str, runs)) if runs else ()), "--out", str(out), *e.options)
-    record = {"command": list(command), "runs": {str(r): run_steps(r) for r in runs}}
+    # the stamp names each run by its spec name, so that a run and its shipped copy (the same weights) are
+    # the same input: shipping a run does not make its evaluations run again
+    named = {str(path): str(ref) for ref, path in zip(e.runs, runs)}
+    record = {"command": [named.get(arg, arg) for arg in command],
+              "runs": {str(ref): run_steps(path) for ref, path in zip(e.runs, runs)}}
     stamp = read_stamp(out)
     unfinished = [f"train:{r.name}" for r in e.runs if not trainings[f"train:{r.name}"].satisfied]
     if not (out / "results.json").is_file():
@@ -266,7 +273,8 @@ def _eval_step(spec: Spec, layout: Layout, e: EvaluationSpec, trainings: dict[st
     run_needs = [n for n in e.needs if isinstance(n, RunRef)]
     inputs = ((f"data:{e.data}",) if e.data else ()) + tuple(dict.fromkeys(
         [f"train:{r.name}" for r in (*e.runs, *run_needs)] + [f"eval:{n}" for n in e.needs if isinstance(n, str)]))
-    return Step(f"eval:{e.name}", "eval", command, inputs, status, out, record=record)
+    return Step(f"eval:{e.name}", "eval", command, inputs, status, out, record=record,
+                run_paths={str(ref): path for ref, path in zip(e.runs, runs)})
 
 
 def _used_runs(spec: Spec) -> list[RunRef]:
