@@ -68,7 +68,7 @@ evaluations:
   levers-s0:
     data: omnipush-sim
     runs: [savp-s0/ema, oracle-s0/ema, evf-mean-s0/ema, evf-teacher-s0/ema, evf-warm-s0/ema, evf-two-stage-s0]
-    options: --methods SAVP oracle EVF --split unseen --samples 1 --horizon 10 20 --clips-per-object 4 --swap --metrics psnr ssim --threads 2
+    options: --methods SAVP oracle EVF --split unseen --samples 1 --horizon 10 20 --clips-per-object 4 --swap --threads 2
   teacher-900-s0:
     data: omnipush-sim
     runs: [savp-s0/ema, evf-teacher-900-s0/ema]
@@ -106,3 +106,9 @@ claims:
   evf_two_stage_swap_drop_10:
     what: the two-stage EVF's own - twin's support over 2 + 10 frames, seed 0
     swap: {evaluations: [levers-s0], method: EVF (evf-two-stage), against: twin, horizon: 10}
+  evf_teacher_swap_drop_10:
+    what: "lever 2 (c = its mean + the teacher head, 4,000 end-to-end steps from scratch): own - twin's support over 2 + 10, seed 0"
+    swap: {evaluations: [levers-s0], method: EVF (evf-teacher), against: twin, horizon: 10}
+  evf_teacher_minus_savp_20:
+    what: lever 2 - SAVP over 2 + 20 frames, 80 unseen clips, seed 0
+    lead: {evaluations: [levers-s0], method: EVF (evf-teacher), reference: SAVP, horizon: 20}

@@ -513,3 +513,12 @@ def test_walkers_signal_writes_the_figures_its_spec_claims(tmp_path):
     written = json.loads((tmp_path / "results.json").read_text())["figures"]
     assert written == figures and written["future_minus_context"]["n"] == 6 * 4 * 36
     assert 0 < written["context_psnr32"] < 60 and 0 < written["future_psnr32"] < 60
+
+
+def test_lever_table_reads_the_committed_lever_evaluation_and_names_the_protocols_pick(capsys):
+    levers = ROOT / "results" / "evf-end-to-end" / "levers-s0"
+    text = _experiment("lever_table").main([str(levers), "--oracle-from", str(levers)])
+    rows = [line for line in text.splitlines() if line.startswith("| EVF (")]
+    assert len(rows) == 4 and all(row.count("|") == 9 for row in rows)
+    # the two-stage EVF is shown but is not a lever: the pick is among the end-to-end ones
+    assert text.splitlines()[-1] == "protocol pick (largest own - twin drop over 2 + 10): EVF (evf-warm-s0/ema)"
