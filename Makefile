@@ -10,7 +10,9 @@ PYTEST_ARGS ?=
 TEST_WORKERS ?= auto
 # `make results`: the headline studies, each one spec under experiments/ (evf-rl reproduce); from the shipped
 # pretrained/ runs they only generate their data and evaluate. RETRAIN=1 trains every run from scratch instead.
-HEADLINE ?= signal oracle-bound evf-end-to-end baselines control walkers
+# experiments/control.yaml (visual MPC at the paper's CEM budget, 20 episodes x 5 methods) is left out: on 2 cores it
+# takes hours (it resumes when cut off); run it alone, `evf-rl reproduce experiments/control.yaml`.
+HEADLINE ?= signal oracle-bound evf-end-to-end baselines walkers
 RETRAIN ?=
 
 export MUJOCO_GL ?= egl

@@ -5,6 +5,10 @@ budget: >
   20 re-positioning episodes on the 20 unseen objects (goals 9 cm away, at most 4 pushes), CEM with 200
   samples refit to the best 10 in 3 iterations, replanning after every push; one process per learned
   model, one thread each.
+protocol: >
+  Not run to the end on 2026-12-25: beside three evaluations on 2 cores it had finished the first object's
+  no-motion, SAVP and oracle episodes after 21 minutes (of 20 objects x 5 methods), and was stopped; its
+  journal resumes a cut-off run. The record's control tables are in docs/findings.md.
 imports: [oracle-bound, evf-end-to-end]
 evaluations:
   reposition:

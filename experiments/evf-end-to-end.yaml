@@ -101,7 +101,7 @@ claims:
     what: "the control (sampled c, the paper's recipe): own - twin's support over 2 + 10, seed 0"
     swap: {evaluations: [control-s0], method: EVF (evf-sample), against: twin, horizon: 10}
   evf_two_stage_minus_savp_10:
-    what: the two-stage EVF (E(c|S) regressed onto the oracle's c, the oracle's generator) - SAVP over 2 + 10, seed 0
+    what: the two-stage EVF (its encoder regressed onto the oracle's c, the oracle's generator) - SAVP over 2 + 10, seed 0
     lead: {evaluations: [levers-s0], method: EVF (evf-two-stage), reference: SAVP, horizon: 10}
   evf_two_stage_swap_drop_10:
     what: the two-stage EVF's own - twin's support over 2 + 10 frames, seed 0

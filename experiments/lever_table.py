@@ -86,8 +86,9 @@ def main(argv: list[str] | None = None) -> str:
                      f"{_ci(r['random_10'])} | {share} | {'-' if kl_c is None else f'{kl_c:.3g}'} | "
                      f"{'-' if kl_z is None else f'{kl_z:.2g}'} |")
     levers = [r for r in rows if not any(n in (r["run"] or r["label"]) for n in args.not_levers)]
-    best = max(levers, key=lambda r: (r["twin_10"]["mean"], r["lead_10"]["mean"]))
-    lines.append(f"protocol pick (largest own - twin drop over 2 + 10): {best['label']}")
+    if levers:
+        best = max(levers, key=lambda r: (r["twin_10"]["mean"], r["lead_10"]["mean"]))
+        lines.append(f"protocol pick (largest own - twin drop over 2 + 10): {best['label']}")
     text = "\n".join(lines)
     print(text)
     return text

@@ -14,7 +14,7 @@ evaluations:
     options: --pushes 8 --chained 5 --seed 0
 claims:
   twin_psnr32:
-    what: PSNR between the twins' 32 px frames after one push (MSE pooled over 35 pairs x 8 pushes), dB
+    what: PSNR between the twins' 32 px frames after one push (MSE pooled over 35 pairs x 8 pushes)
     value: {evaluation: twins, key: figures.twin_psnr32, unit: dB}
   twin_frac_ge1px:
     what: share of single pushes after which the twins' footprints differ by >= 1 px at 32 px

@@ -17,8 +17,8 @@ evaluations:
     options: --frames 20 --seed 0
 claims:
   walkers_twin_future_psnr32:
-    what: PSNR between two persons' frames 11-20 rendered with the same draws (864 pairs, 32 px), dB
+    what: PSNR between two persons' frames 11-20 rendered with the same draws (864 pairs, 32 px)
     value: {evaluation: style-twins, key: figures.future_psnr32, unit: dB}
   walkers_twin_future_minus_context:
-    what: twin PSNR over frames 11-20 minus over the 10 context frames (negative = the future shows more style), dB
+    what: twin PSNR over frames 11-20 minus over the 10 context frames (negative where the future shows more style)
     value: {evaluation: style-twins, key: figures.future_minus_context, unit: dB}

@@ -208,7 +208,7 @@ def format_claim(claim: dict[str, Any]) -> str:
     if unit in ("x", "ratio"):
         return f"{value:.2f}x" + ("" if lo is None else f" [{lo:.2f}, {hi:.2f}]")
     if unit == "share of the oracle's gain":
-        unit = "of the oracle's gain"
+        return f"{value:.2f}" + ("" if lo is None else f" [{lo:.2f}, {hi:.2f}]") + " of the oracle's gain"
     if lo is None:
         return f"{value:.2f}" + (f" {unit}" if unit else "")
     return f"{value:+.2f} [{lo:+.2f}, {hi:+.2f}]" + (f" {unit}" if unit else "")
