@@ -10,8 +10,8 @@ PYTEST_ARGS ?=
 TEST_WORKERS ?= auto
 # `make results`: the headline studies, each one spec under experiments/ (evf-rl reproduce); from the shipped
 # pretrained/ runs they only generate their data and evaluate. RETRAIN=1 trains every run from scratch instead.
-# experiments/control.yaml (visual MPC at the paper's CEM budget, 20 episodes x 5 methods) is left out: on 2 cores it
-# takes hours (it resumes when cut off); run it alone, `evf-rl reproduce experiments/control.yaml`.
+# experiments/control.yaml (visual MPC at the paper's CEM budget, 20 episodes x 5 methods) is left out: beside other jobs
+# on 2 cores it ran 3 of its 100 episodes in 21 minutes (it resumes when cut off); run it alone with evf-rl reproduce.
 HEADLINE ?= signal oracle-bound evf-end-to-end baselines walkers
 RETRAIN ?=
 
