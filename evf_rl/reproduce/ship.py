@@ -88,6 +88,7 @@ def _save_weights_only(source: Path, target: Path) -> None:
     state, the loss's extra parameters and the average (as an ``ema/`` checkpoint is written)."""
     import torch  # lazy: only --ship of such a run needs it
 
+    # lazy: the checkpoint module (and torch) load only for --ship of such a run
     from evf_rl.checkpoints import load_checkpoint
 
     state = dict(load_checkpoint(source))
