@@ -56,14 +56,7 @@ from evf_rl.envs.scene import (  # noqa: E402  (re-exported: the constants preda
     PUSH_SPEED,
     VIEW_SIZE,
 )
-from evf_rl.envs.push_model import (  # noqa: E402,F401  (re-exported: they predate their module)
-    FLOOR_MATERIAL_XML,
-    LIGHT_XML,
-    PUSHER_MATERIAL_XML,
-    VISUAL_XML,
-    make_model_xml,
-    object_mjcf,
-)
+from evf_rl.envs.push_model import make_model_xml  # noqa: E402
 from evf_rl.envs.pusher_masks import pusher_mask_from_xy, pusher_mask_np  # noqa: E402
 
 __all__ = [
@@ -80,8 +73,6 @@ __all__ = [
     "PUSH_SPEED",
     "VIEW_SIZE",
     "PushingPhysics",
-    "make_model_xml",
-    "object_mjcf",
     "push_actions",
     "pusher_mask_from_xy",
     "pusher_mask_np",

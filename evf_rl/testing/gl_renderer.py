@@ -18,16 +18,14 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from evf_rl.envs.objects import ObjectSpec  # noqa: E402
-from evf_rl.envs.pushing import (  # noqa: E402
+from evf_rl.envs.push_model import (  # noqa: E402
     FLOOR_MATERIAL_XML,
     LIGHT_XML,
-    PUSHER_HALF_HEIGHT,
     PUSHER_MATERIAL_XML,
-    PUSHER_RADIUS,
-    VIEW_SIZE,
     VISUAL_XML,
     object_mjcf,
 )
+from evf_rl.envs.scene import PUSHER_HALF_HEIGHT, PUSHER_RADIUS, VIEW_SIZE  # noqa: E402
 
 __all__ = ["TiledRenderer"]
 

@@ -154,3 +154,17 @@ def test_compile_plans_as_eager():
     compiled = VisualMPCPolicy(_tiny("savp"), seed=0, compile=True, **budget)(td.clone())["action"]
     torch.testing.assert_close(compiled, eager, atol=1e-4, rtol=0)
     env.close()
+
+
+def test_planning_context_resolves_its_source_from_the_model_and_refuses_a_misfit():
+    from evf_rl.modules.planners.planning_context import PlanningContext
+
+    assert PlanningContext().bind(None).source == "none"  # the simulator
+    assert PlanningContext().bind(_tiny("savp")).source == "none"
+    assert PlanningContext().bind(_tiny("evf")).source == "encoder"
+    oracle = PlanningContext().bind(_tiny("oracle"))
+    assert oracle.source == "oracle" and oracle.privileged_keys == ["object_properties", "object_pose"]
+    with pytest.raises(ValueError, match="source 'oracle' does not fit a 'none' model"):  # SAVP has no c
+        PlanningContext("oracle").bind(_tiny("savp"))
+    with pytest.raises(ValueError, match="expected 'auto', 'encoder', 'oracle' or 'none'"):
+        PlanningContext("pixels")
