@@ -11,7 +11,7 @@ from evf_rl.reproduce.options import SpecError
 from evf_rl.reproduce.spec import Spec
 from evf_rl.reproduce.steps import Layout, plan_steps
 from evf_rl.run_dirs import CHECKPOINT_NAME, EMA_RUN
-from evf_rl.utils.io import atomic_write
+from evf_rl.utils.io import atomic_torch_save, atomic_write
 
 __all__ = ["Shipped", "ship"]
 
@@ -86,8 +86,6 @@ def ship(spec: Spec, layout: Layout, *, dry_run: bool = False) -> list[Shipped]:
 def _save_weights_only(source: Path, target: Path) -> None:
     """A run without a weight average ships its final weights: its checkpoint without the optimiser's
     state, the loss's extra parameters and the average (as an ``ema/`` checkpoint is written)."""
-    import torch  # lazy: only --ship of such a run needs it
-
     # lazy: the checkpoint module (and torch) load only for --ship of such a run
     from evf_rl.checkpoints import load_checkpoint
 
@@ -95,4 +93,4 @@ def _save_weights_only(source: Path, target: Path) -> None:
     state.update(optimizer=None)
     for key in ("ema", "loss"):
         state.pop(key, None)
-    atomic_write(target, lambda f: torch.save(state, f), binary=True)
+    atomic_torch_save(state, target)
